@@ -1,0 +1,430 @@
+//! The pantograph controller: reference trajectories, the IK integrator, and the paper's control
+//! laws in joint-space and task-space measurement (SCIENCE.md §6–7).
+//!
+//! # Layout
+//! - [`trajectory`]: circles and holds, and their validation before motion;
+//! - [`ik`]: the feedback-stabilised IK integrator (eq. 14–17);
+//! - this file: [`Controller`], a sans-I/O step type:
+//!   `Controller::step(&Sensors, Option<&Estimate>) -> Command`.
+//!
+//! # Laws
+//! With e = q_d − q_m and q̈ref = q̈d + Kp·e + Kv·ė (q_m from the encoders in joint
+//! measurement, the equivalent joint position q_x from the PSD in task measurement):
+//! - DOB off: independent joint PD, τ_i = Mn_ii·q̈ref_i;
+//! - joint measurement, DOB on (eq. 26): τ = b_n + g_n + d̂ + Mn·q̈ref;
+//! - task measurement, DOB on (eq. 33): F = bt_n + gt_n + F̂ + Mt_n·ẍref with
+//!   ẍref = ẍd + Kp·(x_d − x) + Kv·(ẋd − ẋ), and τ = Jᵀ F.
+//!
+//! Only nominal parameters are used. The DOB compensation is weighted by a factor that ramps
+//! between 0 and 1 over `dob_fade_s` as estimates are fresh or stale, so it never jumps.
+
+pub mod ik;
+pub mod trajectory;
+
+use nalgebra::{Matrix2, Vector2};
+use panto_model::dynamics::evaluate_at;
+use panto_model::filter::PseudoDerivative;
+use panto_model::kinematics::{forward, KinematicsError};
+use panto_model::{Config, ControlParams, RobotParams, SensorParams};
+use panto_observer::{encoder_angles, psd_position};
+use panto_protocol::{Command, Estimate, Header, Sensors};
+use serde::{Deserialize, Serialize};
+
+pub use ik::IkIntegrator;
+pub use trajectory::{Circle, Reference, Trajectory, TrajectoryError};
+
+/// Where the controller measures the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Measurement {
+    /// Motor encoders, mapped through the nominal kinematics.
+    Joint,
+    /// The PSD on the end effector.
+    Task,
+}
+
+/// Measurement and whether the DOB (with feedback linearisation) is used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Mode {
+    pub measurement: Measurement,
+    pub dob: bool,
+}
+
+/// The paper's four cases (SCIENCE.md §7), in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Case {
+    JointPd,
+    JointDob,
+    TaskPd,
+    TaskDob,
+}
+
+impl Case {
+    pub const ALL: [Case; 4] = [Case::JointPd, Case::JointDob, Case::TaskPd, Case::TaskDob];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Case::JointPd => "joint-pd",
+            Case::JointDob => "joint-dob",
+            Case::TaskPd => "task-pd",
+            Case::TaskDob => "task-dob",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Case> {
+        Case::ALL.into_iter().find(|c| c.name() == name)
+    }
+
+    pub fn mode(self) -> Mode {
+        let (measurement, dob) = match self {
+            Case::JointPd => (Measurement::Joint, false),
+            Case::JointDob => (Measurement::Joint, true),
+            Case::TaskPd => (Measurement::Task, false),
+            Case::TaskDob => (Measurement::Task, true),
+        };
+        Mode { measurement, dob }
+    }
+
+    pub fn description(self) -> &'static str {
+        match self {
+            Case::JointPd => "joint-space measurement, independent joint PD (Fig. 8)",
+            Case::JointDob => "joint-space measurement, feedback linearisation + DOB (eq. 26)",
+            Case::TaskPd => "task-space measurement, independent joint PD (Fig. 9)",
+            Case::TaskDob => "task-space measurement, feedback linearisation + task DOB (eq. 33)",
+        }
+    }
+}
+
+/// Counters the controller keeps about itself.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ControllerStats {
+    pub steps: u64,
+    /// Steps whose command was clipped to the current limit.
+    pub saturated: u64,
+    /// Steps that could not be computed (unmappable reading): zero current was sent.
+    pub faults: u64,
+    /// Steps with a fresh, valid estimate.
+    pub estimates_fresh: u64,
+    /// Steps in DOB mode without one.
+    pub estimates_stale: u64,
+}
+
+/// The active trajectory and the step it started at.
+#[derive(Debug, Clone, Copy)]
+struct Active {
+    trajectory: Trajectory,
+    start_seq: Option<u64>,
+    reference_ik: Option<IkIntegrator>,
+}
+
+/// One controller for one robot.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    nominal: RobotParams,
+    sensor: SensorParams,
+    control: ControlParams,
+    mode: Mode,
+    active: Option<Active>,
+    measured_ik: Option<IkIntegrator>,
+    encoder_velocity: PseudoDerivative,
+    psd_joint_velocity: PseudoDerivative,
+    psd_velocity: PseudoDerivative,
+    dob_weight: f64,
+    joint_disturbance: Vector2<f64>,
+    task_disturbance: Vector2<f64>,
+    stats: ControllerStats,
+}
+
+/// Everything the laws need at one step.
+struct Measured {
+    q: Vector2<f64>,
+    qd: Vector2<f64>,
+    x: Vector2<f64>,
+    xd: Vector2<f64>,
+}
+
+impl Controller {
+    pub fn new(nominal: RobotParams, sensor: SensorParams, control: ControlParams, mode: Mode) -> Self {
+        let ts = control.period_s();
+        let velocity = || PseudoDerivative::new(control.velocity_filter_rad_s, ts);
+        Controller {
+            nominal,
+            sensor,
+            control,
+            mode,
+            active: None,
+            measured_ik: None,
+            encoder_velocity: velocity(),
+            psd_joint_velocity: velocity(),
+            psd_velocity: velocity(),
+            dob_weight: 0.0,
+            joint_disturbance: Vector2::zeros(),
+            task_disturbance: Vector2::zeros(),
+            stats: ControllerStats::default(),
+        }
+    }
+
+    pub fn from_config(config: &Config, mode: Mode) -> Self {
+        Controller::new(config.robot, config.sensors, config.control, mode)
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn set_mode(&mut self, mode: Mode) {
+        self.mode = mode;
+    }
+
+    /// Changes Kp and Kv (both must be finite, Kp > 0, Kv >= 0).
+    pub fn set_gains(&mut self, kp_per_s2: f64, kv_per_s: f64) -> Result<(), TrajectoryError> {
+        if !(kp_per_s2.is_finite() && kp_per_s2 > 0.0) {
+            return Err(TrajectoryError { field: "kp_per_s2", reason: format!("must be finite and > 0, got {kp_per_s2}") });
+        }
+        if !(kv_per_s.is_finite() && kv_per_s >= 0.0) {
+            return Err(TrajectoryError { field: "kv_per_s", reason: format!("must be finite and >= 0, got {kv_per_s}") });
+        }
+        self.control.kp_per_s2 = kp_per_s2;
+        self.control.kv_per_s = kv_per_s;
+        Ok(())
+    }
+
+    pub fn stats(&self) -> ControllerStats {
+        self.stats
+    }
+
+    /// Current weight of the DOB compensation, in [0, 1].
+    pub fn dob_weight(&self) -> f64 {
+        self.dob_weight
+    }
+
+    /// Validates and starts `trajectory` at the next step; a refused trajectory changes nothing.
+    pub fn set_trajectory(&mut self, trajectory: Trajectory) -> Result<(), TrajectoryError> {
+        trajectory.validate(&self.nominal.links, &self.control)?;
+        self.active = Some(Active { trajectory, start_seq: None, reference_ik: None });
+        Ok(())
+    }
+
+    /// Stops: zero current from the next step on.
+    pub fn stop(&mut self) {
+        self.active = None;
+    }
+
+    /// Seconds since the active trajectory started, if one is running.
+    pub fn trajectory_time(&self, seq: u64) -> Option<f64> {
+        let start = self.active?.start_seq?;
+        Some(seq.saturating_sub(start) as f64 * self.control.period_s())
+    }
+
+    /// Command(k) from Sensors(k) and the newest estimate available.
+    pub fn step(&mut self, sensors: &Sensors, estimate: Option<&Estimate>) -> Command {
+        self.stats.steps += 1;
+        let seq = sensors.header.seq;
+        self.update_disturbance(seq, estimate);
+        let current = match self.measure(sensors) {
+            Ok(measured) => match self.effort(seq, &measured) {
+                Ok(Some(torque)) => self.to_current(torque),
+                Ok(None) => Vector2::zeros(),
+                Err(_) => {
+                    self.stats.faults += 1;
+                    Vector2::zeros()
+                }
+            },
+            Err(_) => {
+                self.stats.faults += 1;
+                Vector2::zeros()
+            }
+        };
+        Command { header: Header::new(seq, sensors.header.stamp_ns), current_a: current.into() }
+    }
+
+    /// Ramps the compensation weight and keeps the newest fresh estimate.
+    fn update_disturbance(&mut self, seq: u64, estimate: Option<&Estimate>) {
+        let max_age = (self.control.max_estimate_age_s * self.control.rate_hz).round() as u64;
+        let fresh = estimate.filter(|e| e.valid && e.header.seq <= seq && seq - e.header.seq <= max_age);
+        let step = self.control.period_s() / self.control.dob_fade_s;
+        match fresh {
+            Some(e) if self.mode.dob => {
+                let joint = Vector2::from(e.joint_disturbance_nm);
+                let task = Vector2::from(e.task_disturbance_n);
+                if joint.iter().chain(task.iter()).all(|v| v.is_finite()) {
+                    self.joint_disturbance = joint;
+                    self.task_disturbance = task;
+                    self.stats.estimates_fresh += 1;
+                    self.dob_weight = (self.dob_weight + step).min(1.0);
+                    return;
+                }
+                self.stats.estimates_stale += 1;
+            }
+            _ if self.mode.dob => self.stats.estimates_stale += 1,
+            _ => {}
+        }
+        self.dob_weight = (self.dob_weight - step).max(0.0);
+    }
+
+    fn measure(&mut self, sensors: &Sensors) -> Result<Measured, KinematicsError> {
+        let q_enc = encoder_angles(&self.sensor, self.nominal.gear_ratio, sensors.encoder_counts);
+        let qd_enc = self.encoder_velocity.update(q_enc);
+        let x = psd_position(&self.sensor, sensors.psd_counts);
+        let xd = self.psd_velocity.update(x);
+        let q_x = match self.measured_ik.as_mut() {
+            Some(ik) => ik.update(x),
+            None => IkIntegrator::new(self.nominal.links, self.control.ik_gain_per_step, x).map(|ik| {
+                self.measured_ik = Some(ik);
+                ik.joints()
+            }),
+        };
+        let q_x = match q_x {
+            Ok(q) => q,
+            Err(e) => {
+                // A reading the nominal model cannot map: restart the integrator on the next one.
+                self.measured_ik = None;
+                self.psd_joint_velocity.reset();
+                if self.mode.measurement == Measurement::Task {
+                    return Err(e);
+                }
+                q_enc
+            }
+        };
+        let qd_x = self.psd_joint_velocity.update(q_x);
+        Ok(match self.mode.measurement {
+            Measurement::Joint => Measured { q: q_enc, qd: qd_enc, x, xd },
+            Measurement::Task => Measured { q: q_x, qd: qd_x, x, xd },
+        })
+    }
+
+    /// Joint torque for this step, or None when stopped.
+    fn effort(&mut self, seq: u64, m: &Measured) -> Result<Option<Vector2<f64>>, KinematicsError> {
+        let Some(active) = self.active.as_mut() else { return Ok(None) };
+        let start = *active.start_seq.get_or_insert(seq);
+        let t = seq.saturating_sub(start) as f64 * self.control.period_s();
+        let r = active.trajectory.sample(t);
+        let links = self.nominal.links;
+        let q_d = match active.reference_ik.as_mut() {
+            Some(ik) => ik.update(r.position_m)?,
+            None => {
+                let ik = IkIntegrator::new(links, self.control.ik_gain_per_step, r.position_m)?;
+                active.reference_ik = Some(ik);
+                ik.joints()
+            }
+        };
+        // Reference joint rates and accelerations through the nominal kinematics at q_d.
+        let pose_d = forward(&links, q_d)?;
+        let j_inv_d = pose_d.jacobian_inverse(&links)?;
+        let qd_d = j_inv_d * r.velocity_m_s;
+        let jdot_qdot_d = pose_d.rates(&links, &pose_d.jacobian(&links), qd_d).position_ddot_vp;
+        let qdd_d = j_inv_d * (r.acceleration_m_s2 - jdot_qdot_d);
+
+        let (kp, kv) = (self.control.kp_per_s2, self.control.kv_per_s);
+        let pose = forward(&links, m.q)?;
+        let terms = evaluate_at(&self.nominal, &pose, m.qd);
+        let w = self.dob_weight;
+        let torque = match (self.mode.measurement, self.mode.dob) {
+            (_, false) => {
+                let qdd_ref = qdd_d + kp * (q_d - m.q) + kv * (qd_d - m.qd);
+                diagonal(&terms.mass).component_mul(&qdd_ref)
+            }
+            (Measurement::Joint, true) => {
+                let qdd_ref = qdd_d + kp * (q_d - m.q) + kv * (qd_d - m.qd);
+                terms.bias + terms.gravity + w * self.joint_disturbance + terms.mass * qdd_ref
+            }
+            (Measurement::Task, true) => {
+                // Task-space law on the PSD reading; J at the equivalent joint position q_x.
+                let j_inv = pose.jacobian_inverse(&links)?;
+                let terms = evaluate_at(&self.nominal, &pose, j_inv * m.xd);
+                let task = terms.task_space(&self.nominal)?;
+                let xdd_ref = r.acceleration_m_s2 + kp * (r.position_m - m.x) + kv * (r.velocity_m_s - m.xd);
+                let force = task.bias + task.gravity + w * self.task_disturbance + task.mass * xdd_ref;
+                terms.jacobian.transpose() * force
+            }
+        };
+        Ok(Some(torque))
+    }
+
+    fn to_current(&mut self, torque: Vector2<f64>) -> Vector2<f64> {
+        let per_amp = self.nominal.gear_ratio * self.nominal.torque_constant_nm_per_a;
+        let limit = self.nominal.current_limit_a;
+        let current = torque / per_amp;
+        if !current.iter().all(|i| i.is_finite()) {
+            self.stats.faults += 1;
+            return Vector2::zeros();
+        }
+        let clipped = current.map(|i| i.clamp(-limit, limit));
+        if clipped != current {
+            self.stats.saturated += 1;
+        }
+        clipped
+    }
+}
+
+/// Diagonal of a matrix as a vector (the independent-joint inertias).
+pub fn diagonal(m: &Matrix2<f64>) -> Vector2<f64> {
+    Vector2::new(m[(0, 0)], m[(1, 1)])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn case_names_round_trip_in_paper_order() {
+        let names: Vec<_> = Case::ALL.iter().map(|c| c.name()).collect();
+        assert_eq!(names, ["joint-pd", "joint-dob", "task-pd", "task-dob"]);
+        for c in Case::ALL {
+            assert_eq!(Case::from_name(c.name()), Some(c));
+        }
+        assert_eq!(Case::from_name("nope"), None);
+    }
+
+    #[test]
+    fn stopped_controller_sends_zero_and_refused_trajectory_changes_nothing() {
+        let cfg = Config::default_config().unwrap();
+        let mut ctl = Controller::from_config(&cfg, Case::TaskDob.mode());
+        let s = Sensors {
+            header: Header::new(3, 300_000),
+            encoder_counts: [628, 395],
+            psd_counts: [15_000, 65_000],
+            applied_current_a: [0.0; 2],
+            flags: 0,
+        };
+        assert_eq!(ctl.step(&s, None).current_a, [0.0, 0.0]);
+        let bad = Trajectory::Circle(Circle {
+            center_m: [0.015, 0.2],
+            radius_m: 50e-6,
+            period_s: 2.0,
+            turns: 1.0,
+            ramp_s: 0.5,
+        });
+        assert!(ctl.set_trajectory(bad).is_err());
+        assert_eq!(ctl.step(&s, None).current_a, [0.0, 0.0]);
+        assert_eq!(ctl.step(&s, None).header.seq, 3);
+    }
+
+    #[test]
+    fn dob_weight_fades_without_jumps() {
+        let cfg = Config::default_config().unwrap();
+        let mut ctl = Controller::from_config(&cfg, Case::TaskDob.mode());
+        let est = |seq| Estimate {
+            header: Header::new(seq, 0),
+            valid: true,
+            joint_disturbance_nm: [1e-4, 0.0],
+            task_disturbance_n: [1e-3, 0.0],
+        };
+        let step = cfg.control.period_s() / cfg.control.dob_fade_s;
+        let mut last = 0.0;
+        for seq in 0..300u64 {
+            // Fresh for 150 steps, then missing.
+            let e = (seq < 150).then(|| est(seq));
+            ctl.update_disturbance(seq, e.as_ref());
+            assert!((ctl.dob_weight() - last).abs() <= step + 1e-12);
+            last = ctl.dob_weight();
+            if seq == 120 {
+                assert_eq!(ctl.dob_weight(), 1.0);
+            }
+        }
+        assert_eq!(ctl.dob_weight(), 0.0);
+        // An estimate too old is stale.
+        ctl.update_disturbance(1000, Some(&est(10)));
+        assert_eq!(ctl.dob_weight(), 0.0);
+    }
+}

@@ -1,0 +1,254 @@
+//! Reference trajectories in task space and their validation against the nominal workspace.
+//!
+//! A circle starts at rest at `center + radius·(1, 0)`, ramps its angular speed up with a
+//! smoothstep profile over `ramp_s` (continuous acceleration), cruises, ramps down the same way
+//! and ends at rest after `turns` full turns of phase.
+
+use std::f64::consts::TAU;
+
+use nalgebra::Vector2;
+use panto_model::kinematics::{condition_number, forward, inverse};
+use panto_model::{ControlParams, Links};
+use serde::{Deserialize, Serialize};
+
+/// Desired end-effector motion at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference {
+    pub position_m: Vector2<f64>,
+    pub velocity_m_s: Vector2<f64>,
+    pub acceleration_m_s2: Vector2<f64>,
+}
+
+/// A circle in the plane of the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Circle {
+    pub center_m: [f64; 2],
+    pub radius_m: f64,
+    /// Time of one turn at cruise speed.
+    pub period_s: f64,
+    pub turns: f64,
+    /// Smooth speed ramp at start and end (0: start at full speed).
+    pub ramp_s: f64,
+}
+
+/// A trajectory the controller can be asked to follow.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Trajectory {
+    Circle(Circle),
+    /// Hold the end effector at a point.
+    Hold { position_m: [f64; 2] },
+}
+
+/// Why a trajectory is refused, naming the field at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct TrajectoryError {
+    pub field: &'static str,
+    pub reason: String,
+}
+
+fn refuse(field: &'static str, reason: impl Into<String>) -> TrajectoryError {
+    TrajectoryError { field, reason: reason.into() }
+}
+
+impl Circle {
+    fn omega(&self) -> f64 {
+        TAU / self.period_s
+    }
+
+    /// Total duration including both ramps.
+    pub fn duration_s(&self) -> f64 {
+        let cruise = (TAU * self.turns - self.omega() * self.ramp_s) / self.omega();
+        2.0 * self.ramp_s + cruise
+    }
+
+    /// Phase φ, φ̇, φ̈ at time t after the start.
+    fn phase(&self, t: f64) -> (f64, f64, f64) {
+        let w = self.omega();
+        let tr = self.ramp_s;
+        let total = TAU * self.turns;
+        let end = self.duration_s();
+        // Smoothstep s(u) = 3u² − 2u³, its integral u³ − u⁴/2 and derivative 6u(1 − u).
+        let ramp = |u: f64| (tr * (u.powi(3) - 0.5 * u.powi(4)), 3.0 * u * u - 2.0 * u.powi(3), 6.0 * u * (1.0 - u));
+        if t <= 0.0 {
+            (0.0, 0.0, 0.0)
+        } else if t < tr {
+            let (int, s, ds) = ramp(t / tr);
+            (w * int, w * s, w * ds / tr)
+        } else if t < end - tr {
+            (0.5 * w * tr + w * (t - tr), w, 0.0)
+        } else if t < end {
+            let (int, s, ds) = ramp((end - t) / tr);
+            (total - w * int, w * s, -w * ds / tr)
+        } else {
+            (total, 0.0, 0.0)
+        }
+    }
+
+    pub fn sample(&self, t: f64) -> Reference {
+        let (phi, phid, phidd) = self.phase(t);
+        let r = self.radius_m;
+        let radial = Vector2::new(phi.cos(), phi.sin());
+        let tangent = Vector2::new(-phi.sin(), phi.cos());
+        Reference {
+            position_m: Vector2::from(self.center_m) + r * radial,
+            velocity_m_s: r * phid * tangent,
+            acceleration_m_s2: r * phidd * tangent - r * phid * phid * radial,
+        }
+    }
+
+    fn check_fields(&self) -> Result<(), TrajectoryError> {
+        if !self.center_m.iter().all(|c| c.is_finite()) {
+            return Err(refuse("center_m", "must be finite"));
+        }
+        if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
+            return Err(refuse("radius_m", format!("must be a finite length > 0, got {}", self.radius_m)));
+        }
+        if !(self.period_s.is_finite() && self.period_s > 0.0) {
+            return Err(refuse("period_s", format!("must be a finite time > 0, got {}", self.period_s)));
+        }
+        if !(self.turns.is_finite() && self.turns > 0.0 && self.turns <= 1.0e6) {
+            return Err(refuse("turns", format!("must be in (0, 1e6], got {}", self.turns)));
+        }
+        if !(self.ramp_s.is_finite() && self.ramp_s >= 0.0) {
+            return Err(refuse("ramp_s", format!("must be a finite time >= 0, got {}", self.ramp_s)));
+        }
+        if self.ramp_s > self.turns * self.period_s {
+            return Err(refuse(
+                "ramp_s",
+                format!("ramps of {} s do not fit in {} turns of {} s", self.ramp_s, self.turns, self.period_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Checks that the point is reachable by the nominal robot and far enough from singularities.
+pub fn check_point(links: &Links, control: &ControlParams, p: Vector2<f64>) -> Result<(), String> {
+    let q = inverse(links, p).map_err(|e| e.to_string())?;
+    let pose = forward(links, q).map_err(|e| e.to_string())?;
+    let (name, value) = pose.singularity().worst();
+    if value < control.singularity_min_sin {
+        return Err(format!(
+            "point ({:.6}, {:.6}) m is near a singularity: {name} = {value:.3} < {}",
+            p[0], p[1], control.singularity_min_sin
+        ));
+    }
+    let cond = condition_number(&pose.jacobian(links));
+    if cond > control.max_jacobian_condition {
+        return Err(format!(
+            "point ({:.6}, {:.6}) m is near a singularity: cond J = {cond:.1} > {}",
+            p[0], p[1], control.max_jacobian_condition
+        ));
+    }
+    Ok(())
+}
+
+impl Trajectory {
+    /// Refuses a trajectory that is non-finite, leaves the nominal workspace or comes closer
+    /// to a singularity than the configured margin, before anything moves.
+    pub fn validate(&self, links: &Links, control: &ControlParams) -> Result<(), TrajectoryError> {
+        match self {
+            Trajectory::Hold { position_m } => {
+                if !position_m.iter().all(|v| v.is_finite()) {
+                    return Err(refuse("position_m", "must be finite"));
+                }
+                check_point(links, control, Vector2::from(*position_m)).map_err(|r| refuse("position_m", r))
+            }
+            Trajectory::Circle(c) => {
+                c.check_fields()?;
+                check_point(links, control, Vector2::from(c.center_m)).map_err(|r| refuse("center_m", r))?;
+                // The whole circle, finely enough that a 1 mm circle is sampled every 9 µm.
+                let n = 360;
+                for i in 0..n {
+                    let a = TAU * f64::from(i) / f64::from(n);
+                    let p = Vector2::from(c.center_m) + c.radius_m * Vector2::new(a.cos(), a.sin());
+                    check_point(links, control, p).map_err(|r| refuse("radius_m", r))?;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Reference at time t after the trajectory started.
+    pub fn sample(&self, t: f64) -> Reference {
+        match self {
+            Trajectory::Circle(c) => c.sample(t),
+            Trajectory::Hold { position_m } => Reference {
+                position_m: Vector2::from(*position_m),
+                velocity_m_s: Vector2::zeros(),
+                acceleration_m_s2: Vector2::zeros(),
+            },
+        }
+    }
+
+    /// Duration of the motion (zero for a hold).
+    pub fn duration_s(&self) -> f64 {
+        match self {
+            Trajectory::Circle(c) => c.duration_s(),
+            Trajectory::Hold { .. } => 0.0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use panto_model::Config;
+
+    fn circle() -> Circle {
+        Circle { center_m: [0.015, 0.065], radius_m: 50e-6, period_s: 2.0, turns: 3.0, ramp_s: 0.5 }
+    }
+
+    #[test]
+    fn starts_and_ends_at_rest_on_the_circle() {
+        let c = circle();
+        assert!((c.duration_s() - 6.5).abs() < 1e-12);
+        let start = c.sample(0.0);
+        assert!((start.position_m - Vector2::new(0.015 + 50e-6, 0.065)).norm() < 1e-15);
+        assert_eq!(start.velocity_m_s, Vector2::zeros());
+        let end = c.sample(c.duration_s() + 1.0);
+        assert!((end.position_m - start.position_m).norm() < 1e-12);
+        assert_eq!(end.velocity_m_s, Vector2::zeros());
+    }
+
+    #[test]
+    fn velocity_and_acceleration_are_derivatives_and_continuous() {
+        let c = circle();
+        let h = 1e-6;
+        for &t in &[0.1, 0.499, 0.5, 0.501, 1.3, 5.9, 6.2] {
+            let r = c.sample(t);
+            let fd_v = (c.sample(t + h).position_m - c.sample(t - h).position_m) / (2.0 * h);
+            let fd_a = (c.sample(t + h).velocity_m_s - c.sample(t - h).velocity_m_s) / (2.0 * h);
+            assert!((fd_v - r.velocity_m_s).norm() < 1e-9, "t={t} v");
+            assert!((fd_a - r.acceleration_m_s2).norm() < 1e-7, "t={t} a");
+            assert!((r.position_m - Vector2::from(c.center_m)).norm() - 50e-6 < 1e-12);
+        }
+        // Cruise speed.
+        let v = c.sample(2.0).velocity_m_s.norm();
+        assert!((v - TAU * 50e-6 / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let cfg = Config::default_config().unwrap();
+        let (l, ctl) = (&cfg.robot.links, &cfg.control);
+        assert!(Trajectory::Circle(circle()).validate(l, ctl).is_ok());
+        let cases: [(Circle, &str); 7] = [
+            (Circle { radius_m: f64::NAN, ..circle() }, "radius_m"),
+            (Circle { radius_m: -1e-4, ..circle() }, "radius_m"),
+            (Circle { period_s: 0.0, ..circle() }, "period_s"),
+            (Circle { center_m: [0.015, 0.2], ..circle() }, "center_m"),
+            (Circle { center_m: [f64::INFINITY, 0.06], ..circle() }, "center_m"),
+            // Near the top of the workspace the legs stretch.
+            (Circle { center_m: [0.015, 0.076], radius_m: 2e-3, ..circle() }, "radius_m"),
+            (Circle { ramp_s: 10.0, ..circle() }, "ramp_s"),
+        ];
+        for (c, field) in cases {
+            let err = Trajectory::Circle(c).validate(l, ctl).unwrap_err();
+            assert_eq!(err.field, field, "{c:?}: {err}");
+        }
+        let hold = Trajectory::Hold { position_m: [0.0, 0.0] };
+        assert_eq!(hold.validate(l, ctl).unwrap_err().field, "position_m");
+    }
+}

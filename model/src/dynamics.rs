@@ -1,0 +1,264 @@
+//! Rigid-body dynamics of the five-bar in its active joints (SCIENCE.md §3):
+//! M(q) q̈ + b(q, q̇) + g(q) = τ − τ_f(q̇).
+//!
+//! Uniform rods (COM at mid-length, I = m l²/12), a point payload at P, rotor inertia on each
+//! motor through the gear ratio N. The Coriolis/centripetal vector b is built from the exact
+//! velocity-product accelerations of every body (Kane's form Σ Jᵀ m J̇q̇), not by differencing,
+//! so that the truth integrator conserves energy to its own truncation error.
+
+use nalgebra::{Matrix2, Vector2};
+
+use crate::kinematics::{e, e_perp, forward, KinematicsError, Pose};
+use crate::params::{Plane, RobotParams};
+
+/// Standard gravity, acting along −y in a vertical plane.
+pub const GRAVITY_M_S2: f64 = 9.81;
+
+/// The model terms at one state (q, q̇).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DynamicsTerms {
+    pub pose: Pose,
+    pub jacobian: Matrix2<f64>,
+    /// M(q), symmetric positive definite (kg·m²).
+    pub mass: Matrix2<f64>,
+    /// b(q, q̇): Coriolis and centripetal torques (N·m).
+    pub bias: Vector2<f64>,
+    /// g(q): gravity torques (N·m), zero in a horizontal plane.
+    pub gravity: Vector2<f64>,
+    /// J̇ q̇ (m/s²).
+    pub jdot_qdot: Vector2<f64>,
+}
+
+/// The same terms mapped to task space (eq. 28): Mt ẍ + bt + gt = F, τ = Jᵀ F.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskSpaceTerms {
+    pub jacobian_inverse: Matrix2<f64>,
+    /// Mt = J⁻ᵀ M J⁻¹ (kg).
+    pub mass: Matrix2<f64>,
+    /// bt = J⁻ᵀ b − Mt J̇ q̇ (N).
+    pub bias: Vector2<f64>,
+    /// gt = J⁻ᵀ g (N).
+    pub gravity: Vector2<f64>,
+}
+
+/// Evaluates M, b, g and J̇q̇ at (q, q̇) on the paper's kinematic branch.
+pub fn evaluate(robot: &RobotParams, q: Vector2<f64>, qd: Vector2<f64>) -> Result<DynamicsTerms, KinematicsError> {
+    let pose = forward(&robot.links, q)?;
+    Ok(evaluate_at(robot, &pose, qd))
+}
+
+/// As [`evaluate`], for a pose already closed.
+pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
+    let l = &robot.links;
+    let [m1, m2, m3, m4] = robot.link_mass_kg;
+    let mp = robot.payload_kg;
+    let (q1, q4) = (pose.q[0], pose.q[1]);
+    let (t2, t3) = (pose.theta2, pose.theta3);
+
+    let j = pose.jacobian(l);
+    let (jt2, jt3) = pose.distal_jacobians(l, &j);
+    let rates = pose.rates(l, &j, qd);
+
+    // COM Jacobians of the distal links.
+    let half2 = 0.5 * l.l2_m;
+    let half3 = 0.5 * l.l3_m;
+    let ep2 = e_perp(t2);
+    let ep3 = e_perp(t3);
+    let jv2 = Matrix2::from_columns(&[l.l1_m * e_perp(q1) + half2 * ep2 * jt2[0], half2 * ep2 * jt2[1]]);
+    let jv3 = Matrix2::from_columns(&[half3 * ep3 * jt3[0], l.l4_m * e_perp(q4) + half3 * ep3 * jt3[1]]);
+
+    let i2 = m2 * l.l2_m * l.l2_m / 12.0;
+    let i3 = m3 * l.l3_m * l.l3_m / 12.0;
+    let rotor = robot.gear_ratio * robot.gear_ratio * robot.rotor_inertia_kgm2;
+    let proximal = Matrix2::new(
+        m1 * l.l1_m * l.l1_m / 3.0 + rotor,
+        0.0,
+        0.0,
+        m4 * l.l4_m * l.l4_m / 3.0 + rotor,
+    );
+    let mass = proximal
+        + m2 * jv2.transpose() * jv2
+        + i2 * jt2.transpose() * jt2
+        + m3 * jv3.transpose() * jv3
+        + i3 * jt3.transpose() * jt3
+        + mp * j.transpose() * j;
+    // Exact symmetry (the sum is symmetric up to rounding).
+    let mass = 0.5 * (mass + mass.transpose());
+
+    // Velocity-product accelerations of the distal COMs (the proximal links rotate about fixed
+    // axes and contribute none).
+    let (t2d, t3d) = (rates.theta2_dot, rates.theta3_dot);
+    let a2 = -l.l1_m * e(q1) * qd[0] * qd[0] + half2 * (ep2 * rates.theta2_ddot_vp - e(t2) * t2d * t2d);
+    let a3 = -l.l4_m * e(q4) * qd[1] * qd[1] + half3 * (ep3 * rates.theta3_ddot_vp - e(t3) * t3d * t3d);
+    let bias = m2 * jv2.transpose() * a2
+        + i2 * jt2.transpose() * rates.theta2_ddot_vp
+        + m3 * jv3.transpose() * a3
+        + i3 * jt3.transpose() * rates.theta3_ddot_vp
+        + mp * j.transpose() * rates.position_ddot_vp;
+
+    let gravity = match robot.plane {
+        Plane::Horizontal => Vector2::zeros(),
+        Plane::Vertical => {
+            GRAVITY_M_S2
+                * (Vector2::new(m1 * 0.5 * l.l1_m * q1.cos(), m4 * 0.5 * l.l4_m * q4.cos())
+                    + m2 * jv2.row(1).transpose()
+                    + m3 * jv3.row(1).transpose()
+                    + mp * j.row(1).transpose())
+        }
+    };
+
+    DynamicsTerms { pose: *pose, jacobian: j, mass, bias, gravity, jdot_qdot: rates.position_ddot_vp }
+}
+
+impl DynamicsTerms {
+    /// Maps the terms to task space; an error at a leg singularity.
+    pub fn task_space(&self, robot: &RobotParams) -> Result<TaskSpaceTerms, KinematicsError> {
+        let j_inv = self.pose.jacobian_inverse(&robot.links)?;
+        let j_inv_t = j_inv.transpose();
+        let mass = j_inv_t * self.mass * j_inv;
+        let mass = 0.5 * (mass + mass.transpose());
+        Ok(TaskSpaceTerms {
+            jacobian_inverse: j_inv,
+            mass,
+            bias: j_inv_t * self.bias - mass * self.jdot_qdot,
+            gravity: j_inv_t * self.gravity,
+        })
+    }
+}
+
+/// Joint friction τ_f = N·(τc·tanh(N q̇/ε) + bv·N q̇), opposing motion.
+pub fn friction(robot: &RobotParams, qd: Vector2<f64>) -> Vector2<f64> {
+    let n = robot.gear_ratio;
+    qd.map(|w| {
+        let motor = n * w;
+        n * (robot.coulomb_friction_nm * (motor / robot.friction_smoothing_rad_s).tanh()
+            + robot.viscous_friction_nm_s_per_rad * motor)
+    })
+}
+
+/// Kinetic energy ½ q̇ᵀ M q̇ (J).
+pub fn kinetic_energy(terms: &DynamicsTerms, qd: Vector2<f64>) -> f64 {
+    0.5 * qd.dot(&(terms.mass * qd))
+}
+
+/// Potential energy in the configured plane (J), zero in a horizontal plane.
+pub fn potential_energy(robot: &RobotParams, pose: &Pose) -> f64 {
+    if robot.plane == Plane::Horizontal {
+        return 0.0;
+    }
+    let l = &robot.links;
+    let [m1, m2, m3, m4] = robot.link_mass_kg;
+    let (q1, q4) = (pose.q[0], pose.q[1]);
+    let y_b1 = l.l1_m * q1.sin();
+    let y_b4 = l.l4_m * q4.sin();
+    let y_p = pose.position_m[1];
+    GRAVITY_M_S2
+        * (m1 * 0.5 * y_b1
+            + m4 * 0.5 * y_b4
+            + m2 * 0.5 * (y_b1 + y_p)
+            + m3 * 0.5 * (y_b4 + y_p)
+            + robot.payload_kg * y_p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::inverse;
+    use crate::params::Config;
+    use proptest::prelude::*;
+
+    fn nominal() -> RobotParams {
+        Config::default_config().unwrap().robot
+    }
+
+    fn q_at(robot: &RobotParams, p: [f64; 2]) -> Vector2<f64> {
+        inverse(&robot.links, Vector2::from(p)).unwrap()
+    }
+
+    #[test]
+    fn mass_at_work_point_matches_science() {
+        let r = nominal();
+        let t = evaluate(&r, q_at(&r, [0.015, 0.065]), Vector2::zeros()).unwrap();
+        let m = t.mass;
+        assert!((m[(0, 0)] - 8.9e-6).abs() < 0.1e-6, "M = {m}");
+        assert!((m[(1, 1)] - 8.9e-6).abs() < 0.1e-6, "M = {m}");
+        assert!((m[(0, 1)] - 7.6e-8).abs() < 0.3e-8, "M = {m}");
+    }
+
+    #[test]
+    fn mass_changes_little_over_a_small_circle() {
+        let r = nominal();
+        let m0 = evaluate(&r, q_at(&r, [0.015, 0.065]), Vector2::zeros()).unwrap().mass;
+        for i in 0..36 {
+            let a = f64::from(i) * std::f64::consts::TAU / 36.0;
+            let p = [0.015 + 50e-6 * a.cos(), 0.065 + 50e-6 * a.sin()];
+            let m = evaluate(&r, q_at(&r, p), Vector2::zeros()).unwrap().mass;
+            assert!((m - m0).norm() / m0.norm() < 0.004);
+        }
+    }
+
+    /// The Lagrangian identity b = Ṁq̇ − ½ ∂(q̇ᵀMq̇)/∂q, checked by differencing M.
+    #[test]
+    fn bias_matches_lagrangian_identity() {
+        let r = nominal();
+        let q = q_at(&r, [0.012, 0.060]);
+        let qd = Vector2::new(1.3, -0.7);
+        let t = evaluate(&r, q, qd).unwrap();
+        let h = 1e-6;
+        let m_at = |q: Vector2<f64>| evaluate(&r, q, Vector2::zeros()).unwrap().mass;
+        let mdot = (m_at(q + h * qd) - m_at(q - h * qd)) / (2.0 * h);
+        let mut grad = Vector2::zeros();
+        for i in 0..2 {
+            let mut dq = Vector2::zeros();
+            dq[i] = h;
+            grad[i] = 0.5 * (qd.dot(&(m_at(q + dq) * qd)) - qd.dot(&(m_at(q - dq) * qd))) / (2.0 * h);
+        }
+        let expect = mdot * qd - grad;
+        assert!((t.bias - expect).norm() < 1e-6 * expect.norm().max(1e-9), "b = {} vs {}", t.bias, expect);
+    }
+
+    #[test]
+    fn gravity_is_gradient_of_potential() {
+        let mut r = nominal();
+        r.plane = Plane::Vertical;
+        let q = q_at(&r, [0.018, 0.062]);
+        let t = evaluate(&r, q, Vector2::zeros()).unwrap();
+        let h = 1e-7;
+        for i in 0..2 {
+            let mut dq = Vector2::zeros();
+            dq[i] = h;
+            let vp = potential_energy(&r, &forward(&r.links, q + dq).unwrap());
+            let vm = potential_energy(&r, &forward(&r.links, q - dq).unwrap());
+            let fd = (vp - vm) / (2.0 * h);
+            assert!((fd - t.gravity[i]).abs() < 1e-8, "g[{i}] = {} vs {fd}", t.gravity[i]);
+        }
+        let mut flat = r;
+        flat.plane = Plane::Horizontal;
+        assert_eq!(evaluate(&flat, q, Vector2::zeros()).unwrap().gravity, Vector2::zeros());
+    }
+
+    #[test]
+    fn friction_opposes_motion() {
+        let mut r = nominal();
+        r.coulomb_friction_nm = 1e-4;
+        r.viscous_friction_nm_s_per_rad = 1e-7;
+        let f = friction(&r, Vector2::new(1.0, -1.0));
+        assert!(f[0] > 0.99e-4 && f[1] < -0.99e-4);
+        assert_eq!(friction(&r, Vector2::zeros()), Vector2::zeros());
+    }
+
+    proptest! {
+        #[test]
+        fn mass_is_symmetric_positive_definite(
+            dx in -0.012..0.012f64, dy in -0.012..0.012f64
+        ) {
+            let r = nominal();
+            let t = evaluate(&r, q_at(&r, [0.015 + dx, 0.065 + dy]), Vector2::zeros()).unwrap();
+            let m = t.mass;
+            prop_assert_eq!(m[(0, 1)], m[(1, 0)]);
+            prop_assert!(m[(0, 0)] > 0.0 && m.determinant() > 0.0);
+            let task = t.task_space(&r).unwrap();
+            prop_assert!(task.mass[(0, 0)] > 0.0 && task.mass.determinant() > 0.0);
+        }
+    }
+}

@@ -1,0 +1,411 @@
+//! Closed-form kinematics of the five-bar (SCIENCE.md §1).
+//!
+//! Active joints A1 = (0, 0) with angle q1 and A4 = (l0, 0) with angle q4, angles from +x, CCW.
+//! Elbows B1 = l1·e(q1), B4 = (l0, 0) + l4·e(q4); the end effector P closes the loop with
+//! |P − B1| = l2, |P − B4| = l3. θ2, θ3 are the absolute angles of the distal links.
+//! The default branch is the paper's: elbows out, end effector above the elbows.
+
+use nalgebra::{Matrix2, RowVector2, Vector2};
+
+use crate::params::Links;
+
+/// e(t) = (cos t, sin t).
+pub fn e(t: f64) -> Vector2<f64> {
+    Vector2::new(t.cos(), t.sin())
+}
+
+/// e⊥(t) = (−sin t, cos t).
+pub fn e_perp(t: f64) -> Vector2<f64> {
+    Vector2::new(-t.sin(), t.cos())
+}
+
+/// Why a kinematic computation has no answer.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KinematicsError {
+    #[error("non-finite input")]
+    NonFinite,
+    #[error("the loop cannot close at q = ({q1:.6}, {q4:.6}) rad")]
+    LoopOpen { q1: f64, q4: f64 },
+    #[error("point ({x:.6}, {y:.6}) m is out of reach of {leg}")]
+    Unreachable { x: f64, y: f64, leg: &'static str },
+    #[error("singular configuration ({measure} = {value:.3e})")]
+    Singular { measure: &'static str, value: f64 },
+}
+
+/// Which of the two closures forward kinematics picks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FkBranch {
+    /// P to the left of the directed line B1→B4 (the paper's working mode).
+    #[default]
+    Left,
+    Right,
+}
+
+/// Which elbow posture inverse kinematics picks for each leg.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum IkBranch {
+    /// Both elbows pointing away from the base centre (the paper's working mode).
+    #[default]
+    ElbowsOut,
+    ElbowsIn,
+}
+
+/// A closed configuration: active angles, distal angles and end-effector position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub q: Vector2<f64>,
+    pub theta2: f64,
+    pub theta3: f64,
+    pub position_m: Vector2<f64>,
+}
+
+/// Distances from the three singularities: each sine → 0 at one of them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SingularityMeasures {
+    /// sin(θ3 − θ2): distal links collinear (J blows up).
+    pub distal_sin: f64,
+    /// sin(θ2 − q1): leg 1 stretched or folded (workspace boundary).
+    pub leg1_sin: f64,
+    /// sin(θ3 − q4): leg 4 stretched or folded.
+    pub leg4_sin: f64,
+}
+
+impl SingularityMeasures {
+    /// The smallest |sin| and which singularity it belongs to.
+    pub fn worst(&self) -> (&'static str, f64) {
+        [
+            ("distal links collinear |sin(θ3 − θ2)|", self.distal_sin.abs()),
+            ("leg 1 stretched/folded |sin(θ2 − q1)|", self.leg1_sin.abs()),
+            ("leg 4 stretched/folded |sin(θ3 − q4)|", self.leg4_sin.abs()),
+        ]
+        .into_iter()
+        .fold(("", f64::INFINITY), |acc, m| if m.1 < acc.1 { m } else { acc })
+    }
+}
+
+/// Rates and velocity-product accelerations (those at q̈ = 0) of one configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rates {
+    /// Ṗ = J q̇.
+    pub position_dot: Vector2<f64>,
+    pub theta2_dot: f64,
+    pub theta3_dot: f64,
+    /// J̇ q̇: the end-effector acceleration at q̈ = 0.
+    pub position_ddot_vp: Vector2<f64>,
+    pub theta2_ddot_vp: f64,
+    pub theta3_ddot_vp: f64,
+}
+
+/// Forward kinematics on the paper's branch.
+pub fn forward(links: &Links, q: Vector2<f64>) -> Result<Pose, KinematicsError> {
+    forward_branch(links, q, FkBranch::Left)
+}
+
+/// Forward kinematics by circle intersection on the chosen branch.
+pub fn forward_branch(links: &Links, q: Vector2<f64>, branch: FkBranch) -> Result<Pose, KinematicsError> {
+    if !(q[0].is_finite() && q[1].is_finite()) {
+        return Err(KinematicsError::NonFinite);
+    }
+    let b1 = links.l1_m * e(q[0]);
+    let b4 = Vector2::new(links.l0_m, 0.0) + links.l4_m * e(q[1]);
+    let diff = b4 - b1;
+    let d = diff.norm();
+    let open = KinematicsError::LoopOpen { q1: q[0], q4: q[1] };
+    if d < 1e-12 {
+        return Err(open);
+    }
+    let u = diff / d;
+    let (l2, l3) = (links.l2_m, links.l3_m);
+    let a = (l2 * l2 - l3 * l3 + d * d) / (2.0 * d);
+    let h2 = l2 * l2 - a * a;
+    if !(h2 >= 0.0) {
+        return Err(open);
+    }
+    let h = match branch {
+        FkBranch::Left => h2.sqrt(),
+        FkBranch::Right => -h2.sqrt(),
+    };
+    let p = b1 + a * u + h * Vector2::new(-u[1], u[0]);
+    let theta2 = (p[1] - b1[1]).atan2(p[0] - b1[0]);
+    let theta3 = (p[1] - b4[1]).atan2(p[0] - b4[0]);
+    Ok(Pose { q, theta2, theta3, position_m: p })
+}
+
+/// Inverse kinematics on the paper's branch (elbows out).
+pub fn inverse(links: &Links, p: Vector2<f64>) -> Result<Vector2<f64>, KinematicsError> {
+    inverse_branch(links, p, IkBranch::ElbowsOut)
+}
+
+/// Inverse kinematics, closed form, on the chosen branch. Never returns NaN: an acos argument
+/// outside [−1, 1] is an [`KinematicsError::Unreachable`].
+pub fn inverse_branch(links: &Links, p: Vector2<f64>, branch: IkBranch) -> Result<Vector2<f64>, KinematicsError> {
+    if !(p[0].is_finite() && p[1].is_finite()) {
+        return Err(KinematicsError::NonFinite);
+    }
+    let (x, y) = (p[0], p[1]);
+    let (l1, l2, l3, l4) = (links.l1_m, links.l2_m, links.l3_m, links.l4_m);
+    let r1 = (x * x + y * y).sqrt();
+    let r4 = ((x - links.l0_m).powi(2) + y * y).sqrt();
+    let unreachable = |leg| KinematicsError::Unreachable { x, y, leg };
+    if r1 < 1e-12 {
+        return Err(unreachable("leg 1"));
+    }
+    if r4 < 1e-12 {
+        return Err(unreachable("leg 4"));
+    }
+    let c1 = (l1 * l1 + r1 * r1 - l2 * l2) / (2.0 * l1 * r1);
+    let c4 = (l4 * l4 + r4 * r4 - l3 * l3) / (2.0 * l4 * r4);
+    if !(-1.0..=1.0).contains(&c1) {
+        return Err(unreachable("leg 1"));
+    }
+    if !(-1.0..=1.0).contains(&c4) {
+        return Err(unreachable("leg 4"));
+    }
+    let sign = match branch {
+        IkBranch::ElbowsOut => 1.0,
+        IkBranch::ElbowsIn => -1.0,
+    };
+    let q1 = y.atan2(x) + sign * c1.acos();
+    let q4 = y.atan2(x - links.l0_m) - sign * c4.acos();
+    Ok(Vector2::new(q1, q4))
+}
+
+/// Condition number σmax/σmin of a 2×2 matrix (∞ when singular).
+pub fn condition_number(m: &Matrix2<f64>) -> f64 {
+    let frob2 = m.norm_squared();
+    let det = m.determinant().abs();
+    let disc = (frob2 * frob2 - 4.0 * det * det).max(0.0).sqrt();
+    let smax2 = 0.5 * (frob2 + disc);
+    let smin2 = 0.5 * (frob2 - disc);
+    if smin2 <= 0.0 {
+        f64::INFINITY
+    } else {
+        (smax2 / smin2).sqrt()
+    }
+}
+
+impl Pose {
+    /// Closes the loop at q on the paper's branch (shorthand for [`forward`]).
+    pub fn at(links: &Links, q: Vector2<f64>) -> Result<Pose, KinematicsError> {
+        forward(links, q)
+    }
+
+    pub fn singularity(&self) -> SingularityMeasures {
+        SingularityMeasures {
+            distal_sin: (self.theta3 - self.theta2).sin(),
+            leg1_sin: (self.theta2 - self.q[0]).sin(),
+            leg4_sin: (self.theta3 - self.q[1]).sin(),
+        }
+    }
+
+    /// A = [cosθ2 sinθ2; cosθ3 sinθ3] and B = diag(l1 sin(θ2 − q1), l4 sin(θ3 − q4)).
+    fn a_b(&self, links: &Links) -> (Matrix2<f64>, Vector2<f64>) {
+        let (s2, c2) = self.theta2.sin_cos();
+        let (s3, c3) = self.theta3.sin_cos();
+        let a = Matrix2::new(c2, s2, c3, s3);
+        let b = Vector2::new(
+            links.l1_m * (self.theta2 - self.q[0]).sin(),
+            links.l4_m * (self.theta3 - self.q[1]).sin(),
+        );
+        (a, b)
+    }
+
+    /// J = A⁻¹B with ẋ = J q̇ (m/rad).
+    pub fn jacobian(&self, links: &Links) -> Matrix2<f64> {
+        let (a, b) = self.a_b(links);
+        // A⁻¹ in closed form; det A = sin(θ3 − θ2), zero only at the distal singularity.
+        let det = a.determinant();
+        let a_inv = Matrix2::new(a[(1, 1)], -a[(0, 1)], -a[(1, 0)], a[(0, 0)]) / det;
+        a_inv * Matrix2::from_diagonal(&b)
+    }
+
+    /// J⁻¹ = B⁻¹A, no general inverse needed; an error at a leg singularity.
+    pub fn jacobian_inverse(&self, links: &Links) -> Result<Matrix2<f64>, KinematicsError> {
+        let (a, b) = self.a_b(links);
+        let tiny = 1e-9 * links.l1_m.max(links.l4_m);
+        if b[0].abs() < tiny {
+            return Err(KinematicsError::Singular { measure: "sin(θ2 − q1)", value: b[0] });
+        }
+        if b[1].abs() < tiny {
+            return Err(KinematicsError::Singular { measure: "sin(θ3 − q4)", value: b[1] });
+        }
+        Ok(Matrix2::new(
+            a[(0, 0)] / b[0],
+            a[(0, 1)] / b[0],
+            a[(1, 0)] / b[1],
+            a[(1, 1)] / b[1],
+        ))
+    }
+
+    /// Rows Jθ2, Jθ3 with θ̇2 = Jθ2 q̇, θ̇3 = Jθ3 q̇, given J.
+    pub fn distal_jacobians(&self, links: &Links, j: &Matrix2<f64>) -> (RowVector2<f64>, RowVector2<f64>) {
+        let jt2 = (e_perp(self.theta2).transpose() * j
+            - RowVector2::new(links.l1_m * (self.theta2 - self.q[0]).cos(), 0.0))
+            / links.l2_m;
+        let jt3 = (e_perp(self.theta3).transpose() * j
+            - RowVector2::new(0.0, links.l4_m * (self.theta3 - self.q[1]).cos()))
+            / links.l3_m;
+        (jt2, jt3)
+    }
+
+    /// Passive rates and the velocity-product accelerations at joint rates `qd`.
+    pub fn rates(&self, links: &Links, j: &Matrix2<f64>, qd: Vector2<f64>) -> Rates {
+        let (l1, l2, l3, l4) = (links.l1_m, links.l2_m, links.l3_m, links.l4_m);
+        let (q1, q4) = (self.q[0], self.q[1]);
+        let (t2, t3) = (self.theta2, self.theta3);
+        let xd = j * qd;
+        let t2d = (e_perp(t2).dot(&xd) - l1 * qd[0] * (t2 - q1).cos()) / l2;
+        let t3d = (e_perp(t3).dot(&xd) - l4 * qd[1] * (t3 - q4).cos()) / l3;
+        // Twice-differentiated loop closure at q̈ = 0:
+        // l2 e⊥(θ2) θ̈2 − l3 e⊥(θ3) θ̈3 = l1 e(q1) q̇1² + l2 e(θ2) θ̇2² − l4 e(q4) q̇4² − l3 e(θ3) θ̇3²
+        let r = l1 * e(q1) * qd[0] * qd[0] + l2 * e(t2) * t2d * t2d
+            - l4 * e(q4) * qd[1] * qd[1]
+            - l3 * e(t3) * t3d * t3d;
+        let s32 = (t3 - t2).sin();
+        let t2dd = r.dot(&e(t3)) / (l2 * s32);
+        let t3dd = r.dot(&e(t2)) / (l3 * s32);
+        let pdd = -l1 * e(q1) * qd[0] * qd[0] + l2 * (e_perp(t2) * t2dd - e(t2) * t2d * t2d);
+        Rates {
+            position_dot: xd,
+            theta2_dot: t2d,
+            theta3_dot: t3d,
+            position_ddot_vp: pdd,
+            theta2_ddot_vp: t2dd,
+            theta3_ddot_vp: t3dd,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const L: Links = Links::PAPER;
+    const PC: [f64; 2] = [0.015, 0.065];
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol
+    }
+
+    #[test]
+    fn science_test_vector_at_work_point() {
+        let q = inverse(&L, Vector2::from(PC)).unwrap();
+        assert!(close(q[0], 1.928740, 2e-6), "q1 = {}", q[0]);
+        assert!(close(q[1], 1.212852, 2e-6), "q4 = {}", q[1]);
+        let pose = forward(&L, q).unwrap();
+        assert!(close(pose.theta2, 0.759255, 2e-6), "θ2 = {}", pose.theta2);
+        assert!(close(pose.theta3, 2.382338, 2e-6), "θ3 = {}", pose.theta3);
+        assert!((pose.position_m - Vector2::from(PC)).norm() < 1e-12);
+        let j = pose.jacobian(&L);
+        let expect = Matrix2::new(-0.025382, -0.025382, -0.026745, 0.026745);
+        assert!((j - expect).abs().max() < 2e-6, "J = {j}");
+        let cond = condition_number(&j);
+        assert!(close(cond, 1.05, 0.01), "cond = {cond}");
+    }
+
+    #[test]
+    fn science_test_vector_at_q_2_1p2() {
+        let pose = forward(&L, Vector2::new(2.0, 1.2)).unwrap();
+        assert!(close(pose.position_m[0], 0.013541, 2e-6), "{}", pose.position_m);
+        assert!(close(pose.position_m[1], 0.062617, 2e-6), "{}", pose.position_m);
+        let j = pose.jacobian(&L);
+        let expect = Matrix2::new(-0.024655, -0.025314, -0.030123, 0.029116);
+        assert!((j - expect).abs().max() < 2e-6, "J = {j}");
+    }
+
+    #[test]
+    fn unreachable_points_are_errors_not_nan() {
+        for p in [[0.015, 0.2], [0.015, 0.0], [0.0, 0.0], [0.2, 0.0], [f64::NAN, 0.06]] {
+            let r = inverse(&L, Vector2::from(p));
+            assert!(r.is_err(), "{p:?} gave {r:?}");
+        }
+        // Legs pointing apart: the distal links cannot meet.
+        assert!(matches!(
+            forward(&L, Vector2::new(std::f64::consts::PI, 0.0)),
+            Err(KinematicsError::LoopOpen { .. })
+        ));
+        assert_eq!(forward(&L, Vector2::new(f64::INFINITY, 0.0)), Err(KinematicsError::NonFinite));
+    }
+
+    #[test]
+    fn near_singular_points_are_flagged() {
+        // Nearly at full reach of leg 1: the leg is almost stretched.
+        let reach = L.l1_m + L.l2_m - 1e-7;
+        let p = Vector2::new(reach * 1.2f64.cos(), reach * 1.2f64.sin());
+        let q = inverse(&L, p).unwrap();
+        let pose = forward(&L, q).unwrap();
+        let (name, value) = pose.singularity().worst();
+        assert!(value < 0.01 && name.contains("leg 1"), "{name} {value}");
+        assert!(condition_number(&pose.jacobian(&L)) > 10.0);
+        // Exactly at a leg singularity J⁻¹ is refused, not infinite.
+        let mut stretched = pose;
+        stretched.theta2 = stretched.q[0];
+        assert!(stretched.jacobian_inverse(&L).is_err());
+    }
+
+    #[test]
+    fn branches_differ() {
+        let q = Vector2::new(1.9, 1.2);
+        let left = forward_branch(&L, q, FkBranch::Left).unwrap();
+        let right = forward_branch(&L, q, FkBranch::Right).unwrap();
+        assert!(left.position_m[1] > right.position_m[1]);
+        let p = Vector2::from(PC);
+        let q_in = inverse_branch(&L, p, IkBranch::ElbowsIn).unwrap();
+        let q_out = inverse(&L, p).unwrap();
+        assert!(q_out[0] > q_in[0] && q_out[1] < q_in[1]);
+    }
+
+    fn workspace_point() -> impl Strategy<Value = Vector2<f64>> {
+        (-0.012..0.012f64, -0.012..0.012f64).prop_map(|(dx, dy)| Vector2::new(PC[0] + dx, PC[1] + dy))
+    }
+
+    proptest! {
+        #[test]
+        fn ik_fk_round_trip(p in workspace_point()) {
+            let q = inverse(&L, p).unwrap();
+            let pose = forward(&L, q).unwrap();
+            prop_assert!((pose.position_m - p).norm() < 1e-12);
+            let q2 = inverse(&L, pose.position_m).unwrap();
+            prop_assert!((q2 - q).norm() < 1e-9);
+        }
+
+        #[test]
+        fn jacobian_matches_finite_difference(p in workspace_point()) {
+            let q = inverse(&L, p).unwrap();
+            let pose = forward(&L, q).unwrap();
+            let j = pose.jacobian(&L);
+            let h = 1e-7;
+            for col in 0..2 {
+                let mut dq = Vector2::zeros();
+                dq[col] = h;
+                let plus = forward(&L, q + dq).unwrap().position_m;
+                let minus = forward(&L, q - dq).unwrap().position_m;
+                let fd = (plus - minus) / (2.0 * h);
+                prop_assert!((fd - j.column(col)).norm() < 1e-8, "col {} fd {} J {}", col, fd, j);
+            }
+            let j_inv = pose.jacobian_inverse(&L).unwrap();
+            prop_assert!((j_inv * j - Matrix2::identity()).abs().max() < 1e-9);
+        }
+
+        #[test]
+        fn velocity_product_matches_finite_difference(
+            p in workspace_point(), w1 in -2.0..2.0f64, w4 in -2.0..2.0f64
+        ) {
+            // Along q(t) = q + t·q̇ (so q̈ = 0), P̈ and θ̈ equal the velocity-product terms.
+            let q = inverse(&L, p).unwrap();
+            let qd = Vector2::new(w1, w4);
+            let pose = forward(&L, q).unwrap();
+            let rates = pose.rates(&L, &pose.jacobian(&L), qd);
+            let h = 1e-5;
+            let at = |t: f64| forward(&L, q + t * qd).unwrap();
+            let (pp, p0, pm) = (at(h), at(0.0), at(-h));
+            let pdd = (pp.position_m - 2.0 * p0.position_m + pm.position_m) / (h * h);
+            prop_assert!((pdd - rates.position_ddot_vp).norm() < 1e-5 * (1.0 + rates.position_ddot_vp.norm()));
+            let t2dd = (pp.theta2 - 2.0 * p0.theta2 + pm.theta2) / (h * h);
+            prop_assert!((t2dd - rates.theta2_ddot_vp).abs() < 1e-4 * (1.0 + rates.theta2_ddot_vp.abs()));
+            let t3d = (pp.theta3 - pm.theta3) / (2.0 * h);
+            prop_assert!((t3d - rates.theta3_dot).abs() < 1e-6 * (1.0 + t3d.abs()));
+        }
+    }
+}

@@ -1,0 +1,485 @@
+//! Parameters of the robot, its uncertainty, the sensors and the controller, and the TOML file
+//! that holds them (`deploy/robot.toml` is the shipped default).
+//!
+//! The file is the single source of every number: nothing has a silent default, so a missing
+//! key is an error naming it, an unknown key (a typo) is an error naming it, and every value is
+//! checked for range and finiteness with an error naming its dotted path (`robot.links.l2_m`).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// The shipped default configuration, embedded so the binaries run without any file.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../deploy/robot.toml");
+
+/// Link lengths of the five-bar: l0 is the base (A1 to A4), l1 and l4 the proximal links driven
+/// by the motors, l2 and l3 the distal links meeting at the end effector.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Links {
+    pub l0_m: f64,
+    pub l1_m: f64,
+    pub l2_m: f64,
+    pub l3_m: f64,
+    pub l4_m: f64,
+}
+
+impl Links {
+    /// The paper's nominal links (Table I).
+    pub const PAPER: Links = Links { l0_m: 0.030, l1_m: 0.040, l2_m: 0.040, l3_m: 0.040, l4_m: 0.040 };
+
+    pub fn as_array(&self) -> [f64; 5] {
+        [self.l0_m, self.l1_m, self.l2_m, self.l3_m, self.l4_m]
+    }
+
+    /// These links with per-link errors `delta_m` (l0..l4) added.
+    pub fn perturbed(&self, delta_m: [f64; 5]) -> Links {
+        Links {
+            l0_m: self.l0_m + delta_m[0],
+            l1_m: self.l1_m + delta_m[1],
+            l2_m: self.l2_m + delta_m[2],
+            l3_m: self.l3_m + delta_m[3],
+            l4_m: self.l4_m + delta_m[4],
+        }
+    }
+}
+
+/// Plane of motion: gravity acts on the mechanism only in a vertical plane.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Plane {
+    Horizontal,
+    /// Gravity along −y.
+    Vertical,
+}
+
+/// Kinematic and dynamic parameters of one pantograph (nominal, or the simulated truth).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotParams {
+    pub links: Links,
+    /// Masses of links 1..4 (uniform rods, centre of mass at mid-length).
+    pub link_mass_kg: [f64; 4],
+    /// Point payload at the end effector.
+    pub payload_kg: f64,
+    /// Rotor inertia of each motor (paper: 0.4 g·cm²).
+    pub rotor_inertia_kgm2: f64,
+    /// Gear ratio N between motor and active joint (1 = direct drive).
+    pub gear_ratio: f64,
+    /// Motor torque constant kt (paper: 8.26 mNm/A).
+    pub torque_constant_nm_per_a: f64,
+    /// Motor back-EMF constant kb (paper: 0.865 mV/rpm = 8.26e-3 V·s/rad).
+    pub back_emf_v_s_per_rad: f64,
+    /// The current amplifier saturates at ± this current.
+    pub current_limit_a: f64,
+    /// Coulomb friction torque τc on each motor shaft.
+    pub coulomb_friction_nm: f64,
+    /// Viscous friction bv on each motor shaft.
+    pub viscous_friction_nm_s_per_rad: f64,
+    /// Velocity scale ε of the smooth Coulomb law τc·tanh(ω/ε).
+    pub friction_smoothing_rad_s: f64,
+    pub plane: Plane,
+}
+
+/// How the simulated truth differs from the nominal robot (SCIENCE.md §2, §3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Uncertainty {
+    /// Length errors Δl of l0..l4 (manufacturing tolerances).
+    pub delta_l_m: [f64; 5],
+    /// Actual link masses are the nominal ones times this factor.
+    pub mass_scale: f64,
+    /// Unmodelled payload added to the nominal one.
+    pub extra_payload_kg: f64,
+    /// Unmodelled friction added to the nominal friction.
+    pub extra_coulomb_friction_nm: f64,
+    pub extra_viscous_friction_nm_s_per_rad: f64,
+    /// Actual torque constant is the nominal one times this factor.
+    pub torque_constant_scale: f64,
+}
+
+impl Uncertainty {
+    /// No uncertainty at all: the truth equals the nominal model.
+    pub const NONE: Uncertainty = Uncertainty {
+        delta_l_m: [0.0; 5],
+        mass_scale: 1.0,
+        extra_payload_kg: 0.0,
+        extra_coulomb_friction_nm: 0.0,
+        extra_viscous_friction_nm_s_per_rad: 0.0,
+        torque_constant_scale: 1.0,
+    };
+
+    /// The actual robot: `nominal` with these errors applied.
+    pub fn apply(&self, nominal: &RobotParams) -> RobotParams {
+        RobotParams {
+            links: nominal.links.perturbed(self.delta_l_m),
+            link_mass_kg: nominal.link_mass_kg.map(|m| m * self.mass_scale),
+            payload_kg: nominal.payload_kg + self.extra_payload_kg,
+            coulomb_friction_nm: nominal.coulomb_friction_nm + self.extra_coulomb_friction_nm,
+            viscous_friction_nm_s_per_rad: nominal.viscous_friction_nm_s_per_rad
+                + self.extra_viscous_friction_nm_s_per_rad,
+            torque_constant_nm_per_a: nominal.torque_constant_nm_per_a
+                * self.torque_constant_scale,
+            ..*nominal
+        }
+    }
+}
+
+/// Encoder and PSD (position sensing device) emulation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorParams {
+    /// Lines per motor revolution (paper: 512).
+    pub encoder_lines: u32,
+    /// Quadrature decoding factor (×4).
+    pub encoder_quadrature: u32,
+    /// Count reported at joint angle zero (homing offset), per joint.
+    pub encoder_homing_offset_counts: [i64; 2],
+    /// PSD quantisation step (paper: 1 µm).
+    pub psd_resolution_m: f64,
+    /// Standard deviation of the PSD's Gaussian noise before quantisation.
+    pub psd_noise_m: f64,
+}
+
+impl SensorParams {
+    /// Encoder counts per motor revolution after quadrature decoding.
+    pub fn counts_per_rev(&self) -> u32 {
+        self.encoder_lines * self.encoder_quadrature
+    }
+
+    /// Motor angle of one encoder count.
+    pub fn rad_per_count(&self) -> f64 {
+        std::f64::consts::TAU / f64::from(self.counts_per_rev())
+    }
+}
+
+/// Controller, observer and IK-integrator settings (SCIENCE.md §5–7).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlParams {
+    /// Control rate; the period Ts is its inverse (default 10 kHz).
+    pub rate_hz: f64,
+    /// Position gain Kp of q̈ref = q̈d + Kp·e + Kv·ė (joint and task space alike).
+    pub kp_per_s2: f64,
+    /// Velocity gain Kv.
+    pub kv_per_s: f64,
+    /// k·Ts of the feedback-stabilised IK integrator (0.2–0.5).
+    pub ik_gain_per_step: f64,
+    /// DOB cut-off g (paper: 628 rad/s).
+    pub dob_gain_rad_s: f64,
+    /// Pseudo-derivative cut-off g_lpf (paper: 314 rad/s).
+    pub velocity_filter_rad_s: f64,
+    /// The controller at step k uses Estimate(k − d).
+    pub estimate_delay_steps: u32,
+    /// Time for the DOB compensation to fade fully in or out.
+    pub dob_fade_s: f64,
+    /// Estimates older than this are stale and the compensation fades out.
+    pub max_estimate_age_s: f64,
+    /// Trajectories must keep every singularity sine at or above this.
+    pub singularity_min_sin: f64,
+    /// Trajectories must keep cond(J) at or below this.
+    pub max_jacobian_condition: f64,
+}
+
+impl ControlParams {
+    pub fn period_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+/// Plant-simulator settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantParams {
+    /// RK4 sub-steps per control period.
+    pub integration_substeps: u32,
+}
+
+/// Default circle of the experiments (SCIENCE.md §1: centred at the work point Pc).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectoryParams {
+    pub center_m: [f64; 2],
+    pub period_s: f64,
+    pub turns: f64,
+    /// Duration of the smooth speed ramp at the start and at the end.
+    pub ramp_s: f64,
+}
+
+/// One configuration file: `[robot]` (nominal), `[uncertainty]`, `[sensors]`, `[control]`,
+/// `[plant]`, `[trajectory]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub robot: RobotParams,
+    pub uncertainty: Uncertainty,
+    pub sensors: SensorParams,
+    pub control: ControlParams,
+    pub plant: PlantParams,
+    pub trajectory: TrajectoryParams,
+}
+
+/// A configuration that cannot be used, with the field or place at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read {path}: {reason}")]
+    Io { path: String, reason: String },
+    #[error("{path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+}
+
+fn invalid(field: &str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { field: field.to_string(), reason: reason.into() }
+}
+
+/// `value` must be finite and > 0.
+fn positive(field: &str, value: f64) -> Result<(), ConfigError> {
+    if !value.is_finite() {
+        return Err(invalid(field, format!("must be a finite number, got {value}")));
+    }
+    if value <= 0.0 {
+        return Err(invalid(field, format!("must be > 0, got {value}")));
+    }
+    Ok(())
+}
+
+/// `value` must be finite and >= 0.
+fn non_negative(field: &str, value: f64) -> Result<(), ConfigError> {
+    if !value.is_finite() {
+        return Err(invalid(field, format!("must be a finite number, got {value}")));
+    }
+    if value < 0.0 {
+        return Err(invalid(field, format!("must be >= 0, got {value}")));
+    }
+    Ok(())
+}
+
+fn finite(field: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("must be a finite number, got {value}")))
+    }
+}
+
+impl RobotParams {
+    /// Checks every value; `section` prefixes the field names in errors.
+    pub fn validate(&self, section: &str) -> Result<(), ConfigError> {
+        let names = ["l0_m", "l1_m", "l2_m", "l3_m", "l4_m"];
+        for (name, value) in names.iter().zip(self.links.as_array()) {
+            positive(&format!("{section}.links.{name}"), value)?;
+        }
+        for (i, m) in self.link_mass_kg.iter().enumerate() {
+            non_negative(&format!("{section}.link_mass_kg[{i}]"), *m)?;
+        }
+        non_negative(&format!("{section}.payload_kg"), self.payload_kg)?;
+        non_negative(&format!("{section}.rotor_inertia_kgm2"), self.rotor_inertia_kgm2)?;
+        positive(&format!("{section}.gear_ratio"), self.gear_ratio)?;
+        positive(&format!("{section}.torque_constant_nm_per_a"), self.torque_constant_nm_per_a)?;
+        non_negative(&format!("{section}.back_emf_v_s_per_rad"), self.back_emf_v_s_per_rad)?;
+        positive(&format!("{section}.current_limit_a"), self.current_limit_a)?;
+        non_negative(&format!("{section}.coulomb_friction_nm"), self.coulomb_friction_nm)?;
+        non_negative(
+            &format!("{section}.viscous_friction_nm_s_per_rad"),
+            self.viscous_friction_nm_s_per_rad,
+        )?;
+        positive(&format!("{section}.friction_smoothing_rad_s"), self.friction_smoothing_rad_s)?;
+        let l = &self.links;
+        // The two legs must be able to reach each other across the base.
+        if l.l0_m >= l.l1_m + l.l2_m + l.l3_m + l.l4_m {
+            return Err(invalid(
+                &format!("{section}.links.l0_m"),
+                "base is longer than both legs together: the loop cannot close",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Config {
+    /// The shipped default (`deploy/robot.toml`).
+    pub fn default_config() -> Result<Config, ConfigError> {
+        Config::from_toml_str(DEFAULT_CONFIG_TOML, "deploy/robot.toml (embedded)")
+    }
+
+    /// Reads and validates a configuration file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        Config::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| {
+            let line = e.span().map(|span| 1 + text[..span.start.min(text.len())].matches('\n').count());
+            let path = match line {
+                Some(line) => format!("{origin} line {line}"),
+                None => origin.to_string(),
+            };
+            ConfigError::Parse { path, message: e.message().trim().replace('\n', " ") }
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The simulated truth: nominal robot with the configured uncertainty.
+    pub fn actual_robot(&self) -> RobotParams {
+        self.uncertainty.apply(&self.robot)
+    }
+
+    /// Checks every value for finiteness and range, naming the field at fault.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.robot.validate("robot")?;
+        let u = &self.uncertainty;
+        for (i, d) in u.delta_l_m.iter().enumerate() {
+            finite(&format!("uncertainty.delta_l_m[{i}]"), *d)?;
+        }
+        positive("uncertainty.mass_scale", u.mass_scale)?;
+        finite("uncertainty.extra_payload_kg", u.extra_payload_kg)?;
+        finite("uncertainty.extra_coulomb_friction_nm", u.extra_coulomb_friction_nm)?;
+        finite(
+            "uncertainty.extra_viscous_friction_nm_s_per_rad",
+            u.extra_viscous_friction_nm_s_per_rad,
+        )?;
+        positive("uncertainty.torque_constant_scale", u.torque_constant_scale)?;
+        // The truth must itself be a valid robot (e.g. Δl may not make a length negative).
+        self.actual_robot().validate("robot + uncertainty")?;
+
+        let s = &self.sensors;
+        if s.encoder_lines == 0 {
+            return Err(invalid("sensors.encoder_lines", "must be >= 1"));
+        }
+        if !matches!(s.encoder_quadrature, 1 | 2 | 4) {
+            return Err(invalid("sensors.encoder_quadrature", "must be 1, 2 or 4"));
+        }
+        positive("sensors.psd_resolution_m", s.psd_resolution_m)?;
+        non_negative("sensors.psd_noise_m", s.psd_noise_m)?;
+
+        let c = &self.control;
+        positive("control.rate_hz", c.rate_hz)?;
+        if c.rate_hz > 1.0e6 {
+            return Err(invalid("control.rate_hz", format!("{} Hz is above 1 MHz", c.rate_hz)));
+        }
+        positive("control.kp_per_s2", c.kp_per_s2)?;
+        non_negative("control.kv_per_s", c.kv_per_s)?;
+        positive("control.ik_gain_per_step", c.ik_gain_per_step)?;
+        if c.ik_gain_per_step >= 1.0 {
+            return Err(invalid(
+                "control.ik_gain_per_step",
+                format!("k·Ts must be < 1 for the IK integrator to converge, got {}", c.ik_gain_per_step),
+            ));
+        }
+        positive("control.dob_gain_rad_s", c.dob_gain_rad_s)?;
+        positive("control.velocity_filter_rad_s", c.velocity_filter_rad_s)?;
+        if c.estimate_delay_steps > 1000 {
+            return Err(invalid("control.estimate_delay_steps", "must be <= 1000"));
+        }
+        positive("control.dob_fade_s", c.dob_fade_s)?;
+        positive("control.max_estimate_age_s", c.max_estimate_age_s)?;
+        positive("control.singularity_min_sin", c.singularity_min_sin)?;
+        if c.singularity_min_sin >= 1.0 {
+            return Err(invalid("control.singularity_min_sin", "must be < 1"));
+        }
+        positive("control.max_jacobian_condition", c.max_jacobian_condition)?;
+        if c.max_jacobian_condition < 1.0 {
+            return Err(invalid("control.max_jacobian_condition", "must be >= 1"));
+        }
+
+        if self.plant.integration_substeps == 0 || self.plant.integration_substeps > 1000 {
+            return Err(invalid("plant.integration_substeps", "must be in 1..=1000"));
+        }
+
+        let t = &self.trajectory;
+        finite("trajectory.center_m[0]", t.center_m[0])?;
+        finite("trajectory.center_m[1]", t.center_m[1])?;
+        positive("trajectory.period_s", t.period_s)?;
+        positive("trajectory.turns", t.turns)?;
+        non_negative("trajectory.ramp_s", t.ramp_s)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_line_replaced(from: &str, to: &str) -> String {
+        assert!(DEFAULT_CONFIG_TOML.contains(from), "default config has no {from:?}");
+        DEFAULT_CONFIG_TOML.replacen(from, to, 1)
+    }
+
+    #[test]
+    fn default_config_is_valid_and_paper_values() {
+        let c = Config::default_config().unwrap();
+        assert_eq!(c.robot.links, Links::PAPER);
+        assert_eq!(c.robot.rotor_inertia_kgm2, 4.0e-8);
+        assert_eq!(c.robot.torque_constant_nm_per_a, 8.26e-3);
+        assert_eq!(c.sensors.counts_per_rev(), 2048);
+        assert_eq!(c.control.dob_gain_rad_s, 628.0);
+        assert_eq!(c.control.velocity_filter_rad_s, 314.0);
+        assert_eq!(c.control.rate_hz, 10_000.0);
+    }
+
+    #[test]
+    fn negative_length_names_the_field() {
+        let text = with_line_replaced("l2_m = 0.040", "l2_m = -0.040");
+        let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
+        assert!(err.to_string().contains("robot.links.l2_m"), "{err}");
+        assert!(err.to_string().contains("> 0"), "{err}");
+    }
+
+    #[test]
+    fn nan_names_the_field() {
+        let text = with_line_replaced("kp_per_s2 = 1.0e4", "kp_per_s2 = nan");
+        let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
+        assert!(err.to_string().contains("control.kp_per_s2"), "{err}");
+        assert!(err.to_string().contains("finite"), "{err}");
+    }
+
+    #[test]
+    fn missing_field_names_it() {
+        let text = with_line_replaced("payload_kg = 0.003", "");
+        let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("payload_kg") && msg.contains("missing"), "{msg}");
+        assert!(!msg.contains('\n'), "one line: {msg}");
+    }
+
+    #[test]
+    fn typo_is_an_unknown_field() {
+        let text = with_line_replaced("kv_per_s =", "kv_pers =");
+        let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
+        assert!(err.to_string().contains("kv_pers"), "{err}");
+    }
+
+    #[test]
+    fn length_error_that_makes_a_link_negative_is_refused() {
+        let text = with_line_replaced(
+            "delta_l_m = [",
+            "delta_l_m = [0.0, -0.05, 0.0, 0.0, 0.0] # ",
+        );
+        let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
+        assert!(err.to_string().contains("robot + uncertainty.links.l1_m"), "{err}");
+    }
+
+    #[test]
+    fn missing_file_is_an_io_error_with_the_path() {
+        let err = Config::load(Path::new("/nonexistent/robot.toml")).unwrap_err();
+        assert!(err.to_string().contains("/nonexistent/robot.toml"), "{err}");
+    }
+
+    #[test]
+    fn uncertainty_applies_to_lengths_masses_and_friction() {
+        let c = Config::default_config().unwrap();
+        let a = c.actual_robot();
+        let d = c.uncertainty.delta_l_m;
+        assert_eq!(a.links.l2_m, c.robot.links.l2_m + d[2]);
+        assert_eq!(a.link_mass_kg[0], c.robot.link_mass_kg[0] * c.uncertainty.mass_scale);
+        assert!(a.coulomb_friction_nm > c.robot.coulomb_friction_nm);
+    }
+}

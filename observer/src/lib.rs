@@ -1,0 +1,277 @@
+//! Disturbance observers (SCIENCE.md §5; paper eq. 24–25 and 31–32).
+//!
+//! [`Observer::step`] takes Sensors(k) — which carry the current the amplifier really drove over
+//! the previous period, after saturation — and returns Estimate(k) with both estimates:
+//! - joint space: d̂ = Q(u + g·Mn·q̇) − g·Mn·q̇ on the encoder angles, u = τ − (b_n + g_n);
+//! - task space: F̂, the same on the PSD reading with Mt_n = J⁻ᵀ·Mn·J⁻¹ and u = J⁻ᵀτ − (bt_n + gt_n).
+//!
+//! Q = g/(s + g) is discretised with backward Euler, the velocity with the Tustin
+//! pseudo-derivative. Only the nominal model is used: the observer never sees the truth.
+//! On a skipped sample the velocity filters restart while the estimate is held, so the
+//! compensation does not jump; a non-finite result resets the observer and is never published.
+
+use nalgebra::{Matrix2, Vector2};
+use panto_model::dynamics::{self, evaluate_at};
+use panto_model::filter::PseudoDerivative;
+use panto_model::kinematics::{forward, inverse};
+use panto_model::{Config, ControlParams, RobotParams, SensorParams};
+use panto_protocol::{Estimate, Header, Sensors};
+
+/// One DOB channel: z_k = (z_{k−1} + g·Ts·(u_{k−1} + g·Mn·v_k)) / (1 + g·Ts), d̂_k = z_k − g·Mn·v_k.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DobFilter {
+    gain_rad_s: f64,
+    period_s: f64,
+    z: Vector2<f64>,
+    estimate: Vector2<f64>,
+}
+
+impl DobFilter {
+    pub fn new(gain_rad_s: f64, period_s: f64) -> Self {
+        DobFilter { gain_rad_s, period_s, z: Vector2::zeros(), estimate: Vector2::zeros() }
+    }
+
+    /// One update with the generalised effort `u` applied over the last period (minus the
+    /// modelled nonlinear terms), the nominal inertia `mass` and the velocity `v`.
+    pub fn update(&mut self, u: Vector2<f64>, mass: &Matrix2<f64>, v: Vector2<f64>) -> Vector2<f64> {
+        let g = self.gain_rad_s;
+        let gts = g * self.period_s;
+        let momentum = g * (mass * v);
+        self.z = (self.z + gts * (u + momentum)) / (1.0 + gts);
+        self.estimate = self.z - momentum;
+        self.estimate
+    }
+
+    pub fn estimate(&self) -> Vector2<f64> {
+        self.estimate
+    }
+
+    /// Keeps the estimate but forgets the state tied to the old velocity: the next update
+    /// starts from `estimate` at velocity zero.
+    pub fn hold(&mut self) {
+        self.z = self.estimate;
+    }
+
+    pub fn reset(&mut self) {
+        self.z = Vector2::zeros();
+        self.estimate = Vector2::zeros();
+    }
+}
+
+/// Counters the observer keeps about its input.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ObserverStats {
+    pub samples: u64,
+    /// Samples whose step index was not the previous one + 1.
+    pub skipped: u64,
+    /// Samples whose readings could not be mapped (unreachable, non-finite).
+    pub rejected: u64,
+    pub resets: u64,
+}
+
+/// Joint and task DOB on the sensor stream of one robot.
+#[derive(Debug, Clone)]
+pub struct Observer {
+    nominal: RobotParams,
+    sensor: SensorParams,
+    joint_velocity: PseudoDerivative,
+    task_velocity: PseudoDerivative,
+    joint: DobFilter,
+    task: DobFilter,
+    last_seq: Option<u64>,
+    warm: bool,
+    stats: ObserverStats,
+}
+
+impl Observer {
+    pub fn new(nominal: RobotParams, sensor: SensorParams, control: &ControlParams) -> Self {
+        let ts = control.period_s();
+        Observer {
+            nominal,
+            sensor,
+            joint_velocity: PseudoDerivative::new(control.velocity_filter_rad_s, ts),
+            task_velocity: PseudoDerivative::new(control.velocity_filter_rad_s, ts),
+            joint: DobFilter::new(control.dob_gain_rad_s, ts),
+            task: DobFilter::new(control.dob_gain_rad_s, ts),
+            last_seq: None,
+            warm: false,
+            stats: ObserverStats::default(),
+        }
+    }
+
+    pub fn from_config(config: &Config) -> Self {
+        Observer::new(config.robot, config.sensors, &config.control)
+    }
+
+    pub fn stats(&self) -> ObserverStats {
+        self.stats
+    }
+
+    /// Estimate(k) from Sensors(k).
+    pub fn step(&mut self, sensors: &Sensors) -> Estimate {
+        self.stats.samples += 1;
+        let seq = sensors.header.seq;
+        let contiguous = self.last_seq.is_some_and(|last| seq == last.wrapping_add(1));
+        if self.last_seq.is_some() && !contiguous {
+            self.stats.skipped += 1;
+            self.restart_filters();
+        }
+        self.last_seq = Some(seq);
+
+        let result = self.update(sensors);
+        let valid = match result {
+            Some(()) => {
+                let ok = self.joint.estimate().iter().chain(self.task.estimate().iter()).all(|v| v.is_finite());
+                if !ok {
+                    self.stats.resets += 1;
+                    self.reset();
+                }
+                ok && self.warm
+            }
+            None => {
+                self.stats.rejected += 1;
+                self.restart_filters();
+                false
+            }
+        };
+        // The first sample only starts the velocity filters.
+        self.warm = result.is_some();
+        Estimate {
+            header: Header::new(seq, sensors.header.stamp_ns),
+            valid,
+            joint_disturbance_nm: self.joint.estimate().into(),
+            task_disturbance_n: self.task.estimate().into(),
+        }
+    }
+
+    fn restart_filters(&mut self) {
+        self.joint_velocity.reset();
+        self.task_velocity.reset();
+        self.joint.hold();
+        self.task.hold();
+        self.warm = false;
+    }
+
+    /// Full reset: estimates back to zero.
+    pub fn reset(&mut self) {
+        self.restart_filters();
+        self.joint.reset();
+        self.task.reset();
+        self.last_seq = None;
+    }
+
+    fn update(&mut self, sensors: &Sensors) -> Option<()> {
+        let robot = &self.nominal;
+        let n = robot.gear_ratio;
+        let applied = Vector2::from(sensors.applied_current_a);
+        if !applied.iter().all(|i| i.is_finite()) {
+            return None;
+        }
+        let torque = n * robot.torque_constant_nm_per_a * applied;
+
+        // Joint space, on the encoder angles.
+        let q = encoder_angles(&self.sensor, robot.gear_ratio, sensors.encoder_counts);
+        let qd = self.joint_velocity.update(q);
+        let pose = forward(&robot.links, q).ok()?;
+        let terms = evaluate_at(robot, &pose, qd);
+        self.joint.update(torque - terms.bias - terms.gravity, &terms.mass, qd);
+
+        // Task space, on the PSD reading; the nominal configuration of the measured point gives J.
+        let x = psd_position(&self.sensor, sensors.psd_counts);
+        let xd = self.task_velocity.update(x);
+        let qx = inverse(&robot.links, x).ok()?;
+        let pose_x = forward(&robot.links, qx).ok()?;
+        let j_inv = pose_x.jacobian_inverse(&robot.links).ok()?;
+        let terms_x = evaluate_at(robot, &pose_x, j_inv * xd);
+        let task = terms_x.task_space(robot).ok()?;
+        let force = task.jacobian_inverse.transpose() * torque;
+        self.task.update(force - task.bias - task.gravity, &task.mass, xd);
+        Some(())
+    }
+}
+
+/// Joint angles from encoder counts: the middle of the count's interval, homing offset removed.
+pub fn encoder_angles(sensor: &SensorParams, gear_ratio: f64, counts: [i64; 2]) -> Vector2<f64> {
+    let per_count = sensor.rad_per_count();
+    let offset = sensor.encoder_homing_offset_counts;
+    Vector2::new(
+        ((counts[0] - offset[0]) as f64 + 0.5) * per_count / gear_ratio,
+        ((counts[1] - offset[1]) as f64 + 0.5) * per_count / gear_ratio,
+    )
+}
+
+/// End-effector position from a PSD reading.
+pub fn psd_position(sensor: &SensorParams, counts: [i64; 2]) -> Vector2<f64> {
+    Vector2::new(counts[0] as f64, counts[1] as f64) * sensor.psd_resolution_m
+}
+
+/// Mass matrix of the nominal model at `q` (a convenience for callers sizing gains).
+pub fn nominal_mass(robot: &RobotParams, q: Vector2<f64>) -> Option<Matrix2<f64>> {
+    dynamics::evaluate(robot, q, Vector2::zeros()).ok().map(|t| t.mass)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dob_recovers_a_constant_disturbance_on_a_double_integrator() {
+        // 1-DOF per axis: M v̇ = u + d_true with d_true unknown; the DOB sees u and v.
+        let ts = 1e-4;
+        let m = Matrix2::from_diagonal(&Vector2::new(1e-5, 2e-5));
+        let d_true = Vector2::new(-3e-4, 1e-4);
+        let mut dob = DobFilter::new(628.0, ts);
+        let mut v = Vector2::zeros();
+        let u = Vector2::new(1e-4, 0.0);
+        for _ in 0..200 {
+            v += ts * m.try_inverse().unwrap() * (u + d_true);
+            dob.update(u, &m, v);
+        }
+        // After 20 ms ≫ 1/g the estimate is d of eq. 23 (Mn v̇ + d = u), here d = −d_true.
+        let est = dob.estimate();
+        assert!((est + d_true).norm() < 0.02 * d_true.norm(), "d̂ = {est}, d = {d_true}");
+    }
+
+    #[test]
+    fn hold_keeps_the_estimate() {
+        let mut dob = DobFilter::new(628.0, 1e-4);
+        let m = Matrix2::identity() * 1e-5;
+        for _ in 0..100 {
+            dob.update(Vector2::new(1e-4, 0.0), &m, Vector2::zeros());
+        }
+        let before = dob.estimate();
+        dob.hold();
+        let after = dob.update(Vector2::new(1e-4, 0.0), &m, Vector2::zeros());
+        assert!((after - before).norm() < 1e-3 * before.norm().max(1e-12) + 1e-7, "{before} {after}");
+    }
+
+    #[test]
+    fn skipped_samples_are_counted_and_never_nan() {
+        let c = Config::default_config().unwrap();
+        let mut obs = Observer::from_config(&c);
+        let mut s = Sensors {
+            header: Header::new(0, 0),
+            encoder_counts: [628, 395],
+            psd_counts: [15_000, 65_000],
+            applied_current_a: [0.01, -0.01],
+            flags: 0,
+        };
+        let first = obs.step(&s);
+        assert!(!first.valid);
+        s.header.seq = 1;
+        assert!(obs.step(&s).valid);
+        s.header.seq = 5;
+        let gap = obs.step(&s);
+        assert!(!gap.valid);
+        assert_eq!(obs.stats().skipped, 1);
+        s.header.seq = 6;
+        s.psd_counts = [900_000, 0]; // unreachable point
+        let bad = obs.step(&s);
+        assert!(!bad.valid && bad.task_disturbance_n.iter().all(|v| v.is_finite()));
+        s.applied_current_a = [f64::NAN, 0.0];
+        s.header.seq = 7;
+        let nan = obs.step(&s);
+        assert!(!nan.valid && nan.joint_disturbance_nm.iter().all(|v| v.is_finite()));
+        assert_eq!(obs.stats().rejected, 2);
+    }
+}

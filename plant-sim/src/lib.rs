@@ -1,0 +1,365 @@
+//! The simulated pantograph: truth dynamics with the *actual* parameters, the current amplifier,
+//! and the emulated encoder and PSD.
+//!
+//! [`Plant`] is a sans-I/O step type. One call to [`Plant::step`] holds a command for one control
+//! period (zero-order hold) and integrates the truth with RK4 on sub-steps. The readings of the
+//! new step are sampled at the end of `step` and served by [`Plant::sensors`], so reading them
+//! twice gives the same values and the noise sequence depends only on the seed and step count.
+
+use nalgebra::Vector2;
+use panto_model::dynamics::{self, friction};
+use panto_model::kinematics::{self, forward, KinematicsError};
+use panto_model::params::PlantParams;
+use panto_model::{Config, RobotParams, SensorParams};
+use panto_protocol::{sensor_flags, Command, Header, Sensors, Truth};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// Why a plant cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlantError {
+    #[error("initial configuration: {0}")]
+    Initial(KinematicsError),
+    #[error("sensors.psd_noise_m: {0}")]
+    Noise(String),
+}
+
+/// Counters a plant keeps about itself.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PlantStats {
+    pub steps: u64,
+    /// Steps in which the amplifier clipped a current.
+    pub saturated_steps: u64,
+    /// Steps refused (non-finite command or state, loop could not close): braked instead.
+    pub refused_steps: u64,
+    /// Steps braked on request (watchdog).
+    pub braked_steps: u64,
+}
+
+/// The simulated robot.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    robot: RobotParams,
+    sensor: SensorParams,
+    period_s: f64,
+    substeps: u32,
+    q: Vector2<f64>,
+    qd: Vector2<f64>,
+    k: u64,
+    applied_current_a: Vector2<f64>,
+    applied_torque_nm: Vector2<f64>,
+    flags: u32,
+    rng: ChaCha8Rng,
+    noise: Normal<f64>,
+    reading: Sensors,
+    stats: PlantStats,
+}
+
+impl Plant {
+    /// A plant at rest at joint angles `q0`, with `robot` as the truth.
+    pub fn new(
+        robot: RobotParams,
+        sensor: SensorParams,
+        plant: PlantParams,
+        period_s: f64,
+        q0: Vector2<f64>,
+        seed: u64,
+    ) -> Result<Plant, PlantError> {
+        forward(&robot.links, q0).map_err(PlantError::Initial)?;
+        let noise = Normal::new(0.0, sensor.psd_noise_m).map_err(|e| PlantError::Noise(e.to_string()))?;
+        let mut plant = Plant {
+            robot,
+            sensor,
+            period_s,
+            substeps: plant.integration_substeps.max(1),
+            q: q0,
+            qd: Vector2::zeros(),
+            k: 0,
+            applied_current_a: Vector2::zeros(),
+            applied_torque_nm: Vector2::zeros(),
+            flags: 0,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            noise,
+            reading: Sensors {
+                header: Header::new(0, 0),
+                encoder_counts: [0; 2],
+                psd_counts: [0; 2],
+                applied_current_a: [0.0; 2],
+                flags: 0,
+            },
+            stats: PlantStats::default(),
+        };
+        plant.sample();
+        Ok(plant)
+    }
+
+    /// The configured truth (`config.actual_robot()`) at rest with its end effector at
+    /// `position_m`.
+    pub fn from_config(config: &Config, position_m: [f64; 2], seed: u64) -> Result<Plant, PlantError> {
+        let robot = config.actual_robot();
+        let q0 = kinematics::inverse(&robot.links, Vector2::from(position_m)).map_err(PlantError::Initial)?;
+        Plant::new(robot, config.sensors, config.plant, config.control.period_s(), q0, seed)
+    }
+
+    /// Step index k of the current state.
+    pub fn step_index(&self) -> u64 {
+        self.k
+    }
+
+    pub fn stats(&self) -> PlantStats {
+        self.stats
+    }
+
+    /// Readings at the current step.
+    pub fn sensors(&self) -> Sensors {
+        self.reading
+    }
+
+    /// Exact state at the current step (evaluation only).
+    pub fn truth(&self) -> Truth {
+        let position = forward(&self.robot.links, self.q).map(|p| p.position_m).unwrap_or(Vector2::repeat(f64::NAN));
+        Truth {
+            header: self.reading.header,
+            q_rad: self.q.into(),
+            qd_rad_s: self.qd.into(),
+            position_m: position.into(),
+            torque_nm: self.applied_torque_nm.into(),
+        }
+    }
+
+    /// Joint angles and rates of the truth.
+    pub fn state(&self) -> (Vector2<f64>, Vector2<f64>) {
+        (self.q, self.qd)
+    }
+
+    /// Holds `command` for one period and advances to step k + 1.
+    pub fn step(&mut self, command: &Command) {
+        let requested = Vector2::from(command.current_a);
+        if requested.iter().all(|i| i.is_finite()) {
+            let limit = self.robot.current_limit_a;
+            let clipped = requested.map(|i| i.clamp(-limit, limit));
+            self.flags = if clipped != requested {
+                self.stats.saturated_steps += 1;
+                sensor_flags::CURRENT_SATURATED
+            } else {
+                0
+            };
+            self.advance(clipped);
+        } else {
+            self.stats.refused_steps += 1;
+            self.flags = sensor_flags::STEP_REFUSED;
+            self.advance(Vector2::zeros());
+        }
+    }
+
+    /// Advances one period with zero torque (the watchdog's brake) and flags it.
+    pub fn brake(&mut self) {
+        self.stats.braked_steps += 1;
+        self.flags = sensor_flags::WATCHDOG_BRAKE;
+        self.advance(Vector2::zeros());
+    }
+
+    fn advance(&mut self, current_a: Vector2<f64>) {
+        let torque = self.robot.gear_ratio * self.robot.torque_constant_nm_per_a * current_a;
+        let h = self.period_s / f64::from(self.substeps);
+        let start = (self.q, self.qd);
+        for _ in 0..self.substeps {
+            match self.rk4(h, torque) {
+                Ok((q, qd)) if q.iter().chain(qd.iter()).all(|v| v.is_finite()) => {
+                    self.q = q;
+                    self.qd = qd;
+                }
+                _ => {
+                    // The mechanism cannot go there: it stops at the last valid state.
+                    self.stats.refused_steps += 1;
+                    self.flags |= sensor_flags::STEP_REFUSED;
+                    self.q = start.0;
+                    self.qd = Vector2::zeros();
+                    break;
+                }
+            }
+        }
+        self.applied_current_a = current_a;
+        self.applied_torque_nm = torque;
+        self.k += 1;
+        self.stats.steps += 1;
+        self.sample();
+    }
+
+    /// q̈ of the truth at (q, q̇) under joint torque τ.
+    fn acceleration(&self, q: Vector2<f64>, qd: Vector2<f64>, torque: Vector2<f64>) -> Result<Vector2<f64>, KinematicsError> {
+        let t = dynamics::evaluate(&self.robot, q, qd)?;
+        let rhs = torque - t.bias - t.gravity - friction(&self.robot, qd);
+        t.mass
+            .try_inverse()
+            .map(|m_inv| m_inv * rhs)
+            .ok_or(KinematicsError::Singular { measure: "det M", value: t.mass.determinant() })
+    }
+
+    fn rk4(&self, h: f64, torque: Vector2<f64>) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError> {
+        let (q, v) = (self.q, self.qd);
+        let a1 = self.acceleration(q, v, torque)?;
+        let (q2, v2) = (q + 0.5 * h * v, v + 0.5 * h * a1);
+        let a2 = self.acceleration(q2, v2, torque)?;
+        let (q3, v3) = (q + 0.5 * h * v2, v + 0.5 * h * a2);
+        let a3 = self.acceleration(q3, v3, torque)?;
+        let (q4, v4) = (q + h * v3, v + h * a3);
+        let a4 = self.acceleration(q4, v4, torque)?;
+        let q_next = q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4);
+        let v_next = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+        Ok((q_next, v_next))
+    }
+
+    /// Samples the encoder and the PSD at the current state.
+    fn sample(&mut self) {
+        let per_count = self.sensor.rad_per_count();
+        let n = self.robot.gear_ratio;
+        let offset = self.sensor.encoder_homing_offset_counts;
+        let encoder = [0, 1].map(|i| (n * self.q[i] / per_count).floor() as i64 + offset[i]);
+        let position = forward(&self.robot.links, self.q).map(|p| p.position_m).unwrap_or(Vector2::zeros());
+        let res = self.sensor.psd_resolution_m;
+        let psd = [0, 1].map(|i| {
+            let noise = if self.sensor.psd_noise_m > 0.0 { self.noise.sample(&mut self.rng) } else { 0.0 };
+            ((position[i] + noise) / res).round() as i64
+        });
+        let stamp_ns = (self.k as f64 * self.period_s * 1e9).round() as u64;
+        self.reading = Sensors {
+            header: Header::new(self.k, stamp_ns),
+            encoder_counts: encoder,
+            psd_counts: psd,
+            applied_current_a: self.applied_current_a.into(),
+            flags: self.flags,
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use panto_model::dynamics::{kinetic_energy, potential_energy};
+    use panto_model::params::Plane;
+
+    fn config() -> Config {
+        Config::default_config().unwrap()
+    }
+
+    fn command(current: [f64; 2]) -> Command {
+        Command { header: Header::new(0, 0), current_a: current }
+    }
+
+    fn energy(plant: &Plant) -> f64 {
+        let (q, qd) = plant.state();
+        let t = dynamics::evaluate(&plant.robot, q, qd).unwrap();
+        kinetic_energy(&t, qd) + potential_energy(&plant.robot, &t.pose)
+    }
+
+    fn conserves_energy(plane: Plane) {
+        let c = config();
+        let mut robot = c.actual_robot();
+        robot.coulomb_friction_nm = 0.0;
+        robot.viscous_friction_nm_s_per_rad = 0.0;
+        robot.plane = plane;
+        let q0 = kinematics::inverse(&robot.links, Vector2::new(0.015, 0.065)).unwrap();
+        let mut plant = Plant::new(robot, c.sensors, c.plant, c.control.period_s(), q0, 1).unwrap();
+        plant.qd = Vector2::new(0.8, -0.5);
+        let e0 = energy(&plant);
+        let scale = kinetic_energy(&dynamics::evaluate(&robot, q0, plant.qd).unwrap(), plant.qd);
+        let mut worst: f64 = 0.0;
+        for _ in 0..10_000 {
+            plant.step(&command([0.0, 0.0]));
+            worst = worst.max((energy(&plant) - e0).abs() / scale);
+        }
+        assert!(worst < 1e-6, "{plane:?}: relative energy drift {worst:e} over 1 s");
+        // It really moved.
+        assert!((plant.state().0 - q0).norm() > 0.1);
+    }
+
+    #[test]
+    fn energy_is_conserved_without_friction_or_torque() {
+        conserves_energy(Plane::Horizontal);
+        conserves_energy(Plane::Vertical);
+    }
+
+    #[test]
+    fn friction_brings_the_robot_to_rest() {
+        let c = config();
+        let mut plant = Plant::from_config(&c, [0.015, 0.065], 1).unwrap();
+        plant.qd = Vector2::new(0.05, -0.05);
+        for _ in 0..5_000 {
+            plant.brake();
+        }
+        assert!(plant.state().1.norm() < 1e-3, "{}", plant.state().1);
+        assert_eq!(plant.stats().braked_steps, 5_000);
+        assert_ne!(plant.sensors().flags & sensor_flags::WATCHDOG_BRAKE, 0);
+    }
+
+    #[test]
+    fn amplifier_saturates_and_reports_it() {
+        let c = config();
+        let mut plant = Plant::from_config(&c, [0.015, 0.065], 1).unwrap();
+        plant.step(&command([5.0, -0.1]));
+        let s = plant.sensors();
+        assert_eq!(s.applied_current_a, [c.robot.current_limit_a, -0.1]);
+        assert_ne!(s.flags & sensor_flags::CURRENT_SATURATED, 0);
+        assert_eq!(plant.stats().saturated_steps, 1);
+    }
+
+    #[test]
+    fn non_finite_command_is_refused_and_never_integrated() {
+        let c = config();
+        let mut plant = Plant::from_config(&c, [0.015, 0.065], 1).unwrap();
+        plant.step(&command([f64::NAN, 0.0]));
+        plant.step(&command([f64::INFINITY, 0.0]));
+        let truth = plant.truth();
+        assert!(truth.q_rad.iter().chain(truth.position_m.iter()).all(|v| v.is_finite()));
+        assert_eq!(plant.stats().refused_steps, 2);
+        assert_eq!(plant.sensors().applied_current_a, [0.0, 0.0]);
+    }
+
+    #[test]
+    fn driving_into_the_workspace_boundary_stops_at_a_valid_state() {
+        let c = config();
+        let mut plant = Plant::from_config(&c, [0.015, 0.065], 1).unwrap();
+        for _ in 0..20_000 {
+            plant.step(&command([1.0, -1.0]));
+        }
+        let t = plant.truth();
+        assert!(t.position_m.iter().all(|v| v.is_finite()), "{t:?}");
+    }
+
+    #[test]
+    fn encoder_and_psd_emulation() {
+        let mut c = config();
+        c.sensors.psd_noise_m = 0.0;
+        c.sensors.encoder_homing_offset_counts = [100, -100];
+        let plant = Plant::from_config(&c, [0.015, 0.065], 1).unwrap();
+        let s = plant.sensors();
+        let (q, _) = plant.state();
+        let per = std::f64::consts::TAU / 2048.0;
+        assert_eq!(s.encoder_counts[0], (q[0] / per).floor() as i64 + 100);
+        assert_eq!(s.encoder_counts[1], (q[1] / per).floor() as i64 - 100);
+        assert_eq!(s.psd_counts, [15_000, 65_000]);
+    }
+
+    #[test]
+    fn psd_noise_is_seeded_and_about_sigma() {
+        let c = config();
+        let run = |seed| {
+            let mut plant = Plant::from_config(&c, [0.0150004, 0.0650004], seed).unwrap();
+            let mut xs = Vec::new();
+            for _ in 0..2000 {
+                plant.brake();
+                xs.push(plant.sensors().psd_counts[0]);
+            }
+            xs
+        };
+        assert_eq!(run(7), run(7));
+        assert_ne!(run(7), run(8));
+        // x = 15000.4 µm with σ = 0.3 µm: mostly 15000, sometimes 15001.
+        let xs = run(7);
+        let ones = xs.iter().filter(|&&x| x == 15_001).count();
+        assert!(xs.iter().all(|&x| (14_999..=15_002).contains(&x)));
+        assert!(ones > 200 && ones < 900, "{ones}");
+    }
+}

@@ -1,0 +1,213 @@
+//! Messages exchanged between the plant simulator, the controller and the observer, and their
+//! one codec.
+//!
+//! # Layout
+//! - message types: [`Header`], [`Sensors`], [`Truth`], [`Command`], [`Estimate`];
+//! - [`encode`] / [`decode`]: postcard, the only codec entry points; decode rejects trailing
+//!   bytes and any version other than [`PROTOCOL_VERSION`];
+//! - [`keys`]: key expressions as functions of the robot id.
+//!
+//! Field and variant order is the wire format: append only (golden byte tests pin it).
+//! Vectors are `[f64; 2]` in SI units, joint order (q1, q4) and task order (x, y).
+
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+pub mod keys;
+
+/// Version stamped on every message; decode refuses any other.
+pub const PROTOCOL_VERSION: u16 = 1;
+
+/// Carried first by every message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Header {
+    pub version: u16,
+    /// The plant's step index k; replies echo the k they answer.
+    pub seq: u64,
+    /// Time of the sample: simulated time in lockstep, wall-clock in realtime (ns).
+    pub stamp_ns: u64,
+}
+
+impl Header {
+    pub fn new(seq: u64, stamp_ns: u64) -> Self {
+        Header { version: PROTOCOL_VERSION, seq, stamp_ns }
+    }
+}
+
+/// Bits of [`Sensors::flags`].
+pub mod sensor_flags {
+    /// The plant applied zero torque because no fresh command came in time.
+    pub const WATCHDOG_BRAKE: u32 = 1 << 0;
+    /// The amplifier clipped the last command to its current limit.
+    pub const CURRENT_SATURATED: u32 = 1 << 1;
+    /// The plant refused a step (non-finite or unreachable state) and braked.
+    pub const STEP_REFUSED: u32 = 1 << 2;
+}
+
+/// Raw sensor readings at step k, as real drivers would report them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Sensors {
+    pub header: Header,
+    /// Quadrature encoder counts of motors 1 and 4 (homing offset included).
+    pub encoder_counts: [i64; 2],
+    /// PSD reading of the end effector in PSD resolution steps, x and y.
+    pub psd_counts: [i64; 2],
+    /// Current the amplifier actually drove over the period that ended at k (after saturation).
+    pub applied_current_a: [f64; 2],
+    /// [`sensor_flags`].
+    pub flags: u32,
+}
+
+/// Ground truth at step k: for evaluation and recording only, never read by the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    pub header: Header,
+    pub q_rad: [f64; 2],
+    pub qd_rad_s: [f64; 2],
+    pub position_m: [f64; 2],
+    /// Joint torque applied over the period that ended at k.
+    pub torque_nm: [f64; 2],
+}
+
+/// The controller's answer to Sensors(k): motor currents to hold until the next step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    pub header: Header,
+    pub current_a: [f64; 2],
+}
+
+/// The observer's disturbance estimates from Sensors(k).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    pub header: Header,
+    /// False until the filters have started, after a reset, or on a non-finite result.
+    pub valid: bool,
+    /// Joint-space DOB (eq. 24): d̂ in N·m on the active joints.
+    pub joint_disturbance_nm: [f64; 2],
+    /// Task-space DOB (eq. 31): F̂ in N at the end effector.
+    pub task_disturbance_n: [f64; 2],
+}
+
+/// Every message type carries a header first.
+pub trait Message: Serialize + DeserializeOwned {
+    fn header(&self) -> &Header;
+}
+
+macro_rules! impl_message {
+    ($($t:ty),*) => { $(impl Message for $t { fn header(&self) -> &Header { &self.header } })* };
+}
+impl_message!(Sensors, Truth, Command, Estimate);
+
+/// Why bytes could not be decoded.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("protocol version {found} received, this build speaks {expected}")]
+    Version { found: u16, expected: u16 },
+    #[error("malformed message: {0}")]
+    Malformed(String),
+    #[error("{0} trailing bytes after the message")]
+    TrailingBytes(usize),
+}
+
+/// Encodes a message; the only encoder call sites use.
+pub fn encode<M: Message>(message: &M) -> Vec<u8> {
+    // postcard into a Vec cannot fail for these types (no maps, no unsized sequences).
+    postcard::to_allocvec(message).unwrap_or_default()
+}
+
+/// Decodes a message, refusing another protocol version and trailing bytes.
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let (version, _) = postcard::take_from_bytes::<u16>(bytes)
+        .map_err(|e| DecodeError::Malformed(format!("header.version: {e}")))?;
+    if version != PROTOCOL_VERSION {
+        return Err(DecodeError::Version { found: version, expected: PROTOCOL_VERSION });
+    }
+    let (message, rest) =
+        postcard::take_from_bytes::<M>(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+    if !rest.is_empty() {
+        return Err(DecodeError::TrailingBytes(rest.len()));
+    }
+    Ok(message)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn sensors() -> Sensors {
+        Sensors {
+            header: Header::new(7, 700_000),
+            encoder_counts: [1097, -3],
+            psd_counts: [15050, 65000],
+            applied_current_a: [0.5, -0.25],
+            flags: sensor_flags::CURRENT_SATURATED,
+        }
+    }
+
+    /// Pins the wire format: a change here is a protocol change (bump PROTOCOL_VERSION).
+    #[test]
+    fn golden_bytes_sensors() {
+        let hex: String = encode(&sensors()).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(
+            hex,
+            concat!(
+                "01", "07", "e0dc2a",          // version, seq, stamp_ns (varints)
+                "9211", "05",                  // encoder counts 1097, -3 (zigzag varints)
+                "94eb01", "d0f707",            // psd counts 15050, 65000
+                "000000000000e03f", "000000000000d0bf", // applied current 0.5, -0.25 (f64 LE)
+                "02",                          // flags
+            )
+        );
+    }
+
+    #[test]
+    fn golden_bytes_command() {
+        let c = Command { header: Header::new(1, 2), current_a: [1.0, -1.0] };
+        let hex: String = encode(&c).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(hex, "010102000000000000f03f000000000000f0bf");
+    }
+
+    #[test]
+    fn wrong_version_names_both() {
+        let mut s = sensors();
+        s.header.version = 9;
+        let err = decode::<Sensors>(&encode(&s)).unwrap_err();
+        assert_eq!(err, DecodeError::Version { found: 9, expected: PROTOCOL_VERSION });
+        assert!(err.to_string().contains('9') && err.to_string().contains('1'));
+    }
+
+    #[test]
+    fn trailing_and_truncated_bytes_are_refused() {
+        let mut bytes = encode(&sensors());
+        bytes.push(0);
+        assert_eq!(decode::<Sensors>(&bytes), Err(DecodeError::TrailingBytes(1)));
+        bytes.truncate(bytes.len() - 4);
+        assert!(matches!(decode::<Sensors>(&bytes), Err(DecodeError::Malformed(_))));
+        assert!(matches!(decode::<Sensors>(&[]), Err(DecodeError::Malformed(_))));
+    }
+
+    proptest! {
+        #[test]
+        fn round_trip(seq: u64, stamp: u64, c0: i64, c1: i64, x: f64, y: f64, flags: u32) {
+            let s = Sensors {
+                header: Header::new(seq, stamp),
+                encoder_counts: [c0, c1],
+                psd_counts: [c1, c0],
+                applied_current_a: [x, y],
+                flags,
+            };
+            let back: Sensors = decode(&encode(&s)).unwrap();
+            prop_assert_eq!(back.header, s.header);
+            prop_assert_eq!(back.encoder_counts, s.encoder_counts);
+            prop_assert_eq!(back.applied_current_a[0].to_bits(), x.to_bits());
+            prop_assert_eq!(back.applied_current_a[1].to_bits(), y.to_bits());
+        }
+
+        #[test]
+        fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..64)) {
+            let _ = decode::<Sensors>(&bytes);
+            let _ = decode::<Estimate>(&bytes);
+            let _ = decode::<Command>(&bytes);
+        }
+    }
+}

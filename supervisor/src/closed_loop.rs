@@ -1,0 +1,76 @@
+//! The whole loop in one process: plant, observer and controller stepped in lockstep exactly
+//! as the distributed nodes are (DESIGN.md "Time"): Sensors(k) → Estimate(k) → the controller
+//! uses Estimate(k − d) → Command(k) → the plant integrates one period.
+
+use std::collections::VecDeque;
+
+use nalgebra::Vector2;
+use panto_controller::{Controller, Mode, Trajectory, TrajectoryError};
+use panto_model::Config;
+use panto_observer::Observer;
+use panto_plant_sim::{Plant, PlantError};
+use panto_protocol::{Command, Estimate, Sensors, Truth};
+
+/// Why a closed loop cannot be set up.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LoopError {
+    #[error("plant: {0}")]
+    Plant(#[from] PlantError),
+    #[error("trajectory.{0}")]
+    Trajectory(#[from] TrajectoryError),
+}
+
+/// One step of the loop, as a recorder would see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepRecord {
+    pub sensors: Sensors,
+    pub truth: Truth,
+    pub estimate: Estimate,
+    pub command: Command,
+}
+
+/// Plant, observer and controller of one robot, in lockstep.
+#[derive(Debug, Clone)]
+pub struct ClosedLoop {
+    pub plant: Plant,
+    pub observer: Observer,
+    pub controller: Controller,
+    delay_steps: usize,
+    estimates: VecDeque<Estimate>,
+}
+
+impl ClosedLoop {
+    /// The configured robot at rest at the start of `trajectory`, controller in `mode`.
+    pub fn new(config: &Config, mode: Mode, trajectory: Trajectory, seed: u64) -> Result<Self, LoopError> {
+        let mut controller = Controller::from_config(config, mode);
+        controller.set_trajectory(trajectory)?;
+        let start = trajectory.sample(0.0).position_m;
+        let plant = Plant::from_config(config, start.into(), seed)?;
+        let delay_steps = config.control.estimate_delay_steps as usize;
+        Ok(ClosedLoop {
+            plant,
+            observer: Observer::from_config(config),
+            controller,
+            delay_steps,
+            estimates: VecDeque::with_capacity(delay_steps + 1),
+        })
+    }
+
+    /// Runs one control period and returns what crossed the (virtual) bus.
+    pub fn step(&mut self) -> StepRecord {
+        let sensors = self.plant.sensors();
+        let truth = self.plant.truth();
+        let estimate = self.observer.step(&sensors);
+        self.estimates.push_back(estimate);
+        // Estimate(k − d) once the observer has produced it.
+        let delayed = if self.estimates.len() > self.delay_steps { self.estimates.pop_front() } else { None };
+        let command = self.controller.step(&sensors, delayed.as_ref());
+        self.plant.step(&command);
+        StepRecord { sensors, truth, estimate, command }
+    }
+
+    /// True end-effector position at the current step.
+    pub fn position_m(&self) -> Vector2<f64> {
+        Vector2::from(self.plant.truth().position_m)
+    }
+}

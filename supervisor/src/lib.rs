@@ -1,0 +1,16 @@
+//! Supervisor of the pantograph stack: the in-process closed loop, the paper's experiment, the
+//! Monte Carlo over manufacturing tolerances, and their reports. The `pantograph` binary
+//! (src/main.rs) is a thin command-line layer over this library.
+//!
+//! # Layout
+//! - [`closed_loop`]: plant + observer + controller stepped in lockstep in one process;
+//! - [`experiment`]: the four cases on the paper's circles, scored against ground truth;
+//! - [`tolerance`]: Monte Carlo over random link-length errors, on every core;
+//! - [`metrics`]: absolute and offset-removed error statistics;
+//! - [`report`]: tables for people, JSON for scripts.
+
+pub mod closed_loop;
+pub mod experiment;
+pub mod metrics;
+pub mod report;
+pub mod tolerance;
