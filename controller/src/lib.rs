@@ -19,6 +19,7 @@
 //! between 0 and 1 over `dob_fade_s` as estimates are fresh or stale, so it never jumps.
 
 pub mod ik;
+pub mod stability;
 pub mod trajectory;
 
 use nalgebra::{Matrix2, Vector2};
@@ -31,7 +32,17 @@ use panto_protocol::{Command, Estimate, Header, Sensors};
 use serde::{Deserialize, Serialize};
 
 pub use ik::IkIntegrator;
+pub use stability::StabilityError;
 pub use trajectory::{Circle, Reference, Trajectory, TrajectoryError};
+
+/// Why new gains are refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GainError {
+    #[error("{field}: must be finite and {}, got {value}", if *field == "kp_per_s2" { "> 0" } else { ">= 0" })]
+    Invalid { field: &'static str, value: f64 },
+    #[error(transparent)]
+    Unstable(#[from] StabilityError),
+}
 
 /// Where the controller measures the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -144,10 +155,20 @@ struct Measured {
 }
 
 impl Controller {
-    pub fn new(nominal: RobotParams, sensor: SensorParams, control: ControlParams, mode: Mode) -> Self {
+    /// A controller in `mode`; a DOB mode is refused when the loop fails the stability check
+    /// at the configured rate, gains and estimate delay (SCIENCE.md §5).
+    pub fn new(
+        nominal: RobotParams,
+        sensor: SensorParams,
+        control: ControlParams,
+        mode: Mode,
+    ) -> Result<Self, StabilityError> {
+        if mode.dob {
+            stability::check(&control)?;
+        }
         let ts = control.period_s();
         let velocity = || PseudoDerivative::new(control.velocity_filter_rad_s, ts);
-        Controller {
+        Ok(Controller {
             nominal,
             sensor,
             control,
@@ -161,10 +182,10 @@ impl Controller {
             joint_disturbance: Vector2::zeros(),
             task_disturbance: Vector2::zeros(),
             stats: ControllerStats::default(),
-        }
+        })
     }
 
-    pub fn from_config(config: &Config, mode: Mode) -> Self {
+    pub fn from_config(config: &Config, mode: Mode) -> Result<Self, StabilityError> {
         Controller::new(config.robot, config.sensors, config.control, mode)
     }
 
@@ -172,20 +193,29 @@ impl Controller {
         self.mode
     }
 
-    pub fn set_mode(&mut self, mode: Mode) {
+    /// Switches measurement or DOB; turning the DOB on is refused if the loop would be unstable.
+    pub fn set_mode(&mut self, mode: Mode) -> Result<(), StabilityError> {
+        if mode.dob {
+            stability::check(&self.control)?;
+        }
         self.mode = mode;
+        Ok(())
     }
 
-    /// Changes Kp and Kv (both must be finite, Kp > 0, Kv >= 0).
-    pub fn set_gains(&mut self, kp_per_s2: f64, kv_per_s: f64) -> Result<(), TrajectoryError> {
+    /// Changes Kp and Kv; refused (nothing changes) when non-finite, negative, or when the DOB
+    /// is on and the loop would fail the stability check.
+    pub fn set_gains(&mut self, kp_per_s2: f64, kv_per_s: f64) -> Result<(), GainError> {
         if !(kp_per_s2.is_finite() && kp_per_s2 > 0.0) {
-            return Err(TrajectoryError { field: "kp_per_s2", reason: format!("must be finite and > 0, got {kp_per_s2}") });
+            return Err(GainError::Invalid { field: "kp_per_s2", value: kp_per_s2 });
         }
         if !(kv_per_s.is_finite() && kv_per_s >= 0.0) {
-            return Err(TrajectoryError { field: "kv_per_s", reason: format!("must be finite and >= 0, got {kv_per_s}") });
+            return Err(GainError::Invalid { field: "kv_per_s", value: kv_per_s });
         }
-        self.control.kp_per_s2 = kp_per_s2;
-        self.control.kv_per_s = kv_per_s;
+        let control = ControlParams { kp_per_s2, kv_per_s, ..self.control };
+        if self.mode.dob {
+            stability::check(&control)?;
+        }
+        self.control = control;
         Ok(())
     }
 
@@ -379,7 +409,7 @@ mod tests {
     #[test]
     fn stopped_controller_sends_zero_and_refused_trajectory_changes_nothing() {
         let cfg = Config::default_config().unwrap();
-        let mut ctl = Controller::from_config(&cfg, Case::TaskDob.mode());
+        let mut ctl = Controller::from_config(&cfg, Case::TaskDob.mode()).unwrap();
         let s = Sensors {
             header: Header::new(3, 300_000),
             encoder_counts: [628, 395],
@@ -403,7 +433,7 @@ mod tests {
     #[test]
     fn dob_weight_fades_without_jumps() {
         let cfg = Config::default_config().unwrap();
-        let mut ctl = Controller::from_config(&cfg, Case::TaskDob.mode());
+        let mut ctl = Controller::from_config(&cfg, Case::TaskDob.mode()).unwrap();
         let est = |seq| Estimate {
             header: Header::new(seq, 0),
             valid: true,
@@ -426,5 +456,20 @@ mod tests {
         // An estimate too old is stale.
         ctl.update_disturbance(1000, Some(&est(10)));
         assert_eq!(ctl.dob_weight(), 0.0);
+    }
+
+    #[test]
+    fn unstable_dob_settings_are_refused() {
+        let mut cfg = Config::default_config().unwrap();
+        let mut ctl = Controller::from_config(&cfg, Case::TaskPd.mode()).unwrap();
+        assert!(matches!(ctl.set_gains(f64::NAN, 200.0), Err(GainError::Invalid { field: "kp_per_s2", .. })));
+        ctl.set_mode(Case::TaskDob.mode()).unwrap();
+        assert!(matches!(ctl.set_gains(4.0e6, 4000.0), Err(GainError::Unstable(_))));
+        assert_eq!(ctl.mode(), Case::TaskDob.mode());
+        cfg.control.rate_hz = 1000.0;
+        assert!(Controller::from_config(&cfg, Case::JointDob.mode()).is_err());
+        let mut pd = Controller::from_config(&cfg, Case::JointPd.mode()).unwrap();
+        assert!(pd.set_mode(Case::JointDob.mode()).is_err());
+        assert_eq!(pd.mode(), Case::JointPd.mode());
     }
 }

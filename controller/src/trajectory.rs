@@ -241,7 +241,7 @@ mod tests {
             (Circle { center_m: [0.015, 0.2], ..circle() }, "center_m"),
             (Circle { center_m: [f64::INFINITY, 0.06], ..circle() }, "center_m"),
             // Near the top of the workspace the legs stretch.
-            (Circle { center_m: [0.015, 0.076], radius_m: 2e-3, ..circle() }, "radius_m"),
+            (Circle { center_m: [0.015, 0.0775], radius_m: 1e-3, ..circle() }, "radius_m"),
             (Circle { ramp_s: 10.0, ..circle() }, "ramp_s"),
         ];
         for (c, field) in cases {

@@ -250,10 +250,12 @@ mod tests {
     proptest! {
         #[test]
         fn mass_is_symmetric_positive_definite(
-            dx in -0.012..0.012f64, dy in -0.012..0.012f64
+            q1 in 1.2..2.6f64, q4 in 0.5..1.9f64
         ) {
             let r = nominal();
-            let t = evaluate(&r, q_at(&r, [0.015 + dx, 0.065 + dy]), Vector2::zeros()).unwrap();
+            let pose = forward(&r.links, Vector2::new(q1, q4));
+            prop_assume!(pose.is_ok_and(|p| p.singularity().worst().1 >= 0.1));
+            let t = evaluate(&r, Vector2::new(q1, q4), Vector2::zeros()).unwrap();
             let m = t.mass;
             prop_assert_eq!(m[(0, 1)], m[(1, 0)]);
             prop_assert!(m[(0, 0)] > 0.0 && m.determinant() > 0.0);

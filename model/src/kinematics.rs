@@ -316,7 +316,7 @@ mod tests {
 
     #[test]
     fn unreachable_points_are_errors_not_nan() {
-        for p in [[0.015, 0.2], [0.015, 0.0], [0.0, 0.0], [0.2, 0.0], [f64::NAN, 0.06]] {
+        for p in [[0.015, 0.2], [0.015, -0.09], [0.0, 0.0], [0.2, 0.0], [f64::NAN, 0.06]] {
             let r = inverse(&L, Vector2::from(p));
             assert!(r.is_err(), "{p:?} gave {r:?}");
         }
@@ -356,8 +356,15 @@ mod tests {
         assert!(q_out[0] > q_in[0] && q_out[1] < q_in[1]);
     }
 
+    /// Points of the usable workspace: reachable and at least 0.2 from every singularity sine.
     fn workspace_point() -> impl Strategy<Value = Vector2<f64>> {
-        (-0.012..0.012f64, -0.012..0.012f64).prop_map(|(dx, dy)| Vector2::new(PC[0] + dx, PC[1] + dy))
+        (-0.02..0.02f64, -0.02..0.012f64)
+            .prop_map(|(dx, dy)| Vector2::new(PC[0] + dx, PC[1] + dy))
+            .prop_filter("outside the usable workspace", |p| {
+                inverse(&L, *p)
+                    .and_then(|q| forward(&L, q))
+                    .is_ok_and(|pose| pose.singularity().worst().1 >= 0.2)
+            })
     }
 
     proptest! {

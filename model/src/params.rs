@@ -175,6 +175,8 @@ pub struct ControlParams {
     pub dob_fade_s: f64,
     /// Estimates older than this are stale and the compensation fades out.
     pub max_estimate_age_s: f64,
+    /// The DOB loop must be stable for every nominal/actual inertia ratio Mn/M in this range.
+    pub stability_inertia_ratio: [f64; 2],
     /// Trajectories must keep every singularity sine at or above this.
     pub singularity_min_sin: f64,
     /// Trajectories must keep cond(J) at or below this.
@@ -298,6 +300,24 @@ impl RobotParams {
     }
 }
 
+/// One line for a TOML error: where, what, and for a missing key the table it belongs in.
+fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ConfigError {
+    let mut message = e.message().trim().replace('\n', " ");
+    let Some(span) = e.span() else {
+        return ConfigError::Parse { path: origin.to_string(), message };
+    };
+    let start = span.start.min(text.len());
+    let line = 1 + text[..start].matches('\n').count();
+    // A missing key is reported on its table's header line: name the table.
+    let header = text.lines().nth(line - 1).unwrap_or("").trim();
+    if message.starts_with("missing field") && header.starts_with('[') {
+        if let Some(end) = header.find(']') {
+            message = format!("{message} in {}", &header[..=end]);
+        }
+    }
+    ConfigError::Parse { path: format!("{origin} line {line}"), message }
+}
+
 impl Config {
     /// The shipped default (`deploy/robot.toml`).
     pub fn default_config() -> Result<Config, ConfigError> {
@@ -315,14 +335,7 @@ impl Config {
 
     /// Parses and validates TOML text; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
-        let config: Config = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|span| 1 + text[..span.start.min(text.len())].matches('\n').count());
-            let path = match line {
-                Some(line) => format!("{origin} line {line}"),
-                None => origin.to_string(),
-            };
-            ConfigError::Parse { path, message: e.message().trim().replace('\n', " ") }
-        })?;
+        let config: Config = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
         config.validate()?;
         Ok(config)
     }
@@ -381,6 +394,12 @@ impl Config {
         }
         positive("control.dob_fade_s", c.dob_fade_s)?;
         positive("control.max_estimate_age_s", c.max_estimate_age_s)?;
+        let [lo, hi] = c.stability_inertia_ratio;
+        positive("control.stability_inertia_ratio[0]", lo)?;
+        positive("control.stability_inertia_ratio[1]", hi)?;
+        if lo > hi {
+            return Err(invalid("control.stability_inertia_ratio", format!("[{lo}, {hi}] is not an interval")));
+        }
         positive("control.singularity_min_sin", c.singularity_min_sin)?;
         if c.singularity_min_sin >= 1.0 {
             return Err(invalid("control.singularity_min_sin", "must be < 1"));
@@ -446,7 +465,7 @@ mod tests {
         let text = with_line_replaced("payload_kg = 0.003", "");
         let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("payload_kg") && msg.contains("missing"), "{msg}");
+        assert!(msg.contains("payload_kg") && msg.contains("missing") && msg.contains("[robot]"), "{msg}");
         assert!(!msg.contains('\n'), "one line: {msg}");
     }
 

@@ -26,10 +26,14 @@ fn is_exponent(t: &str, i: usize) -> bool {
     i > 0 && t[i + 1..].starts_with(|c: char| c.is_ascii_digit() || c == '-' || c == '+')
 }
 
-fn scaled(text: &str, expected: &'static str, units: &[(&str, f64)]) -> Result<f64, UnitError> {
+/// `units` maps a unit to (multiplier, divisor): dividing by 1e6 rather than multiplying by
+/// 1e-6 keeps `100um` exactly equal to the literal `100e-6`.
+fn scaled(text: &str, expected: &'static str, units: &[(&str, f64, f64)]) -> Result<f64, UnitError> {
     let err = || UnitError { text: text.to_string(), expected };
     let (value, unit) = split_number(text).ok_or_else(err)?;
-    units.iter().find(|(u, _)| *u == unit).map(|(_, s)| value * s).ok_or_else(err)
+    let (_, mul, div) = units.iter().find(|(u, _, _)| *u == unit).ok_or_else(err)?;
+    let v = value * mul / div;
+    v.is_finite().then_some(v).ok_or_else(err)
 }
 
 /// A length in metres from `m`, `mm`, `um`/`µm` or `nm`.
@@ -37,7 +41,7 @@ pub fn parse_length_m(text: &str) -> Result<f64, UnitError> {
     scaled(
         text,
         "a length with a unit (m, mm, um, nm), e.g. 100um",
-        &[("m", 1.0), ("mm", 1e-3), ("um", 1e-6), ("µm", 1e-6), ("μm", 1e-6), ("nm", 1e-9)],
+        &[("m", 1.0, 1.0), ("mm", 1.0, 1e3), ("um", 1.0, 1e6), ("µm", 1.0, 1e6), ("μm", 1.0, 1e6), ("nm", 1.0, 1e9)],
     )
 }
 
@@ -46,13 +50,13 @@ pub fn parse_time_s(text: &str) -> Result<f64, UnitError> {
     scaled(
         text,
         "a time with a unit (s, ms, us, min), e.g. 2s",
-        &[("s", 1.0), ("ms", 1e-3), ("us", 1e-6), ("µs", 1e-6), ("μs", 1e-6), ("min", 60.0)],
+        &[("s", 1.0, 1.0), ("ms", 1.0, 1e3), ("us", 1.0, 1e6), ("µs", 1.0, 1e6), ("μs", 1.0, 1e6), ("min", 60.0, 1.0)],
     )
 }
 
 /// A frequency in hertz from `Hz` or `kHz`.
 pub fn parse_frequency_hz(text: &str) -> Result<f64, UnitError> {
-    scaled(text, "a frequency with a unit (Hz, kHz), e.g. 10kHz", &[("Hz", 1.0), ("kHz", 1e3), ("hz", 1.0), ("khz", 1e3)])
+    scaled(text, "a frequency with a unit (Hz, kHz), e.g. 10kHz", &[("Hz", 1.0, 1.0), ("kHz", 1e3, 1.0), ("hz", 1.0, 1.0), ("khz", 1e3, 1.0)])
 }
 
 /// A point `x,y` of two lengths, e.g. `15mm,65mm`.

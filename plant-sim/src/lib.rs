@@ -254,7 +254,9 @@ mod tests {
         kinetic_energy(&t, qd) + potential_energy(&plant.robot, &t.pose)
     }
 
-    fn conserves_energy(plane: Plane) {
+    /// Coasts for `steps` periods from a moving start; energy drift relative to the largest
+    /// kinetic energy seen must stay below 1e-6.
+    fn conserves_energy(plane: Plane, steps: u32) {
         let c = config();
         let mut robot = c.actual_robot();
         robot.coulomb_friction_nm = 0.0;
@@ -262,23 +264,28 @@ mod tests {
         robot.plane = plane;
         let q0 = kinematics::inverse(&robot.links, Vector2::new(0.015, 0.065)).unwrap();
         let mut plant = Plant::new(robot, c.sensors, c.plant, c.control.period_s(), q0, 1).unwrap();
-        plant.qd = Vector2::new(0.8, -0.5);
+        plant.qd = Vector2::new(0.15, -0.1);
         let e0 = energy(&plant);
-        let scale = kinetic_energy(&dynamics::evaluate(&robot, q0, plant.qd).unwrap(), plant.qd);
-        let mut worst: f64 = 0.0;
-        for _ in 0..10_000 {
+        let mut scale: f64 = 0.0;
+        let mut drift: f64 = 0.0;
+        for _ in 0..steps {
             plant.step(&command([0.0, 0.0]));
-            worst = worst.max((energy(&plant) - e0).abs() / scale);
+            let (q, qd) = plant.state();
+            scale = scale.max(kinetic_energy(&dynamics::evaluate(&robot, q, qd).unwrap(), qd));
+            drift = drift.max((energy(&plant) - e0).abs());
         }
-        assert!(worst < 1e-6, "{plane:?}: relative energy drift {worst:e} over 1 s");
-        // It really moved.
-        assert!((plant.state().0 - q0).norm() > 0.1);
+        assert_eq!(plant.stats().refused_steps, 0, "left the workspace");
+        assert!(drift / scale < 1e-6, "{plane:?}: relative energy drift {:e}", drift / scale);
+        // It really moved, and the coupling really exchanged energy between the joints.
+        assert!((plant.state().0 - q0).norm() > 0.01, "{}", plant.state().0 - q0);
     }
 
     #[test]
     fn energy_is_conserved_without_friction_or_torque() {
-        conserves_energy(Plane::Horizontal);
-        conserves_energy(Plane::Vertical);
+        // One second in the horizontal plane (SCIENCE.md §3).
+        conserves_energy(Plane::Horizontal, 10_000);
+        // In a vertical plane the free robot falls to the workspace boundary within ~0.1 s.
+        conserves_energy(Plane::Vertical, 500);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 use std::collections::VecDeque;
 
 use nalgebra::Vector2;
-use panto_controller::{Controller, Mode, Trajectory, TrajectoryError};
+use panto_controller::{Controller, Mode, StabilityError, Trajectory, TrajectoryError};
 use panto_model::Config;
 use panto_observer::Observer;
 use panto_plant_sim::{Plant, PlantError};
@@ -15,9 +15,31 @@ use panto_protocol::{Command, Estimate, Sensors, Truth};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LoopError {
     #[error("plant: {0}")]
-    Plant(#[from] PlantError),
+    Plant(PlantError),
     #[error("trajectory.{0}")]
-    Trajectory(#[from] TrajectoryError),
+    Trajectory(TrajectoryError),
+    #[error("{0}")]
+    Unstable(StabilityError),
+}
+
+// Plain `From` impls rather than `#[from]`: the message already contains the inner error, and a
+// source would make `{:#}` print it twice.
+impl From<PlantError> for LoopError {
+    fn from(e: PlantError) -> Self {
+        LoopError::Plant(e)
+    }
+}
+
+impl From<TrajectoryError> for LoopError {
+    fn from(e: TrajectoryError) -> Self {
+        LoopError::Trajectory(e)
+    }
+}
+
+impl From<StabilityError> for LoopError {
+    fn from(e: StabilityError) -> Self {
+        LoopError::Unstable(e)
+    }
 }
 
 /// One step of the loop, as a recorder would see it.
@@ -42,7 +64,7 @@ pub struct ClosedLoop {
 impl ClosedLoop {
     /// The configured robot at rest at the start of `trajectory`, controller in `mode`.
     pub fn new(config: &Config, mode: Mode, trajectory: Trajectory, seed: u64) -> Result<Self, LoopError> {
-        let mut controller = Controller::from_config(config, mode);
+        let mut controller = Controller::from_config(config, mode)?;
         controller.set_trajectory(trajectory)?;
         let start = trajectory.sample(0.0).position_m;
         let plant = Plant::from_config(config, start.into(), seed)?;
