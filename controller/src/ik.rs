@@ -20,9 +20,18 @@ pub struct IkIntegrator {
 
 impl IkIntegrator {
     /// Starts at the closed-form solution for `x0` (paper branch).
-    pub fn new(links: Links, gain_per_step: f64, x0: Vector2<f64>) -> Result<Self, KinematicsError> {
+    pub fn new(
+        links: Links,
+        gain_per_step: f64,
+        x0: Vector2<f64>,
+    ) -> Result<Self, KinematicsError> {
         let q = inverse(&links, x0)?;
-        Ok(IkIntegrator { links, gain_per_step, q, x_prev: x0 })
+        Ok(IkIntegrator {
+            links,
+            gain_per_step,
+            q,
+            x_prev: x0,
+        })
     }
 
     /// Joint angles for the next sample `x`. On error the state is unchanged.
@@ -65,7 +74,10 @@ mod tests {
         let mut worst_late = 0.0f64;
         for k in 0..20_000 {
             let t = f64::from(k) * 1e-4;
-            let x = Vector2::new(0.015 + 50e-6 * (3.0 * t).cos(), 0.065 + 50e-6 * (3.0 * t).sin());
+            let x = Vector2::new(
+                0.015 + 50e-6 * (3.0 * t).cos(),
+                0.065 + 50e-6 * (3.0 * t).sin(),
+            );
             let q = ik.update(x).unwrap();
             if k > 100 {
                 let p = forward(&links, q).unwrap().position_m;

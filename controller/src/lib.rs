@@ -206,12 +206,22 @@ impl Controller {
     /// is on and the loop would fail the stability check.
     pub fn set_gains(&mut self, kp_per_s2: f64, kv_per_s: f64) -> Result<(), GainError> {
         if !(kp_per_s2.is_finite() && kp_per_s2 > 0.0) {
-            return Err(GainError::Invalid { field: "kp_per_s2", value: kp_per_s2 });
+            return Err(GainError::Invalid {
+                field: "kp_per_s2",
+                value: kp_per_s2,
+            });
         }
         if !(kv_per_s.is_finite() && kv_per_s >= 0.0) {
-            return Err(GainError::Invalid { field: "kv_per_s", value: kv_per_s });
+            return Err(GainError::Invalid {
+                field: "kv_per_s",
+                value: kv_per_s,
+            });
         }
-        let control = ControlParams { kp_per_s2, kv_per_s, ..self.control };
+        let control = ControlParams {
+            kp_per_s2,
+            kv_per_s,
+            ..self.control
+        };
         if self.mode.dob {
             stability::check(&control)?;
         }
@@ -231,7 +241,11 @@ impl Controller {
     /// Validates and starts `trajectory` at the next step; a refused trajectory changes nothing.
     pub fn set_trajectory(&mut self, trajectory: Trajectory) -> Result<(), TrajectoryError> {
         trajectory.validate(&self.nominal.links, &self.control)?;
-        self.active = Some(Active { trajectory, start_seq: None, reference_ik: None });
+        self.active = Some(Active {
+            trajectory,
+            start_seq: None,
+            reference_ik: None,
+        });
         Ok(())
     }
 
@@ -253,7 +267,7 @@ impl Controller {
         self.update_disturbance(seq, estimate);
         let current = match self.measure(sensors) {
             Ok(measured) => match self.effort(seq, &measured) {
-                Ok(Some(torque)) => self.to_current(torque),
+                Ok(Some(torque)) => self.current_for(torque),
                 Ok(None) => Vector2::zeros(),
                 Err(_) => {
                     self.stats.faults += 1;
@@ -265,13 +279,17 @@ impl Controller {
                 Vector2::zeros()
             }
         };
-        Command { header: Header::new(seq, sensors.header.stamp_ns), current_a: current.into() }
+        Command {
+            header: Header::new(seq, sensors.header.stamp_ns),
+            current_a: current.into(),
+        }
     }
 
     /// Ramps the compensation weight and keeps the newest fresh estimate.
     fn update_disturbance(&mut self, seq: u64, estimate: Option<&Estimate>) {
         let max_age = (self.control.max_estimate_age_s * self.control.rate_hz).round() as u64;
-        let fresh = estimate.filter(|e| e.valid && e.header.seq <= seq && seq - e.header.seq <= max_age);
+        let fresh =
+            estimate.filter(|e| e.valid && e.header.seq <= seq && seq - e.header.seq <= max_age);
         let step = self.control.period_s() / self.control.dob_fade_s;
         match fresh {
             Some(e) if self.mode.dob => {
@@ -293,16 +311,22 @@ impl Controller {
     }
 
     fn measure(&mut self, sensors: &Sensors) -> Result<Measured, KinematicsError> {
-        let q_enc = encoder_angles(&self.sensor, self.nominal.gear_ratio, sensors.encoder_counts);
+        let q_enc = encoder_angles(
+            &self.sensor,
+            self.nominal.gear_ratio,
+            sensors.encoder_counts,
+        );
         let qd_enc = self.encoder_velocity.update(q_enc);
         let x = psd_position(&self.sensor, sensors.psd_counts);
         let xd = self.psd_velocity.update(x);
         let q_x = match self.measured_ik.as_mut() {
             Some(ik) => ik.update(x),
-            None => IkIntegrator::new(self.nominal.links, self.control.ik_gain_per_step, x).map(|ik| {
-                self.measured_ik = Some(ik);
-                ik.joints()
-            }),
+            None => {
+                IkIntegrator::new(self.nominal.links, self.control.ik_gain_per_step, x).map(|ik| {
+                    self.measured_ik = Some(ik);
+                    ik.joints()
+                })
+            }
         };
         let q_x = match q_x {
             Ok(q) => q,
@@ -318,14 +342,26 @@ impl Controller {
         };
         let qd_x = self.psd_joint_velocity.update(q_x);
         Ok(match self.mode.measurement {
-            Measurement::Joint => Measured { q: q_enc, qd: qd_enc, x, xd },
-            Measurement::Task => Measured { q: q_x, qd: qd_x, x, xd },
+            Measurement::Joint => Measured {
+                q: q_enc,
+                qd: qd_enc,
+                x,
+                xd,
+            },
+            Measurement::Task => Measured {
+                q: q_x,
+                qd: qd_x,
+                x,
+                xd,
+            },
         })
     }
 
     /// Joint torque for this step, or None when stopped.
     fn effort(&mut self, seq: u64, m: &Measured) -> Result<Option<Vector2<f64>>, KinematicsError> {
-        let Some(active) = self.active.as_mut() else { return Ok(None) };
+        let Some(active) = self.active.as_mut() else {
+            return Ok(None);
+        };
         let start = *active.start_seq.get_or_insert(seq);
         let t = seq.saturating_sub(start) as f64 * self.control.period_s();
         let r = active.trajectory.sample(t);
@@ -342,7 +378,9 @@ impl Controller {
         let pose_d = forward(&links, q_d)?;
         let j_inv_d = pose_d.jacobian_inverse(&links)?;
         let qd_d = j_inv_d * r.velocity_m_s;
-        let jdot_qdot_d = pose_d.rates(&links, &pose_d.jacobian(&links), qd_d).position_ddot_vp;
+        let jdot_qdot_d = pose_d
+            .rates(&links, &pose_d.jacobian(&links), qd_d)
+            .position_ddot_vp;
         let qdd_d = j_inv_d * (r.acceleration_m_s2 - jdot_qdot_d);
 
         let (kp, kv) = (self.control.kp_per_s2, self.control.kv_per_s);
@@ -363,15 +401,17 @@ impl Controller {
                 let j_inv = pose.jacobian_inverse(&links)?;
                 let terms = evaluate_at(&self.nominal, &pose, j_inv * m.xd);
                 let task = terms.task_space(&self.nominal)?;
-                let xdd_ref = r.acceleration_m_s2 + kp * (r.position_m - m.x) + kv * (r.velocity_m_s - m.xd);
-                let force = task.bias + task.gravity + w * self.task_disturbance + task.mass * xdd_ref;
+                let xdd_ref =
+                    r.acceleration_m_s2 + kp * (r.position_m - m.x) + kv * (r.velocity_m_s - m.xd);
+                let force =
+                    task.bias + task.gravity + w * self.task_disturbance + task.mass * xdd_ref;
                 terms.jacobian.transpose() * force
             }
         };
         Ok(Some(torque))
     }
 
-    fn to_current(&mut self, torque: Vector2<f64>) -> Vector2<f64> {
+    fn current_for(&mut self, torque: Vector2<f64>) -> Vector2<f64> {
         let per_amp = self.nominal.gear_ratio * self.nominal.torque_constant_nm_per_a;
         let limit = self.nominal.current_limit_a;
         let current = torque / per_amp;
@@ -462,9 +502,18 @@ mod tests {
     fn unstable_dob_settings_are_refused() {
         let mut cfg = Config::default_config().unwrap();
         let mut ctl = Controller::from_config(&cfg, Case::TaskPd.mode()).unwrap();
-        assert!(matches!(ctl.set_gains(f64::NAN, 200.0), Err(GainError::Invalid { field: "kp_per_s2", .. })));
+        assert!(matches!(
+            ctl.set_gains(f64::NAN, 200.0),
+            Err(GainError::Invalid {
+                field: "kp_per_s2",
+                ..
+            })
+        ));
         ctl.set_mode(Case::TaskDob.mode()).unwrap();
-        assert!(matches!(ctl.set_gains(4.0e6, 4000.0), Err(GainError::Unstable(_))));
+        assert!(matches!(
+            ctl.set_gains(4.0e6, 4000.0),
+            Err(GainError::Unstable(_))
+        ));
         assert_eq!(ctl.mode(), Case::TaskDob.mode());
         cfg.control.rate_hz = 1000.0;
         assert!(Controller::from_config(&cfg, Case::JointDob.mode()).is_err());

@@ -58,7 +58,8 @@ impl LoopSpec {
         let (y, w, y_prev, v_prev, z_prev, u_prev) = (s[0], s[1], s[2], s[3], s[4], s[5]);
         let history = &s[6..];
         let gl = self.velocity_filter_rad_s * ts;
-        let v = (2.0 - gl) / (2.0 + gl) * v_prev + 2.0 * self.velocity_filter_rad_s / (2.0 + gl) * (y - y_prev);
+        let v = (2.0 - gl) / (2.0 + gl) * v_prev
+            + 2.0 * self.velocity_filter_rad_s / (2.0 + gl) * (y - y_prev);
         let g = self.dob_gain_rad_s;
         let z = (z_prev + g * ts * (u_prev + g * mn * v)) / (1.0 + g * ts);
         let d_hat = z - g * mn * v;
@@ -89,7 +90,10 @@ impl LoopSpec {
             }
             unit[col] = 0.0;
         }
-        a.complex_eigenvalues().iter().map(|l| l.norm()).fold(0.0, f64::max)
+        a.complex_eigenvalues()
+            .iter()
+            .map(|l| l.norm())
+            .fold(0.0, f64::max)
     }
 
     pub fn is_stable(&self) -> bool {
@@ -123,7 +127,7 @@ pub fn check(control: &ControlParams) -> Result<(), StabilityError> {
         let ratio = low * (high / low).powf(f64::from(i) / f64::from(points - 1));
         let spec = LoopSpec::from_control(control, ratio);
         let radius = spec.spectral_radius();
-        if !(radius < 1.0) {
+        if radius.is_nan() || radius >= 1.0 {
             return Err(StabilityError {
                 rate_hz: control.rate_hz,
                 kp: control.kp_per_s2,
@@ -156,7 +160,13 @@ mod tests {
 
     /// Largest inertia-ratio interval around 1 that stays stable, by bisection on each side.
     fn ratio_range(s: LoopSpec) -> (f64, f64) {
-        let stable = |r: f64| LoopSpec { inertia_ratio: r, ..s }.is_stable();
+        let stable = |r: f64| {
+            LoopSpec {
+                inertia_ratio: r,
+                ..s
+            }
+            .is_stable()
+        };
         let bisect = |mut inside: f64, mut outside: f64| {
             for _ in 0..40 {
                 let mid = (inside * outside).sqrt();
@@ -184,7 +194,10 @@ mod tests {
     fn one_khz_is_much_less_robust_than_ten_khz() {
         let (lo10, hi10) = ratio_range(spec(1e-4, 1));
         let (lo1, hi1) = ratio_range(spec(1e-3, 1));
-        assert!(hi1 / lo1 < 0.5 * hi10 / lo10, "1 kHz [{lo1:.2}, {hi1:.2}] vs 10 kHz [{lo10:.2}, {hi10:.2}]");
+        assert!(
+            hi1 / lo1 < 0.5 * hi10 / lo10,
+            "1 kHz [{lo1:.2}, {hi1:.2}] vs 10 kHz [{lo10:.2}, {hi10:.2}]"
+        );
     }
 
     #[test]
@@ -192,7 +205,11 @@ mod tests {
         assert!(!spec(1e-3, 1).critically_damped(400.0).is_stable());
         assert!(!spec(1e-4, 1).critically_damped(4000.0).is_stable());
         // Without the DOB a plain PD on a unit mass is stable at the default gains.
-        assert!(LoopSpec { dob: false, ..spec(1e-3, 1) }.is_stable());
+        assert!(LoopSpec {
+            dob: false,
+            ..spec(1e-3, 1)
+        }
+        .is_stable());
     }
 
     #[test]
@@ -228,7 +245,10 @@ mod tests {
         assert!(lo < 0.15 && hi > 3.3, "10 kHz d = 1: [{lo:.3}, {hi:.3}]");
         // 1 kHz: marginal, ωn ≤ ~100 and Mn/M in [0.19, 1.38].
         let (lo, hi) = ratio_range(spec(1e-3, 0));
-        assert!((lo - 0.19).abs() < 0.02 && (hi - 1.38).abs() < 0.05, "1 kHz d = 0: [{lo:.3}, {hi:.3}]");
+        assert!(
+            (lo - 0.19).abs() < 0.02 && (hi - 1.38).abs() < 0.05,
+            "1 kHz d = 0: [{lo:.3}, {hi:.3}]"
+        );
         let wn = max_wn(spec(1e-3, 0));
         assert!((95.0..=125.0).contains(&wn), "1 kHz ωn max {wn}");
         // 1 kHz with one sample of delay: no margin left above Mn/M = 1.
@@ -236,7 +256,10 @@ mod tests {
         assert!(hi < 1.05, "1 kHz d = 1: upper Mn/M {hi:.3}");
         for (ts, d) in [(1e-4, 0), (1e-4, 1), (1e-3, 0), (1e-3, 1)] {
             let (lo, hi) = ratio_range(spec(ts, d));
-            println!("Ts = {ts:e} s, d = {d}: Mn/M in [{lo:.3}, {hi:.3}] at ωn = 100, stable to ωn = {}", max_wn(spec(ts, d)));
+            println!(
+                "Ts = {ts:e} s, d = {d}: Mn/M in [{lo:.3}, {hi:.3}] at ωn = 100, stable to ωn = {}",
+                max_wn(spec(ts, d))
+            );
         }
     }
 }

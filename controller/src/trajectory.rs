@@ -36,7 +36,9 @@ pub struct Circle {
 pub enum Trajectory {
     Circle(Circle),
     /// Hold the end effector at a point.
-    Hold { position_m: [f64; 2] },
+    Hold {
+        position_m: [f64; 2],
+    },
 }
 
 /// Why a trajectory is refused, naming the field at fault.
@@ -48,7 +50,10 @@ pub struct TrajectoryError {
 }
 
 fn refuse(field: &'static str, reason: impl Into<String>) -> TrajectoryError {
-    TrajectoryError { field, reason: reason.into() }
+    TrajectoryError {
+        field,
+        reason: reason.into(),
+    }
 }
 
 impl Circle {
@@ -69,7 +74,13 @@ impl Circle {
         let total = TAU * self.turns;
         let end = self.duration_s();
         // Smoothstep s(u) = 3u² − 2u³, its integral u³ − u⁴/2 and derivative 6u(1 − u).
-        let ramp = |u: f64| (tr * (u.powi(3) - 0.5 * u.powi(4)), 3.0 * u * u - 2.0 * u.powi(3), 6.0 * u * (1.0 - u));
+        let ramp = |u: f64| {
+            (
+                tr * (u.powi(3) - 0.5 * u.powi(4)),
+                3.0 * u * u - 2.0 * u.powi(3),
+                6.0 * u * (1.0 - u),
+            )
+        };
         if t <= 0.0 {
             (0.0, 0.0, 0.0)
         } else if t < tr {
@@ -102,21 +113,36 @@ impl Circle {
             return Err(refuse("center_m", "must be finite"));
         }
         if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
-            return Err(refuse("radius_m", format!("must be a finite length > 0, got {}", self.radius_m)));
+            return Err(refuse(
+                "radius_m",
+                format!("must be a finite length > 0, got {}", self.radius_m),
+            ));
         }
         if !(self.period_s.is_finite() && self.period_s > 0.0) {
-            return Err(refuse("period_s", format!("must be a finite time > 0, got {}", self.period_s)));
+            return Err(refuse(
+                "period_s",
+                format!("must be a finite time > 0, got {}", self.period_s),
+            ));
         }
         if !(self.turns.is_finite() && self.turns > 0.0 && self.turns <= 1.0e6) {
-            return Err(refuse("turns", format!("must be in (0, 1e6], got {}", self.turns)));
+            return Err(refuse(
+                "turns",
+                format!("must be in (0, 1e6], got {}", self.turns),
+            ));
         }
         if !(self.ramp_s.is_finite() && self.ramp_s >= 0.0) {
-            return Err(refuse("ramp_s", format!("must be a finite time >= 0, got {}", self.ramp_s)));
+            return Err(refuse(
+                "ramp_s",
+                format!("must be a finite time >= 0, got {}", self.ramp_s),
+            ));
         }
         if self.ramp_s > self.turns * self.period_s {
             return Err(refuse(
                 "ramp_s",
-                format!("ramps of {} s do not fit in {} turns of {} s", self.ramp_s, self.turns, self.period_s),
+                format!(
+                    "ramps of {} s do not fit in {} turns of {} s",
+                    self.ramp_s, self.turns, self.period_s
+                ),
             ));
         }
         Ok(())
@@ -153,11 +179,13 @@ impl Trajectory {
                 if !position_m.iter().all(|v| v.is_finite()) {
                     return Err(refuse("position_m", "must be finite"));
                 }
-                check_point(links, control, Vector2::from(*position_m)).map_err(|r| refuse("position_m", r))
+                check_point(links, control, Vector2::from(*position_m))
+                    .map_err(|r| refuse("position_m", r))
             }
             Trajectory::Circle(c) => {
                 c.check_fields()?;
-                check_point(links, control, Vector2::from(c.center_m)).map_err(|r| refuse("center_m", r))?;
+                check_point(links, control, Vector2::from(c.center_m))
+                    .map_err(|r| refuse("center_m", r))?;
                 // The whole circle, finely enough that a 1 mm circle is sampled every 9 µm.
                 let n = 360;
                 for i in 0..n {
@@ -197,7 +225,13 @@ mod tests {
     use panto_model::Config;
 
     fn circle() -> Circle {
-        Circle { center_m: [0.015, 0.065], radius_m: 50e-6, period_s: 2.0, turns: 3.0, ramp_s: 0.5 }
+        Circle {
+            center_m: [0.015, 0.065],
+            radius_m: 50e-6,
+            period_s: 2.0,
+            turns: 3.0,
+            ramp_s: 0.5,
+        }
     }
 
     #[test]
@@ -235,20 +269,65 @@ mod tests {
         let (l, ctl) = (&cfg.robot.links, &cfg.control);
         assert!(Trajectory::Circle(circle()).validate(l, ctl).is_ok());
         let cases: [(Circle, &str); 7] = [
-            (Circle { radius_m: f64::NAN, ..circle() }, "radius_m"),
-            (Circle { radius_m: -1e-4, ..circle() }, "radius_m"),
-            (Circle { period_s: 0.0, ..circle() }, "period_s"),
-            (Circle { center_m: [0.015, 0.2], ..circle() }, "center_m"),
-            (Circle { center_m: [f64::INFINITY, 0.06], ..circle() }, "center_m"),
+            (
+                Circle {
+                    radius_m: f64::NAN,
+                    ..circle()
+                },
+                "radius_m",
+            ),
+            (
+                Circle {
+                    radius_m: -1e-4,
+                    ..circle()
+                },
+                "radius_m",
+            ),
+            (
+                Circle {
+                    period_s: 0.0,
+                    ..circle()
+                },
+                "period_s",
+            ),
+            (
+                Circle {
+                    center_m: [0.015, 0.2],
+                    ..circle()
+                },
+                "center_m",
+            ),
+            (
+                Circle {
+                    center_m: [f64::INFINITY, 0.06],
+                    ..circle()
+                },
+                "center_m",
+            ),
             // Near the top of the workspace the legs stretch.
-            (Circle { center_m: [0.015, 0.0775], radius_m: 1e-3, ..circle() }, "radius_m"),
-            (Circle { ramp_s: 10.0, ..circle() }, "ramp_s"),
+            (
+                Circle {
+                    center_m: [0.015, 0.0775],
+                    radius_m: 1e-3,
+                    ..circle()
+                },
+                "radius_m",
+            ),
+            (
+                Circle {
+                    ramp_s: 10.0,
+                    ..circle()
+                },
+                "ramp_s",
+            ),
         ];
         for (c, field) in cases {
             let err = Trajectory::Circle(c).validate(l, ctl).unwrap_err();
             assert_eq!(err.field, field, "{c:?}: {err}");
         }
-        let hold = Trajectory::Hold { position_m: [0.0, 0.0] };
+        let hold = Trajectory::Hold {
+            position_m: [0.0, 0.0],
+        };
         assert_eq!(hold.validate(l, ctl).unwrap_err().field, "position_m");
     }
 }

@@ -42,7 +42,11 @@ pub struct TaskSpaceTerms {
 }
 
 /// Evaluates M, b, g and J̇q̇ at (q, q̇) on the paper's kinematic branch.
-pub fn evaluate(robot: &RobotParams, q: Vector2<f64>, qd: Vector2<f64>) -> Result<DynamicsTerms, KinematicsError> {
+pub fn evaluate(
+    robot: &RobotParams,
+    q: Vector2<f64>,
+    qd: Vector2<f64>,
+) -> Result<DynamicsTerms, KinematicsError> {
     let pose = forward(&robot.links, q)?;
     Ok(evaluate_at(robot, &pose, qd))
 }
@@ -64,8 +68,14 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
     let half3 = 0.5 * l.l3_m;
     let ep2 = e_perp(t2);
     let ep3 = e_perp(t3);
-    let jv2 = Matrix2::from_columns(&[l.l1_m * e_perp(q1) + half2 * ep2 * jt2[0], half2 * ep2 * jt2[1]]);
-    let jv3 = Matrix2::from_columns(&[half3 * ep3 * jt3[0], l.l4_m * e_perp(q4) + half3 * ep3 * jt3[1]]);
+    let jv2 = Matrix2::from_columns(&[
+        l.l1_m * e_perp(q1) + half2 * ep2 * jt2[0],
+        half2 * ep2 * jt2[1],
+    ]);
+    let jv3 = Matrix2::from_columns(&[
+        half3 * ep3 * jt3[0],
+        l.l4_m * e_perp(q4) + half3 * ep3 * jt3[1],
+    ]);
 
     let i2 = m2 * l.l2_m * l.l2_m / 12.0;
     let i3 = m3 * l.l3_m * l.l3_m / 12.0;
@@ -88,8 +98,10 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
     // Velocity-product accelerations of the distal COMs (the proximal links rotate about fixed
     // axes and contribute none).
     let (t2d, t3d) = (rates.theta2_dot, rates.theta3_dot);
-    let a2 = -l.l1_m * e(q1) * qd[0] * qd[0] + half2 * (ep2 * rates.theta2_ddot_vp - e(t2) * t2d * t2d);
-    let a3 = -l.l4_m * e(q4) * qd[1] * qd[1] + half3 * (ep3 * rates.theta3_ddot_vp - e(t3) * t3d * t3d);
+    let a2 =
+        -l.l1_m * e(q1) * qd[0] * qd[0] + half2 * (ep2 * rates.theta2_ddot_vp - e(t2) * t2d * t2d);
+    let a3 =
+        -l.l4_m * e(q4) * qd[1] * qd[1] + half3 * (ep3 * rates.theta3_ddot_vp - e(t3) * t3d * t3d);
     let bias = m2 * jv2.transpose() * a2
         + i2 * jt2.transpose() * rates.theta2_ddot_vp
         + m3 * jv3.transpose() * a3
@@ -107,7 +119,14 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
         }
     };
 
-    DynamicsTerms { pose: *pose, jacobian: j, mass, bias, gravity, jdot_qdot: rates.position_ddot_vp }
+    DynamicsTerms {
+        pose: *pose,
+        jacobian: j,
+        mass,
+        bias,
+        gravity,
+        jdot_qdot: rates.position_ddot_vp,
+    }
 }
 
 impl DynamicsTerms {
@@ -188,7 +207,9 @@ mod tests {
     #[test]
     fn mass_changes_little_over_a_small_circle() {
         let r = nominal();
-        let m0 = evaluate(&r, q_at(&r, [0.015, 0.065]), Vector2::zeros()).unwrap().mass;
+        let m0 = evaluate(&r, q_at(&r, [0.015, 0.065]), Vector2::zeros())
+            .unwrap()
+            .mass;
         for i in 0..36 {
             let a = f64::from(i) * std::f64::consts::TAU / 36.0;
             let p = [0.015 + 50e-6 * a.cos(), 0.065 + 50e-6 * a.sin()];
@@ -211,10 +232,16 @@ mod tests {
         for i in 0..2 {
             let mut dq = Vector2::zeros();
             dq[i] = h;
-            grad[i] = 0.5 * (qd.dot(&(m_at(q + dq) * qd)) - qd.dot(&(m_at(q - dq) * qd))) / (2.0 * h);
+            grad[i] =
+                0.5 * (qd.dot(&(m_at(q + dq) * qd)) - qd.dot(&(m_at(q - dq) * qd))) / (2.0 * h);
         }
         let expect = mdot * qd - grad;
-        assert!((t.bias - expect).norm() < 1e-6 * expect.norm().max(1e-9), "b = {} vs {}", t.bias, expect);
+        assert!(
+            (t.bias - expect).norm() < 1e-6 * expect.norm().max(1e-9),
+            "b = {} vs {}",
+            t.bias,
+            expect
+        );
     }
 
     #[test]
@@ -230,11 +257,18 @@ mod tests {
             let vp = potential_energy(&r, &forward(&r.links, q + dq).unwrap());
             let vm = potential_energy(&r, &forward(&r.links, q - dq).unwrap());
             let fd = (vp - vm) / (2.0 * h);
-            assert!((fd - t.gravity[i]).abs() < 1e-8, "g[{i}] = {} vs {fd}", t.gravity[i]);
+            assert!(
+                (fd - t.gravity[i]).abs() < 1e-8,
+                "g[{i}] = {} vs {fd}",
+                t.gravity[i]
+            );
         }
         let mut flat = r;
         flat.plane = Plane::Horizontal;
-        assert_eq!(evaluate(&flat, q, Vector2::zeros()).unwrap().gravity, Vector2::zeros());
+        assert_eq!(
+            evaluate(&flat, q, Vector2::zeros()).unwrap().gravity,
+            Vector2::zeros()
+        );
     }
 
     #[test]

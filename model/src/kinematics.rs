@@ -74,12 +74,18 @@ impl SingularityMeasures {
     /// The smallest |sin| and which singularity it belongs to.
     pub fn worst(&self) -> (&'static str, f64) {
         [
-            ("distal links collinear |sin(θ3 − θ2)|", self.distal_sin.abs()),
+            (
+                "distal links collinear |sin(θ3 − θ2)|",
+                self.distal_sin.abs(),
+            ),
             ("leg 1 stretched/folded |sin(θ2 − q1)|", self.leg1_sin.abs()),
             ("leg 4 stretched/folded |sin(θ3 − q4)|", self.leg4_sin.abs()),
         ]
         .into_iter()
-        .fold(("", f64::INFINITY), |acc, m| if m.1 < acc.1 { m } else { acc })
+        .fold(
+            ("", f64::INFINITY),
+            |acc, m| if m.1 < acc.1 { m } else { acc },
+        )
     }
 }
 
@@ -102,7 +108,11 @@ pub fn forward(links: &Links, q: Vector2<f64>) -> Result<Pose, KinematicsError> 
 }
 
 /// Forward kinematics by circle intersection on the chosen branch.
-pub fn forward_branch(links: &Links, q: Vector2<f64>, branch: FkBranch) -> Result<Pose, KinematicsError> {
+pub fn forward_branch(
+    links: &Links,
+    q: Vector2<f64>,
+    branch: FkBranch,
+) -> Result<Pose, KinematicsError> {
     if !(q[0].is_finite() && q[1].is_finite()) {
         return Err(KinematicsError::NonFinite);
     }
@@ -118,7 +128,7 @@ pub fn forward_branch(links: &Links, q: Vector2<f64>, branch: FkBranch) -> Resul
     let (l2, l3) = (links.l2_m, links.l3_m);
     let a = (l2 * l2 - l3 * l3 + d * d) / (2.0 * d);
     let h2 = l2 * l2 - a * a;
-    if !(h2 >= 0.0) {
+    if h2.is_nan() || h2 < 0.0 {
         return Err(open);
     }
     let h = match branch {
@@ -128,7 +138,12 @@ pub fn forward_branch(links: &Links, q: Vector2<f64>, branch: FkBranch) -> Resul
     let p = b1 + a * u + h * Vector2::new(-u[1], u[0]);
     let theta2 = (p[1] - b1[1]).atan2(p[0] - b1[0]);
     let theta3 = (p[1] - b4[1]).atan2(p[0] - b4[0]);
-    Ok(Pose { q, theta2, theta3, position_m: p })
+    Ok(Pose {
+        q,
+        theta2,
+        theta3,
+        position_m: p,
+    })
 }
 
 /// Inverse kinematics on the paper's branch (elbows out).
@@ -138,7 +153,11 @@ pub fn inverse(links: &Links, p: Vector2<f64>) -> Result<Vector2<f64>, Kinematic
 
 /// Inverse kinematics, closed form, on the chosen branch. Never returns NaN: an acos argument
 /// outside [−1, 1] is an [`KinematicsError::Unreachable`].
-pub fn inverse_branch(links: &Links, p: Vector2<f64>, branch: IkBranch) -> Result<Vector2<f64>, KinematicsError> {
+pub fn inverse_branch(
+    links: &Links,
+    p: Vector2<f64>,
+    branch: IkBranch,
+) -> Result<Vector2<f64>, KinematicsError> {
     if !(p[0].is_finite() && p[1].is_finite()) {
         return Err(KinematicsError::NonFinite);
     }
@@ -224,10 +243,16 @@ impl Pose {
         let (a, b) = self.a_b(links);
         let tiny = 1e-9 * links.l1_m.max(links.l4_m);
         if b[0].abs() < tiny {
-            return Err(KinematicsError::Singular { measure: "sin(θ2 − q1)", value: b[0] });
+            return Err(KinematicsError::Singular {
+                measure: "sin(θ2 − q1)",
+                value: b[0],
+            });
         }
         if b[1].abs() < tiny {
-            return Err(KinematicsError::Singular { measure: "sin(θ3 − q4)", value: b[1] });
+            return Err(KinematicsError::Singular {
+                measure: "sin(θ3 − q4)",
+                value: b[1],
+            });
         }
         Ok(Matrix2::new(
             a[(0, 0)] / b[0],
@@ -238,7 +263,11 @@ impl Pose {
     }
 
     /// Rows Jθ2, Jθ3 with θ̇2 = Jθ2 q̇, θ̇3 = Jθ3 q̇, given J.
-    pub fn distal_jacobians(&self, links: &Links, j: &Matrix2<f64>) -> (RowVector2<f64>, RowVector2<f64>) {
+    pub fn distal_jacobians(
+        &self,
+        links: &Links,
+        j: &Matrix2<f64>,
+    ) -> (RowVector2<f64>, RowVector2<f64>) {
         let jt2 = (e_perp(self.theta2).transpose() * j
             - RowVector2::new(links.l1_m * (self.theta2 - self.q[0]).cos(), 0.0))
             / links.l2_m;
@@ -307,8 +336,16 @@ mod tests {
     #[test]
     fn science_test_vector_at_q_2_1p2() {
         let pose = forward(&L, Vector2::new(2.0, 1.2)).unwrap();
-        assert!(close(pose.position_m[0], 0.013541, 2e-6), "{}", pose.position_m);
-        assert!(close(pose.position_m[1], 0.062617, 2e-6), "{}", pose.position_m);
+        assert!(
+            close(pose.position_m[0], 0.013541, 2e-6),
+            "{}",
+            pose.position_m
+        );
+        assert!(
+            close(pose.position_m[1], 0.062617, 2e-6),
+            "{}",
+            pose.position_m
+        );
         let j = pose.jacobian(&L);
         let expect = Matrix2::new(-0.024655, -0.025314, -0.030123, 0.029116);
         assert!((j - expect).abs().max() < 2e-6, "J = {j}");
@@ -316,7 +353,13 @@ mod tests {
 
     #[test]
     fn unreachable_points_are_errors_not_nan() {
-        for p in [[0.015, 0.2], [0.015, -0.09], [0.0, 0.0], [0.2, 0.0], [f64::NAN, 0.06]] {
+        for p in [
+            [0.015, 0.2],
+            [0.015, -0.09],
+            [0.0, 0.0],
+            [0.2, 0.0],
+            [f64::NAN, 0.06],
+        ] {
             let r = inverse(&L, Vector2::from(p));
             assert!(r.is_err(), "{p:?} gave {r:?}");
         }
@@ -325,7 +368,10 @@ mod tests {
             forward(&L, Vector2::new(std::f64::consts::PI, 0.0)),
             Err(KinematicsError::LoopOpen { .. })
         ));
-        assert_eq!(forward(&L, Vector2::new(f64::INFINITY, 0.0)), Err(KinematicsError::NonFinite));
+        assert_eq!(
+            forward(&L, Vector2::new(f64::INFINITY, 0.0)),
+            Err(KinematicsError::NonFinite)
+        );
     }
 
     #[test]

@@ -26,7 +26,13 @@ pub struct Links {
 
 impl Links {
     /// The paper's nominal links (Table I).
-    pub const PAPER: Links = Links { l0_m: 0.030, l1_m: 0.040, l2_m: 0.040, l3_m: 0.040, l4_m: 0.040 };
+    pub const PAPER: Links = Links {
+        l0_m: 0.030,
+        l1_m: 0.040,
+        l2_m: 0.040,
+        l3_m: 0.040,
+        l4_m: 0.040,
+    };
 
     pub fn as_array(&self) -> [f64; 5] {
         [self.l0_m, self.l1_m, self.l2_m, self.l3_m, self.l4_m]
@@ -118,8 +124,7 @@ impl Uncertainty {
             coulomb_friction_nm: nominal.coulomb_friction_nm + self.extra_coulomb_friction_nm,
             viscous_friction_nm_s_per_rad: nominal.viscous_friction_nm_s_per_rad
                 + self.extra_viscous_friction_nm_s_per_rad,
-            torque_constant_nm_per_a: nominal.torque_constant_nm_per_a
-                * self.torque_constant_scale,
+            torque_constant_nm_per_a: nominal.torque_constant_nm_per_a * self.torque_constant_scale,
             ..*nominal
         }
     }
@@ -233,13 +238,19 @@ pub enum ConfigError {
 }
 
 fn invalid(field: &str, reason: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid { field: field.to_string(), reason: reason.into() }
+    ConfigError::Invalid {
+        field: field.to_string(),
+        reason: reason.into(),
+    }
 }
 
 /// `value` must be finite and > 0.
 fn positive(field: &str, value: f64) -> Result<(), ConfigError> {
     if !value.is_finite() {
-        return Err(invalid(field, format!("must be a finite number, got {value}")));
+        return Err(invalid(
+            field,
+            format!("must be a finite number, got {value}"),
+        ));
     }
     if value <= 0.0 {
         return Err(invalid(field, format!("must be > 0, got {value}")));
@@ -250,7 +261,10 @@ fn positive(field: &str, value: f64) -> Result<(), ConfigError> {
 /// `value` must be finite and >= 0.
 fn non_negative(field: &str, value: f64) -> Result<(), ConfigError> {
     if !value.is_finite() {
-        return Err(invalid(field, format!("must be a finite number, got {value}")));
+        return Err(invalid(
+            field,
+            format!("must be a finite number, got {value}"),
+        ));
     }
     if value < 0.0 {
         return Err(invalid(field, format!("must be >= 0, got {value}")));
@@ -262,7 +276,10 @@ fn finite(field: &str, value: f64) -> Result<(), ConfigError> {
     if value.is_finite() {
         Ok(())
     } else {
-        Err(invalid(field, format!("must be a finite number, got {value}")))
+        Err(invalid(
+            field,
+            format!("must be a finite number, got {value}"),
+        ))
     }
 }
 
@@ -277,17 +294,32 @@ impl RobotParams {
             non_negative(&format!("{section}.link_mass_kg[{i}]"), *m)?;
         }
         non_negative(&format!("{section}.payload_kg"), self.payload_kg)?;
-        non_negative(&format!("{section}.rotor_inertia_kgm2"), self.rotor_inertia_kgm2)?;
+        non_negative(
+            &format!("{section}.rotor_inertia_kgm2"),
+            self.rotor_inertia_kgm2,
+        )?;
         positive(&format!("{section}.gear_ratio"), self.gear_ratio)?;
-        positive(&format!("{section}.torque_constant_nm_per_a"), self.torque_constant_nm_per_a)?;
-        non_negative(&format!("{section}.back_emf_v_s_per_rad"), self.back_emf_v_s_per_rad)?;
+        positive(
+            &format!("{section}.torque_constant_nm_per_a"),
+            self.torque_constant_nm_per_a,
+        )?;
+        non_negative(
+            &format!("{section}.back_emf_v_s_per_rad"),
+            self.back_emf_v_s_per_rad,
+        )?;
         positive(&format!("{section}.current_limit_a"), self.current_limit_a)?;
-        non_negative(&format!("{section}.coulomb_friction_nm"), self.coulomb_friction_nm)?;
+        non_negative(
+            &format!("{section}.coulomb_friction_nm"),
+            self.coulomb_friction_nm,
+        )?;
         non_negative(
             &format!("{section}.viscous_friction_nm_s_per_rad"),
             self.viscous_friction_nm_s_per_rad,
         )?;
-        positive(&format!("{section}.friction_smoothing_rad_s"), self.friction_smoothing_rad_s)?;
+        positive(
+            &format!("{section}.friction_smoothing_rad_s"),
+            self.friction_smoothing_rad_s,
+        )?;
         let l = &self.links;
         // The two legs must be able to reach each other across the base.
         if l.l0_m >= l.l1_m + l.l2_m + l.l3_m + l.l4_m {
@@ -304,7 +336,10 @@ impl RobotParams {
 fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ConfigError {
     let mut message = e.message().trim().replace('\n', " ");
     let Some(span) = e.span() else {
-        return ConfigError::Parse { path: origin.to_string(), message };
+        return ConfigError::Parse {
+            path: origin.to_string(),
+            message,
+        };
     };
     let start = span.start.min(text.len());
     let line = 1 + text[..start].matches('\n').count();
@@ -315,7 +350,10 @@ fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ConfigError {
             message = format!("{message} in {}", &header[..=end]);
         }
     }
-    ConfigError::Parse { path: format!("{origin} line {line}"), message }
+    ConfigError::Parse {
+        path: format!("{origin} line {line}"),
+        message,
+    }
 }
 
 impl Config {
@@ -354,7 +392,10 @@ impl Config {
         }
         positive("uncertainty.mass_scale", u.mass_scale)?;
         finite("uncertainty.extra_payload_kg", u.extra_payload_kg)?;
-        finite("uncertainty.extra_coulomb_friction_nm", u.extra_coulomb_friction_nm)?;
+        finite(
+            "uncertainty.extra_coulomb_friction_nm",
+            u.extra_coulomb_friction_nm,
+        )?;
         finite(
             "uncertainty.extra_viscous_friction_nm_s_per_rad",
             u.extra_viscous_friction_nm_s_per_rad,
@@ -376,7 +417,10 @@ impl Config {
         let c = &self.control;
         positive("control.rate_hz", c.rate_hz)?;
         if c.rate_hz > 1.0e6 {
-            return Err(invalid("control.rate_hz", format!("{} Hz is above 1 MHz", c.rate_hz)));
+            return Err(invalid(
+                "control.rate_hz",
+                format!("{} Hz is above 1 MHz", c.rate_hz),
+            ));
         }
         positive("control.kp_per_s2", c.kp_per_s2)?;
         non_negative("control.kv_per_s", c.kv_per_s)?;
@@ -384,7 +428,10 @@ impl Config {
         if c.ik_gain_per_step >= 1.0 {
             return Err(invalid(
                 "control.ik_gain_per_step",
-                format!("k·Ts must be < 1 for the IK integrator to converge, got {}", c.ik_gain_per_step),
+                format!(
+                    "k·Ts must be < 1 for the IK integrator to converge, got {}",
+                    c.ik_gain_per_step
+                ),
             ));
         }
         positive("control.dob_gain_rad_s", c.dob_gain_rad_s)?;
@@ -398,7 +445,10 @@ impl Config {
         positive("control.stability_inertia_ratio[0]", lo)?;
         positive("control.stability_inertia_ratio[1]", hi)?;
         if lo > hi {
-            return Err(invalid("control.stability_inertia_ratio", format!("[{lo}, {hi}] is not an interval")));
+            return Err(invalid(
+                "control.stability_inertia_ratio",
+                format!("[{lo}, {hi}] is not an interval"),
+            ));
         }
         positive("control.singularity_min_sin", c.singularity_min_sin)?;
         if c.singularity_min_sin >= 1.0 {
@@ -428,7 +478,10 @@ mod tests {
     use super::*;
 
     fn with_line_replaced(from: &str, to: &str) -> String {
-        assert!(DEFAULT_CONFIG_TOML.contains(from), "default config has no {from:?}");
+        assert!(
+            DEFAULT_CONFIG_TOML.contains(from),
+            "default config has no {from:?}"
+        );
         DEFAULT_CONFIG_TOML.replacen(from, to, 1)
     }
 
@@ -465,7 +518,10 @@ mod tests {
         let text = with_line_replaced("payload_kg = 0.003", "");
         let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("payload_kg") && msg.contains("missing") && msg.contains("[robot]"), "{msg}");
+        assert!(
+            msg.contains("payload_kg") && msg.contains("missing") && msg.contains("[robot]"),
+            "{msg}"
+        );
         assert!(!msg.contains('\n'), "one line: {msg}");
     }
 
@@ -483,7 +539,10 @@ mod tests {
             "delta_l_m = [0.0, -0.05, 0.0, 0.0, 0.0] # ",
         );
         let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
-        assert!(err.to_string().contains("robot + uncertainty.links.l1_m"), "{err}");
+        assert!(
+            err.to_string().contains("robot + uncertainty.links.l1_m"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -498,7 +557,10 @@ mod tests {
         let a = c.actual_robot();
         let d = c.uncertainty.delta_l_m;
         assert_eq!(a.links.l2_m, c.robot.links.l2_m + d[2]);
-        assert_eq!(a.link_mass_kg[0], c.robot.link_mass_kg[0] * c.uncertainty.mass_scale);
+        assert_eq!(
+            a.link_mass_kg[0],
+            c.robot.link_mass_kg[0] * c.uncertainty.mass_scale
+        );
         assert!(a.coulomb_friction_nm > c.robot.coulomb_friction_nm);
     }
 }

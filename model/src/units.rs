@@ -15,7 +15,13 @@ fn split_number(text: &str) -> Option<(f64, &str)> {
     let t = text.trim();
     let end = t
         .char_indices()
-        .find(|&(i, c)| !(c.is_ascii_digit() || c == '.' || c == '-' || c == '+' || ((c == 'e' || c == 'E') && is_exponent(t, i))))
+        .find(|&(i, c)| {
+            !(c.is_ascii_digit()
+                || c == '.'
+                || c == '-'
+                || c == '+'
+                || ((c == 'e' || c == 'E') && is_exponent(t, i)))
+        })
         .map_or(t.len(), |(i, _)| i);
     let value: f64 = t[..end].parse().ok()?;
     value.is_finite().then_some((value, t[end..].trim()))
@@ -28,8 +34,15 @@ fn is_exponent(t: &str, i: usize) -> bool {
 
 /// `units` maps a unit to (multiplier, divisor): dividing by 1e6 rather than multiplying by
 /// 1e-6 keeps `100um` exactly equal to the literal `100e-6`.
-fn scaled(text: &str, expected: &'static str, units: &[(&str, f64, f64)]) -> Result<f64, UnitError> {
-    let err = || UnitError { text: text.to_string(), expected };
+fn scaled(
+    text: &str,
+    expected: &'static str,
+    units: &[(&str, f64, f64)],
+) -> Result<f64, UnitError> {
+    let err = || UnitError {
+        text: text.to_string(),
+        expected,
+    };
     let (value, unit) = split_number(text).ok_or_else(err)?;
     let (_, mul, div) = units.iter().find(|(u, _, _)| *u == unit).ok_or_else(err)?;
     let v = value * mul / div;
@@ -41,7 +54,14 @@ pub fn parse_length_m(text: &str) -> Result<f64, UnitError> {
     scaled(
         text,
         "a length with a unit (m, mm, um, nm), e.g. 100um",
-        &[("m", 1.0, 1.0), ("mm", 1.0, 1e3), ("um", 1.0, 1e6), ("µm", 1.0, 1e6), ("μm", 1.0, 1e6), ("nm", 1.0, 1e9)],
+        &[
+            ("m", 1.0, 1.0),
+            ("mm", 1.0, 1e3),
+            ("um", 1.0, 1e6),
+            ("µm", 1.0, 1e6),
+            ("μm", 1.0, 1e6),
+            ("nm", 1.0, 1e9),
+        ],
     )
 }
 
@@ -50,20 +70,42 @@ pub fn parse_time_s(text: &str) -> Result<f64, UnitError> {
     scaled(
         text,
         "a time with a unit (s, ms, us, min), e.g. 2s",
-        &[("s", 1.0, 1.0), ("ms", 1.0, 1e3), ("us", 1.0, 1e6), ("µs", 1.0, 1e6), ("μs", 1.0, 1e6), ("min", 60.0, 1.0)],
+        &[
+            ("s", 1.0, 1.0),
+            ("ms", 1.0, 1e3),
+            ("us", 1.0, 1e6),
+            ("µs", 1.0, 1e6),
+            ("μs", 1.0, 1e6),
+            ("min", 60.0, 1.0),
+        ],
     )
 }
 
 /// A frequency in hertz from `Hz` or `kHz`.
 pub fn parse_frequency_hz(text: &str) -> Result<f64, UnitError> {
-    scaled(text, "a frequency with a unit (Hz, kHz), e.g. 10kHz", &[("Hz", 1.0, 1.0), ("kHz", 1e3, 1.0), ("hz", 1.0, 1.0), ("khz", 1e3, 1.0)])
+    scaled(
+        text,
+        "a frequency with a unit (Hz, kHz), e.g. 10kHz",
+        &[
+            ("Hz", 1.0, 1.0),
+            ("kHz", 1e3, 1.0),
+            ("hz", 1.0, 1.0),
+            ("khz", 1e3, 1.0),
+        ],
+    )
 }
 
 /// A point `x,y` of two lengths, e.g. `15mm,65mm`.
 pub fn parse_point_m(text: &str) -> Result<[f64; 2], UnitError> {
-    let err = || UnitError { text: text.to_string(), expected: "a point x,y of lengths, e.g. 15mm,65mm" };
+    let err = || UnitError {
+        text: text.to_string(),
+        expected: "a point x,y of lengths, e.g. 15mm,65mm",
+    };
     let (x, y) = text.split_once(',').ok_or_else(err)?;
-    Ok([parse_length_m(x).map_err(|_| err())?, parse_length_m(y).map_err(|_| err())?])
+    Ok([
+        parse_length_m(x).map_err(|_| err())?,
+        parse_length_m(y).map_err(|_| err())?,
+    ])
 }
 
 #[cfg(test)]

@@ -28,12 +28,22 @@ pub struct DobFilter {
 
 impl DobFilter {
     pub fn new(gain_rad_s: f64, period_s: f64) -> Self {
-        DobFilter { gain_rad_s, period_s, z: Vector2::zeros(), estimate: Vector2::zeros() }
+        DobFilter {
+            gain_rad_s,
+            period_s,
+            z: Vector2::zeros(),
+            estimate: Vector2::zeros(),
+        }
     }
 
     /// One update with the generalised effort `u` applied over the last period (minus the
     /// modelled nonlinear terms), the nominal inertia `mass` and the velocity `v`.
-    pub fn update(&mut self, u: Vector2<f64>, mass: &Matrix2<f64>, v: Vector2<f64>) -> Vector2<f64> {
+    pub fn update(
+        &mut self,
+        u: Vector2<f64>,
+        mass: &Matrix2<f64>,
+        v: Vector2<f64>,
+    ) -> Vector2<f64> {
         let g = self.gain_rad_s;
         let gts = g * self.period_s;
         let momentum = g * (mass * v);
@@ -111,7 +121,9 @@ impl Observer {
     pub fn step(&mut self, sensors: &Sensors) -> Estimate {
         self.stats.samples += 1;
         let seq = sensors.header.seq;
-        let contiguous = self.last_seq.is_some_and(|last| seq == last.wrapping_add(1));
+        let contiguous = self
+            .last_seq
+            .is_some_and(|last| seq == last.wrapping_add(1));
         if self.last_seq.is_some() && !contiguous {
             self.stats.skipped += 1;
             self.restart_filters();
@@ -121,7 +133,12 @@ impl Observer {
         let result = self.update(sensors);
         let valid = match result {
             Some(()) => {
-                let ok = self.joint.estimate().iter().chain(self.task.estimate().iter()).all(|v| v.is_finite());
+                let ok = self
+                    .joint
+                    .estimate()
+                    .iter()
+                    .chain(self.task.estimate().iter())
+                    .all(|v| v.is_finite());
                 if !ok {
                     self.stats.resets += 1;
                     self.reset();
@@ -174,7 +191,8 @@ impl Observer {
         let qd = self.joint_velocity.update(q);
         let pose = forward(&robot.links, q).ok()?;
         let terms = evaluate_at(robot, &pose, qd);
-        self.joint.update(torque - terms.bias - terms.gravity, &terms.mass, qd);
+        self.joint
+            .update(torque - terms.bias - terms.gravity, &terms.mass, qd);
 
         // Task space, on the PSD reading; the nominal configuration of the measured point gives J.
         let x = psd_position(&self.sensor, sensors.psd_counts);
@@ -185,7 +203,8 @@ impl Observer {
         let terms_x = evaluate_at(robot, &pose_x, j_inv * xd);
         let task = terms_x.task_space(robot).ok()?;
         let force = task.jacobian_inverse.transpose() * torque;
-        self.task.update(force - task.bias - task.gravity, &task.mass, xd);
+        self.task
+            .update(force - task.bias - task.gravity, &task.mass, xd);
         Some(())
     }
 }
@@ -207,7 +226,9 @@ pub fn psd_position(sensor: &SensorParams, counts: [i64; 2]) -> Vector2<f64> {
 
 /// Mass matrix of the nominal model at `q` (a convenience for callers sizing gains).
 pub fn nominal_mass(robot: &RobotParams, q: Vector2<f64>) -> Option<Matrix2<f64>> {
-    dynamics::evaluate(robot, q, Vector2::zeros()).ok().map(|t| t.mass)
+    dynamics::evaluate(robot, q, Vector2::zeros())
+        .ok()
+        .map(|t| t.mass)
 }
 
 #[cfg(test)]
@@ -229,7 +250,10 @@ mod tests {
         }
         // After 20 ms ≫ 1/g the estimate is d of eq. 23 (Mn v̇ + d = u), here d = −d_true.
         let est = dob.estimate();
-        assert!((est + d_true).norm() < 0.02 * d_true.norm(), "d̂ = {est}, d = {d_true}");
+        assert!(
+            (est + d_true).norm() < 0.02 * d_true.norm(),
+            "d̂ = {est}, d = {d_true}"
+        );
     }
 
     #[test]
@@ -242,7 +266,10 @@ mod tests {
         let before = dob.estimate();
         dob.hold();
         let after = dob.update(Vector2::new(1e-4, 0.0), &m, Vector2::zeros());
-        assert!((after - before).norm() < 1e-3 * before.norm().max(1e-12) + 1e-7, "{before} {after}");
+        assert!(
+            (after - before).norm() < 1e-3 * before.norm().max(1e-12) + 1e-7,
+            "{before} {after}"
+        );
     }
 
     #[test]

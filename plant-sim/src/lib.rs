@@ -67,7 +67,8 @@ impl Plant {
         seed: u64,
     ) -> Result<Plant, PlantError> {
         forward(&robot.links, q0).map_err(PlantError::Initial)?;
-        let noise = Normal::new(0.0, sensor.psd_noise_m).map_err(|e| PlantError::Noise(e.to_string()))?;
+        let noise =
+            Normal::new(0.0, sensor.psd_noise_m).map_err(|e| PlantError::Noise(e.to_string()))?;
         let mut plant = Plant {
             robot,
             sensor,
@@ -96,10 +97,22 @@ impl Plant {
 
     /// The configured truth (`config.actual_robot()`) at rest with its end effector at
     /// `position_m`.
-    pub fn from_config(config: &Config, position_m: [f64; 2], seed: u64) -> Result<Plant, PlantError> {
+    pub fn from_config(
+        config: &Config,
+        position_m: [f64; 2],
+        seed: u64,
+    ) -> Result<Plant, PlantError> {
         let robot = config.actual_robot();
-        let q0 = kinematics::inverse(&robot.links, Vector2::from(position_m)).map_err(PlantError::Initial)?;
-        Plant::new(robot, config.sensors, config.plant, config.control.period_s(), q0, seed)
+        let q0 = kinematics::inverse(&robot.links, Vector2::from(position_m))
+            .map_err(PlantError::Initial)?;
+        Plant::new(
+            robot,
+            config.sensors,
+            config.plant,
+            config.control.period_s(),
+            q0,
+            seed,
+        )
     }
 
     /// Step index k of the current state.
@@ -118,7 +131,9 @@ impl Plant {
 
     /// Exact state at the current step (evaluation only).
     pub fn truth(&self) -> Truth {
-        let position = forward(&self.robot.links, self.q).map(|p| p.position_m).unwrap_or(Vector2::repeat(f64::NAN));
+        let position = forward(&self.robot.links, self.q)
+            .map(|p| p.position_m)
+            .unwrap_or(Vector2::repeat(f64::NAN));
         Truth {
             header: self.reading.header,
             q_rad: self.q.into(),
@@ -188,16 +203,28 @@ impl Plant {
     }
 
     /// q̈ of the truth at (q, q̇) under joint torque τ.
-    fn acceleration(&self, q: Vector2<f64>, qd: Vector2<f64>, torque: Vector2<f64>) -> Result<Vector2<f64>, KinematicsError> {
+    fn acceleration(
+        &self,
+        q: Vector2<f64>,
+        qd: Vector2<f64>,
+        torque: Vector2<f64>,
+    ) -> Result<Vector2<f64>, KinematicsError> {
         let t = dynamics::evaluate(&self.robot, q, qd)?;
         let rhs = torque - t.bias - t.gravity - friction(&self.robot, qd);
         t.mass
             .try_inverse()
             .map(|m_inv| m_inv * rhs)
-            .ok_or(KinematicsError::Singular { measure: "det M", value: t.mass.determinant() })
+            .ok_or(KinematicsError::Singular {
+                measure: "det M",
+                value: t.mass.determinant(),
+            })
     }
 
-    fn rk4(&self, h: f64, torque: Vector2<f64>) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError> {
+    fn rk4(
+        &self,
+        h: f64,
+        torque: Vector2<f64>,
+    ) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError> {
         let (q, v) = (self.q, self.qd);
         let a1 = self.acceleration(q, v, torque)?;
         let (q2, v2) = (q + 0.5 * h * v, v + 0.5 * h * a1);
@@ -217,10 +244,16 @@ impl Plant {
         let n = self.robot.gear_ratio;
         let offset = self.sensor.encoder_homing_offset_counts;
         let encoder = [0, 1].map(|i| (n * self.q[i] / per_count).floor() as i64 + offset[i]);
-        let position = forward(&self.robot.links, self.q).map(|p| p.position_m).unwrap_or(Vector2::zeros());
+        let position = forward(&self.robot.links, self.q)
+            .map(|p| p.position_m)
+            .unwrap_or(Vector2::zeros());
         let res = self.sensor.psd_resolution_m;
         let psd = [0, 1].map(|i| {
-            let noise = if self.sensor.psd_noise_m > 0.0 { self.noise.sample(&mut self.rng) } else { 0.0 };
+            let noise = if self.sensor.psd_noise_m > 0.0 {
+                self.noise.sample(&mut self.rng)
+            } else {
+                0.0
+            };
             ((position[i] + noise) / res).round() as i64
         });
         let stamp_ns = (self.k as f64 * self.period_s * 1e9).round() as u64;
@@ -245,7 +278,10 @@ mod tests {
     }
 
     fn command(current: [f64; 2]) -> Command {
-        Command { header: Header::new(0, 0), current_a: current }
+        Command {
+            header: Header::new(0, 0),
+            current_a: current,
+        }
     }
 
     fn energy(plant: &Plant) -> f64 {
@@ -271,13 +307,24 @@ mod tests {
         for _ in 0..steps {
             plant.step(&command([0.0, 0.0]));
             let (q, qd) = plant.state();
-            scale = scale.max(kinetic_energy(&dynamics::evaluate(&robot, q, qd).unwrap(), qd));
+            scale = scale.max(kinetic_energy(
+                &dynamics::evaluate(&robot, q, qd).unwrap(),
+                qd,
+            ));
             drift = drift.max((energy(&plant) - e0).abs());
         }
         assert_eq!(plant.stats().refused_steps, 0, "left the workspace");
-        assert!(drift / scale < 1e-6, "{plane:?}: relative energy drift {:e}", drift / scale);
+        assert!(
+            drift / scale < 1e-6,
+            "{plane:?}: relative energy drift {:e}",
+            drift / scale
+        );
         // It really moved, and the coupling really exchanged energy between the joints.
-        assert!((plant.state().0 - q0).norm() > 0.01, "{}", plant.state().0 - q0);
+        assert!(
+            (plant.state().0 - q0).norm() > 0.01,
+            "{}",
+            plant.state().0 - q0
+        );
     }
 
     #[test]
@@ -319,7 +366,11 @@ mod tests {
         plant.step(&command([f64::NAN, 0.0]));
         plant.step(&command([f64::INFINITY, 0.0]));
         let truth = plant.truth();
-        assert!(truth.q_rad.iter().chain(truth.position_m.iter()).all(|v| v.is_finite()));
+        assert!(truth
+            .q_rad
+            .iter()
+            .chain(truth.position_m.iter())
+            .all(|v| v.is_finite()));
         assert_eq!(plant.stats().refused_steps, 2);
         assert_eq!(plant.sensors().applied_current_a, [0.0, 0.0]);
     }

@@ -9,7 +9,9 @@ pub struct RobotIdError(pub String);
 pub fn validate_robot_id(robot: &str) -> Result<(), RobotIdError> {
     let ok = !robot.is_empty()
         && robot.len() <= 64
-        && robot.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+        && robot
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
     if ok {
         Ok(())
     } else {

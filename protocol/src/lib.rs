@@ -29,7 +29,11 @@ pub struct Header {
 
 impl Header {
     pub fn new(seq: u64, stamp_ns: u64) -> Self {
-        Header { version: PROTOCOL_VERSION, seq, stamp_ns }
+        Header {
+            version: PROTOCOL_VERSION,
+            seq,
+            stamp_ns,
+        }
     }
 }
 
@@ -119,7 +123,10 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
     let (version, _) = postcard::take_from_bytes::<u16>(bytes)
         .map_err(|e| DecodeError::Malformed(format!("header.version: {e}")))?;
     if version != PROTOCOL_VERSION {
-        return Err(DecodeError::Version { found: version, expected: PROTOCOL_VERSION });
+        return Err(DecodeError::Version {
+            found: version,
+            expected: PROTOCOL_VERSION,
+        });
     }
     let (message, rest) =
         postcard::take_from_bytes::<M>(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
@@ -147,22 +154,33 @@ mod tests {
     /// Pins the wire format: a change here is a protocol change (bump PROTOCOL_VERSION).
     #[test]
     fn golden_bytes_sensors() {
-        let hex: String = encode(&sensors()).iter().map(|b| format!("{b:02x}")).collect();
+        let hex: String = encode(&sensors())
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
         assert_eq!(
             hex,
             concat!(
-                "01", "07", "e0dc2a",          // version, seq, stamp_ns (varints)
-                "9211", "05",                  // encoder counts 1097, -3 (zigzag varints)
-                "94eb01", "d0f707",            // psd counts 15050, 65000
-                "000000000000e03f", "000000000000d0bf", // applied current 0.5, -0.25 (f64 LE)
-                "02",                          // flags
+                "01",
+                "07",
+                "e0dc2a", // version, seq, stamp_ns (varints)
+                "9211",
+                "05", // encoder counts 1097, -3 (zigzag varints)
+                "94eb01",
+                "d0f707", // psd counts 15050, 65000
+                "000000000000e03f",
+                "000000000000d0bf", // applied current 0.5, -0.25 (f64 LE)
+                "02",               // flags
             )
         );
     }
 
     #[test]
     fn golden_bytes_command() {
-        let c = Command { header: Header::new(1, 2), current_a: [1.0, -1.0] };
+        let c = Command {
+            header: Header::new(1, 2),
+            current_a: [1.0, -1.0],
+        };
         let hex: String = encode(&c).iter().map(|b| format!("{b:02x}")).collect();
         assert_eq!(hex, "010102000000000000f03f000000000000f0bf");
     }
@@ -172,7 +190,13 @@ mod tests {
         let mut s = sensors();
         s.header.version = 9;
         let err = decode::<Sensors>(&encode(&s)).unwrap_err();
-        assert_eq!(err, DecodeError::Version { found: 9, expected: PROTOCOL_VERSION });
+        assert_eq!(
+            err,
+            DecodeError::Version {
+                found: 9,
+                expected: PROTOCOL_VERSION
+            }
+        );
         assert!(err.to_string().contains('9') && err.to_string().contains('1'));
     }
 
@@ -180,10 +204,19 @@ mod tests {
     fn trailing_and_truncated_bytes_are_refused() {
         let mut bytes = encode(&sensors());
         bytes.push(0);
-        assert_eq!(decode::<Sensors>(&bytes), Err(DecodeError::TrailingBytes(1)));
+        assert_eq!(
+            decode::<Sensors>(&bytes),
+            Err(DecodeError::TrailingBytes(1))
+        );
         bytes.truncate(bytes.len() - 4);
-        assert!(matches!(decode::<Sensors>(&bytes), Err(DecodeError::Malformed(_))));
-        assert!(matches!(decode::<Sensors>(&[]), Err(DecodeError::Malformed(_))));
+        assert!(matches!(
+            decode::<Sensors>(&bytes),
+            Err(DecodeError::Malformed(_))
+        ));
+        assert!(matches!(
+            decode::<Sensors>(&[]),
+            Err(DecodeError::Malformed(_))
+        ));
     }
 
     proptest! {

@@ -63,7 +63,12 @@ pub struct ClosedLoop {
 
 impl ClosedLoop {
     /// The configured robot at rest at the start of `trajectory`, controller in `mode`.
-    pub fn new(config: &Config, mode: Mode, trajectory: Trajectory, seed: u64) -> Result<Self, LoopError> {
+    pub fn new(
+        config: &Config,
+        mode: Mode,
+        trajectory: Trajectory,
+        seed: u64,
+    ) -> Result<Self, LoopError> {
         let mut controller = Controller::from_config(config, mode)?;
         controller.set_trajectory(trajectory)?;
         let start = trajectory.sample(0.0).position_m;
@@ -85,10 +90,19 @@ impl ClosedLoop {
         let estimate = self.observer.step(&sensors);
         self.estimates.push_back(estimate);
         // Estimate(k − d) once the observer has produced it.
-        let delayed = if self.estimates.len() > self.delay_steps { self.estimates.pop_front() } else { None };
+        let delayed = if self.estimates.len() > self.delay_steps {
+            self.estimates.pop_front()
+        } else {
+            None
+        };
         let command = self.controller.step(&sensors, delayed.as_ref());
         self.plant.step(&command);
-        StepRecord { sensors, truth, estimate, command }
+        StepRecord {
+            sensors,
+            truth,
+            estimate,
+            command,
+        }
     }
 
     /// True end-effector position at the current step.

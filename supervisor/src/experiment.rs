@@ -27,10 +27,14 @@ impl FromStr for CircleSpec {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = || format!("circle {s:?}: expected d<diameter> or r<radius> with a unit, e.g. d100um or r50um");
+        let bad = || {
+            format!(
+                "circle {s:?}: expected d<diameter> or r<radius> with a unit, e.g. d100um or r50um"
+            )
+        };
         let (kind, size) = s.split_at(s.char_indices().nth(1).map_or(s.len(), |(i, _)| i));
         let length = parse_length_m(size).map_err(|_| bad())?;
-        if !(length > 0.0) {
+        if length <= 0.0 {
             return Err(bad());
         }
         let radius_m = match kind {
@@ -38,7 +42,10 @@ impl FromStr for CircleSpec {
             "r" => length,
             _ => return Err(bad()),
         };
-        Ok(CircleSpec { name: s.to_string(), radius_m })
+        Ok(CircleSpec {
+            name: s.to_string(),
+            radius_m,
+        })
     }
 }
 
@@ -61,7 +68,13 @@ pub struct CaseResult {
 /// The circle the experiments run: configured centre, period, turns and ramp.
 pub fn circle(config: &Config, radius_m: f64) -> Circle {
     let t = &config.trajectory;
-    Circle { center_m: t.center_m, radius_m, period_s: t.period_s, turns: t.turns, ramp_s: t.ramp_s }
+    Circle {
+        center_m: t.center_m,
+        radius_m,
+        period_s: t.period_s,
+        turns: t.turns,
+        ramp_s: t.ramp_s,
+    }
 }
 
 /// Runs one case; `on_step` sees every step (for recording or determinism checks).
@@ -102,7 +115,12 @@ pub fn run_case_with(
     })
 }
 
-pub fn run_case(config: &Config, case: Case, spec: &CircleSpec, seed: u64) -> Result<CaseResult, LoopError> {
+pub fn run_case(
+    config: &Config,
+    case: Case,
+    spec: &CircleSpec,
+    seed: u64,
+) -> Result<CaseResult, LoopError> {
     run_case_with(config, case, spec, seed, |_| {})
 }
 

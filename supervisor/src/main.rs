@@ -108,19 +108,37 @@ fn load_config(common: &Common) -> Result<Config> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Experiment { common, cases, circles } => {
+        Command::Experiment {
+            common,
+            cases,
+            circles,
+        } => {
             let config = load_config(&common)?;
             let cases: Vec<Case> = cases.into_iter().map(|c| c.0).collect();
             let results = run_experiment(&config, &cases, &circles, common.seed)?;
             if common.json {
                 println!("{}", serde_json::json!({ "cases": results }));
             } else {
-                println!("Pantograph experiment (in-process): {}", report::describe_conditions(&config, common.seed));
-                println!("Errors vs ground truth after the first period; shape = offset removed.\n");
+                println!(
+                    "Pantograph experiment (in-process): {}",
+                    report::describe_conditions(&config, common.seed)
+                );
+                println!(
+                    "Errors vs ground truth after the first period; shape = offset removed.\n"
+                );
                 print!("{}", report::experiment_table(&results));
+                print!("\n{}", report::case_legend(&cases));
             }
         }
-        Command::Tolerance { common, samples, tolerance, circle, turns, cases, threads } => {
+        Command::Tolerance {
+            common,
+            samples,
+            tolerance,
+            circle,
+            turns,
+            cases,
+            threads,
+        } => {
             let mut config = load_config(&common)?;
             if !(turns.is_finite() && turns > 0.0) {
                 bail!("--turns: must be > 0, got {turns}");

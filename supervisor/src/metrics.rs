@@ -28,7 +28,10 @@ pub struct ErrorSummary {
 
 impl ErrorStats {
     pub fn with_capacity(n: usize) -> Self {
-        ErrorStats { errors: Vec::with_capacity(n), ..Default::default() }
+        ErrorStats {
+            errors: Vec::with_capacity(n),
+            ..Default::default()
+        }
     }
 
     pub fn push(&mut self, error: Vector2<f64>) {
@@ -41,7 +44,14 @@ impl ErrorStats {
 
     pub fn summary(&self) -> ErrorSummary {
         if self.n == 0 {
-            return ErrorSummary { samples: 0, rms_um: 0.0, max_um: 0.0, shape_rms_um: 0.0, shape_max_um: 0.0, offset_um: [0.0; 2] };
+            return ErrorSummary {
+                samples: 0,
+                rms_um: 0.0,
+                max_um: 0.0,
+                shape_rms_um: 0.0,
+                shape_max_um: 0.0,
+                offset_um: [0.0; 2],
+            };
         }
         let n = self.n as f64;
         let mean = self.sum / n;

@@ -2,6 +2,7 @@
 
 use std::fmt::Write;
 
+use panto_controller::Case;
 use panto_model::Config;
 
 use crate::experiment::CaseResult;
@@ -10,7 +11,11 @@ use crate::tolerance::ToleranceReport;
 /// One line describing the uncertainty the results were obtained under.
 pub fn describe_conditions(config: &Config, seed: u64) -> String {
     let u = &config.uncertainty;
-    let dl: Vec<String> = u.delta_l_m.iter().map(|d| format!("{:+.2}", d * 1e3)).collect();
+    let dl: Vec<String> = u
+        .delta_l_m
+        .iter()
+        .map(|d| format!("{:+.2}", d * 1e3))
+        .collect();
     format!(
         "{:.0} Hz, seed {seed}, estimate delay {} step(s); truth: Δl(l0..l4) = [{}] mm, link mass ×{:.2}, \
          payload +{:.1} g, friction τc +{:.2} mNm",
@@ -48,6 +53,11 @@ pub fn experiment_table(results: &[CaseResult]) -> String {
     out
 }
 
+/// What each case name in the tables means.
+pub fn case_legend(cases: &[Case]) -> String {
+    cases.iter().map(|c| format!("  {:<10} {}\n", c.name(), c.description())).collect()
+}
+
 /// The Monte Carlo table: error distribution per case.
 pub fn tolerance_table(report: &ToleranceReport) -> String {
     let mut out = String::new();
@@ -58,12 +68,21 @@ pub fn tolerance_table(report: &ToleranceReport) -> String {
     );
     let _ = writeln!(
         out,
-        "{:<10} {:>22} {:>22} {:>22}",
+        "{:<10} {:>26} {:>26} {:>26}",
         "case", "rms µm (p50/p95/max)", "max µm (p50/p95/max)", "shape rms (p50/p95/max)"
     );
     for c in &report.cases {
-        let f = |s: &crate::tolerance::Spread| format!("{:.2} / {:.2} / {:.2}", s.median_um, s.p95_um, s.max_um);
-        let _ = writeln!(out, "{:<10} {:>22} {:>22} {:>22}", c.case, f(&c.rms), f(&c.max), f(&c.shape_rms));
+        let f = |s: &crate::tolerance::Spread| {
+            format!("{:.2} / {:.2} / {:.2}", s.median_um, s.p95_um, s.max_um)
+        };
+        let _ = writeln!(
+            out,
+            "{:<10} {:>26} {:>26} {:>26}",
+            c.case,
+            f(&c.rms),
+            f(&c.max),
+            f(&c.shape_rms)
+        );
     }
     out
 }

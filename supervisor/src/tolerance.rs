@@ -40,11 +40,20 @@ impl Spread {
     /// Nearest-rank percentiles of `values` (sorted here).
     pub fn of(mut values: Vec<f64>) -> Spread {
         if values.is_empty() {
-            return Spread { median_um: 0.0, p95_um: 0.0, max_um: 0.0 };
+            return Spread {
+                median_um: 0.0,
+                p95_um: 0.0,
+                max_um: 0.0,
+            };
         }
         values.sort_by(f64::total_cmp);
-        let rank = |p: f64| values[((p * values.len() as f64).ceil() as usize).clamp(1, values.len()) - 1];
-        Spread { median_um: rank(0.5), p95_um: rank(0.95), max_um: values[values.len() - 1] }
+        let rank =
+            |p: f64| values[((p * values.len() as f64).ceil() as usize).clamp(1, values.len()) - 1];
+        Spread {
+            median_um: rank(0.5),
+            p95_um: rank(0.95),
+            max_um: values[values.len() - 1],
+        }
     }
 }
 
@@ -66,9 +75,15 @@ pub struct ToleranceReport {
     pub cases: Vec<CaseSpread>,
 }
 
+/// The results of every case of one sample, tagged with the sample index.
+type SampleOutcome = (usize, Result<Vec<CaseResult>, LoopError>);
+
 /// Δl of sample `index`.
 pub fn link_errors(seed: u64, index: usize, tolerance_m: f64) -> [f64; 5] {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(index as u64));
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(index as u64),
+    );
     match Uniform::new_inclusive(-tolerance_m, tolerance_m) {
         Ok(uniform) => [(); 5].map(|_| uniform.sample(&mut rng)),
         Err(_) => [0.0; 5],
@@ -88,7 +103,7 @@ pub fn run(
     .min(options.samples.max(1));
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<(usize, Result<Vec<CaseResult>, LoopError>)>> = Mutex::new(Vec::new());
+    let results: Mutex<Vec<SampleOutcome>> = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
         for _ in 0..threads {
             scope.spawn(|| loop {
@@ -97,10 +112,14 @@ pub fn run(
                     break;
                 }
                 let mut sample_config = *config;
-                sample_config.uncertainty.delta_l_m = link_errors(options.seed, i, options.tolerance_m);
+                sample_config.uncertainty.delta_l_m =
+                    link_errors(options.seed, i, options.tolerance_m);
                 let seed = options.seed.wrapping_add(i as u64);
-                let outcome: Result<Vec<_>, _> =
-                    options.cases.iter().map(|&c| run_case(&sample_config, c, &options.circle, seed)).collect();
+                let outcome: Result<Vec<_>, _> = options
+                    .cases
+                    .iter()
+                    .map(|&c| run_case(&sample_config, c, &options.circle, seed))
+                    .collect();
                 if let Ok(mut all) = results.lock() {
                     all.push((i, outcome));
                 }
@@ -108,7 +127,9 @@ pub fn run(
             });
         }
     });
-    let mut all = results.into_inner().unwrap_or_else(|poisoned| poisoned.into_inner());
+    let mut all = results
+        .into_inner()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
     all.sort_by_key(|(i, _)| *i);
     let mut per_sample = Vec::with_capacity(all.len());
     for (_, outcome) in all {
@@ -119,7 +140,9 @@ pub fn run(
         .iter()
         .enumerate()
         .map(|(ci, &case)| {
-            let pick = |f: fn(&CaseResult) -> f64| Spread::of(per_sample.iter().map(|s| f(&s[ci])).collect());
+            let pick = |f: fn(&CaseResult) -> f64| {
+                Spread::of(per_sample.iter().map(|s| f(&s[ci])).collect())
+            };
             CaseSpread {
                 case: case.name(),
                 rms: pick(|r| r.error.rms_um),

@@ -1,23 +1,60 @@
 //! The `pantograph` binary as a user runs it: JSON output and one-line errors.
 
+// Test helpers outside #[test] functions fail loudly too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::process::Command;
 
 fn pantograph(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_pantograph")).args(args).output().expect("run pantograph")
+    Command::new(env!("CARGO_BIN_EXE_pantograph"))
+        .args(args)
+        .output()
+        .expect("run pantograph")
 }
 
 #[test]
 fn experiment_json_has_the_documented_shape() {
-    let out = pantograph(&["experiment", "--json", "--cases", "joint-pd,task-dob", "--circles", "d100um,r50um", "--seed", "3"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = pantograph(&[
+        "experiment",
+        "--json",
+        "--cases",
+        "joint-pd,task-dob",
+        "--circles",
+        "d100um,r50um",
+        "--seed",
+        "3",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     let cases = v["cases"].as_array().expect("cases array");
-    let names: Vec<(&str, &str)> =
-        cases.iter().map(|c| (c["case"].as_str().unwrap_or(""), c["circle"].as_str().unwrap_or(""))).collect();
-    assert_eq!(names, [("joint-pd", "d100um"), ("task-dob", "d100um"), ("joint-pd", "r50um"), ("task-dob", "r50um")]);
+    let names: Vec<(&str, &str)> = cases
+        .iter()
+        .map(|c| {
+            (
+                c["case"].as_str().unwrap_or(""),
+                c["circle"].as_str().unwrap_or(""),
+            )
+        })
+        .collect();
+    assert_eq!(
+        names,
+        [
+            ("joint-pd", "d100um"),
+            ("task-dob", "d100um"),
+            ("joint-pd", "r50um"),
+            ("task-dob", "r50um")
+        ]
+    );
     for c in cases {
         for field in ["rms_um", "max_um", "shape_rms_um", "shape_max_um"] {
-            assert!(c[field].as_f64().is_some_and(f64::is_finite), "{field} in {c}");
+            assert!(
+                c[field].as_f64().is_some_and(f64::is_finite),
+                "{field} in {c}"
+            );
         }
         assert_eq!(c["seed"], 3);
     }
@@ -37,7 +74,10 @@ fn table_lists_every_case() {
 fn bad_config(edit: impl Fn(&str) -> String, expect: &str) {
     let dir = std::env::temp_dir().join(format!("pantograph-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    let path = dir.join(format!("{}.toml", expect.replace(|c: char| !c.is_alphanumeric(), "_")));
+    let path = dir.join(format!(
+        "{}.toml",
+        expect.replace(|c: char| !c.is_alphanumeric(), "_")
+    ));
     std::fs::write(&path, edit(panto_model::params::DEFAULT_CONFIG_TOML)).expect("write config");
     let out = pantograph(&["experiment", "--config", path.to_str().unwrap_or_default()]);
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -49,10 +89,19 @@ fn bad_config(edit: impl Fn(&str) -> String, expect: &str) {
 
 #[test]
 fn bad_configuration_is_one_line_naming_the_field() {
-    bad_config(|t| t.replacen("l2_m = 0.040", "l2_m = -0.040", 1), "robot.links.l2_m");
-    bad_config(|t| t.replacen("kv_per_s = 200.0", "kv_per_s = nan", 1), "control.kv_per_s");
+    bad_config(
+        |t| t.replacen("l2_m = 0.040", "l2_m = -0.040", 1),
+        "robot.links.l2_m",
+    );
+    bad_config(
+        |t| t.replacen("kv_per_s = 200.0", "kv_per_s = nan", 1),
+        "control.kv_per_s",
+    );
     bad_config(|t| t.replacen("payload_kg = 0.003", "", 1), "payload_kg");
-    bad_config(|t| t.replacen("center_m = [0.015, 0.065]", "center_m = [0.015, 0.2]", 1), "trajectory.center_m");
+    bad_config(
+        |t| t.replacen("center_m = [0.015, 0.065]", "center_m = [0.015, 0.2]", 1),
+        "trajectory.center_m",
+    );
     bad_config(|t| t.replacen("psd_noise_m", "psd_nois_m", 1), "psd_nois_m");
 }
 
@@ -69,11 +118,20 @@ fn missing_file_and_unstable_rate_are_refused() {
 #[test]
 fn tolerance_json_compares_joint_and_task() {
     let out = pantograph(&["tolerance", "--samples", "4", "--turns", "1.2", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
     let cases = v["cases"].as_array().expect("cases");
     assert_eq!(cases[0]["case"], "joint-dob");
     assert_eq!(cases[1]["case"], "task-dob");
     let median = |i: usize| cases[i]["rms"]["median_um"].as_f64().unwrap_or(f64::NAN);
-    assert!(median(0) > 20.0 * median(1), "joint {} vs task {}", median(0), median(1));
+    assert!(
+        median(0) > 20.0 * median(1),
+        "joint {} vs task {}",
+        median(0),
+        median(1)
+    );
 }

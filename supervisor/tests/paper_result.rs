@@ -4,6 +4,9 @@
 //! truth off by Δl = [+0.1, +0.2, −0.3, +0.2, −0.1] mm, link masses +30 %, 2 g of unmodelled
 //! payload and 0.1 mNm of unmodelled Coulomb friction; 10 kHz, estimate delay 1.
 
+// Test helpers outside #[test] functions fail loudly too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use panto_controller::Case;
 use panto_model::{Config, Uncertainty};
 use panto_supervisor::experiment::{run_case, run_case_with, CaseResult, CircleSpec};
@@ -25,15 +28,26 @@ fn run(config: &Config, case: Case) -> CaseResult {
 
 /// Only the kinematic uncertainty: the dynamic model is exact.
 fn kinematic_only(mut c: Config) -> Config {
-    c.uncertainty = Uncertainty { delta_l_m: c.uncertainty.delta_l_m, ..Uncertainty::NONE };
+    c.uncertainty = Uncertainty {
+        delta_l_m: c.uncertainty.delta_l_m,
+        ..Uncertainty::NONE
+    };
     c
 }
 
 #[test]
 fn task_dob_tracks_near_the_psd_floor() {
     let r = run(&config(), Case::TaskDob);
-    assert!(r.error.max_um <= 2.0, "task-dob max {:.3} µm", r.error.max_um);
-    assert!(r.error.rms_um < 1.0, "task-dob rms {:.3} µm", r.error.rms_um);
+    assert!(
+        r.error.max_um <= 2.0,
+        "task-dob max {:.3} µm",
+        r.error.max_um
+    );
+    assert!(
+        r.error.rms_um < 1.0,
+        "task-dob rms {:.3} µm",
+        r.error.rms_um
+    );
     assert_eq!(r.faults, 0);
     assert_eq!(r.saturated_steps, 0);
 }
@@ -45,7 +59,12 @@ fn task_measurement_tracks_within_a_few_um_despite_link_errors() {
     let c = kinematic_only(config());
     for case in [Case::TaskPd, Case::TaskDob] {
         let r = run(&c, case);
-        assert!(r.error.max_um < 3.0, "{}: max {:.3} µm", case.name(), r.error.max_um);
+        assert!(
+            r.error.max_um < 3.0,
+            "{}: max {:.3} µm",
+            case.name(),
+            r.error.max_um
+        );
     }
 }
 
@@ -59,8 +78,18 @@ fn joint_measurement_errs_by_tens_of_um_and_higher_gains_do_not_help() {
     for case in [Case::JointPd, Case::JointDob] {
         let r = run(&base, case);
         let s = run(&stiff, case);
-        assert!(r.error.rms_um > 50.0, "{}: rms {:.1} µm", case.name(), r.error.rms_um);
-        assert!(r.error.max_um > 100.0, "{}: max {:.1} µm", case.name(), r.error.max_um);
+        assert!(
+            r.error.rms_um > 50.0,
+            "{}: rms {:.1} µm",
+            case.name(),
+            r.error.rms_um
+        );
+        assert!(
+            r.error.max_um > 100.0,
+            "{}: max {:.1} µm",
+            case.name(),
+            r.error.max_um
+        );
         assert!(
             s.error.rms_um > 0.8 * r.error.rms_um,
             "{}: rms {:.1} µm at ωn 150 vs {:.1} µm at ωn 100",
@@ -72,7 +101,11 @@ fn joint_measurement_errs_by_tens_of_um_and_higher_gains_do_not_help() {
     // Two orders of magnitude between joint and task measurement (SCIENCE.md §8).
     let joint = run(&base, Case::JointDob).error.rms_um;
     let task = run(&base, Case::TaskDob).error.rms_um;
-    assert!(joint / task > 100.0, "joint/task rms ratio {:.0}", joint / task);
+    assert!(
+        joint / task > 100.0,
+        "joint/task rms ratio {:.0}",
+        joint / task
+    );
 }
 
 #[test]
@@ -80,13 +113,23 @@ fn dob_clearly_lowers_the_error_under_mass_and_friction_error() {
     let c = config();
     let pd = run(&c, Case::TaskPd);
     let dob = run(&c, Case::TaskDob);
-    assert!(dob.error.rms_um < 0.1 * pd.error.rms_um, "task: dob {:.3} vs pd {:.3}", dob.error.rms_um, pd.error.rms_um);
+    assert!(
+        dob.error.rms_um < 0.1 * pd.error.rms_um,
+        "task: dob {:.3} vs pd {:.3}",
+        dob.error.rms_um,
+        pd.error.rms_um
+    );
     // In joint space the link-length offset dominates; without it the dynamic part shows.
     let mut no_dl = c;
     no_dl.uncertainty.delta_l_m = [0.0; 5];
     let pd = run(&no_dl, Case::JointPd);
     let dob = run(&no_dl, Case::JointDob);
-    assert!(dob.error.rms_um < 0.75 * pd.error.rms_um, "joint: dob {:.1} vs pd {:.1}", dob.error.rms_um, pd.error.rms_um);
+    assert!(
+        dob.error.rms_um < 0.75 * pd.error.rms_um,
+        "joint: dob {:.1} vs pd {:.1}",
+        dob.error.rms_um,
+        pd.error.rms_um
+    );
 }
 
 #[test]
@@ -94,15 +137,33 @@ fn link_errors_move_the_joint_error_and_leave_the_task_error() {
     let c = config();
     let mut other = c;
     other.uncertainty.delta_l_m = [-0.2e-3, 0.1e-3, 0.3e-3, -0.3e-3, 0.2e-3];
-    let joint = (run(&c, Case::JointPd).error, run(&other, Case::JointPd).error);
+    let joint = (
+        run(&c, Case::JointPd).error,
+        run(&other, Case::JointPd).error,
+    );
     let offset_change = ((joint.0.offset_um[0] - joint.1.offset_um[0]).powi(2)
         + (joint.0.offset_um[1] - joint.1.offset_um[1]).powi(2))
     .sqrt();
-    assert!(offset_change > 50.0, "joint offset moved only {offset_change:.1} µm");
+    assert!(
+        offset_change > 50.0,
+        "joint offset moved only {offset_change:.1} µm"
+    );
     for case in [Case::TaskPd, Case::TaskDob] {
         let (a, b) = (run(&c, case).error, run(&other, case).error);
-        assert!((a.rms_um - b.rms_um).abs() < 0.05 * a.rms_um.max(1.0), "{}: {:.3} vs {:.3}", case.name(), a.rms_um, b.rms_um);
-        assert!((a.max_um - b.max_um).abs() < 0.2, "{}: max {:.3} vs {:.3}", case.name(), a.max_um, b.max_um);
+        assert!(
+            (a.rms_um - b.rms_um).abs() < 0.05 * a.rms_um.max(1.0),
+            "{}: {:.3} vs {:.3}",
+            case.name(),
+            a.rms_um,
+            b.rms_um
+        );
+        assert!(
+            (a.max_um - b.max_um).abs() < 0.2,
+            "{}: max {:.3} vs {:.3}",
+            case.name(),
+            a.max_um,
+            b.max_um
+        );
     }
 }
 

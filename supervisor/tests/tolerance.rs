@@ -1,5 +1,8 @@
 //! The Monte Carlo is reproducible whatever the thread count.
 
+// Test helpers outside #[test] functions fail loudly too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use panto_controller::Case;
 use panto_model::Config;
 use panto_supervisor::tolerance::{run, ToleranceOptions};
