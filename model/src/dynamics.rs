@@ -8,7 +8,7 @@
 
 use nalgebra::{Matrix2, Vector2};
 
-use crate::kinematics::{e, e_perp, forward, KinematicsError, Pose};
+use crate::kinematics::{forward, KinematicsError, Pose};
 use crate::params::{Plane, RobotParams};
 
 /// Standard gravity, acting along −y in a vertical plane.
@@ -56,8 +56,9 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
     let l = &robot.links;
     let [m1, m2, m3, m4] = robot.link_mass_kg;
     let mp = robot.payload_kg;
-    let (q1, q4) = (pose.q[0], pose.q[1]);
-    let (t2, t3) = (pose.theta2, pose.theta3);
+    let (e1, e4) = (pose.e_q1, pose.e_q4);
+    let (e2, e3) = (pose.e_theta2, pose.e_theta3);
+    let perp = |v: Vector2<f64>| Vector2::new(-v[1], v[0]);
 
     let j = pose.jacobian(l);
     let (jt2, jt3) = pose.distal_jacobians(l, &j);
@@ -66,15 +67,15 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
     // COM Jacobians of the distal links.
     let half2 = 0.5 * l.l2_m;
     let half3 = 0.5 * l.l3_m;
-    let ep2 = e_perp(t2);
-    let ep3 = e_perp(t3);
+    let ep2 = perp(e2);
+    let ep3 = perp(e3);
     let jv2 = Matrix2::from_columns(&[
-        l.l1_m * e_perp(q1) + half2 * ep2 * jt2[0],
+        l.l1_m * perp(e1) + half2 * ep2 * jt2[0],
         half2 * ep2 * jt2[1],
     ]);
     let jv3 = Matrix2::from_columns(&[
         half3 * ep3 * jt3[0],
-        l.l4_m * e_perp(q4) + half3 * ep3 * jt3[1],
+        l.l4_m * perp(e4) + half3 * ep3 * jt3[1],
     ]);
 
     let i2 = m2 * l.l2_m * l.l2_m / 12.0;
@@ -98,10 +99,8 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
     // Velocity-product accelerations of the distal COMs (the proximal links rotate about fixed
     // axes and contribute none).
     let (t2d, t3d) = (rates.theta2_dot, rates.theta3_dot);
-    let a2 =
-        -l.l1_m * e(q1) * qd[0] * qd[0] + half2 * (ep2 * rates.theta2_ddot_vp - e(t2) * t2d * t2d);
-    let a3 =
-        -l.l4_m * e(q4) * qd[1] * qd[1] + half3 * (ep3 * rates.theta3_ddot_vp - e(t3) * t3d * t3d);
+    let a2 = -l.l1_m * e1 * qd[0] * qd[0] + half2 * (ep2 * rates.theta2_ddot_vp - e2 * t2d * t2d);
+    let a3 = -l.l4_m * e4 * qd[1] * qd[1] + half3 * (ep3 * rates.theta3_ddot_vp - e3 * t3d * t3d);
     let bias = m2 * jv2.transpose() * a2
         + i2 * jt2.transpose() * rates.theta2_ddot_vp
         + m3 * jv3.transpose() * a3
@@ -112,7 +111,7 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
         Plane::Horizontal => Vector2::zeros(),
         Plane::Vertical => {
             GRAVITY_M_S2
-                * (Vector2::new(m1 * 0.5 * l.l1_m * q1.cos(), m4 * 0.5 * l.l4_m * q4.cos())
+                * (Vector2::new(m1 * 0.5 * l.l1_m * e1[0], m4 * 0.5 * l.l4_m * e4[0])
                     + m2 * jv2.row(1).transpose()
                     + m3 * jv3.row(1).transpose()
                     + mp * j.row(1).transpose())
@@ -167,9 +166,8 @@ pub fn potential_energy(robot: &RobotParams, pose: &Pose) -> f64 {
     }
     let l = &robot.links;
     let [m1, m2, m3, m4] = robot.link_mass_kg;
-    let (q1, q4) = (pose.q[0], pose.q[1]);
-    let y_b1 = l.l1_m * q1.sin();
-    let y_b4 = l.l4_m * q4.sin();
+    let y_b1 = l.l1_m * pose.e_q1[1];
+    let y_b4 = l.l4_m * pose.e_q4[1];
     let y_p = pose.position_m[1];
     GRAVITY_M_S2
         * (m1 * 0.5 * y_b1

@@ -14,11 +14,6 @@ pub fn e(t: f64) -> Vector2<f64> {
     Vector2::new(t.cos(), t.sin())
 }
 
-/// e⊥(t) = (−sin t, cos t).
-pub fn e_perp(t: f64) -> Vector2<f64> {
-    Vector2::new(-t.sin(), t.cos())
-}
-
 /// Why a kinematic computation has no answer.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum KinematicsError {
@@ -50,13 +45,30 @@ pub enum IkBranch {
     ElbowsIn,
 }
 
-/// A closed configuration: active angles, distal angles and end-effector position.
+/// A closed configuration: active angles, end-effector position, and the unit vectors of the
+/// four moving links, e(q1), e(q4), e(θ2), e(θ3).
+///
+/// The unit vectors are what every Jacobian and inertia term needs: with them the model needs
+/// no trigonometry beyond the two `sin_cos` of forward kinematics (sin(θ2 − q1) is the cross
+/// product of e(q1) and e(θ2), and so on).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
     pub q: Vector2<f64>,
-    pub theta2: f64,
-    pub theta3: f64,
     pub position_m: Vector2<f64>,
+    pub e_q1: Vector2<f64>,
+    pub e_q4: Vector2<f64>,
+    pub e_theta2: Vector2<f64>,
+    pub e_theta3: Vector2<f64>,
+}
+
+/// a × b = sin(angle of b − angle of a) for unit vectors.
+fn cross(a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
+    a[0] * b[1] - a[1] * b[0]
+}
+
+/// The unit vector a quarter turn counter-clockwise: perp(e(t)) = e⊥(t).
+fn perp(a: &Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(-a[1], a[0])
 }
 
 /// Distances from the three singularities: each sine → 0 at one of them.
@@ -116,8 +128,10 @@ pub fn forward_branch(
     if !(q[0].is_finite() && q[1].is_finite()) {
         return Err(KinematicsError::NonFinite);
     }
-    let b1 = links.l1_m * e(q[0]);
-    let b4 = Vector2::new(links.l0_m, 0.0) + links.l4_m * e(q[1]);
+    let e_q1 = e(q[0]);
+    let e_q4 = e(q[1]);
+    let b1 = links.l1_m * e_q1;
+    let b4 = Vector2::new(links.l0_m, 0.0) + links.l4_m * e_q4;
     let diff = b4 - b1;
     let d = diff.norm();
     let open = KinematicsError::LoopOpen { q1: q[0], q4: q[1] };
@@ -136,13 +150,13 @@ pub fn forward_branch(
         FkBranch::Right => -h2.sqrt(),
     };
     let p = b1 + a * u + h * Vector2::new(-u[1], u[0]);
-    let theta2 = (p[1] - b1[1]).atan2(p[0] - b1[0]);
-    let theta3 = (p[1] - b4[1]).atan2(p[0] - b4[0]);
     Ok(Pose {
         q,
-        theta2,
-        theta3,
         position_m: p,
+        e_q1,
+        e_q4,
+        e_theta2: (p - b1) / l2,
+        e_theta3: (p - b4) / l3,
     })
 }
 
@@ -209,22 +223,31 @@ impl Pose {
         forward(links, q)
     }
 
+    /// Absolute angle θ2 of the distal link from B1 to P.
+    pub fn theta2(&self) -> f64 {
+        self.e_theta2[1].atan2(self.e_theta2[0])
+    }
+
+    /// Absolute angle θ3 of the distal link from B4 to P.
+    pub fn theta3(&self) -> f64 {
+        self.e_theta3[1].atan2(self.e_theta3[0])
+    }
+
     pub fn singularity(&self) -> SingularityMeasures {
         SingularityMeasures {
-            distal_sin: (self.theta3 - self.theta2).sin(),
-            leg1_sin: (self.theta2 - self.q[0]).sin(),
-            leg4_sin: (self.theta3 - self.q[1]).sin(),
+            distal_sin: cross(&self.e_theta2, &self.e_theta3),
+            leg1_sin: cross(&self.e_q1, &self.e_theta2),
+            leg4_sin: cross(&self.e_q4, &self.e_theta3),
         }
     }
 
     /// A = [cosθ2 sinθ2; cosθ3 sinθ3] and B = diag(l1 sin(θ2 − q1), l4 sin(θ3 − q4)).
     fn a_b(&self, links: &Links) -> (Matrix2<f64>, Vector2<f64>) {
-        let (s2, c2) = self.theta2.sin_cos();
-        let (s3, c3) = self.theta3.sin_cos();
-        let a = Matrix2::new(c2, s2, c3, s3);
+        let (t2, t3) = (&self.e_theta2, &self.e_theta3);
+        let a = Matrix2::new(t2[0], t2[1], t3[0], t3[1]);
         let b = Vector2::new(
-            links.l1_m * (self.theta2 - self.q[0]).sin(),
-            links.l4_m * (self.theta3 - self.q[1]).sin(),
+            links.l1_m * cross(&self.e_q1, t2),
+            links.l4_m * cross(&self.e_q4, t3),
         );
         (a, b)
     }
@@ -268,11 +291,11 @@ impl Pose {
         links: &Links,
         j: &Matrix2<f64>,
     ) -> (RowVector2<f64>, RowVector2<f64>) {
-        let jt2 = (e_perp(self.theta2).transpose() * j
-            - RowVector2::new(links.l1_m * (self.theta2 - self.q[0]).cos(), 0.0))
+        let jt2 = (perp(&self.e_theta2).transpose() * j
+            - RowVector2::new(links.l1_m * self.e_q1.dot(&self.e_theta2), 0.0))
             / links.l2_m;
-        let jt3 = (e_perp(self.theta3).transpose() * j
-            - RowVector2::new(0.0, links.l4_m * (self.theta3 - self.q[1]).cos()))
+        let jt3 = (perp(&self.e_theta3).transpose() * j
+            - RowVector2::new(0.0, links.l4_m * self.e_q4.dot(&self.e_theta3)))
             / links.l3_m;
         (jt2, jt3)
     }
@@ -280,20 +303,20 @@ impl Pose {
     /// Passive rates and the velocity-product accelerations at joint rates `qd`.
     pub fn rates(&self, links: &Links, j: &Matrix2<f64>, qd: Vector2<f64>) -> Rates {
         let (l1, l2, l3, l4) = (links.l1_m, links.l2_m, links.l3_m, links.l4_m);
-        let (q1, q4) = (self.q[0], self.q[1]);
-        let (t2, t3) = (self.theta2, self.theta3);
+        let (e1, e4) = (&self.e_q1, &self.e_q4);
+        let (e2, e3) = (&self.e_theta2, &self.e_theta3);
         let xd = j * qd;
-        let t2d = (e_perp(t2).dot(&xd) - l1 * qd[0] * (t2 - q1).cos()) / l2;
-        let t3d = (e_perp(t3).dot(&xd) - l4 * qd[1] * (t3 - q4).cos()) / l3;
+        let t2d = (perp(e2).dot(&xd) - l1 * qd[0] * e1.dot(e2)) / l2;
+        let t3d = (perp(e3).dot(&xd) - l4 * qd[1] * e4.dot(e3)) / l3;
         // Twice-differentiated loop closure at q̈ = 0:
         // l2 e⊥(θ2) θ̈2 − l3 e⊥(θ3) θ̈3 = l1 e(q1) q̇1² + l2 e(θ2) θ̇2² − l4 e(q4) q̇4² − l3 e(θ3) θ̇3²
-        let r = l1 * e(q1) * qd[0] * qd[0] + l2 * e(t2) * t2d * t2d
-            - l4 * e(q4) * qd[1] * qd[1]
-            - l3 * e(t3) * t3d * t3d;
-        let s32 = (t3 - t2).sin();
-        let t2dd = r.dot(&e(t3)) / (l2 * s32);
-        let t3dd = r.dot(&e(t2)) / (l3 * s32);
-        let pdd = -l1 * e(q1) * qd[0] * qd[0] + l2 * (e_perp(t2) * t2dd - e(t2) * t2d * t2d);
+        let r = l1 * e1 * qd[0] * qd[0] + l2 * e2 * t2d * t2d
+            - l4 * e4 * qd[1] * qd[1]
+            - l3 * e3 * t3d * t3d;
+        let s32 = cross(e2, e3);
+        let t2dd = r.dot(e3) / (l2 * s32);
+        let t3dd = r.dot(e2) / (l3 * s32);
+        let pdd = -l1 * e1 * qd[0] * qd[0] + l2 * (perp(e2) * t2dd - e2 * t2d * t2d);
         Rates {
             position_dot: xd,
             theta2_dot: t2d,
@@ -323,8 +346,16 @@ mod tests {
         assert!(close(q[0], 1.928740, 2e-6), "q1 = {}", q[0]);
         assert!(close(q[1], 1.212852, 2e-6), "q4 = {}", q[1]);
         let pose = forward(&L, q).unwrap();
-        assert!(close(pose.theta2, 0.759255, 2e-6), "θ2 = {}", pose.theta2);
-        assert!(close(pose.theta3, 2.382338, 2e-6), "θ3 = {}", pose.theta3);
+        assert!(
+            close(pose.theta2(), 0.759255, 2e-6),
+            "θ2 = {}",
+            pose.theta2()
+        );
+        assert!(
+            close(pose.theta3(), 2.382338, 2e-6),
+            "θ3 = {}",
+            pose.theta3()
+        );
         assert!((pose.position_m - Vector2::from(PC)).norm() < 1e-12);
         let j = pose.jacobian(&L);
         let expect = Matrix2::new(-0.025382, -0.025382, -0.026745, 0.026745);
@@ -386,7 +417,7 @@ mod tests {
         assert!(condition_number(&pose.jacobian(&L)) > 10.0);
         // Exactly at a leg singularity J⁻¹ is refused, not infinite.
         let mut stretched = pose;
-        stretched.theta2 = stretched.q[0];
+        stretched.e_theta2 = stretched.e_q1;
         assert!(stretched.jacobian_inverse(&L).is_err());
     }
 
@@ -455,9 +486,9 @@ mod tests {
             let (pp, p0, pm) = (at(h), at(0.0), at(-h));
             let pdd = (pp.position_m - 2.0 * p0.position_m + pm.position_m) / (h * h);
             prop_assert!((pdd - rates.position_ddot_vp).norm() < 1e-5 * (1.0 + rates.position_ddot_vp.norm()));
-            let t2dd = (pp.theta2 - 2.0 * p0.theta2 + pm.theta2) / (h * h);
+            let t2dd = (pp.theta2() - 2.0 * p0.theta2() + pm.theta2()) / (h * h);
             prop_assert!((t2dd - rates.theta2_ddot_vp).abs() < 1e-4 * (1.0 + rates.theta2_ddot_vp.abs()));
-            let t3d = (pp.theta3 - pm.theta3) / (2.0 * h);
+            let t3d = (pp.theta3() - pm.theta3()) / (2.0 * h);
             prop_assert!((t3d - rates.theta3_dot).abs() < 1e-6 * (1.0 + t3d.abs()));
         }
     }

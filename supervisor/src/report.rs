@@ -55,7 +55,10 @@ pub fn experiment_table(results: &[CaseResult]) -> String {
 
 /// What each case name in the tables means.
 pub fn case_legend(cases: &[Case]) -> String {
-    cases.iter().map(|c| format!("  {:<10} {}\n", c.name(), c.description())).collect()
+    cases
+        .iter()
+        .map(|c| format!("  {:<10} {}\n", c.name(), c.description()))
+        .collect()
 }
 
 /// The Monte Carlo table: error distribution per case.
