@@ -19,6 +19,7 @@
 //! between 0 and 1 over `dob_fade_s` as estimates are fresh or stale, so it never jumps.
 
 pub mod ik;
+pub mod node;
 pub mod stability;
 pub mod trajectory;
 
@@ -28,7 +29,8 @@ use panto_model::filter::PseudoDerivative;
 use panto_model::kinematics::{forward, KinematicsError};
 use panto_model::{Config, ControlParams, RobotParams, SensorParams};
 use panto_observer::{encoder_angles, psd_position};
-use panto_protocol::{Command, Estimate, Header, Sensors};
+pub use panto_protocol::Measurement;
+use panto_protocol::{Command, Estimate, Header, MotionState, Sensors};
 use serde::{Deserialize, Serialize};
 
 pub use ik::IkIntegrator;
@@ -42,16 +44,6 @@ pub enum GainError {
     Invalid { field: &'static str, value: f64 },
     #[error(transparent)]
     Unstable(#[from] StabilityError),
-}
-
-/// Where the controller measures the robot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Measurement {
-    /// Motor encoders, mapped through the nominal kinematics.
-    Joint,
-    /// The PSD on the end effector.
-    Task,
 }
 
 /// Measurement and whether the DOB (with feedback linearisation) is used.
@@ -260,6 +252,43 @@ impl Controller {
         Some(seq.saturating_sub(start) as f64 * self.control.period_s())
     }
 
+    /// The active trajectory, if any.
+    pub fn trajectory(&self) -> Option<Trajectory> {
+        self.active.map(|a| a.trajectory)
+    }
+
+    /// Step index at which the active trajectory started (None before its first step).
+    pub fn start_seq(&self) -> Option<u64> {
+        self.active?.start_seq
+    }
+
+    /// What the controller is doing at step `seq`.
+    pub fn motion_state(&self, seq: u64) -> MotionState {
+        match self.active {
+            None => MotionState::Stopped,
+            Some(Active {
+                trajectory: Trajectory::Hold { .. },
+                ..
+            }) => MotionState::Holding,
+            Some(Active {
+                trajectory,
+                start_seq,
+                ..
+            }) => {
+                let steps = (trajectory.duration_s() * self.control.rate_hz).round() as u64;
+                match start_seq {
+                    // Same count as the in-process experiment: steps 0..=round(duration/Ts).
+                    Some(start) if seq.saturating_sub(start) > steps => MotionState::Done,
+                    _ => MotionState::Moving,
+                }
+            }
+        }
+    }
+
+    pub fn control(&self) -> &ControlParams {
+        &self.control
+    }
+
     /// Command(k) from Sensors(k) and the newest estimate available.
     pub fn step(&mut self, sensors: &Sensors, estimate: Option<&Estimate>) -> Command {
         self.stats.steps += 1;
@@ -280,7 +309,7 @@ impl Controller {
             }
         };
         Command {
-            header: Header::new(seq, sensors.header.stamp_ns),
+            header: Header::new(seq, sensors.header.stamp_ns).in_epoch(sensors.header.epoch),
             current_a: current.into(),
         }
     }

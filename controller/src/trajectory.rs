@@ -56,6 +56,30 @@ fn refuse(field: &'static str, reason: impl Into<String>) -> TrajectoryError {
     }
 }
 
+impl From<panto_protocol::CircleParams> for Circle {
+    fn from(c: panto_protocol::CircleParams) -> Self {
+        Circle {
+            center_m: c.center_m,
+            radius_m: c.radius_m,
+            period_s: c.period_s,
+            turns: c.turns,
+            ramp_s: c.ramp_s,
+        }
+    }
+}
+
+impl From<Circle> for panto_protocol::CircleParams {
+    fn from(c: Circle) -> Self {
+        panto_protocol::CircleParams {
+            center_m: c.center_m,
+            radius_m: c.radius_m,
+            period_s: c.period_s,
+            turns: c.turns,
+            ramp_s: c.ramp_s,
+        }
+    }
+}
+
 impl Circle {
     fn omega(&self) -> f64 {
         TAU / self.period_s

@@ -200,6 +200,8 @@ impl ControlParams {
 pub struct PlantParams {
     /// RK4 sub-steps per control period.
     pub integration_substeps: u32,
+    /// Realtime: no fresh command for this many periods => zero torque (brake).
+    pub watchdog_periods: u32,
 }
 
 /// Default circle of the experiments (SCIENCE.md §1: centred at the work point Pc).
@@ -461,6 +463,9 @@ impl Config {
 
         if self.plant.integration_substeps == 0 || self.plant.integration_substeps > 1000 {
             return Err(invalid("plant.integration_substeps", "must be in 1..=1000"));
+        }
+        if self.plant.watchdog_periods == 0 {
+            return Err(invalid("plant.watchdog_periods", "must be >= 1"));
         }
 
         let t = &self.trajectory;

@@ -10,6 +10,8 @@
 //! On a skipped sample the velocity filters restart while the estimate is held, so the
 //! compensation does not jump; a non-finite result resets the observer and is never published.
 
+pub mod node;
+
 use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::{self, evaluate_at};
 use panto_model::filter::PseudoDerivative;
@@ -154,7 +156,7 @@ impl Observer {
         // The first sample only starts the velocity filters.
         self.warm = result.is_some();
         Estimate {
-            header: Header::new(seq, sensors.header.stamp_ns),
+            header: Header::new(seq, sensors.header.stamp_ns).in_epoch(sensors.header.epoch),
             valid,
             joint_disturbance_nm: self.joint.estimate().into(),
             task_disturbance_n: self.task.estimate().into(),

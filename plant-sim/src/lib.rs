@@ -6,6 +6,8 @@
 //! new step are sampled at the end of `step` and served by [`Plant::sensors`], so reading them
 //! twice gives the same values and the noise sequence depends only on the seed and step count.
 
+pub mod node;
+
 use nalgebra::Vector2;
 use panto_model::dynamics::{self, friction};
 use panto_model::kinematics::{self, forward, KinematicsError};
@@ -54,6 +56,7 @@ pub struct Plant {
     noise: Normal<f64>,
     reading: Sensors,
     stats: PlantStats,
+    epoch: u32,
 }
 
 impl Plant {
@@ -90,6 +93,7 @@ impl Plant {
                 flags: 0,
             },
             stats: PlantStats::default(),
+            epoch: 0,
         };
         plant.sample();
         Ok(plant)
@@ -113,6 +117,16 @@ impl Plant {
             q0,
             seed,
         )
+    }
+
+    /// Stamps `epoch` on every sample from now on (the run a reset started).
+    pub fn set_epoch(&mut self, epoch: u32) {
+        self.epoch = epoch;
+        self.reading.header.epoch = epoch;
+    }
+
+    pub fn epoch(&self) -> u32 {
+        self.epoch
     }
 
     /// Step index k of the current state.
@@ -258,7 +272,7 @@ impl Plant {
         });
         let stamp_ns = (self.k as f64 * self.period_s * 1e9).round() as u64;
         self.reading = Sensors {
-            header: Header::new(self.k, stamp_ns),
+            header: Header::new(self.k, stamp_ns).in_epoch(self.epoch),
             encoder_counts: encoder,
             psd_counts: psd,
             applied_current_a: self.applied_current_a.into(),

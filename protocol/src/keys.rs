@@ -45,6 +45,44 @@ pub fn estimate(robot: &str) -> String {
     format!("panto/{robot}/observer/estimate")
 }
 
+/// Queryable: circle, hold or stop.
+pub fn trajectory(robot: &str) -> String {
+    format!("panto/{robot}/controller/trajectory")
+}
+
+/// Queryable: measurement mode, DOB on/off, gains.
+pub fn config(robot: &str) -> String {
+    format!("panto/{robot}/controller/config")
+}
+
+/// Queryable: the controller's motion state.
+pub fn status(robot: &str) -> String {
+    format!("panto/{robot}/controller/status")
+}
+
+/// The three nodes of one robot, as they name themselves in keys.
+pub const NODES: [&str; 3] = ["plant", "controller", "observer"];
+
+/// Queryable of one node's stats.
+pub fn stats(robot: &str, node: &str) -> String {
+    format!("panto/{robot}/{node}/stats")
+}
+
+/// Queryable that resets one node to step 0.
+pub fn reset(robot: &str, node: &str) -> String {
+    format!("panto/{robot}/{node}/reset")
+}
+
+/// Liveliness token of one node.
+pub fn alive(robot: &str, node: &str) -> String {
+    format!("panto/{robot}/alive/{node}")
+}
+
+/// Every liveliness token of one robot.
+pub fn alive_all(robot: &str) -> String {
+    format!("panto/{robot}/alive/*")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -56,6 +94,11 @@ mod tests {
         assert_eq!(estimate("r0"), "panto/r0/observer/estimate");
         assert_eq!(truth("r0"), "panto/r0/plant/truth");
         assert_eq!(all("r0"), "panto/r0/**");
+        assert_eq!(trajectory("r0"), "panto/r0/controller/trajectory");
+        assert_eq!(config("r0"), "panto/r0/controller/config");
+        assert_eq!(stats("r0", "plant"), "panto/r0/plant/stats");
+        assert_eq!(alive("r0", "observer"), "panto/r0/alive/observer");
+        assert_eq!(alive_all("r0"), "panto/r0/alive/*");
     }
 
     #[test]

@@ -13,6 +13,9 @@
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 pub mod keys;
+pub mod requests;
+
+pub use requests::*;
 
 /// Version stamped on every message; decode refuses any other.
 pub const PROTOCOL_VERSION: u16 = 1;
@@ -21,6 +24,9 @@ pub const PROTOCOL_VERSION: u16 = 1;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Header {
     pub version: u16,
+    /// The run the sample belongs to: set by a reset, so that samples of an earlier run still
+    /// in flight are never taken for the new one (step indices restart at 0).
+    pub epoch: u32,
     /// The plant's step index k; replies echo the k they answer.
     pub seq: u64,
     /// Time of the sample: simulated time in lockstep, wall-clock in realtime (ns).
@@ -31,9 +37,15 @@ impl Header {
     pub fn new(seq: u64, stamp_ns: u64) -> Self {
         Header {
             version: PROTOCOL_VERSION,
+            epoch: 0,
             seq,
             stamp_ns,
         }
+    }
+
+    /// The same header in run `epoch`.
+    pub fn in_epoch(self, epoch: u32) -> Self {
+        Header { epoch, ..self }
     }
 }
 
@@ -99,7 +111,19 @@ pub trait Message: Serialize + DeserializeOwned {
 macro_rules! impl_message {
     ($($t:ty),*) => { $(impl Message for $t { fn header(&self) -> &Header { &self.header } })* };
 }
-impl_message!(Sensors, Truth, Command, Estimate);
+impl_message!(
+    Sensors,
+    Truth,
+    Command,
+    Estimate,
+    TrajectoryRequest,
+    Ack,
+    ConfigRequest,
+    ConfigReply,
+    ControllerStatus,
+    ResetRequest,
+    NodeStats
+);
 
 /// Why bytes could not be decoded.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -116,6 +140,25 @@ pub enum DecodeError {
 pub fn encode<M: Message>(message: &M) -> Vec<u8> {
     // postcard into a Vec cannot fail for these types (no maps, no unsized sequences).
     postcard::to_allocvec(message).unwrap_or_default()
+}
+
+/// Encodes a message as JSON (the `format=json` view of queryables).
+pub fn encode_json<M: Message>(message: &M) -> Vec<u8> {
+    serde_json::to_vec(message).unwrap_or_default()
+}
+
+/// Decodes a JSON message, refusing another protocol version.
+pub fn decode_json<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let message: M =
+        serde_json::from_slice(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+    let found = message.header().version;
+    if found != PROTOCOL_VERSION {
+        return Err(DecodeError::Version {
+            found,
+            expected: PROTOCOL_VERSION,
+        });
+    }
+    Ok(message)
 }
 
 /// Decodes a message, refusing another protocol version and trailing bytes.
@@ -162,8 +205,9 @@ mod tests {
             hex,
             concat!(
                 "01",
+                "00",
                 "07",
-                "e0dc2a", // version, seq, stamp_ns (varints)
+                "e0dc2a", // version, epoch, // version, seq, stamp_ns (varints)
                 "9211",
                 "05", // encoder counts 1097, -3 (zigzag varints)
                 "94eb01",
@@ -182,7 +226,7 @@ mod tests {
             current_a: [1.0, -1.0],
         };
         let hex: String = encode(&c).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(hex, "010102000000000000f03f000000000000f0bf");
+        assert_eq!(hex, "01000102000000000000f03f000000000000f0bf");
     }
 
     #[test]
@@ -217,6 +261,41 @@ mod tests {
             decode::<Sensors>(&[]),
             Err(DecodeError::Malformed(_))
         ));
+    }
+
+    #[test]
+    fn json_view_round_trips_and_checks_the_version() {
+        let e = Estimate {
+            header: Header::new(4, 5),
+            valid: true,
+            joint_disturbance_nm: [1e-5, -2e-5],
+            task_disturbance_n: [3e-3, 0.0],
+        };
+        let text = String::from_utf8(encode_json(&e)).unwrap();
+        assert!(
+            text.starts_with("{\"header\":{\"version\":1,\"epoch\":0,\"seq\":4"),
+            "{text}"
+        );
+        assert!(
+            text.contains("\"task_disturbance_n\":[0.003,0.0]"),
+            "{text}"
+        );
+        assert_eq!(decode_json::<Estimate>(text.as_bytes()).unwrap(), e);
+        let wrong = text.replace("\"version\":1", "\"version\":2");
+        assert!(matches!(
+            decode_json::<Estimate>(wrong.as_bytes()),
+            Err(DecodeError::Version { found: 2, .. })
+        ));
+        let req = r#"{"header":{"version":1,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
+        let parsed: TrajectoryRequest = decode_json(req.as_bytes()).unwrap();
+        assert!(matches!(parsed.command, TrajectoryCommand::Circle(c) if c.radius_m == 5e-5));
+        let stop = r#"{"header":{"version":1,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
+        assert_eq!(
+            decode_json::<TrajectoryRequest>(stop.as_bytes())
+                .unwrap()
+                .command,
+            TrajectoryCommand::Stop
+        );
     }
 
     proptest! {

@@ -77,6 +77,44 @@ pub fn circle(config: &Config, radius_m: f64) -> Circle {
     }
 }
 
+/// Scores a run the same way in-process and across processes: the true position at step k
+/// against the reference at k·Ts, for k from one period after the start to the end.
+#[derive(Debug, Clone)]
+pub struct Scorer {
+    trajectory: Trajectory,
+    period_s: f64,
+    first_scored: u64,
+    /// Steps of the run: k = 0..steps.
+    pub steps: u64,
+    errors: ErrorStats,
+}
+
+impl Scorer {
+    pub fn new(circle: Circle, period_s: f64) -> Self {
+        let steps = (circle.duration_s() / period_s).round() as u64 + 1;
+        let first_scored = (circle.period_s / period_s).round() as u64;
+        Scorer {
+            trajectory: Trajectory::Circle(circle),
+            period_s,
+            first_scored,
+            steps,
+            errors: ErrorStats::with_capacity(steps.saturating_sub(first_scored) as usize),
+        }
+    }
+
+    /// Adds the true position at step k (k counted from the trajectory's start).
+    pub fn push(&mut self, k: u64, position_m: [f64; 2]) {
+        if k >= self.first_scored && k < self.steps {
+            let reference = self.trajectory.sample(k as f64 * self.period_s).position_m;
+            self.errors.push(Vector2::from(position_m) - reference);
+        }
+    }
+
+    pub fn summary(&self) -> ErrorSummary {
+        self.errors.summary()
+    }
+}
+
 /// Runs one case; `on_step` sees every step (for recording or determinism checks).
 pub fn run_case_with(
     config: &Config,
@@ -88,25 +126,18 @@ pub fn run_case_with(
     let circle = circle(config, spec.radius_m);
     let trajectory = Trajectory::Circle(circle);
     let mut sim = ClosedLoop::new(config, case.mode(), trajectory, seed)?;
-    let ts = config.control.period_s();
-    let duration = circle.duration_s();
-    let steps = (duration / ts).round() as u64 + 1;
-    // Scored after the first period, once the start-up transient is over.
-    let first_scored = (circle.period_s / ts).round() as u64;
-    let mut errors = ErrorStats::with_capacity(steps.saturating_sub(first_scored) as usize);
+    let mut scorer = Scorer::new(circle, config.control.period_s());
+    let steps = scorer.steps;
     for k in 0..steps {
         let record = sim.step();
-        if k >= first_scored {
-            let reference = trajectory.sample(k as f64 * ts).position_m;
-            errors.push(Vector2::from(record.truth.position_m) - reference);
-        }
+        scorer.push(k, record.truth.position_m);
         on_step(&record);
     }
     let stats = sim.controller.stats();
     Ok(CaseResult {
         case: case.name(),
         circle: spec.name.clone(),
-        error: errors.summary(),
+        error: scorer.summary(),
         rate_hz: config.control.rate_hz,
         seed,
         steps,

@@ -9,8 +9,11 @@
 //! - [`metrics`]: absolute and offset-removed error statistics;
 //! - [`report`]: tables for people, JSON for scripts.
 
+pub mod client;
 pub mod closed_loop;
+pub mod distributed;
 pub mod experiment;
+pub mod launcher;
 pub mod metrics;
 pub mod report;
 pub mod tolerance;

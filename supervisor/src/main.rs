@@ -12,6 +12,8 @@ use panto_model::Config;
 use panto_supervisor::experiment::{run_experiment, CircleSpec, DEFAULT_CIRCLES};
 use panto_supervisor::{report, tolerance};
 
+mod remote;
+
 /// Task-space motion control of a five-bar pantograph with kinematic and dynamic uncertainty.
 #[derive(Parser)]
 #[command(name = "pantograph", version, about)]
@@ -38,6 +40,25 @@ struct Common {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Start the nodes on loopback, run the paper's four cases across processes, print the
+    /// table, shut down. Run this first.
+    Demo(remote::DemoArgs),
+    /// Start plant-sim, observer and controller locally and keep them running.
+    Up(remote::UpArgs),
+    /// Command a circle (refused with a reason if it leaves the workspace or nears a singularity).
+    Circle(remote::CircleArgs),
+    /// Hold the end effector at a point.
+    Hold(remote::HoldArgs),
+    /// Stop: zero current (in lockstep the simulation pauses).
+    Stop(remote::BusArgs),
+    /// Measurement mode: joint (encoders) or task (PSD).
+    Mode(remote::ModeArgs),
+    /// Disturbance observer compensation on or off.
+    Dob(remote::DobArgs),
+    /// Which nodes are alive, their step rate, latency, overruns and decode errors.
+    Status(remote::StatusArgs),
+    /// The observer's live disturbance estimate.
+    Estimate(remote::EstimateArgs),
     /// Run the paper's four cases in-process on its circles and print the error table.
     Experiment {
         #[command(flatten)]
@@ -74,8 +95,8 @@ enum Command {
     },
 }
 
-#[derive(Clone, Copy)]
-struct CaseArg(Case);
+#[derive(Debug, Clone, Copy)]
+pub struct CaseArg(pub Case);
 
 impl std::fmt::Display for CaseArg {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -83,22 +104,19 @@ impl std::fmt::Display for CaseArg {
     }
 }
 
-fn parse_case(s: &str) -> Result<CaseArg, String> {
+pub fn parse_case(s: &str) -> Result<CaseArg, String> {
     Case::from_name(s).map(CaseArg).ok_or_else(|| {
         let names: Vec<_> = Case::ALL.iter().map(|c| c.name()).collect();
         format!("unknown case {s:?}; one of {}", names.join(", "))
     })
 }
 
-fn parse_circle(s: &str) -> Result<CircleSpec, String> {
+pub fn parse_circle(s: &str) -> Result<CircleSpec, String> {
     s.parse()
 }
 
 fn load_config(common: &Common) -> Result<Config> {
-    let mut config = match &common.config {
-        Some(path) => Config::load(path)?,
-        None => Config::default_config()?,
-    };
+    let mut config = remote::load_config_file(common.config.as_deref())?;
     if let Some(rate) = common.rate {
         config.control.rate_hz = rate;
         config.validate().context("--rate")?;
@@ -108,6 +126,15 @@ fn load_config(common: &Common) -> Result<Config> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Demo(args) => remote::demo(args)?,
+        Command::Up(args) => remote::up(args)?,
+        Command::Circle(args) => remote::circle(args)?,
+        Command::Hold(args) => remote::hold(args)?,
+        Command::Stop(args) => remote::stop(args)?,
+        Command::Mode(args) => remote::mode(args)?,
+        Command::Dob(args) => remote::dob(args)?,
+        Command::Status(args) => remote::status(args)?,
+        Command::Estimate(args) => remote::estimate(args)?,
         Command::Experiment {
             common,
             cases,
@@ -168,6 +195,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    panto_bus::node::init_tracing();
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,577 @@
+//! The only crate of the stack that touches zenoh.
+//!
+//! # Layout
+//! - [`BusOptions`] / [`Bus::open`]: a session from a JSON5 file or from flags (peer mode,
+//!   explicit endpoints, multicast scouting off unless the file turns it on);
+//! - [`Publisher`] / [`Subscriber`]: typed, postcard-encoded streams with per-stream QoS;
+//!   subscribers have bounded queues, count and drop malformed samples with a rate-limited
+//!   warning, and offer the lockstep helper [`Subscriber::wait_for`];
+//! - [`Queryable`] / [`Request`]: polled from the node's own loop (never answered inside a zenoh
+//!   callback), replying postcard or, with `format=json`, JSON;
+//! - liveliness tokens and queries; [`Bus::get`] for clients.
+//!
+//! Everything here is synchronous (`zenoh::Wait`): each node is one loop that owns its state.
+
+pub mod node;
+
+use std::marker::PhantomData;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use panto_protocol::{decode, decode_json, encode, encode_json, DecodeError, Message};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::Query;
+use zenoh::sample::Sample;
+use zenoh::Wait;
+
+pub use zenoh::liveliness::LivelinessToken;
+
+/// A bus error, with what was being done.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("zenoh config {what}: {reason}")]
+    Config { what: String, reason: String },
+    #[error("zenoh {what}: {reason}")]
+    Zenoh { what: String, reason: String },
+}
+
+fn zenoh_err(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> BusError {
+    let what = what.into();
+    move |e| BusError::Zenoh {
+        what,
+        reason: e.to_string(),
+    }
+}
+
+/// How to join the bus.
+#[derive(Debug, Clone, Default)]
+pub struct BusOptions {
+    /// A zenoh JSON5 configuration file; flags below override it.
+    pub config_file: Option<PathBuf>,
+    /// `peer` (default), `client` or `router`.
+    pub mode: Option<String>,
+    /// Endpoints to connect to, e.g. `tcp/127.0.0.1:7447`.
+    pub connect: Vec<String>,
+    /// Endpoints to listen on.
+    pub listen: Vec<String>,
+}
+
+impl BusOptions {
+    /// The zenoh configuration these options describe.
+    pub fn to_config(&self) -> Result<zenoh::Config, BusError> {
+        let cfg_err = |what: &str| {
+            let what = what.to_string();
+            move |e: zenoh::Error| BusError::Config {
+                what,
+                reason: e.to_string(),
+            }
+        };
+        let mut config = match &self.config_file {
+            Some(path) => {
+                zenoh::Config::from_file(path).map_err(cfg_err(&path.display().to_string()))?
+            }
+            None => {
+                let mut c = zenoh::Config::default();
+                // Explicit endpoints only: no multicast discovery on the plant's network.
+                c.insert_json5("scouting/multicast/enabled", "false")
+                    .map_err(cfg_err("scouting/multicast/enabled"))?;
+                c
+            }
+        };
+        if let Some(mode) = &self.mode {
+            if !matches!(mode.as_str(), "peer" | "client" | "router") {
+                return Err(BusError::Config {
+                    what: "mode".into(),
+                    reason: format!("{mode:?} is not peer, client or router"),
+                });
+            }
+            config
+                .insert_json5("mode", &json_string(mode))
+                .map_err(cfg_err("mode"))?;
+        } else if self.config_file.is_none() {
+            config
+                .insert_json5("mode", "\"peer\"")
+                .map_err(cfg_err("mode"))?;
+        }
+        if !self.connect.is_empty() {
+            config
+                .insert_json5("connect/endpoints", &json_list(&self.connect))
+                .map_err(cfg_err("connect/endpoints"))?;
+        }
+        if !self.listen.is_empty() {
+            config
+                .insert_json5("listen/endpoints", &json_list(&self.listen))
+                .map_err(cfg_err("listen/endpoints"))?;
+        }
+        Ok(config)
+    }
+}
+
+fn json_string(s: &str) -> String {
+    serde_json::Value::String(s.to_string()).to_string()
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::Value::Array(
+        items
+            .iter()
+            .map(|s| serde_json::Value::String(s.clone()))
+            .collect(),
+    )
+    .to_string()
+}
+
+/// Quality of service of one stream.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamQos {
+    /// Control samples (sensors, commands, estimates): real-time priority, express (no
+    /// batching delay), blocking congestion control so that lockstep never loses a step.
+    Control,
+    /// Evaluation and recording (truth): lower priority, still lossless.
+    Telemetry,
+}
+
+/// One zenoh session.
+pub struct Bus {
+    session: zenoh::Session,
+}
+
+impl Bus {
+    pub fn open(options: &BusOptions) -> Result<Bus, BusError> {
+        let config = options.to_config()?;
+        let session = zenoh::open(config)
+            .wait()
+            .map_err(zenoh_err("open session"))?;
+        Ok(Bus { session })
+    }
+
+    /// Zenoh id of this session (for logs).
+    pub fn id(&self) -> String {
+        self.session.zid().to_string()
+    }
+
+    pub fn publisher<M: Message>(
+        &self,
+        key: &str,
+        qos: StreamQos,
+    ) -> Result<Publisher<M>, BusError> {
+        let builder = self.session.declare_publisher(key.to_string());
+        let builder = match qos {
+            StreamQos::Control => builder
+                .priority(Priority::RealTime)
+                .express(true)
+                .congestion_control(CongestionControl::Block),
+            StreamQos::Telemetry => builder
+                .priority(Priority::Data)
+                .congestion_control(CongestionControl::Block),
+        };
+        let inner = builder
+            .wait()
+            .map_err(zenoh_err(format!("declare publisher {key}")))?;
+        Ok(Publisher {
+            inner,
+            _m: PhantomData,
+        })
+    }
+
+    /// A subscriber with a bounded FIFO of `depth` samples (the oldest are never dropped:
+    /// when full, zenoh applies back-pressure).
+    pub fn subscriber<M: Message>(
+        &self,
+        key: &str,
+        depth: usize,
+    ) -> Result<Subscriber<M>, BusError> {
+        let inner = self
+            .session
+            .declare_subscriber(key.to_string())
+            .with(zenoh::handlers::FifoChannel::new(depth.max(1)))
+            .wait()
+            .map_err(zenoh_err(format!("declare subscriber {key}")))?;
+        Ok(Subscriber {
+            inner,
+            key: key.to_string(),
+            decode_errors: 0,
+            warn: RateLimit::new(),
+            _m: PhantomData,
+        })
+    }
+
+    pub fn queryable(&self, key: &str) -> Result<Queryable, BusError> {
+        let inner = self
+            .session
+            .declare_queryable(key.to_string())
+            .with(zenoh::handlers::FifoChannel::new(64))
+            .wait()
+            .map_err(zenoh_err(format!("declare queryable {key}")))?;
+        Ok(Queryable { inner })
+    }
+
+    /// Announces this node until the token is dropped.
+    pub fn liveliness_token(&self, key: &str) -> Result<LivelinessToken, BusError> {
+        self.session
+            .liveliness()
+            .declare_token(key.to_string())
+            .wait()
+            .map_err(zenoh_err(format!("liveliness token {key}")))
+    }
+
+    /// Keys of the liveliness tokens alive under `key_expr`.
+    pub fn alive(&self, key_expr: &str, timeout: Duration) -> Result<Vec<String>, BusError> {
+        let replies = self
+            .session
+            .liveliness()
+            .get(key_expr.to_string())
+            .timeout(timeout)
+            .wait()
+            .map_err(zenoh_err(format!("liveliness get {key_expr}")))?;
+        let mut keys = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                keys.push(sample.key_expr().to_string());
+            }
+        }
+        keys.sort();
+        keys.dedup();
+        Ok(keys)
+    }
+
+    /// Queries `key` with an optional postcard request and decodes every postcard reply.
+    /// Replies that fail to decode are returned as errors, one per reply.
+    pub fn get<Req: Message, Rep: Message>(
+        &self,
+        key: &str,
+        request: Option<&Req>,
+        timeout: Duration,
+    ) -> Result<Vec<Result<Rep, String>>, BusError> {
+        let mut builder = self.session.get(key.to_string()).timeout(timeout);
+        if let Some(req) = request {
+            builder = builder.payload(encode(req));
+        }
+        let replies = builder.wait().map_err(zenoh_err(format!("get {key}")))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            out.push(match reply.result() {
+                Ok(sample) => {
+                    decode::<Rep>(&sample.payload().to_bytes()).map_err(|e| e.to_string())
+                }
+                Err(e) => Err(format!(
+                    "error reply: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                )),
+            });
+        }
+        Ok(out)
+    }
+
+    /// Queries `selector` (which may carry `?format=json`) and returns the raw reply payloads.
+    pub fn get_raw(
+        &self,
+        selector: &str,
+        payload: Option<Vec<u8>>,
+        timeout: Duration,
+    ) -> Result<Vec<Result<Vec<u8>, String>>, BusError> {
+        let mut builder = self.session.get(selector.to_string()).timeout(timeout);
+        if let Some(p) = payload {
+            builder = builder.payload(p);
+        }
+        let replies = builder
+            .wait()
+            .map_err(zenoh_err(format!("get {selector}")))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            out.push(match reply.result() {
+                Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
+                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+            });
+        }
+        Ok(out)
+    }
+
+    /// Closes the session (liveliness tokens disappear at once for the others).
+    pub fn close(self) -> Result<(), BusError> {
+        self.session
+            .close()
+            .wait()
+            .map_err(zenoh_err("close session"))
+    }
+}
+
+/// Typed publisher.
+pub struct Publisher<M> {
+    inner: zenoh::pubsub::Publisher<'static>,
+    _m: PhantomData<fn(M)>,
+}
+
+impl<M: Message> Publisher<M> {
+    pub fn put(&self, message: &M) -> Result<(), BusError> {
+        self.inner
+            .put(encode(message))
+            .wait()
+            .map_err(zenoh_err(format!("put {}", self.inner.key_expr())))
+    }
+}
+
+/// At most one warning per interval, with the count of what was suppressed.
+#[derive(Debug)]
+pub struct RateLimit {
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl RateLimit {
+    const INTERVAL: Duration = Duration::from_secs(5);
+
+    pub fn new() -> Self {
+        RateLimit {
+            last: None,
+            suppressed: 0,
+        }
+    }
+
+    /// Returns Some(suppressed count) when a warning may be logged now.
+    pub fn allow(&mut self) -> Option<u64> {
+        let now = Instant::now();
+        if self
+            .last
+            .is_none_or(|t| now.duration_since(t) >= Self::INTERVAL)
+        {
+            self.last = Some(now);
+            Some(std::mem::take(&mut self.suppressed))
+        } else {
+            self.suppressed += 1;
+            None
+        }
+    }
+}
+
+impl Default for RateLimit {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Typed subscriber with a bounded queue.
+pub struct Subscriber<M> {
+    inner: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    key: String,
+    decode_errors: u64,
+    warn: RateLimit,
+    _m: PhantomData<fn() -> M>,
+}
+
+/// What [`Subscriber::wait_for`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Waited<M> {
+    /// The message with the awaited step index.
+    Found(M),
+    /// A message from a later step: the awaited one was lost or the sender restarted.
+    Ahead(M),
+    TimedOut,
+}
+
+impl<M: Message> Subscriber<M> {
+    pub fn decode_errors(&self) -> u64 {
+        self.decode_errors
+    }
+
+    fn decode_sample(&mut self, sample: &Sample) -> Option<M> {
+        match decode::<M>(&sample.payload().to_bytes()) {
+            Ok(m) => Some(m),
+            Err(e) => {
+                self.decode_errors += 1;
+                if let Some(suppressed) = self.warn.allow() {
+                    tracing::warn!(key = %self.key, errors = self.decode_errors, suppressed, "dropped a malformed sample: {e}");
+                }
+                None
+            }
+        }
+    }
+
+    /// The next well-formed message, if one is queued.
+    pub fn try_recv(&mut self) -> Option<M> {
+        while let Ok(Some(sample)) = self.inner.try_recv() {
+            if let Some(m) = self.decode_sample(&sample) {
+                return Some(m);
+            }
+        }
+        None
+    }
+
+    /// The newest well-formed message queued, discarding older ones; with the number discarded.
+    pub fn latest(&mut self) -> (Option<M>, u64) {
+        let mut newest = None;
+        let mut skipped = 0;
+        while let Some(m) = self.try_recv() {
+            if newest.replace(m).is_some() {
+                skipped += 1;
+            }
+        }
+        (newest, skipped)
+    }
+
+    /// The next well-formed message within `timeout`.
+    pub fn recv_timeout(&mut self, timeout: Duration) -> Option<M> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.inner.recv_timeout(left) {
+                Ok(Some(sample)) => {
+                    if let Some(m) = self.decode_sample(&sample) {
+                        return Some(m);
+                    }
+                }
+                _ => return None,
+            }
+            if Instant::now() >= deadline {
+                return self.try_recv();
+            }
+        }
+    }
+
+    /// Lockstep helper: waits up to `timeout` for the message of step `seq` of run `epoch`,
+    /// dropping older steps and other runs (`stale` counts them).
+    pub fn wait_for(
+        &mut self,
+        epoch: u32,
+        seq: u64,
+        timeout: Duration,
+        stale: &mut u64,
+    ) -> Waited<M> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Some(m) = self.recv_timeout(left) else {
+                return Waited::TimedOut;
+            };
+            if m.header().epoch != epoch {
+                *stale += 1;
+                continue;
+            }
+            let got = m.header().seq;
+            if got == seq {
+                return Waited::Found(m);
+            }
+            if got > seq {
+                return Waited::Ahead(m);
+            }
+            *stale += 1;
+        }
+    }
+}
+
+/// A queryable polled from the node loop.
+pub struct Queryable {
+    inner: zenoh::query::Queryable<FifoChannelHandler<Query>>,
+}
+
+impl Queryable {
+    /// The next pending request, if any.
+    pub fn try_next(&self) -> Option<Request> {
+        self.inner
+            .try_recv()
+            .ok()
+            .flatten()
+            .map(|query| Request { query })
+    }
+}
+
+/// Reply format chosen by the selector parameter `format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Postcard,
+    Json,
+}
+
+/// One request to a queryable.
+pub struct Request {
+    query: Query,
+}
+
+impl Request {
+    pub fn format(&self) -> Format {
+        match self.query.parameters().get("format") {
+            Some("json") => Format::Json,
+            _ => Format::Postcard,
+        }
+    }
+
+    /// The selector as received (for logs).
+    pub fn selector(&self) -> String {
+        self.query.selector().to_string()
+    }
+
+    /// The request payload in the request's format; None when the query carries no payload.
+    pub fn decode<M: Message>(&self) -> Option<Result<M, DecodeError>> {
+        let bytes = self.query.payload()?.to_bytes();
+        if bytes.is_empty() {
+            return None;
+        }
+        Some(match self.format() {
+            Format::Postcard => decode(&bytes),
+            Format::Json => decode_json(&bytes),
+        })
+    }
+
+    /// Replies with `message` in the request's format.
+    pub fn reply<M: Message>(&self, message: &M) -> Result<(), BusError> {
+        let payload = match self.format() {
+            Format::Postcard => encode(message),
+            Format::Json => encode_json(message),
+        };
+        let key = self.query.key_expr().clone();
+        self.query
+            .reply(key, payload)
+            .wait()
+            .map_err(zenoh_err("reply"))
+    }
+
+    /// Replies with an error text (e.g. a request that did not decode).
+    pub fn reply_error(&self, reason: &str) -> Result<(), BusError> {
+        self.query
+            .reply_err(reason.to_string())
+            .wait()
+            .map_err(zenoh_err("reply error"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn options_build_a_peer_config_without_multicast() {
+        let o = BusOptions {
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            ..Default::default()
+        };
+        let c = o.to_config().unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "\"peer\"");
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert!(c
+            .get_json("connect/endpoints")
+            .unwrap()
+            .contains("tcp/127.0.0.1:7447"));
+        let bad = BusOptions {
+            mode: Some("boss".into()),
+            ..Default::default()
+        };
+        assert!(bad.to_config().unwrap_err().to_string().contains("mode"));
+        let missing = BusOptions {
+            config_file: Some("/nonexistent.json5".into()),
+            ..Default::default()
+        };
+        assert!(missing.to_config().is_err());
+    }
+
+    #[test]
+    fn rate_limit_allows_one_per_interval() {
+        let mut r = RateLimit::new();
+        assert_eq!(r.allow(), Some(0));
+        assert_eq!(r.allow(), None);
+        assert_eq!(r.allow(), None);
+        r.last = Some(Instant::now() - RateLimit::INTERVAL);
+        assert_eq!(r.allow(), Some(2));
+    }
+}

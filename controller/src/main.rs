@@ -1,0 +1,62 @@
+//! `controller`: the pantograph controller on the bus. Thin: parse flags, load the
+//! configuration, open the session, run the node until SIGINT/SIGTERM.
+
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use panto_bus::node::{shutdown_flag, NodeArgs};
+use panto_bus::Bus;
+use panto_controller::{Case, Mode};
+use panto_model::Config;
+
+/// IK integrator and control laws of one pantograph (the paper's four cases).
+#[derive(Parser)]
+#[command(name = "controller", version, about)]
+struct Args {
+    #[command(flatten)]
+    node: NodeArgs,
+    /// Initial case: joint-pd, joint-dob, task-pd or task-dob.
+    #[arg(long, default_value = "task-dob", value_parser = parse_case)]
+    case: Mode,
+}
+
+fn parse_case(s: &str) -> Result<Mode, String> {
+    Case::from_name(s)
+        .map(Case::mode)
+        .ok_or_else(|| format!("unknown case {s:?}; one of joint-pd, joint-dob, task-pd, task-dob"))
+}
+
+fn main() -> ExitCode {
+    panto_bus::node::init_tracing();
+    match try_main(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("controller: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn try_main(args: Args) -> Result<()> {
+    panto_protocol::keys::validate_robot_id(&args.node.robot)?;
+    let config = match &args.node.config {
+        Some(path) => Config::load(path)?,
+        None => Config::default_config()?,
+    };
+    let shutdown = shutdown_flag().context("installing signal handlers")?;
+    if args.node.exit_with_parent {
+        panto_bus::node::exit_with_parent(&shutdown).context("--exit-with-parent")?;
+    }
+    let bus = Bus::open(&args.node.bus_options())?;
+    panto_controller::node::run(
+        &bus,
+        &config,
+        &args.node.robot,
+        args.node.stepping,
+        args.case,
+        &shutdown,
+    )?;
+    bus.close()?;
+    Ok(())
+}

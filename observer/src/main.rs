@@ -1,0 +1,51 @@
+//! `observer`: the disturbance observer on the bus. Thin: parse flags, load the
+//! configuration, open the session, run the node until SIGINT/SIGTERM.
+
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use panto_bus::node::{shutdown_flag, NodeArgs};
+use panto_bus::Bus;
+use panto_model::Config;
+
+/// Joint-space and task-space disturbance observer of one pantograph.
+#[derive(Parser)]
+#[command(name = "observer", version, about)]
+struct Args {
+    #[command(flatten)]
+    node: NodeArgs,
+}
+
+fn main() -> ExitCode {
+    panto_bus::node::init_tracing();
+    match try_main(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("observer: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn try_main(args: Args) -> Result<()> {
+    panto_protocol::keys::validate_robot_id(&args.node.robot)?;
+    let config = match &args.node.config {
+        Some(path) => Config::load(path)?,
+        None => Config::default_config()?,
+    };
+    let shutdown = shutdown_flag().context("installing signal handlers")?;
+    if args.node.exit_with_parent {
+        panto_bus::node::exit_with_parent(&shutdown).context("--exit-with-parent")?;
+    }
+    let bus = Bus::open(&args.node.bus_options())?;
+    panto_observer::node::run(
+        &bus,
+        &config,
+        &args.node.robot,
+        args.node.stepping,
+        &shutdown,
+    )?;
+    bus.close()?;
+    Ok(())
+}

@@ -1,0 +1,60 @@
+//! `plant-sim`: the simulated pantograph on the bus. Thin: parse flags, load the
+//! configuration, open the session, run the node until SIGINT/SIGTERM.
+
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use panto_bus::node::{shutdown_flag, NodeArgs};
+use panto_bus::Bus;
+use panto_model::units::parse_point_m;
+use panto_model::Config;
+use panto_plant_sim::node::{run, PlantNodeOptions};
+
+/// Simulated five-bar pantograph with encoder and PSD emulation.
+#[derive(Parser)]
+#[command(name = "plant-sim", version, about)]
+struct Args {
+    #[command(flatten)]
+    node: NodeArgs,
+    /// Seed of the PSD noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Start position of the end effector, e.g. 15mm,65mm (default: trajectory.center_m).
+    #[arg(long, value_parser = parse_point_m)]
+    start: Option<[f64; 2]>,
+}
+
+fn main() -> ExitCode {
+    panto_bus::node::init_tracing();
+    match try_main(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("plant-sim: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn try_main(args: Args) -> Result<()> {
+    panto_protocol::keys::validate_robot_id(&args.node.robot)?;
+    let config = match &args.node.config {
+        Some(path) => Config::load(path)?,
+        None => Config::default_config()?,
+    };
+    let shutdown = shutdown_flag().context("installing signal handlers")?;
+    if args.node.exit_with_parent {
+        panto_bus::node::exit_with_parent(&shutdown).context("--exit-with-parent")?;
+    }
+    let bus = Bus::open(&args.node.bus_options())?;
+    let options = PlantNodeOptions {
+        start_position_m: args.start.unwrap_or(config.trajectory.center_m),
+        config,
+        robot: args.node.robot.clone(),
+        stepping: args.node.stepping,
+        seed: args.seed,
+    };
+    run(&bus, &options, &shutdown)?;
+    bus.close()?;
+    Ok(())
+}

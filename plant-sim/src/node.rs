@@ -1,0 +1,240 @@
+//! The plant-sim node: the [`Plant`] on the bus.
+//!
+//! Publishes Sensors(k) and Truth(k), takes Command(k), serves `stats` and `reset`, and holds a
+//! liveliness token. Lockstep: waits for Command(k) before integrating (republishing Sensors(k)
+//! every 200 ms for late joiners), so simulated time advances only while a controller answers.
+//! Realtime: absolute deadlines every period, zero-order hold of the latest command, the
+//! watchdog brakes when no fresh command came within `plant.watchdog_periods`.
+
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use panto_bus::node::{is_set, LatencyWindow, RateMeter, Stepping};
+use panto_bus::{Bus, BusError, Publisher, Queryable, StreamQos, Subscriber, Waited};
+use panto_model::Config;
+use panto_protocol::{keys, Ack, Command, Header, NodeStats, ResetRequest, Sensors, Truth};
+
+use crate::{Plant, PlantError};
+
+/// Why the node stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("plant: {0}")]
+    Plant(#[from] PlantError),
+}
+
+/// What the plant node needs besides the bus.
+#[derive(Debug, Clone)]
+pub struct PlantNodeOptions {
+    pub config: Config,
+    pub robot: String,
+    pub stepping: Stepping,
+    pub seed: u64,
+    /// Where the end effector starts, at rest.
+    pub start_position_m: [f64; 2],
+}
+
+const REPUBLISH: Duration = Duration::from_millis(200);
+const POLL: Duration = Duration::from_millis(20);
+/// Publish instants remembered for latency, by step index modulo this.
+const HISTORY: usize = 1024;
+
+struct PlantNode<'a> {
+    options: &'a PlantNodeOptions,
+    plant: Plant,
+    sensors: Publisher<Sensors>,
+    truth: Publisher<Truth>,
+    commands: Subscriber<Command>,
+    stats_q: Queryable,
+    reset_q: Queryable,
+    published_at: Vec<Option<(u64, Instant)>>,
+    latency: LatencyWindow,
+    rate: RateMeter,
+    stale: u64,
+    overruns: u64,
+    last_publish: Instant,
+}
+
+/// Runs until `shutdown` is raised.
+pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Result<(), NodeError> {
+    let robot = options.robot.as_str();
+    let _token = bus.liveliness_token(&keys::alive(robot, "plant"))?;
+    let mut node = PlantNode {
+        options,
+        plant: Plant::from_config(&options.config, options.start_position_m, options.seed)?,
+        sensors: bus.publisher(&keys::sensors(robot), StreamQos::Control)?,
+        truth: bus.publisher(&keys::truth(robot), StreamQos::Telemetry)?,
+        commands: bus.subscriber(&keys::command(robot), 64)?,
+        stats_q: bus.queryable(&keys::stats(robot, "plant"))?,
+        reset_q: bus.queryable(&keys::reset(robot, "plant"))?,
+        published_at: vec![None; HISTORY],
+        latency: LatencyWindow::new(4096),
+        rate: RateMeter::new(),
+        stale: 0,
+        overruns: 0,
+        last_publish: Instant::now(),
+    };
+    tracing::info!(robot, stepping = options.stepping.name(), zid = %bus.id(), "plant-sim up");
+    node.publish()?;
+    match options.stepping {
+        Stepping::Lockstep => node.lockstep(shutdown)?,
+        Stepping::Realtime => node.realtime(shutdown)?,
+    }
+    tracing::info!(steps = node.plant.stats().steps, "plant-sim stopping");
+    Ok(())
+}
+
+impl PlantNode<'_> {
+    fn publish(&mut self) -> Result<(), BusError> {
+        let mut sensors = self.plant.sensors();
+        let mut truth = self.plant.truth();
+        if self.options.stepping == Stepping::Realtime {
+            let now = wall_clock_ns();
+            sensors.header.stamp_ns = now;
+            truth.header.stamp_ns = now;
+        }
+        let k = sensors.header.seq;
+        self.published_at[k as usize % HISTORY] = Some((k, Instant::now()));
+        self.last_publish = Instant::now();
+        self.sensors.put(&sensors)?;
+        self.truth.put(&truth)
+    }
+
+    fn note_command(&mut self, command: &Command) {
+        let k = command.header.seq;
+        if let Some((seq, at)) = self.published_at[k as usize % HISTORY] {
+            if seq == k {
+                self.latency.push(at.elapsed());
+            }
+        }
+    }
+
+    fn lockstep(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
+        while !is_set(shutdown) {
+            self.serve()?;
+            let k = self.plant.step_index();
+            match self
+                .commands
+                .wait_for(self.plant.epoch(), k, POLL, &mut self.stale)
+            {
+                Waited::Found(command) => {
+                    self.note_command(&command);
+                    self.plant.step(&command);
+                    self.rate.tick();
+                    self.publish()?;
+                }
+                Waited::Ahead(_) => self.stale += 1,
+                Waited::TimedOut => {
+                    if self.last_publish.elapsed() >= REPUBLISH {
+                        self.publish()?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn realtime(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
+        let period = Duration::from_secs_f64(self.options.config.control.period_s());
+        let watchdog = u64::from(self.options.config.plant.watchdog_periods);
+        let mut held: Option<Command> = None;
+        let mut next = Instant::now() + period;
+        while !is_set(shutdown) {
+            self.serve()?;
+            let (latest, skipped) = self.commands.latest();
+            self.stale += skipped;
+            if let Some(command) = latest.filter(|c| c.header.epoch == self.plant.epoch()) {
+                self.note_command(&command);
+                held = Some(command);
+            }
+            let k = self.plant.step_index();
+            // A command answers Sensors(seq); it is fresh while k − seq < watchdog.
+            match held {
+                Some(c) if k.saturating_sub(c.header.seq) < watchdog => self.plant.step(&c),
+                _ => self.plant.brake(),
+            }
+            self.rate.tick();
+            self.publish()?;
+            let now = Instant::now();
+            if now > next + period {
+                self.overruns += 1;
+                next = now + period;
+            } else {
+                if next > now {
+                    std::thread::sleep(next - now);
+                }
+                next += period;
+            }
+        }
+        Ok(())
+    }
+
+    fn serve(&mut self) -> Result<(), NodeError> {
+        while let Some(request) = self.stats_q.try_next() {
+            request.reply(&self.stats())?;
+        }
+        while let Some(request) = self.reset_q.try_next() {
+            let ack = match request.decode::<ResetRequest>() {
+                Some(Ok(r)) => {
+                    let position = r.position_m.unwrap_or(self.options.start_position_m);
+                    match Plant::from_config(&self.options.config, position, r.seed) {
+                        Ok(mut plant) => {
+                            plant.set_epoch(r.header.epoch);
+                            self.plant = plant;
+                            self.latency.clear();
+                            self.published_at.iter_mut().for_each(|p| *p = None);
+                            self.publish()?;
+                            ack(true, String::new())
+                        }
+                        Err(e) => ack(false, format!("position_m: {e}")),
+                    }
+                }
+                Some(Err(e)) => ack(false, format!("request: {e}")),
+                None => ack(false, "request: a ResetRequest payload is required".into()),
+            };
+            request.reply(&ack)?;
+        }
+        Ok(())
+    }
+
+    fn stats(&self) -> NodeStats {
+        let (p50, p99, max) = self.latency.percentiles();
+        let s = self.plant.stats();
+        NodeStats {
+            header: Header::new(self.plant.step_index(), wall_clock_ns()),
+            node: "plant".into(),
+            stepping: self.options.stepping.name().into(),
+            uptime_s: self.rate.uptime_s(),
+            steps: s.steps,
+            step_rate_hz: self.rate.rate_hz(),
+            decode_errors: self.commands.decode_errors(),
+            stale_samples: self.stale,
+            overruns: self.overruns,
+            latency_p50_us: p50,
+            latency_p99_us: p99,
+            latency_max_us: max,
+            counters: vec![
+                ("saturated_steps".into(), s.saturated_steps),
+                ("refused_steps".into(), s.refused_steps),
+                ("braked_steps".into(), s.braked_steps),
+            ],
+        }
+    }
+}
+
+fn ack(accepted: bool, reason: String) -> Ack {
+    Ack {
+        header: Header::new(0, wall_clock_ns()),
+        accepted,
+        reason,
+    }
+}
+
+/// Nanoseconds since the Unix epoch (realtime stamps and stats only, never in step logic).
+pub fn wall_clock_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}

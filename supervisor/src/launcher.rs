@@ -1,0 +1,168 @@
+//! Starts the three node binaries as child processes on loopback, wired peer to peer with
+//! explicit endpoints (no router, no multicast), and stops them with SIGTERM.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+
+/// The node binaries, in start order, and the names they use on the bus.
+pub const NODE_BINARIES: [(&str, &str); 3] = [
+    ("plant-sim", "plant"),
+    ("observer", "observer"),
+    ("controller", "controller"),
+];
+
+/// How to start the nodes.
+#[derive(Debug, Clone)]
+pub struct LaunchOptions {
+    /// Directory holding plant-sim, observer and controller.
+    pub bin_dir: PathBuf,
+    pub robot: String,
+    /// `lockstep` or `realtime`.
+    pub stepping: String,
+    pub config: Option<PathBuf>,
+    /// Zenoh configuration (JSON5) for every node; endpoints are set by the launcher.
+    pub zenoh: Option<PathBuf>,
+    /// The endpoint every node connects to (the supervisor's own session listens there).
+    pub hub: String,
+    /// Extra arguments for plant-sim (e.g. `--seed 3`) and the controller (`--case task-pd`).
+    pub plant_args: Vec<String>,
+    pub controller_args: Vec<String>,
+}
+
+/// ZENOH_RUNTIME for nodes started here (see zenoh-runtime): one worker per pool.
+pub const SMALL_RUNTIME: &str =
+    "(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (max_blocking_threads: 1), rx: (worker_threads: 1), net: (worker_threads: 1))";
+
+/// The running nodes; stopped (SIGTERM, then SIGKILL after a grace period) on drop.
+pub struct NodeSet {
+    children: Vec<(String, Child)>,
+}
+
+/// A loopback TCP endpoint on a port that was free a moment ago.
+pub fn free_endpoint() -> std::io::Result<String> {
+    let listener = TcpListener::bind("127.0.0.1:0")?;
+    Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()))
+}
+
+/// Where the node binaries are: next to the running executable (cargo puts every workspace
+/// binary in one directory), unless `PANTOGRAPH_BIN_DIR` says otherwise.
+pub fn default_bin_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("PANTOGRAPH_BIN_DIR") {
+        return PathBuf::from(dir);
+    }
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+impl NodeSet {
+    /// Starts plant-sim, observer and controller. Each listens on its own free port and
+    /// connects to the hub and to every node started before it: a full mesh on loopback.
+    pub fn launch(options: &LaunchOptions) -> Result<NodeSet, String> {
+        let mut set = NodeSet {
+            children: Vec::new(),
+        };
+        let mut endpoints = vec![options.hub.clone()];
+        for (binary, name) in NODE_BINARIES {
+            let path = options.bin_dir.join(binary);
+            if !path.is_file() {
+                return Err(format!(
+                    "{} not found: build it with `cargo build --release --workspace` or set PANTOGRAPH_BIN_DIR",
+                    path.display()
+                ));
+            }
+            let listen = free_endpoint().map_err(|e| format!("no free loopback port: {e}"))?;
+            let mut cmd = Command::new(&path);
+            cmd.arg("--robot")
+                .arg(&options.robot)
+                .arg("--stepping")
+                .arg(&options.stepping)
+                .arg("--listen")
+                .arg(&listen);
+            cmd.arg("--exit-with-parent");
+            for ep in &endpoints {
+                cmd.arg("--connect").arg(ep);
+            }
+            if let Some(config) = &options.config {
+                cmd.arg("--config").arg(config);
+            }
+            if let Some(zenoh) = &options.zenoh {
+                cmd.arg("--zenoh").arg(zenoh);
+            }
+            match name {
+                "plant" => cmd.args(&options.plant_args),
+                "controller" => cmd.args(&options.controller_args),
+                _ => &mut cmd,
+            };
+            // One thread per zenoh runtime pool unless the user chose: three processes share
+            // two cores, and idle pool threads only add context switches to the loop.
+            if std::env::var_os("ZENOH_RUNTIME").is_none() {
+                cmd.env("ZENOH_RUNTIME", SMALL_RUNTIME);
+            }
+            cmd.stdin(Stdio::null());
+            let child = cmd
+                .spawn()
+                .map_err(|e| format!("starting {}: {e}", path.display()))?;
+            set.children.push((name.to_string(), child));
+            endpoints.push(listen);
+        }
+        Ok(set)
+    }
+
+    pub fn pids(&self) -> Vec<(String, u32)> {
+        self.children
+            .iter()
+            .map(|(n, c)| (n.clone(), c.id()))
+            .collect()
+    }
+
+    /// A node that exited on its own, with its status.
+    pub fn exited(&mut self) -> Option<String> {
+        for (name, child) in &mut self.children {
+            if let Ok(Some(status)) = child.try_wait() {
+                return Some(format!("{name} exited ({status})"));
+            }
+        }
+        None
+    }
+
+    /// SIGTERM to every node, then waits up to `grace` for each before SIGKILL.
+    /// Returns the names of the nodes that had to be killed.
+    pub fn shutdown(&mut self, grace: Duration) -> Vec<String> {
+        for (_, child) in &self.children {
+            let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
+        }
+        let deadline = Instant::now() + grace;
+        let mut killed = Vec::new();
+        for (name, child) in &mut self.children {
+            loop {
+                match child.try_wait() {
+                    Ok(Some(_)) => break,
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(20))
+                    }
+                    _ => {
+                        let _ = child.kill();
+                        let _ = child.wait();
+                        killed.push(name.clone());
+                        break;
+                    }
+                }
+            }
+        }
+        self.children.clear();
+        killed
+    }
+}
+
+impl Drop for NodeSet {
+    fn drop(&mut self) {
+        self.shutdown(Duration::from_secs(3));
+    }
+}

@@ -1,0 +1,97 @@
+//! Helpers for the end-to-end tests: where the binaries are, temporary configurations, and
+//! child processes that are always reaped.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
+
+use panto_model::Config;
+
+/// The directory cargo put the workspace binaries in (target/<profile>), found from the
+/// running test executable (target/<profile>/deps/<test>).
+pub fn bin_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("PANTOGRAPH_BIN_DIR") {
+        return PathBuf::from(dir);
+    }
+    let exe = std::env::current_exe().unwrap_or_default();
+    exe.parent()
+        .and_then(|deps| deps.parent())
+        .map(PathBuf::from)
+        .unwrap_or_default()
+}
+
+/// Path of a workspace binary, checked to exist.
+pub fn binary(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(
+        path.is_file(),
+        "{} missing: run `cargo build --workspace --bins` first (.ci/run does)",
+        path.display()
+    );
+    path
+}
+
+/// The default configuration with `turns` turns per circle, written to a temporary file.
+pub fn config_file(tag: &str, turns: f64) -> (Config, PathBuf) {
+    let mut config = Config::default_config().unwrap_or_else(|e| panic!("default config: {e}"));
+    config.trajectory.turns = turns;
+    let dir = std::env::temp_dir().join(format!("panto-e2e-{}-{tag}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let path = dir.join("robot.toml");
+    std::fs::write(&path, toml::to_string(&config).unwrap_or_default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    (config, path)
+}
+
+/// Runs `pantograph` with `args` (bounded by `timeout`) and returns its output.
+pub fn pantograph(args: &[&str], timeout: Duration) -> Output {
+    let mut child = Command::new(binary("pantograph"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("pantograph: {e}"));
+    let deadline = Instant::now() + timeout;
+    while child.try_wait().ok().flatten().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
+            panic!(
+                "pantograph {args:?} timed out after {timeout:?}; stderr: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A child process that is stopped and reaped when dropped (a failing test leaves nothing):
+/// SIGTERM first so that a `pantograph up` stops its nodes, SIGKILL after 5 s.
+pub struct Reaped(pub Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.0.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while self.0.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// True while a process with this pid exists (and is not a zombie).
+pub fn process_exists(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !stat
+            .split(") ")
+            .nth(1)
+            .is_some_and(|rest| rest.starts_with('Z')),
+        Err(_) => false,
+    }
+}

@@ -1,0 +1,368 @@
+//! End-to-end tests: plant-sim, observer, controller and pantograph as separate processes on
+//! loopback (free ports chosen at run time), lockstep for every closed-loop assertion.
+//! The tests take a global lock: each starts its own set of nodes, and two sets at once
+//! would only share two cores.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use panto_controller::Case;
+use panto_e2e::{bin_dir, binary, config_file, pantograph, process_exists, Reaped};
+use panto_supervisor::client::Client;
+use panto_supervisor::distributed::run_case;
+use panto_supervisor::experiment::{run_case_with, CircleSpec};
+use panto_supervisor::launcher::{free_endpoint, LaunchOptions, NodeSet};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Nodes started through the library launcher, with a client listening on the hub.
+fn start_nodes(config: &std::path::Path) -> (Client, NodeSet) {
+    let hub = free_endpoint().unwrap();
+    let options = panto_bus_options(&hub);
+    let client = Client::connect(&options, "r0").unwrap();
+    let nodes = NodeSet::launch(&LaunchOptions {
+        bin_dir: bin_dir(),
+        robot: "r0".into(),
+        stepping: "lockstep".into(),
+        config: Some(config.to_path_buf()),
+        zenoh: None,
+        hub,
+        plant_args: vec![],
+        controller_args: vec![],
+    })
+    .unwrap();
+    client
+        .wait_alive(
+            &["plant", "observer", "controller"],
+            Duration::from_secs(20),
+        )
+        .unwrap();
+    (client, nodes)
+}
+
+fn panto_bus_options(hub: &str) -> panto_supervisor::client::BusOptions {
+    panto_supervisor::client::BusOptions {
+        mode: Some("router".into()),
+        listen: vec![hub.to_string()],
+        ..Default::default()
+    }
+}
+
+/// Every true position of an in-process run, for comparison.
+fn in_process_positions(
+    config: &panto_model::Config,
+    case: Case,
+    spec: &CircleSpec,
+    seed: u64,
+) -> (Vec<[f64; 2]>, f64) {
+    let mut positions = Vec::new();
+    let result = run_case_with(config, case, spec, seed, |s| {
+        positions.push(s.truth.position_m)
+    })
+    .unwrap();
+    (positions, result.error.max_um)
+}
+
+fn bits(p: &[[f64; 2]]) -> Vec<u64> {
+    p.iter().flat_map(|xy| xy.map(f64::to_bits)).collect()
+}
+
+#[test]
+fn lockstep_across_processes_is_bit_identical_to_in_process() {
+    let _guard = serial();
+    for delay in [1u32, 0] {
+        let (mut config, path) = config_file(&format!("bits-d{delay}"), 1.0);
+        config.control.estimate_delay_steps = delay;
+        std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+        let (client, mut nodes) = start_nodes(&path);
+        let spec: CircleSpec = "d100um".parse().unwrap();
+        let mut remote = Vec::new();
+        let result = run_case(
+            &client,
+            &config,
+            Case::TaskDob,
+            &spec,
+            5,
+            Some(&mut remote),
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let (local, local_max) = in_process_positions(&config, Case::TaskDob, &spec, 5);
+        assert_eq!(remote.len(), local.len(), "d = {delay}");
+        assert!(
+            bits(&remote) == bits(&local),
+            "d = {delay}: trajectories differ"
+        );
+        assert_eq!(result.error.max_um.to_bits(), local_max.to_bits());
+        assert!(
+            result.error.max_um <= 2.0,
+            "d = {delay}: max {:.3} µm",
+            result.error.max_um
+        );
+        assert_eq!(nodes.shutdown(Duration::from_secs(5)), Vec::<String>::new());
+    }
+}
+
+#[test]
+fn sigterm_stops_every_node_and_leaves_no_process() {
+    let _guard = serial();
+    let (_, path) = config_file("sigterm", 1.0);
+    let (_client, mut nodes) = start_nodes(&path);
+    let pids = nodes.pids();
+    assert_eq!(pids.len(), 3);
+    // shutdown() sends SIGTERM and only kills what is still running after the grace period.
+    let killed = nodes.shutdown(Duration::from_secs(5));
+    assert!(killed.is_empty(), "needed SIGKILL: {killed:?}");
+    for (name, pid) in pids {
+        assert!(!process_exists(pid), "{name} (pid {pid}) still running");
+    }
+}
+
+/// `pantograph up` as a user starts it; returns the process, its endpoint and the node pids.
+fn start_up(config: &std::path::Path) -> (Reaped, String, Vec<u32>) {
+    let endpoint = free_endpoint().unwrap();
+    let mut child = Command::new(binary("pantograph"))
+        .args([
+            "up",
+            "--listen",
+            &endpoint,
+            "--config",
+            config.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let up = Reaped(child);
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut pids = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let line = rx
+            .recv_timeout(left)
+            .expect("pantograph up printed its nodes");
+        if let Some(pid) = line.split("pid ").nth(1) {
+            pids.push(pid.trim().parse().unwrap());
+        }
+        if line.starts_with("connect with:") {
+            break;
+        }
+    }
+    assert_eq!(pids.len(), 3);
+    (up, endpoint, pids)
+}
+
+fn json_of(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+#[test]
+fn cli_drives_the_nodes_and_sigterm_to_up_leaves_nothing() {
+    let _guard = serial();
+    let (_, path) = config_file("cli", 1.5);
+    let (mut up, ep, pids) = start_up(&path);
+    let t = Duration::from_secs(60);
+
+    let status = json_of(&pantograph(&["status", "--json", "--connect", &ep], t));
+    let alive: Vec<&str> = status["alive"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|v| v.as_str())
+        .collect();
+    assert_eq!(alive, ["controller", "observer", "plant"], "{status}");
+    assert_eq!(status["stats"].as_array().unwrap().len(), 3);
+
+    // An invalid circle is refused with the field and the reason, and nothing moves.
+    let out = pantograph(
+        &[
+            "circle",
+            "--diameter",
+            "100um",
+            "--center",
+            "15mm,200mm",
+            "--connect",
+            &ep,
+        ],
+        t,
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("center_m") && stderr.contains("out of reach"),
+        "{stderr}"
+    );
+    let near = pantograph(
+        &[
+            "circle",
+            "--diameter",
+            "4mm",
+            "--center",
+            "15mm,77mm",
+            "--connect",
+            &ep,
+        ],
+        t,
+    );
+    assert!(!near.status.success());
+    assert!(
+        String::from_utf8_lossy(&near.stderr).contains("singularity"),
+        "{}",
+        String::from_utf8_lossy(&near.stderr)
+    );
+    let status = json_of(&pantograph(&["status", "--json", "--connect", &ep], t));
+    assert_eq!(status["controller"]["motion"], "stopped", "{status}");
+
+    // A circle in task mode with DOB tracks within the in-process margins.
+    let out = pantograph(
+        &[
+            "circle",
+            "--diameter",
+            "100um",
+            "--center",
+            "15mm,65mm",
+            "--period",
+            "2s",
+            "--turns",
+            "1.5",
+            "--wait",
+            "--json",
+            "--connect",
+            &ep,
+        ],
+        Duration::from_secs(120),
+    );
+    let result = json_of(&out);
+    let case = &result["cases"][0];
+    assert_eq!(case["case"], "task-dob");
+    let max = case["max_um"].as_f64().unwrap();
+    assert!(max <= 2.0, "max error across processes {max} µm");
+
+    let estimate = json_of(&pantograph(&["estimate", "--json", "--connect", &ep], t));
+    assert_eq!(estimate["valid"], true, "{estimate}");
+    for field in ["joint_disturbance_nm", "task_disturbance_n"] {
+        let v = estimate[field].as_array().unwrap();
+        assert!(
+            v.iter().all(|x| x.as_f64().is_some_and(f64::is_finite)),
+            "{estimate}"
+        );
+    }
+
+    // SIGTERM to `up` stops every node.
+    kill(Pid::from_raw(up.0.id() as i32), Signal::SIGTERM).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while up.0.try_wait().unwrap().is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "pantograph up did not stop on SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    for pid in pids {
+        assert!(!process_exists(pid), "node pid {pid} left behind");
+    }
+}
+
+const PYTHON_GET: &str = r#"
+import json, sys, zenoh
+endpoint = sys.argv[1]
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("scouting/multicast/enabled", "false")
+conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+session = zenoh.open(conf)
+for attempt in range(50):
+    for reply in session.get("panto/r0/observer/estimate?format=json", timeout=2.0):
+        if reply.ok is not None:
+            print(reply.ok.payload.to_string())
+            session.close()
+            sys.exit(0)
+sys.exit("no estimate reply")
+"#;
+
+#[test]
+fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
+    let has_zenoh = Command::new("python3")
+        .args(["-c", "import zenoh"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has_zenoh {
+        assert!(
+            std::env::var_os("PANTOGRAPH_REQUIRE_PYTHON_ZENOH").is_none(),
+            "python3 with eclipse-zenoh is required here (.ci/run installs it)"
+        );
+        eprintln!("SKIPPED: python3 has no `zenoh` module (pip install eclipse-zenoh==1.10.2)");
+        return;
+    }
+    let _guard = serial();
+    let (_, path) = config_file("python", 1.0);
+    let (_up, ep, _) = start_up(&path);
+    // The observer publishes once the plant has published Sensors(0).
+    let hold = pantograph(
+        &["hold", "--at", "15mm,65mm", "--connect", &ep],
+        Duration::from_secs(30),
+    );
+    assert!(
+        hold.status.success(),
+        "{}",
+        String::from_utf8_lossy(&hold.stderr)
+    );
+    let mut child = Command::new("python3")
+        .args(["-c", PYTHON_GET, &ep])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("python client timed out");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "python: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let estimate: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        estimate["header"]["version"],
+        panto_protocol::PROTOCOL_VERSION
+    );
+    let v = estimate["task_disturbance_n"].as_array().unwrap();
+    assert!(
+        v.len() == 2 && v.iter().all(|x| x.as_f64().is_some_and(f64::is_finite)),
+        "{estimate}"
+    );
+    let _ = pantograph(&["stop", "--connect", &ep], Duration::from_secs(30));
+}
