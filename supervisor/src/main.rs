@@ -69,6 +69,9 @@ enum Command {
         /// Circles, comma-separated: d<diameter> or r<radius>, e.g. d100um,r50um.
         #[arg(long, value_delimiter = ',', value_parser = parse_circle, default_values = DEFAULT_CIRCLES)]
         circles: Vec<CircleSpec>,
+        /// Turns per circle (overrides trajectory.turns; scored after the first period).
+        #[arg(long)]
+        turns: Option<f64>,
     },
     /// Monte Carlo over random link-length errors: joint vs task measurement.
     Tolerance {
@@ -139,8 +142,13 @@ fn run(cli: Cli) -> Result<()> {
             common,
             cases,
             circles,
+            turns,
         } => {
-            let config = load_config(&common)?;
+            let mut config = load_config(&common)?;
+            if let Some(turns) = turns {
+                config.trajectory.turns = turns;
+                config.validate().context("--turns")?;
+            }
             let cases: Vec<Case> = cases.into_iter().map(|c| c.0).collect();
             let results = run_experiment(&config, &cases, &circles, common.seed)?;
             if common.json {

@@ -186,7 +186,7 @@ pub struct DemoArgs {
     #[arg(long, default_value = "d100um", value_parser = parse_circle)]
     circle: CircleSpec,
     /// Turns per case (overrides trajectory.turns; scored after the first period).
-    #[arg(long, default_value_t = 1.5)]
+    #[arg(long, default_value_t = 1.25)]
     turns: f64,
     /// Seed of the PSD noise.
     #[arg(long, default_value_t = 1)]
@@ -258,8 +258,8 @@ pub fn demo(args: DemoArgs) -> Result<()> {
         let cases: Vec<Case> = args.cases.iter().map(|c| c.0).collect();
         print!("\n{}", report::case_legend(&cases));
         println!(
-            "\nSame seed and configuration in-process: `pantograph experiment --circles {}`",
-            args.circle.name
+            "\nThe same run in one process gives the same numbers: `pantograph experiment --circles {} --turns {} --seed {}`",
+            args.circle.name, args.turns, args.seed
         );
     }
     if !killed.is_empty() {
