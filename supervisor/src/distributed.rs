@@ -21,7 +21,9 @@ const STALL: Duration = Duration::from_secs(10);
 /// Progress of a run: (steps received, steps expected).
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
 
-/// Collects Truth(start + k) for k = 0..scorer.steps into `scorer`; `positions` (if given)
+/// Collects Truth(start + k) for k = 0..scorer.steps into `scorer` and returns how many
+/// samples never arrived (zero in lockstep, where every step is waited for; a realtime stream
+/// may lose samples under load, and they are skipped, not waited for). `positions` (if given)
 /// receives every true position in order, for bit-exact comparisons.
 pub fn collect(
     truth: &mut Subscriber<Truth>,
@@ -30,36 +32,37 @@ pub fn collect(
     scorer: &mut Scorer,
     mut positions: Option<&mut Vec<[f64; 2]>>,
     progress: Progress<'_>,
-) -> Result<(), String> {
+) -> Result<u64, String> {
     let mut next = 0u64;
-    let mut last_sample = Instant::now();
+    let mut missing = 0u64;
+    let mut last_progress = Instant::now();
     while next < scorer.steps {
         match truth.recv_timeout(Duration::from_millis(100)) {
+            // Other runs, steps before the start, and the plant's republished samples.
+            Some(t) if t.header.epoch != epoch || t.header.seq < start_seq + next => {}
             Some(t) => {
-                last_sample = Instant::now();
-                // The plant republishes while it waits, and old samples may still be queued.
-                if t.header.epoch != epoch || t.header.seq != start_seq + next {
-                    continue;
-                }
-                scorer.push(next, t.position_m);
+                let k = t.header.seq - start_seq;
+                missing += k - next;
+                scorer.push(k, t.position_m);
                 if let Some(p) = positions.as_deref_mut() {
                     p.push(t.position_m);
                 }
-                next += 1;
-                if next % 1000 == 0 || next == scorer.steps {
-                    progress(next, scorer.steps);
+                next = k + 1;
+                last_progress = Instant::now();
+                if next % 1000 == 0 || next >= scorer.steps {
+                    progress(next.min(scorer.steps), scorer.steps);
                 }
-            }
-            None if last_sample.elapsed() > STALL => {
-                return Err(format!(
-                    "no truth sample for {STALL:?} at step {} of {}: the loop stalled",
-                    next, scorer.steps
-                ));
             }
             None => {}
         }
+        if last_progress.elapsed() > STALL {
+            return Err(format!(
+                "no new truth sample for {STALL:?} at step {next} of {}: the loop stalled",
+                scorer.steps
+            ));
+        }
     }
-    Ok(())
+    Ok(missing)
 }
 
 /// A run number no earlier reset of this process used (wrapping), starting at a value drawn
@@ -116,7 +119,10 @@ pub fn run_case(
         return Err(format!("circle refused: {}", ack.reason));
     }
     let mut scorer = Scorer::new(circle, config.control.period_s());
-    collect(&mut truth, epoch, 0, &mut scorer, positions, progress)?;
+    let missing = collect(&mut truth, epoch, 0, &mut scorer, positions, progress)?;
+    if missing > 0 {
+        return Err(format!("{missing} truth samples lost in lockstep"));
+    }
     let stats = client.stats("controller").map_err(err)?;
     let counter = |name: &str| {
         stats

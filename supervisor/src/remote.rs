@@ -359,19 +359,38 @@ pub fn circle(args: CircleArgs) -> Result<()> {
         }
     };
     let epoch = client.controller_status()?.header.epoch;
-    collect(truth, epoch, start_seq, &mut scorer, None, &mut progress).map_err(|e| anyhow!(e))?;
+    let before = client.stats("controller")?;
+    let missing = collect(truth, epoch, start_seq, &mut scorer, None, &mut progress)
+        .map_err(|e| anyhow!(e))?;
+    if missing > 0 {
+        eprintln!(
+            "warning: {missing} of {} truth samples were lost on the way here; scored the rest",
+            scorer.steps
+        );
+    }
     if !json {
         eprintln!();
     }
+    let after = client.stats("controller")?;
+    let grew = |name: &str| {
+        let count = |s: &panto_protocol::NodeStats| {
+            s.counters
+                .iter()
+                .find(|(n, _)| n == name)
+                .map_or(0, |(_, v)| *v)
+        };
+        count(&after).saturating_sub(count(&before))
+    };
     let result = CaseResult {
         case: case.name(),
         circle: format!("r{:.0}um", radius_m * 1e6),
         error: scorer.summary(),
         rate_hz: config.rate_hz,
+        // The seed the running plant was started or last reset with is not reported; 0 = unknown.
         seed: 0,
         steps: scorer.steps,
-        saturated_steps: 0,
-        faults: 0,
+        saturated_steps: grew("saturated"),
+        faults: grew("faults"),
     };
     if json {
         println!("{}", serde_json::json!({ "cases": [result] }));

@@ -132,6 +132,10 @@ fn sigterm_stops_every_node_and_leaves_no_process() {
 
 /// `pantograph up` as a user starts it; returns the process, its endpoint and the node pids.
 fn start_up(config: &std::path::Path) -> (Reaped, String, Vec<u32>) {
+    start_up_with(config, &[])
+}
+
+fn start_up_with(config: &std::path::Path, extra: &[&str]) -> (Reaped, String, Vec<u32>) {
     let endpoint = free_endpoint().unwrap();
     let mut child = Command::new(binary("pantograph"))
         .args([
@@ -141,6 +145,7 @@ fn start_up(config: &std::path::Path) -> (Reaped, String, Vec<u32>) {
             "--config",
             config.to_str().unwrap(),
         ])
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -365,4 +370,52 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
         "{estimate}"
     );
     let _ = pantograph(&["stop", "--connect", &ep], Duration::from_secs(30));
+}
+
+#[test]
+fn realtime_mode_ticks_on_deadlines_and_tracks() {
+    let _guard = serial();
+    // 1 kHz: allowed for the PD cases (the DOB loop at 1 kHz with d = 1 is refused). Timing is
+    // not asserted here (speed belongs in benchmarks): only that the modes work and report.
+    let (mut config, path) = config_file("realtime", 1.5);
+    config.control.rate_hz = 1000.0;
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    let (_up, ep, _) = start_up_with(&path, &["--stepping", "realtime", "--case", "task-pd"]);
+    let t = Duration::from_secs(120);
+    let out = pantograph(
+        &[
+            "circle",
+            "--diameter",
+            "100um",
+            "--turns",
+            "1.5",
+            "--wait",
+            "--json",
+            "--connect",
+            &ep,
+        ],
+        t,
+    );
+    let result = json_of(&out);
+    let max = result["cases"][0]["max_um"].as_f64().unwrap();
+    // Friction-limited PD (about 45 µm at 10 kHz in-process); stable, nowhere near a millimetre.
+    assert!(
+        max.is_finite() && max < 1000.0,
+        "realtime task-pd max {max} µm"
+    );
+    let status = json_of(&pantograph(&["status", "--json", "--connect", &ep], t));
+    let stats = status["stats"].as_array().unwrap();
+    for node in ["plant", "controller", "observer"] {
+        let s = stats.iter().find(|s| s["node"] == node).unwrap();
+        assert_eq!(s["stepping"], "realtime", "{s}");
+        assert!(s["steps"].as_u64().unwrap() > 1000, "{s}");
+        assert!(s["overruns"].is_u64() && s["decode_errors"] == 0, "{s}");
+    }
+    let plant = stats.iter().find(|s| s["node"] == "plant").unwrap();
+    assert!(
+        plant["step_rate_hz"].as_f64().unwrap() > 0.0
+            && plant["latency_p50_us"].as_f64().unwrap() > 0.0,
+        "{plant}"
+    );
+    assert_eq!(status["controller"]["motion"], "done", "{status}");
 }
