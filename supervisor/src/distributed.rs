@@ -22,7 +22,7 @@ const STALL: Duration = Duration::from_secs(10);
 pub type Progress<'a> = &'a mut dyn FnMut(u64, u64);
 
 /// Collects Truth(start + k) for k = 0..scorer.steps into `scorer` and returns how many
-/// samples never arrived (zero in lockstep, where every step is waited for; a realtime stream
+/// scored samples never arrived (zero in lockstep, where every step is waited for; a realtime stream
 /// may lose samples under load, and they are skipped, not waited for). `positions` (if given)
 /// receives every true position in order, for bit-exact comparisons.
 pub fn collect(
@@ -42,7 +42,9 @@ pub fn collect(
             Some(t) if t.header.epoch != epoch || t.header.seq < start_seq + next => {}
             Some(t) => {
                 let k = t.header.seq - start_seq;
-                missing += k - next;
+                // Only gaps in the scored window matter (a follower that subscribes as the
+                // circle starts may miss the first, unscored samples).
+                missing += k.saturating_sub(next.max(scorer.first_scored()));
                 scorer.push(k, t.position_m);
                 if let Some(p) = positions.as_deref_mut() {
                     p.push(t.position_m);

@@ -113,6 +113,11 @@ impl Scorer {
     pub fn summary(&self) -> ErrorSummary {
         self.errors.summary()
     }
+
+    /// The first step that is scored.
+    pub fn first_scored(&self) -> u64 {
+        self.first_scored
+    }
 }
 
 /// Runs one case; `on_step` sees every step (for recording or determinism checks).
