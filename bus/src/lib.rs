@@ -108,6 +108,49 @@ impl BusOptions {
     }
 }
 
+/// Loads a Zenoh configuration file as a node would, without opening a session.
+pub fn check_config_file(path: &std::path::Path) -> Result<(), BusError> {
+    zenoh::Config::from_file(path)
+        .map(|_| ())
+        .map_err(|e| BusError::Config {
+            what: path.display().to_string(),
+            reason: e.to_string(),
+        })
+}
+
+/// Protocols whose address is `host:port`.
+const IP_PROTOCOLS: [&str; 5] = ["tcp", "udp", "tls", "quic", "ws"];
+
+/// Checks an endpoint such as `tcp/10.0.0.1:7447`: Zenoh must parse it, and an IP protocol
+/// needs a host and a numeric port. Returns the reason it is refused.
+pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
+    let parsed: zenoh::config::EndPoint = endpoint.parse().map_err(|e| format!("{e}"))?;
+    let locator = parsed.to_locator();
+    let protocol = locator.protocol().as_str().to_string();
+    let address = locator.address().as_str().to_string();
+    if !IP_PROTOCOLS.contains(&protocol.as_str()) {
+        return if matches!(
+            protocol.as_str(),
+            "unixsock-stream" | "unixpipe" | "serial" | "vsock"
+        ) {
+            Ok(())
+        } else {
+            Err(format!("unknown protocol {protocol:?}"))
+        };
+    }
+    let (host, port) = address
+        .rsplit_once(':')
+        .ok_or_else(|| format!("{address:?} has no :port"))?;
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    if host.is_empty() {
+        return Err(format!("{address:?} has no host"));
+    }
+    if port.parse::<u16>().is_err() {
+        return Err(format!("port {port:?} is not a number in 0..=65535"));
+    }
+    Ok(())
+}
+
 fn json_string(s: &str) -> String {
     serde_json::Value::String(s.to_string()).to_string()
 }
@@ -573,5 +616,31 @@ mod tests {
         assert_eq!(r.allow(), None);
         r.last = Some(Instant::now() - RateLimit::INTERVAL);
         assert_eq!(r.allow(), Some(2));
+    }
+}
+
+#[cfg(test)]
+mod endpoint_tests {
+    use super::check_endpoint;
+
+    #[test]
+    fn endpoints_are_checked() {
+        for good in [
+            "tcp/127.0.0.1:7447",
+            "tls/robot-a:7447",
+            "tcp/[::1]:7447",
+            "udp/10.0.0.1:0",
+        ] {
+            assert_eq!(check_endpoint(good), Ok(()), "{good}");
+        }
+        for bad in [
+            "127.0.0.1:7447",
+            "tcp/127.0.0.1",
+            "tcp/127.0.0.1:99999",
+            "tcp/:7447",
+            "carrier-pigeon/a:1",
+        ] {
+            assert!(check_endpoint(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -98,6 +98,36 @@ pub fn exit_with_parent(flag: &AtomicBool) -> std::io::Result<()> {
     Ok(())
 }
 
+/// Why a node could not start its session.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Bus(#[from] crate::BusError),
+    #[error("{what}: {source}")]
+    Io {
+        what: &'static str,
+        source: std::io::Error,
+    },
+}
+
+/// Opens the node's session, then installs the shutdown flag (and `--exit-with-parent`).
+/// The handlers come after the session on purpose: a client still waiting for its router
+/// (the deploy configs retry forever) dies of SIGTERM like any program.
+pub fn open_session(args: &NodeArgs) -> Result<(crate::Bus, Arc<AtomicBool>), StartError> {
+    let bus = crate::Bus::open(&args.bus_options())?;
+    let shutdown = shutdown_flag().map_err(|source| StartError::Io {
+        what: "installing signal handlers",
+        source,
+    })?;
+    if args.exit_with_parent {
+        exit_with_parent(&shutdown).map_err(|source| StartError::Io {
+            what: "--exit-with-parent",
+            source,
+        })?;
+    }
+    Ok((bus, shutdown))
+}
+
 pub fn is_set(flag: &AtomicBool) -> bool {
     flag.load(Ordering::Relaxed)
 }
@@ -120,7 +150,11 @@ impl LatencyWindow {
     }
 
     pub fn push(&mut self, d: Duration) {
-        self.samples_us[self.next] = d.as_secs_f64() * 1e6;
+        self.push_us(d.as_secs_f64() * 1e6);
+    }
+
+    pub fn push_us(&mut self, us: f64) {
+        self.samples_us[self.next] = us;
         self.next += 1;
         if self.next == self.samples_us.len() {
             self.next = 0;

@@ -56,6 +56,9 @@ struct ControllerNode<'a> {
     stale: u64,
     missing_estimates: u64,
     compute: LatencyWindow,
+    /// Age of the estimate each step saw, Sensors(k) seq minus Estimate seq, in µs: the
+    /// observer's round trip, wherever it runs.
+    estimate_age: LatencyWindow,
     rate: RateMeter,
 }
 
@@ -92,6 +95,7 @@ pub fn run(
         stale: 0,
         missing_estimates: 0,
         compute: LatencyWindow::new(4096),
+        estimate_age: LatencyWindow::new(4096),
         rate: RateMeter::new(),
     };
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "controller up");
@@ -156,6 +160,11 @@ impl ControllerNode<'_> {
         let received = Instant::now();
         let seq = s.header.seq;
         let estimate = self.estimate_for(seq);
+        if let Some(e) = estimate.filter(|e| e.header.seq <= seq) {
+            let period_us = self.controller.control().period_s() * 1e6;
+            self.estimate_age
+                .push_us((seq - e.header.seq) as f64 * period_us);
+        }
         let command = self.controller.step(&s, estimate.as_ref());
         self.commands.put(&command)?;
         self.compute.push(received.elapsed());
@@ -322,6 +331,7 @@ impl ControllerNode<'_> {
                     Ok(c) => {
                         self.controller = c;
                         self.recent.clear();
+                        self.estimate_age.clear();
                         self.last_command = None;
                         self.pending = None;
                         self.last_seq = 0;
@@ -353,6 +363,7 @@ impl ControllerNode<'_> {
 
     fn stats(&self) -> NodeStats {
         let (p50, p99, max) = self.compute.percentiles();
+        let (age_p50, age_p99, age_max) = self.estimate_age.percentiles();
         let s = self.controller.stats();
         NodeStats {
             header: Header::new(self.last_seq, 0),
@@ -373,6 +384,9 @@ impl ControllerNode<'_> {
                 ("estimates_fresh".into(), s.estimates_fresh),
                 ("estimates_stale".into(), s.estimates_stale),
                 ("estimates_missing".into(), self.missing_estimates),
+                ("estimate_age_p50_us".into(), age_p50.round() as u64),
+                ("estimate_age_p99_us".into(), age_p99.round() as u64),
+                ("estimate_age_max_us".into(), age_max.round() as u64),
             ],
         }
     }

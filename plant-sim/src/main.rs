@@ -3,10 +3,9 @@
 
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Parser;
-use panto_bus::node::{shutdown_flag, NodeArgs};
-use panto_bus::Bus;
+use panto_bus::node::NodeArgs;
 use panto_model::units::parse_point_m;
 use panto_model::Config;
 use panto_plant_sim::node::{run, PlantNodeOptions};
@@ -42,11 +41,7 @@ fn try_main(args: Args) -> Result<()> {
         Some(path) => Config::load(path)?,
         None => Config::default_config()?,
     };
-    let shutdown = shutdown_flag().context("installing signal handlers")?;
-    if args.node.exit_with_parent {
-        panto_bus::node::exit_with_parent(&shutdown).context("--exit-with-parent")?;
-    }
-    let bus = Bus::open(&args.node.bus_options())?;
+    let (bus, shutdown) = panto_bus::node::open_session(&args.node)?;
     let options = PlantNodeOptions {
         start_position_m: args.start.unwrap_or(config.trajectory.center_m),
         config,

@@ -1,5 +1,6 @@
-//! Starts the three node binaries as child processes on loopback, wired peer to peer with
-//! explicit endpoints (no router, no multicast), and stops them with SIGTERM.
+//! Starts the node binaries as child processes and stops them with SIGTERM: the three nodes on
+//! loopback, wired peer to peer with explicit endpoints (no router, no multicast), or one
+//! host's share of a launch manifest.
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
@@ -8,6 +9,8 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
+
+use crate::manifest::Loaded;
 
 /// The node binaries, in start order, and the names they use on the bus.
 pub const NODE_BINARIES: [(&str, &str); 3] = [
@@ -111,6 +114,59 @@ impl NodeSet {
                 .map_err(|e| format!("starting {}: {e}", path.display()))?;
             set.children.push((name.to_string(), child));
             endpoints.push(listen);
+        }
+        Ok(set)
+    }
+
+    /// Starts this host's share of a manifest (see [`crate::manifest`]), zenohd first, each
+    /// process in the manifest's folder. `zenohd` is the router's program (a bare name is
+    /// looked up on the PATH).
+    pub fn launch_manifest(
+        loaded: &Loaded,
+        host: &str,
+        bin_dir: &Path,
+        zenohd: &Path,
+    ) -> Result<NodeSet, String> {
+        let launches = loaded.launches(host)?;
+        let mut set = NodeSet {
+            children: Vec::new(),
+        };
+        for launch in launches {
+            let mut cmd = if launch.node == "zenohd" {
+                Command::new(zenohd)
+            } else {
+                let path = bin_dir.join(&launch.node);
+                if !path.is_file() {
+                    return Err(format!(
+                        "{} not found: build it with `cargo build --release --workspace` or set PANTOGRAPH_BIN_DIR",
+                        path.display()
+                    ));
+                }
+                let mut cmd = Command::new(path);
+                cmd.arg("--exit-with-parent");
+                if std::env::var_os("ZENOH_RUNTIME").is_none() {
+                    cmd.env("ZENOH_RUNTIME", SMALL_RUNTIME);
+                }
+                cmd
+            };
+            cmd.args(&launch.args)
+                .current_dir(&loaded.dir)
+                .stdin(Stdio::null());
+            let child = cmd.spawn().map_err(|e| {
+                if launch.node == "zenohd" {
+                    format!(
+                        "starting {}: {e} (install it with `cargo install zenohd --version 1.10.2 --locked`)",
+                        zenohd.display()
+                    )
+                } else {
+                    format!("starting {}: {e}", launch.node)
+                }
+            })?;
+            set.children.push((launch.node, child));
+            if set.children.len() == 1 && set.children[0].0 == "zenohd" {
+                // Let the router bind its listeners before its local clients dial it.
+                std::thread::sleep(Duration::from_millis(300));
+            }
         }
         Ok(set)
     }

@@ -7,13 +7,16 @@
 //! - [`experiment`]: the four cases on the paper's circles, scored against ground truth;
 //! - [`tolerance`]: Monte Carlo over random link-length errors, on every core;
 //! - [`metrics`]: absolute and offset-removed error statistics;
-//! - [`report`]: tables for people, JSON for scripts.
+//! - [`report`]: tables for people, JSON for scripts;
+//! - [`launcher`] and [`manifest`]: starting nodes on this machine, or this host's share of a
+//!   multi-host deployment.
 
 pub mod client;
 pub mod closed_loop;
 pub mod distributed;
 pub mod experiment;
 pub mod launcher;
+pub mod manifest;
 pub mod metrics;
 pub mod report;
 pub mod tolerance;

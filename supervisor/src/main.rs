@@ -43,7 +43,8 @@ enum Command {
     /// Start the nodes on loopback, run the paper's four cases across processes, print the
     /// table, shut down. Run this first.
     Demo(remote::DemoArgs),
-    /// Start plant-sim, observer and controller locally and keep them running.
+    /// Start plant-sim, observer and controller locally and keep them running (or, with
+    /// --manifest and --host, this host's nodes of a multi-machine deployment).
     Up(remote::UpArgs),
     /// Command a circle (refused with a reason if it leaves the workspace or nears a singularity).
     Circle(remote::CircleArgs),

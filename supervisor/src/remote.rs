@@ -17,6 +17,7 @@ use panto_supervisor::client::Client;
 use panto_supervisor::distributed::{collect, run_case};
 use panto_supervisor::experiment::{CaseResult, CircleSpec, Scorer};
 use panto_supervisor::launcher::{default_bin_dir, free_endpoint, LaunchOptions, NodeSet};
+use panto_supervisor::manifest::Loaded;
 use panto_supervisor::report;
 
 use crate::{parse_case, parse_circle, CaseArg};
@@ -100,6 +101,18 @@ pub struct UpArgs {
     /// Seed of the plant's PSD noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Launch manifest (deploy/*.toml): start the nodes it assigns to --host instead.
+    #[arg(long, value_name = "FILE")]
+    manifest: Option<PathBuf>,
+    /// Which host of the manifest this machine is.
+    #[arg(long, requires = "manifest")]
+    host: Option<String>,
+    /// Validate the manifest (one line per problem) and start nothing.
+    #[arg(long, requires = "manifest")]
+    check: bool,
+    /// The zenoh router's program, for manifests whose host runs zenohd.
+    #[arg(long, value_name = "PROGRAM", default_value = "zenohd")]
+    zenohd: PathBuf,
 }
 
 fn launch(
@@ -139,6 +152,9 @@ fn launch(
 }
 
 pub fn up(args: UpArgs) -> Result<()> {
+    if let Some(path) = &args.manifest {
+        return up_manifest(&args, path);
+    }
     load_config_file(args.launch.config.as_deref())?;
     let hub = match args.listen {
         Some(ep) => ep,
@@ -165,6 +181,72 @@ pub fn up(args: UpArgs) -> Result<()> {
         if let Some(exited) = nodes.exited() {
             nodes.shutdown(Duration::from_secs(3));
             bail!("{exited}; stopped the other nodes");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let killed = nodes.shutdown(Duration::from_secs(3));
+    if !killed.is_empty() {
+        eprintln!("pantograph up: had to kill {}", killed.join(", "));
+    }
+    Ok(())
+}
+
+/// `up --manifest`: checks the manifest, or starts the nodes it assigns to `--host` and keeps
+/// them running until SIGINT/SIGTERM (or until one exits).
+fn up_manifest(args: &UpArgs, path: &Path) -> Result<()> {
+    let loaded = Loaded::read(path).map_err(|e| anyhow!(e))?;
+    if args.check {
+        let problems = loaded.problems();
+        if !problems.is_empty() {
+            for p in &problems {
+                eprintln!("{}: {p}", path.display());
+            }
+            bail!(
+                "{}: {} problem(s); nothing started",
+                path.display(),
+                problems.len()
+            );
+        }
+        println!("{}: ok", path.display());
+        for (name, host) in &loaded.manifest.hosts {
+            let nodes = if host.nodes.is_empty() {
+                "no nodes (supervisor)".to_string()
+            } else {
+                host.nodes.join(", ")
+            };
+            println!("  {name:<12} {nodes}");
+        }
+        return Ok(());
+    }
+    let Some(host) = &args.host else {
+        bail!("--host: which host of {} is this machine?", path.display());
+    };
+    let shutdown = shutdown_flag()?;
+    let bin_dir = args.launch.bin_dir.clone().unwrap_or_else(default_bin_dir);
+    let mut nodes =
+        NodeSet::launch_manifest(&loaded, host, &bin_dir, &args.zenohd).map_err(|e| anyhow!(e))?;
+    let m = &loaded.manifest;
+    if nodes.pids().is_empty() {
+        println!(
+            "pantograph up: host {host} of {} runs no nodes",
+            path.display()
+        );
+        return Ok(());
+    }
+    println!(
+        "pantograph up: robot {} ({}), host {host} of {}",
+        m.robot,
+        m.stepping,
+        path.display()
+    );
+    for (name, pid) in nodes.pids() {
+        println!("  {name:<10} pid {pid}");
+    }
+    let _ = std::io::stdout().flush();
+    while !is_set(&shutdown) {
+        if let Some(exited) = nodes.exited() {
+            nodes.shutdown(Duration::from_secs(3));
+            bail!("{exited}; stopped the other nodes of host {host}");
         }
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -594,6 +676,23 @@ pub fn status(args: StatusArgs) -> Result<()> {
         if !alive.iter().any(|a| a == node) {
             println!("{node:<11} NOT ALIVE");
         }
+    }
+    if let Some(s) = stats.iter().find(|s| s.node == "controller") {
+        let counter = |name: &str| {
+            s.counters
+                .iter()
+                .find(|(n, _)| n == name)
+                .map_or(0, |(_, v)| *v)
+        };
+        println!(
+            "controller: estimate age p50 {} µs, p99 {} µs, max {} µs; estimates fresh {}, stale {}, missing {}",
+            counter("estimate_age_p50_us"),
+            counter("estimate_age_p99_us"),
+            counter("estimate_age_max_us"),
+            counter("estimates_fresh"),
+            counter("estimates_stale"),
+            counter("estimates_missing")
+        );
     }
     if let Some(c) = controller {
         println!(

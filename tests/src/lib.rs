@@ -7,6 +7,8 @@ use std::time::{Duration, Instant};
 
 use panto_model::Config;
 
+pub mod netns;
+
 /// The directory cargo put the workspace binaries in (target/<profile>), found from the
 /// running test executable (target/<profile>/deps/<test>).
 pub fn bin_dir() -> PathBuf {
@@ -94,4 +96,34 @@ pub fn process_exists(pid: u32) -> bool {
             .is_some_and(|rest| rest.starts_with('Z')),
         Err(_) => false,
     }
+}
+
+/// The zenoh project's router: $PANTOGRAPH_ZENOHD, else `zenohd` on the PATH or in ~/.cargo/bin.
+pub fn zenohd() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("PANTOGRAPH_ZENOHD") {
+        return Some(PathBuf::from(p));
+    }
+    let mut dirs: Vec<PathBuf> = std::env::var_os("PATH")
+        .map(|p| std::env::split_paths(&p).collect())
+        .unwrap_or_default();
+    if let Some(home) = std::env::var_os("HOME") {
+        dirs.push(PathBuf::from(home).join(".cargo/bin"));
+    }
+    dirs.into_iter()
+        .map(|d| d.join("zenohd"))
+        .find(|p| p.is_file())
+}
+
+/// Skips a test that needs something this machine lacks, with a message saying what; fails it
+/// instead when PANTOGRAPH_REQUIRE_DEPLOY=1 (set by .ci/run, which installs what is needed).
+pub fn skip_or_fail(what: &str) {
+    if std::env::var_os("PANTOGRAPH_REQUIRE_DEPLOY").is_some_and(|v| v == "1") {
+        panic!("{what} (PANTOGRAPH_REQUIRE_DEPLOY=1)");
+    }
+    eprintln!("SKIPPED: {what}");
+}
+
+/// The repository's deploy/ folder.
+pub fn deploy_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy")
 }

@@ -1,0 +1,681 @@
+//! Deployment tests: the stack across hosts made of network namespaces (zenohd on A with
+//! plant-sim and controller, the observer on B, the supervisor on C), router restart, a slow
+//! link to the observer, and the TLS and access-control configs of deploy/ on loopback.
+//!
+//! They need root (ip netns) and the zenoh project's `zenohd`; without them they skip with a
+//! message, unless PANTOGRAPH_REQUIRE_DEPLOY=1 (.ci/run installs both and sets it).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use panto_e2e::netns::{self, DelayRelay, Hosts, A_TO_B, A_TO_C};
+use panto_e2e::{binary, deploy_dir, pantograph, skip_or_fail, zenohd, Reaped};
+use panto_model::Config;
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn scratch(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("panto-deploy-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn json(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "exit {:?}; stdout: {}; stderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or("");
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {text}"))
+}
+
+fn counter(status: &serde_json::Value, node: &str, name: &str) -> u64 {
+    let stats = status["stats"].as_array().unwrap();
+    let s = stats.iter().find(|s| s["node"] == node).unwrap();
+    s["counters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c[0] == name)
+        .and_then(|c| c[1].as_u64())
+        .unwrap_or_else(|| panic!("no counter {name} in {s}"))
+}
+
+/// Three hosts with zenohd on A, ready for a manifest.
+struct Site {
+    hosts: Hosts,
+    dir: PathBuf,
+    zenohd: PathBuf,
+    router: usize,
+    router_starts: usize,
+}
+
+/// The supervisor on C reaches the router at A's address on the A–C link.
+fn router_from_c() -> String {
+    format!("tcp/{A_TO_C}:7447")
+}
+
+impl Site {
+    fn new(tag: &str) -> Option<Site> {
+        let Some(zenohd) = zenohd() else {
+            skip_or_fail("zenohd not found: cargo install zenohd --version 1.10.2 --locked");
+            return None;
+        };
+        let hosts = match Hosts::create(tag) {
+            Ok(h) => h,
+            Err(e) => {
+                skip_or_fail(&format!("network namespaces not available here: {e}"));
+                return None;
+            }
+        };
+        let mut site = Site {
+            hosts,
+            dir: scratch(tag),
+            zenohd,
+            router: 0,
+            router_starts: 0,
+        };
+        site.start_router();
+        Some(site)
+    }
+
+    fn start_router(&mut self) {
+        let config = deploy_dir().join("zenoh/router.json5");
+        let log = self.dir.join(format!("zenohd-{}.log", self.router_starts));
+        self.router_starts += 1;
+        let a = self.hosts.a.clone();
+        let zenohd = self.zenohd.clone();
+        self.router = self.hosts.spawn(
+            &a,
+            &zenohd,
+            &["-c", &config.display().to_string()],
+            &self.dir,
+            &[],
+            &log,
+        );
+    }
+
+    /// Writes the manifest for `config`, checks it, and starts host A's and B's nodes with
+    /// `pantograph up --manifest … --host`. Returns the indices of the two `up` processes.
+    fn launch(&mut self, config: &Config, stepping: &str, observer_connect: &str) -> [usize; 2] {
+        std::fs::write(
+            self.dir.join("robot.toml"),
+            toml::to_string(config).unwrap(),
+        )
+        .unwrap();
+        let client = deploy_dir().join("zenoh/client.json5");
+        let manifest = format!(
+            r#"robot = "r0"
+stepping = "{stepping}"
+robot_config = "robot.toml"
+case = "task-dob"
+
+[hosts.a]
+nodes = ["plant-sim", "controller"]
+zenoh = "{client}"
+connect = ["tcp/127.0.0.1:7447"]
+
+[hosts.b]
+nodes = ["observer"]
+zenoh = "{client}"
+connect = ["{observer_connect}"]
+
+[hosts.c]
+connect = ["{c}"]
+"#,
+            client = client.display(),
+            c = router_from_c(),
+        );
+        let path = self.dir.join("site.toml");
+        std::fs::write(&path, manifest).unwrap();
+        let path = path.display().to_string();
+        let check = pantograph(
+            &["up", "--manifest", &path, "--check"],
+            Duration::from_secs(30),
+        );
+        assert!(
+            check.status.success(),
+            "{}",
+            String::from_utf8_lossy(&check.stderr)
+        );
+        let pg = binary("pantograph");
+        let (a, b) = (self.hosts.a.clone(), self.hosts.b.clone());
+        let up_a = self.hosts.spawn(
+            &a,
+            &pg,
+            &["up", "--manifest", &path, "--host", "a"],
+            &self.dir,
+            &[],
+            &self.dir.join("up-a.log"),
+        );
+        let up_b = self.hosts.spawn(
+            &b,
+            &pg,
+            &["up", "--manifest", &path, "--host", "b"],
+            &self.dir,
+            &[],
+            &self.dir.join("up-b.log"),
+        );
+        [up_a, up_b]
+    }
+
+    /// `pantograph <args> --connect <router> --json` run on host C.
+    fn supervisor(&self, args: &[&str], timeout: Duration) -> serde_json::Value {
+        let ep = router_from_c();
+        let mut all: Vec<&str> = args.to_vec();
+        all.extend(["--json", "--connect", &ep]);
+        json(&self.hosts.run(
+            &self.hosts.c,
+            &binary("pantograph"),
+            &all,
+            &self.dir,
+            timeout,
+        ))
+    }
+
+    /// Waits (bounded) until `status` on C lists all three nodes; returns that status.
+    fn wait_all_alive(&self, within: Duration) -> serde_json::Value {
+        let deadline = Instant::now() + within;
+        let ep = router_from_c();
+        loop {
+            let out = self.hosts.run(
+                &self.hosts.c,
+                &binary("pantograph"),
+                &["status", "--json", "--connect", &ep],
+                &self.dir,
+                Duration::from_secs(20),
+            );
+            if out.status.success() {
+                let status = json(&out);
+                let alive = status["alive"].as_array().map_or(0, Vec::len);
+                if alive == 3 {
+                    return status;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "not every node alive within {within:?}; last: {} {}\nlogs in {}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr),
+                self.dir.display()
+            );
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+}
+
+fn config(turns: f64) -> Config {
+    let mut config = Config::default_config().unwrap();
+    config.trajectory.turns = turns;
+    config
+}
+
+#[test]
+fn three_hosts_track_a_circle_and_survive_a_router_restart() {
+    let _guard = serial();
+    let Some(mut site) = Site::new("ls") else {
+        return;
+    };
+    let ups = site.launch(&config(3.0), "lockstep", &format!("tcp/{A_TO_B}:7447"));
+    let status = site.wait_all_alive(Duration::from_secs(60));
+    let stats = status["stats"].as_array().unwrap();
+    for node in ["plant", "controller", "observer"] {
+        let s = stats.iter().find(|s| s["node"] == node).unwrap();
+        assert_eq!(s["stepping"], "lockstep", "{s}");
+    }
+    let circle = ["circle", "--diameter", "100um", "--turns", "1.25", "--wait"];
+    let t = Duration::from_secs(300);
+    let first = site.supervisor(&circle, t);
+    let max = first["cases"][0]["max_um"].as_f64().unwrap();
+    // The in-process margin of task-dob (0.46 µm rms, 1.13 µm max): within 2 µm.
+    assert!(max <= 2.0, "task-dob across three hosts: max {max} µm");
+
+    // Kill the router and start it again: every node reconnects by itself.
+    site.hosts.kill(site.router);
+    std::thread::sleep(Duration::from_secs(1));
+    site.start_router();
+    site.wait_all_alive(Duration::from_secs(60));
+    for up in ups {
+        assert!(
+            site.hosts.running(up),
+            "an `up` stopped (one of its nodes exited); logs in {}",
+            site.dir.display()
+        );
+    }
+    let second = site.supervisor(&circle, t);
+    let max = second["cases"][0]["max_um"].as_f64().unwrap();
+    assert!(max <= 2.0, "after the router restart: max {max} µm");
+}
+
+#[test]
+fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
+    let _guard = serial();
+    let Some(mut site) = Site::new("rt") else {
+        return;
+    };
+    // Realtime at 1 kHz: the DOB loop with g = 200 rad/s passes the stability check for an
+    // estimate 2 steps late; an estimate older than 6 ms is stale and fades out.
+    let mut config = config(8.0);
+    config.control.rate_hz = 1000.0;
+    config.control.dob_gain_rad_s = 200.0;
+    config.control.estimate_delay_steps = 2;
+    config.control.max_estimate_age_s = 0.006;
+    let delay = Duration::from_millis(5);
+    let relay = if netns::netem_available() {
+        eprintln!("delay on the A–B link: tc netem");
+        None
+    } else {
+        eprintln!("delay on the A–B link: no netem in this kernel, a delaying TCP relay in B");
+        Some(DelayRelay::start(&site.hosts.b, &format!("{A_TO_B}:7447")).unwrap())
+    };
+    let observer_connect = match &relay {
+        Some(r) => format!("tcp/127.0.0.1:{}", r.port),
+        None => format!("tcp/{A_TO_B}:7447"),
+    };
+    site.launch(&config, "realtime", &observer_connect);
+    site.wait_all_alive(Duration::from_secs(60));
+
+    let ep = router_from_c();
+    let pg = binary("pantograph");
+    let c = site.hosts.c.clone();
+    let dir = site.dir.clone();
+    let circle_log = dir.join("circle.log");
+    let circle = site.hosts.spawn(
+        &c,
+        &pg,
+        // 8 turns of 2 s: the delay is added 5 s in and the status read 6 s later, mid-circle.
+        &[
+            "circle",
+            "--diameter",
+            "100um",
+            "--turns",
+            "8",
+            "--wait",
+            "--json",
+            "--connect",
+            &ep,
+        ],
+        &dir,
+        &[],
+        &circle_log,
+    );
+    std::thread::sleep(Duration::from_secs(5));
+    let before = site.supervisor(&["status"], Duration::from_secs(20));
+    let age_before = counter(&before, "controller", "estimate_age_p50_us");
+    let fresh_before = counter(&before, "controller", "estimates_fresh");
+
+    match &relay {
+        Some(r) => r.set_delay(delay),
+        None => assert!(site.hosts.netem_delay(delay), "tc netem failed"),
+    }
+    // The age window holds the last 4096 steps (4 s at 1 kHz): wait until it is all delayed.
+    std::thread::sleep(Duration::from_secs(6));
+    let after = site.supervisor(&["status"], Duration::from_secs(20));
+    let age_after = counter(&after, "controller", "estimate_age_p50_us");
+    let stale_after = counter(&after, "controller", "estimates_stale");
+    let weight_after = after["controller"]["dob_weight"].as_f64().unwrap();
+    assert_eq!(
+        after["controller"]["motion"], "moving",
+        "the delay came mid-circle: {after}"
+    );
+
+    let deadline = Instant::now() + Duration::from_secs(90);
+    while site.hosts.running(circle) {
+        assert!(Instant::now() < deadline, "circle did not finish");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let text = std::fs::read_to_string(&circle_log).unwrap();
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("{text}"));
+    let result: serde_json::Value = serde_json::from_str(line).unwrap();
+    let max = result["cases"][0]["max_um"].as_f64().unwrap();
+
+    eprintln!(
+        "estimate age p50 {age_before} µs → {age_after} µs with {delay:?} each way; DOB weight {weight_after}; max error {max} µm"
+    );
+    assert!(
+        fresh_before > 1000,
+        "the remote observer's estimates were used: {before}"
+    );
+    assert!(
+        age_before <= 4000,
+        "estimate age without delay {age_before} µs"
+    );
+    // Sensors to B and the estimate back: two crossings of the delayed link.
+    let added = 2 * delay.as_micros() as u64;
+    assert!(
+        age_after >= age_before + added - 2000 && age_after <= age_before + added + 10_000,
+        "estimate age {age_before} → {age_after} µs for {added} µs added"
+    );
+    assert!(
+        stale_after > 0 && weight_after < 0.5,
+        "stale estimates fade the DOB out: {after}"
+    );
+    // Still tracking: bounded by the PD error (friction-limited, tens of µm), never diverging.
+    assert!(max.is_finite() && max < 1000.0, "max error {max} µm");
+}
+
+/// deploy/zenoh copied to a scratch folder with fresh certificates from deploy/tls/gen-certs.sh
+/// (plus a second, unrelated CA's), as the nodes find them: relative to their folder.
+fn tls_folder(tag: &str) -> PathBuf {
+    let dir = scratch(tag);
+    let status = std::process::Command::new("cp")
+        .args(["-r"])
+        .arg(deploy_dir().join("zenoh"))
+        .arg(&dir)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    for out in ["certs", "rogue-certs"] {
+        let out = std::process::Command::new("bash")
+            .arg(deploy_dir().join("tls/gen-certs.sh"))
+            .arg(dir.join(out))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    dir
+}
+
+fn free_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .unwrap()
+}
+
+/// A Zenoh configuration with absolute certificate paths, for sessions of this test process.
+fn session_config(dir: &Path, certs: &str, identity: &str) -> PathBuf {
+    let certs = dir.join(certs);
+    let text = format!(
+        r#"{{ mode: "client",
+  connect: {{ timeout_ms: 5000, exit_on_failure: true }},
+  scouting: {{ multicast: {{ enabled: false }} }},
+  transport: {{ link: {{ tls: {{
+    root_ca_certificate: "{ca}", connect_private_key: "{key}", connect_certificate: "{pem}",
+    enable_mtls: true, verify_name_on_connect: true }} }} }} }}"#,
+        ca = certs.join("ca.pem").display(),
+        key = certs.join(format!("{identity}.key")).display(),
+        pem = certs.join(format!("{identity}.pem")).display(),
+    );
+    let path = dir.join(format!(
+        "session-{certs}-{identity}.json5",
+        certs = certs.file_name().unwrap().to_string_lossy()
+    ));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn spawn_logged(
+    program: &Path,
+    args: &[&str],
+    dir: &Path,
+    envs: &[(&str, &str)],
+    log: &str,
+) -> Reaped {
+    let file = std::fs::File::create(dir.join(log)).unwrap();
+    let err = file.try_clone().unwrap();
+    let mut cmd = std::process::Command::new(program);
+    cmd.args(args).current_dir(dir).stdout(file).stderr(err);
+    for (k, v) in envs {
+        cmd.env(k, v);
+    }
+    Reaped(
+        cmd.spawn()
+            .unwrap_or_else(|e| panic!("{}: {e}", program.display())),
+    )
+}
+
+/// Puts Command(seq) for seq in `seqs` on the command key, as a rogue would.
+fn rogue_commands(session: &Path, endpoint: &str, seqs: std::ops::Range<u64>) {
+    let bus = panto_bus::Bus::open(&panto_bus::BusOptions {
+        config_file: Some(session.to_path_buf()),
+        connect: vec![endpoint.to_string()],
+        ..Default::default()
+    })
+    .unwrap();
+    let publisher = bus
+        .publisher::<panto_protocol::Command>(
+            &panto_protocol::keys::command("r0"),
+            panto_bus::StreamQos::Control,
+        )
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    for seq in seqs {
+        let command = panto_protocol::Command {
+            header: panto_protocol::Header::new(seq, 0),
+            current_a: [0.5, -0.5],
+        };
+        publisher.put(&command).unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+}
+
+fn plant_steps(session: &Path, endpoint: &str) -> u64 {
+    let client = panto_supervisor::client::Client::connect(
+        &panto_supervisor::client::BusOptions {
+            config_file: Some(session.to_path_buf()),
+            connect: vec![endpoint.to_string()],
+            ..Default::default()
+        },
+        "r0",
+    )
+    .unwrap();
+    client.stats("plant").unwrap().steps
+}
+
+#[test]
+fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
+    let _guard = serial();
+    let Some(zenohd) = zenohd() else {
+        skip_or_fail("zenohd not found: cargo install zenohd --version 1.10.2 --locked");
+        return;
+    };
+    let dir = tls_folder("acl");
+    let port = free_port();
+    let ep = format!("quic/localhost:{port}");
+    let listen = format!("quic/127.0.0.1:{port}");
+    let supervisor = session_config(&dir, "certs", "supervisor");
+    let trace = [(
+        "RUST_LOG",
+        "warn,zenoh::net::routing::interceptor::access_control=trace,zenoh_link_quic=debug",
+    )];
+
+    // First without access control (mutual TLS only): the rogue's torques reach the plant,
+    // which is what the ACL below must prevent.
+    let router = spawn_logged(
+        &zenohd,
+        &["-c", "zenoh/tls/router.json5", "-l", &listen],
+        &dir,
+        &trace,
+        "router-tls.log",
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let mut nodes = Vec::new();
+    for node in ["plant-sim", "observer", "controller"] {
+        let config = format!("zenoh/tls/{node}.json5");
+        nodes.push(spawn_logged(
+            &binary(node),
+            &[
+                "--zenoh",
+                &config,
+                "--connect",
+                &ep,
+                "--stepping",
+                "lockstep",
+            ],
+            &dir,
+            &[],
+            &format!("{node}.log"),
+        ));
+    }
+    let status = |dir: &Path| -> serde_json::Value {
+        let deadline = Instant::now() + Duration::from_secs(40);
+        loop {
+            let out = std::process::Command::new(binary("pantograph"))
+                .args([
+                    "status",
+                    "--json",
+                    "--zenoh",
+                    "zenoh/tls/supervisor.json5",
+                    "--connect",
+                    &ep,
+                ])
+                .current_dir(dir)
+                .output()
+                .unwrap();
+            if out.status.success() {
+                let s = json(&out);
+                if s["alive"].as_array().map_or(0, Vec::len) == 3 {
+                    return s;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "nodes not alive: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            std::thread::sleep(Duration::from_millis(300));
+        }
+    };
+    status(&dir);
+    assert_eq!(plant_steps(&supervisor, &ep), 0);
+    rogue_commands(&supervisor, &ep, 0..20);
+    let moved = plant_steps(&supervisor, &ep);
+    assert!(
+        moved >= 10,
+        "without ACL the rogue's commands step the plant ({moved} steps)"
+    );
+    drop(router);
+
+    // The same nodes, now through the access-controlled router on the same endpoint.
+    let router = spawn_logged(
+        &zenohd,
+        &["-c", "zenoh/acl/router.json5", "-l", &listen],
+        &dir,
+        &trace,
+        "router-acl.log",
+    );
+    let s = status(&dir);
+    assert!(
+        s["stats"].as_array().unwrap().len() == 3,
+        "the supervisor may query: {s}"
+    );
+    let before = plant_steps(&supervisor, &ep);
+    rogue_commands(&supervisor, &ep, before..before + 20);
+    let after = plant_steps(&supervisor, &ep);
+    assert_eq!(
+        before, after,
+        "a rogue supervisor session stepped the plant"
+    );
+    let log = std::fs::read_to_string(dir.join("router-acl.log")).unwrap();
+    let denied = log.lines().any(|l| {
+        l.contains("CertCommonName(supervisor)")
+            && l.contains("unauthorized to Put (ingress) on panto/r0/controller/command")
+    });
+    assert!(denied, "the router's log shows the denied put");
+    // The legitimate path still works under the ACL: a hold makes the real controller step it.
+    let out = std::process::Command::new(binary("pantograph"))
+        .args([
+            "hold",
+            "--zenoh",
+            "zenoh/tls/supervisor.json5",
+            "--connect",
+            &ep,
+            "--at",
+            "15mm,65mm",
+        ])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while plant_steps(&supervisor, &ep) < after + 1000 {
+        assert!(
+            Instant::now() < deadline,
+            "the controller does not step the plant under the ACL"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    // TLS: a node whose certificate another CA signed, or that has none, cannot join.
+    let rogue_ca = session_config(&dir, "rogue-certs", "observer");
+    let plain = dir.join("plain.json5");
+    std::fs::write(
+        &plain,
+        "{ mode: \"client\", connect: { timeout_ms: -1, exit_on_failure: false } }",
+    )
+    .unwrap();
+    let mut intruders = Vec::new();
+    for (tag, config) in [("rogue-ca", &rogue_ca), ("no-cert", &plain)] {
+        intruders.push(spawn_logged(
+            &binary("observer"),
+            &[
+                "--robot",
+                "r1",
+                "--zenoh",
+                &config.display().to_string(),
+                "--connect",
+                &ep,
+            ],
+            &dir,
+            &[],
+            &format!("observer-{tag}.log"),
+        ));
+    }
+    std::thread::sleep(Duration::from_secs(5));
+    let out = std::process::Command::new(binary("pantograph"))
+        .args([
+            "status",
+            "--json",
+            "--robot",
+            "r1",
+            "--zenoh",
+            "zenoh/tls/supervisor.json5",
+            "--connect",
+            &ep,
+        ])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let s = json(&out);
+    assert_eq!(
+        s["alive"].as_array().map_or(99, Vec::len),
+        0,
+        "an observer without a valid certificate joined: {s}"
+    );
+    let log = std::fs::read_to_string(dir.join("router-acl.log")).unwrap();
+    assert!(
+        log.contains("invalid peer certificate"),
+        "the router refused the handshake"
+    );
+    drop(intruders);
+    drop(nodes);
+    drop(router);
+}
