@@ -679,3 +679,54 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     drop(nodes);
     drop(router);
 }
+
+/// The systemd units start the binaries with flags they accept: each ExecStart, with node.env
+/// substituted, is run with `--help` appended (clap rejects an unknown flag before the help).
+#[test]
+fn systemd_units_use_flags_the_binaries_accept() {
+    let dir = deploy_dir().join("systemd");
+    let env_text = std::fs::read_to_string(dir.join("node.env")).unwrap();
+    let env: Vec<(String, String)> = env_text
+        .lines()
+        .filter(|l| !l.trim_start().starts_with('#'))
+        .filter_map(|l| l.split_once('='))
+        .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+        .collect();
+    let mut checked = 0;
+    for unit in ["panto-plant-sim", "panto-controller", "panto-observer", "zenohd"] {
+        let text = std::fs::read_to_string(dir.join(format!("{unit}.service"))).unwrap();
+        assert!(text.contains("\nRestart="), "{unit}: no restart policy");
+        let exec = text
+            .lines()
+            .find_map(|l| l.strip_prefix("ExecStart="))
+            .unwrap_or_else(|| panic!("{unit}: no ExecStart"));
+        let mut words: Vec<String> = exec.split_whitespace().map(str::to_string).collect();
+        for w in &mut words {
+            for (k, v) in &env {
+                *w = w.replace(&format!("${{{k}}}"), v);
+            }
+            assert!(!w.contains('$'), "{unit}: {w} is not set in node.env");
+        }
+        let name = words[0].rsplit('/').next().unwrap().to_string();
+        let program = if name == "zenohd" {
+            match zenohd() {
+                Some(p) => p,
+                None => continue,
+            }
+        } else {
+            binary(&name)
+        };
+        let out = std::process::Command::new(&program)
+            .args(&words[1..])
+            .arg("--help")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{unit}: {exec}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        checked += 1;
+    }
+    assert!(checked >= 3);
+}
