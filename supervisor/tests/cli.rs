@@ -135,3 +135,59 @@ fn tolerance_json_compares_joint_and_task() {
         median(1)
     );
 }
+
+#[test]
+fn the_shipped_manifests_pass_the_check() {
+    for manifest in ["three-hosts.toml", "three-hosts-tls.toml"] {
+        let path = format!("{}/../deploy/{manifest}", env!("CARGO_MANIFEST_DIR"));
+        let out = pantograph(&["up", "--manifest", &path, "--check"]);
+        assert!(
+            out.status.success(),
+            "{manifest}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            text.contains("robot-pc") && text.contains("zenohd, plant-sim, controller"),
+            "{text}"
+        );
+    }
+}
+
+#[test]
+fn a_bad_manifest_gives_one_line_per_problem_and_starts_nothing() {
+    let dir = std::env::temp_dir().join(format!("panto-cli-manifest-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.toml");
+    std::fs::write(
+        &path,
+        r#"robot = "r0"
+[hosts.a]
+nodes = ["plant-sim", "controler"]
+connect = ["tcp/10.0.0.1:notaport"]
+zenoh = "missing.json5"
+[hosts.b]
+nodes = ["plant-sim", "observer", "controller"]
+connect = ["tcp/10.0.0.1:7447"]
+"#,
+    )
+    .unwrap();
+    let path = path.display().to_string();
+    // --check, and a launch attempt: both refuse with the same lines.
+    for args in [vec!["--check"], vec!["--host", "a"]] {
+        let mut all = vec!["up", "--manifest", path.as_str()];
+        all.extend(args);
+        let out = pantograph(&all);
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        for needle in [
+            "hosts.a.nodes: unknown node \"controler\"",
+            "hosts.a.connect: bad endpoint \"tcp/10.0.0.1:notaport\"",
+            "hosts.a.zenoh:",
+            "hosts.b.nodes: duplicate node \"plant-sim\", also on host \"a\"",
+        ] {
+            assert!(err.contains(needle), "{needle} missing in:\n{err}");
+        }
+        assert!(err.lines().all(|l| l.len() < 300), "{err}");
+    }
+}

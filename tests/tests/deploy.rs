@@ -693,7 +693,12 @@ fn systemd_units_use_flags_the_binaries_accept() {
         .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
         .collect();
     let mut checked = 0;
-    for unit in ["panto-plant-sim", "panto-controller", "panto-observer", "zenohd"] {
+    for unit in [
+        "panto-plant-sim",
+        "panto-controller",
+        "panto-observer",
+        "zenohd",
+    ] {
         let text = std::fs::read_to_string(dir.join(format!("{unit}.service"))).unwrap();
         assert!(text.contains("\nRestart="), "{unit}: no restart policy");
         let exec = text
