@@ -644,3 +644,28 @@ mod endpoint_tests {
         }
     }
 }
+
+#[cfg(test)]
+mod deploy_config_tests {
+    use super::check_config_file;
+
+    /// Every Zenoh configuration shipped in deploy/zenoh loads as zenoh reads it.
+    #[test]
+    fn shipped_zenoh_configs_load() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenoh");
+        let mut dirs = vec![root];
+        let mut checked = 0;
+        while let Some(dir) = dirs.pop() {
+            for entry in std::fs::read_dir(&dir).unwrap() {
+                let path = entry.unwrap().path();
+                if path.is_dir() {
+                    dirs.push(path);
+                } else if path.extension().is_some_and(|e| e == "json5") {
+                    check_config_file(&path).unwrap_or_else(|e| panic!("{e}"));
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 9, "{checked} configs");
+    }
+}
