@@ -24,7 +24,8 @@ use panto_protocol::{
 use crate::{Controller, Mode, StabilityError, Trajectory};
 
 const POLL: Duration = Duration::from_millis(20);
-/// Longest wait for Estimate(k − d) in lockstep before stepping without it.
+/// Longest wait for Estimate(k − d) in lockstep before stepping without it (shorter than the
+/// plant's default step timeout, so that a dead observer never trips the plant).
 const ESTIMATE_WAIT: Duration = Duration::from_secs(1);
 
 /// Why the node stopped.
@@ -55,6 +56,10 @@ struct ControllerNode<'a> {
     pinned: Option<u32>,
     stale: u64,
     missing_estimates: u64,
+    /// Lockstep: the Estimate(k − d) that did not come within `ESTIMATE_WAIT`. Until a newer
+    /// estimate arrives the controller steps without waiting (the DOB fades out), so a dead
+    /// observer never slows the loop.
+    observer_lost: Option<u64>,
     compute: LatencyWindow,
     /// Age of the estimate each step saw, Sensors(k) seq minus Estimate seq, in µs: the
     /// observer's round trip, wherever it runs.
@@ -94,6 +99,7 @@ pub fn run(
         pinned: None,
         stale: 0,
         missing_estimates: 0,
+        observer_lost: None,
         compute: LatencyWindow::new(4096),
         estimate_age: LatencyWindow::new(4096),
         rate: RateMeter::new(),
@@ -127,9 +133,11 @@ impl ControllerNode<'_> {
             return Ok(());
         }
         if self.epoch != Some(s.header.epoch) {
-            // A new run: nothing cached from the old one may answer it.
-            self.epoch = Some(s.header.epoch);
-            self.recent.clear();
+            // A new run: nothing cached from the old one may answer it (estimates of this run
+            // that came before its first sample stay).
+            let epoch = s.header.epoch;
+            self.epoch = Some(epoch);
+            self.recent.retain(|e| e.header.epoch == epoch);
             self.last_command = None;
             self.pending = None;
         }
@@ -191,9 +199,27 @@ impl ControllerNode<'_> {
                     return None;
                 }
                 let want = seq - d;
+                let epoch = self.epoch.unwrap_or(0);
+                if let Some(lost) = self.observer_lost {
+                    // Back as soon as an estimate newer than the one that never came arrives
+                    // (only a live observer sends it); never wait meanwhile.
+                    if self
+                        .recent
+                        .iter()
+                        .any(|e| e.header.epoch == epoch && e.header.seq >= lost)
+                    {
+                        self.observer_lost = None;
+                        tracing::warn!(
+                            step = seq,
+                            "estimates are back: waiting for Estimate(k − d) again"
+                        );
+                    } else {
+                        self.missing_estimates += 1;
+                        return None;
+                    }
+                }
                 let deadline = Instant::now() + ESTIMATE_WAIT;
                 loop {
-                    let epoch = self.epoch.unwrap_or(0);
                     if let Some(e) = self
                         .recent
                         .iter()
@@ -205,6 +231,12 @@ impl ControllerNode<'_> {
                     let left = deadline.saturating_duration_since(Instant::now());
                     if left.is_zero() {
                         self.missing_estimates += 1;
+                        self.observer_lost = Some(want);
+                        tracing::warn!(
+                            step = seq,
+                            "no Estimate({want}) within {:?}: stepping without the observer (the DOB fades out)",
+                            ESTIMATE_WAIT
+                        );
                         return None;
                     }
                     if let Some(e) = self.estimates.recv_timeout(left.min(POLL)) {
@@ -332,6 +364,7 @@ impl ControllerNode<'_> {
                         self.controller = c;
                         self.recent.clear();
                         self.estimate_age.clear();
+                        self.observer_lost = None;
                         self.last_command = None;
                         self.pending = None;
                         self.last_seq = 0;

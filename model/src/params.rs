@@ -202,6 +202,9 @@ pub struct PlantParams {
     pub integration_substeps: u32,
     /// Realtime: no fresh command for this many periods => zero torque (brake).
     pub watchdog_periods: u32,
+    /// Lockstep: no Command(k) for this long (wall clock) while the robot moves => the
+    /// controller is gone; the plant brakes to rest on its own.
+    pub step_timeout_s: f64,
 }
 
 /// Default circle of the experiments (SCIENCE.md §1: centred at the work point Pc).
@@ -467,6 +470,7 @@ impl Config {
         if self.plant.watchdog_periods == 0 {
             return Err(invalid("plant.watchdog_periods", "must be >= 1"));
         }
+        positive("plant.step_timeout_s", self.plant.step_timeout_s)?;
 
         let t = &self.trajectory;
         finite("trajectory.center_m[0]", t.center_m[0])?;

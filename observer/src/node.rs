@@ -117,7 +117,15 @@ pub fn run(
         match last_seq {
             // The plant restarted: so does the observer.
             Some(last) if seq == 0 && last > 0 => observer.reset(),
-            Some(last) if seq <= last => {
+            // The plant republishes Sensors(k) while it waits: so does the observer its
+            // Estimate(k), for a controller that joined after the first one.
+            Some(last) if seq == last => {
+                if let Some(e) = latest.filter(|e| e.header.seq == seq) {
+                    estimates.put(&e)?;
+                }
+                continue;
+            }
+            Some(last) if seq < last => {
                 stale += 1;
                 continue;
             }

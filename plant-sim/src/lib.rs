@@ -18,6 +18,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+/// Joint rate below which the mechanism counts as at rest (about 1 µm/s at the end effector).
+pub const REST_RAD_S: f64 = 1.0e-5;
 /// Why a plant cannot be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlantError {
@@ -155,6 +157,11 @@ impl Plant {
             position_m: position.into(),
             torque_nm: self.applied_torque_nm.into(),
         }
+    }
+
+    /// True while a joint turns faster than `REST_RAD_S`.
+    pub fn is_moving(&self) -> bool {
+        self.qd.amax() > REST_RAD_S
     }
 
     /// Joint angles and rates of the truth.

@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use panto_bus::node::{is_set, LatencyWindow, RateMeter, Stepping};
-use panto_bus::{Bus, BusError, Publisher, Queryable, StreamQos, Subscriber, Waited};
+use panto_bus::{Bus, BusError, Publisher, Queryable, RateLimit, StreamQos, Subscriber, Waited};
 use panto_model::Config;
 use panto_protocol::{keys, Ack, Command, Header, NodeStats, ResetRequest, Sensors, Truth};
 
@@ -37,6 +37,8 @@ pub struct PlantNodeOptions {
 }
 
 const REPUBLISH: Duration = Duration::from_millis(200);
+/// Longest the plant brakes on its own in lockstep, in simulated seconds.
+const BRAKE_LIMIT_S: f64 = 5.0;
 const POLL: Duration = Duration::from_millis(20);
 /// Publish instants remembered for latency, by step index modulo this.
 const HISTORY: usize = 1024;
@@ -55,6 +57,12 @@ struct PlantNode<'a> {
     stale: u64,
     overruns: u64,
     last_publish: Instant,
+    /// When the plant last stepped on a command (lockstep step timeout).
+    last_step: Instant,
+    /// Times the watchdog (realtime) or the step timeout (lockstep) cut the torque.
+    watchdog_trips: u64,
+    trip_warning: RateLimit,
+    braking: bool,
 }
 
 /// Runs until `shutdown` is raised.
@@ -75,6 +83,10 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
         stale: 0,
         overruns: 0,
         last_publish: Instant::now(),
+        last_step: Instant::now(),
+        watchdog_trips: 0,
+        trip_warning: RateLimit::new(),
+        braking: false,
     };
     tracing::info!(robot, stepping = options.stepping.name(), zid = %bus.id(), "plant-sim up");
     node.publish()?;
@@ -112,6 +124,7 @@ impl PlantNode<'_> {
     }
 
     fn lockstep(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
+        let timeout = Duration::from_secs_f64(self.options.config.plant.step_timeout_s);
         while !is_set(shutdown) {
             self.serve()?;
             let k = self.plant.step_index();
@@ -122,17 +135,53 @@ impl PlantNode<'_> {
                 Waited::Found(command) => {
                     self.note_command(&command);
                     self.plant.step(&command);
+                    self.last_step = Instant::now();
                     self.rate.tick();
                     self.publish()?;
                 }
                 Waited::Ahead(_) => self.stale += 1,
                 Waited::TimedOut => {
+                    if self.last_step.elapsed() >= timeout && self.plant.is_moving() {
+                        self.brake_to_rest(timeout, shutdown)?;
+                    }
                     if self.last_publish.elapsed() >= REPUBLISH {
                         self.publish()?;
                     }
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Lockstep, no command within the step timeout while moving: the controller is gone.
+    /// Zero torque, stepping alone (publishing each step) until the mechanism is at rest, for
+    /// at most `BRAKE_LIMIT_S` of simulated time.
+    fn brake_to_rest(&mut self, timeout: Duration, shutdown: &AtomicBool) -> Result<(), NodeError> {
+        let k = self.plant.step_index();
+        tracing::warn!(
+            step = k,
+            "no Command({k}) for {:.1} s while moving: braking to rest (zero torque)",
+            timeout.as_secs_f64()
+        );
+        self.watchdog_trips += 1;
+        let limit = (BRAKE_LIMIT_S / self.options.config.control.period_s()).ceil() as u64;
+        let mut steps = 0;
+        while self.plant.is_moving() && steps < limit && !is_set(shutdown) {
+            self.plant.brake();
+            self.publish()?;
+            steps += 1;
+            if steps % 256 == 0 {
+                // Stats and resets stay answered while braking.
+                self.serve()?;
+            }
+        }
+        tracing::warn!(
+            step = self.plant.step_index(),
+            braked_steps = steps,
+            at_rest = !self.plant.is_moving(),
+            "braked; waiting for a controller"
+        );
+        self.last_step = Instant::now();
         Ok(())
     }
 
@@ -152,8 +201,29 @@ impl PlantNode<'_> {
             let k = self.plant.step_index();
             // A command answers Sensors(seq); it is fresh while k − seq < watchdog.
             match held {
-                Some(c) if k.saturating_sub(c.header.seq) < watchdog => self.plant.step(&c),
-                _ => self.plant.brake(),
+                Some(c)
+                    if c.header.epoch == self.plant.epoch()
+                        && c.header.seq <= k
+                        && k - c.header.seq < watchdog =>
+                {
+                    self.plant.step(&c);
+                    self.braking = false;
+                }
+                _ => {
+                    if !self.braking && held.is_some() {
+                        self.watchdog_trips += 1;
+                        if let Some(suppressed) = self.trip_warning.allow() {
+                            tracing::warn!(
+                                step = k,
+                                trips = self.watchdog_trips,
+                                suppressed,
+                                "no fresh command for {watchdog} periods: zero torque (watchdog)"
+                            );
+                        }
+                    }
+                    self.braking = true;
+                    self.plant.brake();
+                }
             }
             self.rate.tick();
             self.publish()?;
@@ -183,6 +253,8 @@ impl PlantNode<'_> {
                         Ok(mut plant) => {
                             plant.set_epoch(r.header.epoch);
                             self.plant = plant;
+                            self.last_step = Instant::now();
+                            self.braking = false;
                             self.latency.clear();
                             self.published_at.iter_mut().for_each(|p| *p = None);
                             self.publish()?;
@@ -219,6 +291,7 @@ impl PlantNode<'_> {
                 ("saturated_steps".into(), s.saturated_steps),
                 ("refused_steps".into(), s.refused_steps),
                 ("braked_steps".into(), s.braked_steps),
+                ("watchdog_trips".into(), self.watchdog_trips),
             ],
         }
     }

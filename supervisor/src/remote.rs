@@ -614,6 +614,47 @@ pub struct StatusArgs {
     json: bool,
 }
 
+/// Why the loop runs below its designed performance (empty when it does not).
+fn degraded_reasons(
+    alive: &[String],
+    stats: &[panto_protocol::NodeStats],
+    controller: Option<&panto_protocol::ControllerStatus>,
+) -> Vec<String> {
+    let mut reasons: Vec<String> = keys::NODES
+        .iter()
+        .filter(|n| !alive.iter().any(|a| a == *n))
+        .map(|n| format!("{n} not alive"))
+        .collect();
+    let running = |c: &&panto_protocol::ControllerStatus| {
+        matches!(
+            c.motion,
+            panto_protocol::MotionState::Moving | panto_protocol::MotionState::Holding
+        )
+    };
+    if let Some(c) = controller
+        .filter(|c| c.dob && c.dob_weight < 0.999)
+        .filter(running)
+    {
+        reasons.push(format!(
+            "DOB compensation at weight {:.2}: estimates stale or missing, tracking at the non-DOB error",
+            c.dob_weight
+        ));
+    }
+    for s in stats {
+        if let Some((_, trips)) = s
+            .counters
+            .iter()
+            .find(|(n, v)| n == "watchdog_trips" && *v > 0)
+        {
+            reasons.push(format!(
+                "{}: watchdog tripped {trips} time(s) (zero torque)",
+                s.node
+            ));
+        }
+    }
+    reasons
+}
+
 pub fn status(args: StatusArgs) -> Result<()> {
     let client = args.bus.client()?;
     let alive = client.alive()?;
@@ -628,10 +669,11 @@ pub fn status(args: StatusArgs) -> Result<()> {
     } else {
         None
     };
+    let degraded = degraded_reasons(&alive, &stats, controller.as_ref());
     if args.json {
         println!(
             "{}",
-            serde_json::json!({ "robot": client.robot, "alive": alive, "stats": stats, "controller": controller })
+            serde_json::json!({ "robot": client.robot, "alive": alive, "stats": stats, "controller": controller, "degraded": degraded })
         );
         return Ok(());
     }
@@ -693,6 +735,9 @@ pub fn status(args: StatusArgs) -> Result<()> {
             counter("estimates_stale"),
             counter("estimates_missing")
         );
+    }
+    for reason in &degraded {
+        println!("DEGRADED: {reason}");
     }
     if let Some(c) = controller {
         println!(
