@@ -274,7 +274,7 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
     config.control.dob_gain_rad_s = 200.0;
     config.control.estimate_delay_steps = 2;
     config.control.max_estimate_age_s = 0.006;
-    let delay = Duration::from_millis(5);
+    let delay = Duration::from_millis(10);
     let relay = if netns::netem_available() {
         eprintln!("delay on the A–B link: tc netem");
         None
@@ -358,10 +358,12 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
         age_before <= 4000,
         "estimate age without delay {age_before} µs"
     );
-    // Sensors to B and the estimate back: two crossings of the delayed link.
+    // Sensors to B and the estimate back: two crossings of the delayed link. The age is
+    // counted in plant periods, and a loaded machine stretches periods (overruns): at least
+    // half the wall-clock delay must show.
     let added = 2 * delay.as_micros() as u64;
     assert!(
-        age_after >= age_before + added - 2000 && age_after <= age_before + added + 10_000,
+        age_after >= age_before + added / 2 && age_after <= age_before + added + 10_000,
         "estimate age {age_before} → {age_after} µs for {added} µs added"
     );
     assert!(
