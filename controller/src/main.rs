@@ -39,10 +39,7 @@ fn main() -> ExitCode {
 
 fn try_main(args: Args) -> Result<()> {
     panto_protocol::keys::validate_robot_id(&args.node.robot)?;
-    let config = match &args.node.config {
-        Some(path) => Config::load(path)?,
-        None => Config::default_config()?,
-    };
+    let config = Config::load_or_default(args.node.config.as_deref())?;
     let (bus, shutdown) = panto_bus::node::open_session(&args.node)?;
     panto_controller::node::run(
         &bus,

@@ -26,10 +26,7 @@ use crate::{parse_case, parse_circle, CaseArg};
 const LOOPBACK_LOWLATENCY: &str = include_str!("../../deploy/zenoh/loopback-lowlatency.json5");
 
 pub fn load_config_file(path: Option<&Path>) -> Result<Config> {
-    Ok(match path {
-        Some(path) => Config::load(path)?,
-        None => Config::default_config()?,
-    })
+    Ok(Config::load_or_default(path)?)
 }
 
 /// How a client subcommand reaches the nodes.
