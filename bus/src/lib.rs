@@ -8,10 +8,12 @@
 //!   warning, and offer the lockstep helper [`Subscriber::wait_for`];
 //! - [`Queryable`] / [`Request`]: polled from the node's own loop (never answered inside a zenoh
 //!   callback), replying postcard or, with `format=json`, JSON;
-//! - liveliness tokens and queries; [`Bus::get`] for clients.
+//! - liveliness tokens, queries and watches; [`Bus::get`] for clients;
+//! - [`inject::Faults`]: sample loss and reordering on receive, for fault tests.
 //!
 //! Everything here is synchronous (`zenoh::Wait`): each node is one loop that owns its state.
 
+pub mod inject;
 pub mod node;
 
 use std::marker::PhantomData;
@@ -55,6 +57,8 @@ pub struct BusOptions {
     pub connect: Vec<String>,
     /// Endpoints to listen on.
     pub listen: Vec<String>,
+    /// Loss and reordering injected on every subscriber of this session (fault tests only).
+    pub faults: Option<inject::Faults>,
 }
 
 impl BusOptions {
@@ -178,6 +182,7 @@ pub enum StreamQos {
 /// One zenoh session.
 pub struct Bus {
     session: zenoh::Session,
+    faults: Option<inject::Faults>,
 }
 
 impl Bus {
@@ -186,7 +191,19 @@ impl Bus {
         let session = zenoh::open(config)
             .wait()
             .map_err(zenoh_err("open session"))?;
-        Ok(Bus { session })
+        if let Some(f) = &options.faults {
+            tracing::warn!(
+                drop = f.drop,
+                reorder = f.reorder,
+                seed = f.seed,
+                keys = f.keys.as_deref().unwrap_or("all"),
+                "injecting sample loss and reordering on receive (fault test)"
+            );
+        }
+        Ok(Bus {
+            session,
+            faults: options.faults.clone(),
+        })
     }
 
     /// Zenoh id of this session (for logs).
@@ -231,11 +248,17 @@ impl Bus {
             .with(zenoh::handlers::FifoChannel::new(depth.max(1)))
             .wait()
             .map_err(zenoh_err(format!("declare subscriber {key}")))?;
+        let inject = self
+            .faults
+            .as_ref()
+            .filter(|f| f.applies_to(key))
+            .map(|f| inject::Injector::new(f, key));
         Ok(Subscriber {
             inner,
             key: key.to_string(),
             decode_errors: 0,
             warn: RateLimit::new(),
+            inject,
             _m: PhantomData,
         })
     }
@@ -247,7 +270,28 @@ impl Bus {
             .with(zenoh::handlers::FifoChannel::new(64))
             .wait()
             .map_err(zenoh_err(format!("declare queryable {key}")))?;
-        Ok(Queryable { inner })
+        Ok(Queryable {
+            inner,
+            key: key.to_string(),
+            bad_requests: 0,
+            warn: RateLimit::new(),
+        })
+    }
+
+    /// Watches the liveliness tokens under `key_expr` (those alive now, then each change).
+    pub fn liveliness_watch(&self, key_expr: &str) -> Result<LivelinessWatch, BusError> {
+        let inner = self
+            .session
+            .liveliness()
+            .declare_subscriber(key_expr.to_string())
+            .history(true)
+            .with(zenoh::handlers::FifoChannel::new(64))
+            .wait()
+            .map_err(zenoh_err(format!("liveliness subscriber {key_expr}")))?;
+        Ok(LivelinessWatch {
+            inner,
+            alive: std::collections::BTreeSet::new(),
+        })
     }
 
     /// Announces this node until the token is dropped.
@@ -340,6 +384,32 @@ impl Bus {
     }
 }
 
+/// The liveliness tokens alive under a key expression, kept up to date by [`Self::poll`].
+pub struct LivelinessWatch {
+    inner: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    alive: std::collections::BTreeSet<String>,
+}
+
+impl LivelinessWatch {
+    /// Applies the changes queued since the last call; true when the set changed.
+    pub fn poll(&mut self) -> bool {
+        let mut changed = false;
+        while let Ok(Some(sample)) = self.inner.try_recv() {
+            let key = sample.key_expr().to_string();
+            changed |= match sample.kind() {
+                zenoh::sample::SampleKind::Put => self.alive.insert(key),
+                zenoh::sample::SampleKind::Delete => self.alive.remove(&key),
+            };
+        }
+        changed
+    }
+
+    /// Keys of the tokens alive, as of the last poll.
+    pub fn alive(&self) -> &std::collections::BTreeSet<String> {
+        &self.alive
+    }
+}
+
 /// Typed publisher.
 pub struct Publisher<M> {
     inner: zenoh::pubsub::Publisher<'static>,
@@ -400,6 +470,7 @@ pub struct Subscriber<M> {
     key: String,
     decode_errors: u64,
     warn: RateLimit,
+    inject: Option<inject::Injector<M>>,
     _m: PhantomData<fn() -> M>,
 }
 
@@ -418,9 +489,22 @@ impl<M: Message> Subscriber<M> {
         self.decode_errors
     }
 
+    /// Samples (dropped, held back and delivered late) by the fault injector, if any.
+    pub fn injected(&self) -> Option<(u64, u64)> {
+        self.inject.as_ref().map(|i| (i.dropped, i.reordered))
+    }
+
+    /// A message the fault injector held back, due now.
+    fn held_back(&mut self) -> Option<M> {
+        self.inject.as_mut().and_then(inject::Injector::take_ready)
+    }
+
     fn decode_sample(&mut self, sample: &Sample) -> Option<M> {
         match decode::<M>(&sample.payload().to_bytes()) {
-            Ok(m) => Some(m),
+            Ok(m) => match self.inject.as_mut() {
+                Some(inject) => inject.pass(m),
+                None => Some(m),
+            },
             Err(e) => {
                 self.decode_errors += 1;
                 if let Some(suppressed) = self.warn.allow() {
@@ -433,6 +517,9 @@ impl<M: Message> Subscriber<M> {
 
     /// The next well-formed message, if one is queued.
     pub fn try_recv(&mut self) -> Option<M> {
+        if let Some(m) = self.held_back() {
+            return Some(m);
+        }
         while let Ok(Some(sample)) = self.inner.try_recv() {
             if let Some(m) = self.decode_sample(&sample) {
                 return Some(m);
@@ -455,6 +542,9 @@ impl<M: Message> Subscriber<M> {
 
     /// The next well-formed message within `timeout`.
     pub fn recv_timeout(&mut self, timeout: Duration) -> Option<M> {
+        if let Some(m) = self.held_back() {
+            return Some(m);
+        }
         let deadline = Instant::now() + timeout;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
@@ -503,12 +593,33 @@ impl<M: Message> Subscriber<M> {
     }
 }
 
-/// A queryable polled from the node loop.
+/// A queryable polled from the node loop; it counts the requests that do not decode.
 pub struct Queryable {
     inner: zenoh::query::Queryable<FifoChannelHandler<Query>>,
+    key: String,
+    bad_requests: u64,
+    warn: RateLimit,
 }
 
 impl Queryable {
+    /// Requests whose payload did not decode.
+    pub fn bad_requests(&self) -> u64 {
+        self.bad_requests
+    }
+
+    /// The request's payload (see [`Request::decode`]); one that does not decode is counted,
+    /// with a rate-limited warning.
+    pub fn decode<M: Message>(&mut self, request: &Request) -> Option<Result<M, DecodeError>> {
+        let decoded = request.decode::<M>();
+        if let Some(Err(e)) = &decoded {
+            self.bad_requests += 1;
+            if let Some(suppressed) = self.warn.allow() {
+                tracing::warn!(key = %self.key, bad_requests = self.bad_requests, suppressed, "refused a malformed request: {e}");
+            }
+        }
+        decoded
+    }
+
     /// The next pending request, if any.
     pub fn try_next(&self) -> Option<Request> {
         self.inner

@@ -50,6 +50,10 @@ pub struct NodeArgs {
     /// Receive SIGTERM when the parent process dies (set by `pantograph up`/`demo`).
     #[arg(long, hide = true)]
     pub exit_with_parent: bool,
+    /// Fault tests only: drop and reorder received samples, e.g.
+    /// `drop=0.02,reorder=0.02,seed=7,keys=estimate` (logged as a warning at start).
+    #[arg(long, value_name = "SPEC")]
+    pub inject_faults: Option<crate::inject::Faults>,
 }
 
 impl NodeArgs {
@@ -59,6 +63,7 @@ impl NodeArgs {
             mode: None,
             connect: self.connect.clone(),
             listen: self.listen.clone(),
+            faults: self.inject_faults.clone(),
         }
     }
 }
@@ -126,6 +131,29 @@ pub fn open_session(args: &NodeArgs) -> Result<(crate::Bus, Arc<AtomicBool>), St
         })?;
     }
     Ok((bus, shutdown))
+}
+
+/// The fault injector's counts (`injected_dropped`, `injected_late`), when one runs.
+pub fn injected_counters(streams: &[Option<(u64, u64)>]) -> Vec<(String, u64)> {
+    if streams.iter().all(Option::is_none) {
+        return Vec::new();
+    }
+    let (dropped, late) = streams
+        .iter()
+        .flatten()
+        .fold((0, 0), |(d, l), (dd, ll)| (d + dd, l + ll));
+    vec![
+        ("injected_dropped".into(), dropped),
+        ("injected_late".into(), late),
+    ]
+}
+
+/// A run number (epoch) drawn from the clock, never 0: a restarted plant or a new reset is
+/// told from the run before it.
+pub fn fresh_epoch() -> u32 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.subsec_nanos().wrapping_add(d.as_secs() as u32) | 1)
 }
 
 pub fn is_set(flag: &AtomicBool) -> bool {

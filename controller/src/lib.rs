@@ -20,6 +20,7 @@
 
 pub mod ik;
 pub mod node;
+pub mod requests;
 pub mod stability;
 pub mod trajectory;
 
@@ -232,7 +233,7 @@ impl Controller {
 
     /// Validates and starts `trajectory` at the next step; a refused trajectory changes nothing.
     pub fn set_trajectory(&mut self, trajectory: Trajectory) -> Result<(), TrajectoryError> {
-        trajectory.validate(&self.nominal.links, &self.control)?;
+        trajectory.validate(&self.nominal, &self.control)?;
         self.active = Some(Active {
             trajectory,
             start_seq: None,

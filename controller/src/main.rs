@@ -18,6 +18,10 @@ struct Args {
     /// Initial case: joint-pd, joint-dob, task-pd or task-dob.
     #[arg(long, default_value = "task-dob", value_parser = parse_case)]
     case: Mode,
+    /// Fault tests only: start even when another controller of the robot is alive (the
+    /// plant then refuses to follow either).
+    #[arg(long, hide = true)]
+    allow_second_controller: bool,
 }
 
 fn parse_case(s: &str) -> Result<Mode, String> {
@@ -47,6 +51,7 @@ fn try_main(args: Args) -> Result<()> {
         &args.node.robot,
         args.node.stepping,
         args.case,
+        !args.allow_second_controller,
         &shutdown,
     )?;
     bus.close()?;

@@ -4,6 +4,11 @@
 //! (circle, hold, stop), `config` (measurement, DOB, gains), `status`, `stats` and `reset`.
 //! Requests are validated before anything changes; a refusal names the field at fault.
 //!
+//! Received streams go through a [`StreamOrder`]: a late (reordered) sample is never used, and
+//! losses and late arrivals are counted in the stats. A sample of another run that no reset
+//! announced means the plant restarted: the controller starts afresh, its trajectory stopped.
+//! At start it refuses to run when another controller of the robot is alive.
+//!
 //! Lockstep: the controller answers only while a trajectory is moving or holding, so the
 //! plant's simulated time stands still when the robot is stopped or a circle has ended; it
 //! waits (bounded) for Estimate(k − d) in DOB mode. Realtime: it answers every sample, with the
@@ -13,20 +18,23 @@ use std::collections::VecDeque;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use panto_bus::node::{is_set, LatencyWindow, RateMeter, Stepping};
+use panto_bus::node::{injected_counters, is_set, LatencyWindow, RateMeter, Stepping};
 use panto_bus::{Bus, BusError, Publisher, Queryable, Request, StreamQos, Subscriber};
 use panto_model::Config;
 use panto_protocol::{
-    keys, Ack, Command, ConfigReply, ConfigRequest, ControllerStatus, Estimate, Header,
-    MotionState, NodeStats, ResetRequest, Sensors, TrajectoryCommand, TrajectoryRequest,
+    keys, Ack, Arrival, Command, ConfigReply, ConfigRequest, ControllerStatus, Estimate, Header,
+    MotionState, NodeStats, ResetRequest, Run, Runs, Sensors, StreamOrder, TrajectoryRequest,
 };
 
-use crate::{Controller, Mode, StabilityError, Trajectory};
+use crate::requests::{apply_config, apply_trajectory};
+use crate::{Controller, Mode, StabilityError};
 
 const POLL: Duration = Duration::from_millis(20);
 /// Longest wait for Estimate(k − d) in lockstep before stepping without it (shorter than the
 /// plant's default step timeout, so that a dead observer never trips the plant).
 const ESTIMATE_WAIT: Duration = Duration::from_secs(1);
+/// How long to look for another controller of the robot at start.
+const PEER_CHECK: Duration = Duration::from_secs(1);
 
 /// Why the node stopped.
 #[derive(Debug, thiserror::Error)]
@@ -35,6 +43,20 @@ pub enum NodeError {
     Bus(#[from] BusError),
     #[error(transparent)]
     Unstable(#[from] StabilityError),
+    #[error(
+        "another controller is alive for robot {robot} ({others}): refusing to start, one \
+         controller per plant; stop the other first"
+    )]
+    AnotherController { robot: String, others: String },
+}
+
+/// What to do with a received sensor sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Admit {
+    Use,
+    /// The plant republished the step it waits at.
+    Repeat,
+    Drop,
 }
 
 struct ControllerNode<'a> {
@@ -51,10 +73,12 @@ struct ControllerNode<'a> {
     /// trajectory starts.
     pending: Option<Sensors>,
     last_seq: u64,
-    /// The run being controlled, and the one a reset pinned (samples of other runs are stale).
-    epoch: Option<u32>,
-    pinned: Option<u32>,
+    /// The run being controlled (samples of other runs are stale).
+    runs: Runs,
     stale: u64,
+    sensor_order: StreamOrder,
+    estimate_order: StreamOrder,
+    plant_restarts: u64,
     missing_estimates: u64,
     /// Lockstep: the Estimate(k − d) that did not come within `ESTIMATE_WAIT`. Until a newer
     /// estimate arrives the controller steps without waiting (the DOB fades out), so a dead
@@ -74,9 +98,31 @@ pub fn run(
     robot: &str,
     stepping: Stepping,
     mode: Mode,
+    exclusive: bool,
     shutdown: &AtomicBool,
 ) -> Result<(), NodeError> {
+    if exclusive {
+        // A watch, not a one-off query: tokens arrive as the session's links come up.
+        let mut others = bus.liveliness_watch(&keys::controller_instances(robot))?;
+        let deadline = Instant::now() + PEER_CHECK;
+        while others.alive().is_empty() && Instant::now() < deadline && !is_set(shutdown) {
+            std::thread::sleep(Duration::from_millis(10));
+            others.poll();
+        }
+        if !others.alive().is_empty() {
+            return Err(NodeError::AnotherController {
+                robot: robot.to_string(),
+                others: others
+                    .alive()
+                    .iter()
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            });
+        }
+    }
     let _token = bus.liveliness_token(&keys::alive(robot, "controller"))?;
+    let _instance = bus.liveliness_token(&keys::controller_instance(robot, &bus.id()))?;
     let mut node = ControllerNode {
         config,
         stepping,
@@ -95,9 +141,11 @@ pub fn run(
         last_command: None,
         pending: None,
         last_seq: 0,
-        epoch: None,
-        pinned: None,
+        runs: Runs::new(),
         stale: 0,
+        sensor_order: StreamOrder::new(),
+        estimate_order: StreamOrder::new(),
+        plant_restarts: 0,
         missing_estimates: 0,
         observer_lost: None,
         compute: LatencyWindow::new(4096),
@@ -107,18 +155,13 @@ pub fn run(
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "controller up");
     while !is_set(shutdown) {
         node.serve()?;
-        let sample = match stepping {
-            Stepping::Lockstep => node.sensors.recv_timeout(POLL),
-            Stepping::Realtime => match node.sensors.latest() {
-                (Some(s), skipped) => {
-                    node.stale += skipped;
-                    Some(s)
+        match stepping {
+            Stepping::Lockstep => {
+                if let Some(s) = node.sensors.recv_timeout(POLL) {
+                    node.on_sensors(s)?;
                 }
-                (None, _) => node.sensors.recv_timeout(POLL),
-            },
-        };
-        if let Some(s) = sample {
-            node.on_sensors(s)?;
+            }
+            Stepping::Realtime => node.on_newest_sensors()?,
         }
     }
     tracing::info!(steps = node.controller.stats().steps, "controller stopping");
@@ -126,29 +169,96 @@ pub fn run(
 }
 
 impl ControllerNode<'_> {
+    /// Realtime: answers the newest sample queued (by step index, so a late one never wins).
+    fn on_newest_sensors(&mut self) -> Result<(), BusError> {
+        let mut newest = None;
+        while let Some(s) = self.sensors.try_recv() {
+            if self.admit(&s) == Admit::Use && newest.replace(s).is_some() {
+                self.stale += 1;
+            }
+        }
+        if newest.is_none() {
+            if let Some(s) = self.sensors.recv_timeout(POLL) {
+                if self.admit(&s) == Admit::Use {
+                    newest = Some(s);
+                }
+            }
+        }
+        match newest {
+            Some(s) => self.answer(s),
+            None => Ok(()),
+        }
+    }
+
+    /// Files a sample by run and order. A run no reset announced means the plant restarted.
+    fn admit(&mut self, s: &Sensors) -> Admit {
+        let epoch = s.header.epoch;
+        match self.runs.follow(epoch) {
+            Run::NotFollowed => {
+                self.stale += 1;
+                return Admit::Drop;
+            }
+            Run::Same => {}
+            Run::Started { previous } => {
+                if let Some(old) = previous {
+                    self.plant_restarts += 1;
+                    tracing::warn!(
+                        old_run = old,
+                        new_run = epoch,
+                        step = s.header.seq,
+                        "the plant restarted: controller state reset, trajectory stopped"
+                    );
+                    self.restart_controller();
+                }
+                // Nothing cached from another run may answer this one (estimates of this run
+                // that came before its first sample stay).
+                self.recent.retain(|e| e.header.epoch == epoch);
+                self.last_command = None;
+                self.pending = None;
+                self.sensor_order.forget();
+            }
+        }
+        match self.sensor_order.arrive(&s.header) {
+            Arrival::Late => Admit::Drop,
+            Arrival::Repeat => Admit::Repeat,
+            Arrival::NewRun | Arrival::Next { .. } => Admit::Use,
+        }
+    }
+
+    /// A fresh controller with the same mode and gains, stopped.
+    fn restart_controller(&mut self) {
+        let (mode, control) = (self.controller.mode(), *self.controller.control());
+        match Controller::from_config(self.config, mode) {
+            Ok(mut c) => {
+                if let Err(e) = c.set_gains(control.kp_per_s2, control.kv_per_s) {
+                    tracing::warn!("gains not carried over the plant restart: {e}");
+                }
+                self.controller = c;
+            }
+            Err(e) => {
+                tracing::warn!("controller kept, trajectory stopped: {e}");
+                self.controller.stop();
+            }
+        }
+        self.estimate_age.clear();
+        self.observer_lost = None;
+        self.estimate_order.forget();
+    }
+
     fn on_sensors(&mut self, s: Sensors) -> Result<(), BusError> {
+        match self.admit(&s) {
+            Admit::Drop => Ok(()),
+            // Answered already: the same command again, no second step.
+            Admit::Repeat => match self.last_command.filter(|c| c.header.seq == s.header.seq) {
+                Some(last) => self.commands.put(&last),
+                None => self.answer(s),
+            },
+            Admit::Use => self.answer(s),
+        }
+    }
+
+    fn answer(&mut self, s: Sensors) -> Result<(), BusError> {
         let seq = s.header.seq;
-        if self.pinned.is_some_and(|e| e != s.header.epoch) {
-            self.stale += 1;
-            return Ok(());
-        }
-        if self.epoch != Some(s.header.epoch) {
-            // A new run: nothing cached from the old one may answer it (estimates of this run
-            // that came before its first sample stay).
-            let epoch = s.header.epoch;
-            self.epoch = Some(epoch);
-            self.recent.retain(|e| e.header.epoch == epoch);
-            self.last_command = None;
-            self.pending = None;
-        }
-        // The plant republishes Sensors(k) while it waits: answer again, do not step again.
-        if let Some(last) = self.last_command.filter(|c| c.header.seq == seq) {
-            return self.commands.put(&last);
-        }
-        if self.last_command.is_some() && seq < self.last_seq && seq != 0 {
-            self.stale += 1;
-            return Ok(());
-        }
         let answering = match self.stepping {
             Stepping::Realtime => true,
             Stepping::Lockstep => matches!(
@@ -192,14 +302,14 @@ impl ControllerNode<'_> {
                 .recent
                 .back()
                 .copied()
-                .filter(|e| Some(e.header.epoch) == self.epoch),
+                .filter(|e| Some(e.header.epoch) == self.runs.current()),
             Stepping::Lockstep => {
                 let d = u64::from(self.config.control.estimate_delay_steps);
                 if !self.controller.mode().dob || seq < d {
                     return None;
                 }
                 let want = seq - d;
-                let epoch = self.epoch.unwrap_or(0);
+                let epoch = self.runs.current().unwrap_or(0);
                 if let Some(lost) = self.observer_lost {
                     // Back as soon as an estimate newer than the one that never came arrives
                     // (only a live observer sends it); never wait meanwhile.
@@ -228,6 +338,16 @@ impl ControllerNode<'_> {
                     {
                         return Some(*e);
                     }
+                    // The observer publishes in step order: a newer estimate here means this
+                    // one was lost (if it comes after all, it is late and dropped).
+                    if self
+                        .recent
+                        .iter()
+                        .any(|e| e.header.epoch == epoch && e.header.seq > want)
+                    {
+                        self.missing_estimates += 1;
+                        return None;
+                    }
                     let left = deadline.saturating_duration_since(Instant::now());
                     if left.is_zero() {
                         self.missing_estimates += 1;
@@ -247,7 +367,14 @@ impl ControllerNode<'_> {
         }
     }
 
+    /// Keeps an estimate that is next in its stream; a late or repeated one is dropped.
     fn remember(&mut self, e: Estimate) {
+        if !matches!(
+            self.estimate_order.arrive(&e.header),
+            Arrival::NewRun | Arrival::Next { .. }
+        ) {
+            return;
+        }
         if self.recent.len() == self.recent.capacity() {
             self.recent.pop_front();
         }
@@ -270,49 +397,35 @@ impl ControllerNode<'_> {
     }
 
     fn on_trajectory(&mut self, request: &Request) -> Result<(), BusError> {
-        let reply = match request.decode::<TrajectoryRequest>() {
+        let reply = match self.queries[0].decode::<TrajectoryRequest>(request) {
             None => ack(
                 false,
                 "request: a TrajectoryRequest payload is required".into(),
             ),
             Some(Err(e)) => ack(false, format!("request: {e}")),
-            Some(Ok(r)) => {
-                let result = match r.command {
-                    TrajectoryCommand::Circle(c) => {
-                        self.controller.set_trajectory(Trajectory::Circle(c.into()))
-                    }
-                    TrajectoryCommand::Hold { position_m } => self
-                        .controller
-                        .set_trajectory(Trajectory::Hold { position_m }),
-                    TrajectoryCommand::Stop => {
-                        self.controller.stop();
-                        Ok(())
-                    }
-                };
-                match result {
-                    Ok(()) => {
-                        self.last_command = None;
-                        ack(true, String::new())
-                    }
-                    Err(e) => ack(false, e.to_string()),
+            Some(Ok(r)) => match apply_trajectory(&mut self.controller, &r) {
+                Ok(()) => {
+                    self.last_command = None;
+                    ack(true, String::new())
                 }
-            }
+                Err(reason) => ack(false, reason),
+            },
         };
         request.reply(&reply)?;
         // Lockstep: a plant waiting at step k starts moving at once.
         if reply.accepted && self.stepping == Stepping::Lockstep {
             if let Some(s) = self.pending.take() {
-                self.on_sensors(s)?;
+                self.answer(s)?;
             }
         }
         Ok(())
     }
 
     fn on_config(&mut self, request: &Request) -> Result<(), BusError> {
-        let outcome = match request.decode::<ConfigRequest>() {
+        let outcome = match self.queries[1].decode::<ConfigRequest>(request) {
             None => Ok(()),
             Some(Err(e)) => Err(format!("request: {e}")),
-            Some(Ok(r)) => self.apply_config(&r),
+            Some(Ok(r)) => apply_config(&mut self.controller, &r),
         };
         let mode = self.controller.mode();
         let control = self.controller.control();
@@ -333,24 +446,8 @@ impl ControllerNode<'_> {
         })
     }
 
-    /// All or nothing: every field is checked before any changes.
-    fn apply_config(&mut self, r: &ConfigRequest) -> Result<(), String> {
-        let current = self.controller.mode();
-        let mode = Mode {
-            measurement: r.measurement.unwrap_or(current.measurement),
-            dob: r.dob.unwrap_or(current.dob),
-        };
-        let kp = r.kp_per_s2.unwrap_or(self.controller.control().kp_per_s2);
-        let kv = r.kv_per_s.unwrap_or(self.controller.control().kv_per_s);
-        let mut trial = self.controller.clone();
-        trial.set_mode(mode).map_err(|e| e.to_string())?;
-        trial.set_gains(kp, kv).map_err(|e| e.to_string())?;
-        self.controller = trial;
-        Ok(())
-    }
-
     fn on_reset(&mut self, request: &Request) -> Result<(), BusError> {
-        let reply = match request.decode::<ResetRequest>() {
+        let reply = match self.queries[4].decode::<ResetRequest>(request) {
             Some(Err(e)) => ack(false, format!("request: {e}")),
             decoded => {
                 let current = self.controller.mode();
@@ -368,8 +465,9 @@ impl ControllerNode<'_> {
                         self.last_command = None;
                         self.pending = None;
                         self.last_seq = 0;
-                        self.pinned = r.map(|r| r.header.epoch);
-                        self.epoch = self.pinned;
+                        self.runs.reset(r.map(|r| r.header.epoch));
+                        self.sensor_order.forget();
+                        self.estimate_order.forget();
                         ack(true, String::new())
                     }
                     Err(e) => ack(false, e.to_string()),
@@ -383,7 +481,7 @@ impl ControllerNode<'_> {
         let mode = self.controller.mode();
         let seq = self.pending.map_or(self.last_seq, |s| s.header.seq);
         ControllerStatus {
-            header: Header::new(seq, 0).in_epoch(self.epoch.unwrap_or(0)),
+            header: Header::new(seq, 0).in_epoch(self.runs.current().unwrap_or(0)),
             measurement: mode.measurement,
             dob: mode.dob,
             dob_weight: self.controller.dob_weight(),
@@ -420,7 +518,22 @@ impl ControllerNode<'_> {
                 ("estimate_age_p50_us".into(), age_p50.round() as u64),
                 ("estimate_age_p99_us".into(), age_p99.round() as u64),
                 ("estimate_age_max_us".into(), age_max.round() as u64),
-            ],
+                ("sensors_lost".into(), self.sensor_order.lost),
+                ("sensors_late".into(), self.sensor_order.late),
+                ("estimates_lost".into(), self.estimate_order.lost),
+                ("estimates_late".into(), self.estimate_order.late),
+                ("plant_restarts".into(), self.plant_restarts),
+                (
+                    "bad_requests".into(),
+                    self.queries.iter().map(Queryable::bad_requests).sum(),
+                ),
+            ]
+            .into_iter()
+            .chain(injected_counters(&[
+                self.sensors.injected(),
+                self.estimates.injected(),
+            ]))
+            .collect(),
         }
     }
 }

@@ -90,10 +90,19 @@ impl LoopSpec {
             }
             unit[col] = 0.0;
         }
-        a.complex_eigenvalues()
-            .iter()
-            .map(|l| l.norm())
-            .fold(0.0, f64::max)
+        // Absurd gains (from a request) give absurd entries: refuse them as unstable rather than
+        // iterate on them, and bound the Schur iteration (nalgebra's default is unbounded).
+        if !a.iter().all(|v| v.is_finite()) {
+            return f64::INFINITY;
+        }
+        match a.try_schur(f64::EPSILON, SCHUR_MAX_ITERATIONS) {
+            Some(schur) => schur
+                .complex_eigenvalues()
+                .iter()
+                .map(|l| l.norm())
+                .fold(0.0, f64::max),
+            None => f64::INFINITY,
+        }
     }
 
     pub fn is_stable(&self) -> bool {
@@ -101,6 +110,9 @@ impl LoopSpec {
         rho.is_finite() && rho < 1.0
     }
 }
+
+/// Iterations the eigenvalue search may take before the loop is called unstable.
+const SCHUR_MAX_ITERATIONS: usize = 10_000;
 
 /// Why the configured loop is refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

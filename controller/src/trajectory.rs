@@ -7,8 +7,9 @@
 use std::f64::consts::TAU;
 
 use nalgebra::Vector2;
+use panto_model::dynamics::{evaluate, friction};
 use panto_model::kinematics::{condition_number, forward, inverse};
-use panto_model::{ControlParams, Links};
+use panto_model::{ControlParams, Links, RobotParams};
 use serde::{Deserialize, Serialize};
 
 /// Desired end-effector motion at one instant.
@@ -194,10 +195,57 @@ pub fn check_point(links: &Links, control: &ControlParams, p: Vector2<f64>) -> R
     Ok(())
 }
 
+/// Share of the amplifier's current limit a reference may take for itself: the rest is left to
+/// the feedback and the disturbance compensation.
+pub const FEEDFORWARD_CURRENT_SHARE: f64 = 0.5;
+
+impl Circle {
+    /// The largest motor current the nominal robot needs to follow the circle (inverse
+    /// dynamics M q̈ + b + g + friction along the reference, through the first ramp and one
+    /// cruising turn), with the joint that needs it.
+    pub fn peak_current_a(&self, robot: &RobotParams) -> Result<(f64, usize), String> {
+        let span = (self.ramp_s + self.period_s).min(self.duration_s());
+        let n = 720;
+        // Joint rates by central differences of the inverse kinematics.
+        let h = 1e-4 * self.period_s.min(1.0);
+        let per_amp = robot.gear_ratio * robot.torque_constant_nm_per_a;
+        let joints = |t: f64| inverse(&robot.links, self.sample(t).position_m);
+        let mut peak = (0.0, 0);
+        for i in 0..=n {
+            let t = (span * f64::from(i) / f64::from(n)).clamp(h, self.duration_s() - h);
+            let (qm, q, qp) = (
+                joints(t - h).map_err(|e| e.to_string())?,
+                joints(t).map_err(|e| e.to_string())?,
+                joints(t + h).map_err(|e| e.to_string())?,
+            );
+            let qd = (qp - qm) / (2.0 * h);
+            let qdd = (qp - 2.0 * q + qm) / (h * h);
+            let terms = evaluate(robot, q, qd).map_err(|e| e.to_string())?;
+            let torque = terms.mass * qdd + terms.bias + terms.gravity + friction(robot, qd);
+            for (j, tau) in torque.iter().enumerate() {
+                let current = (tau / per_amp).abs();
+                if !current.is_finite() {
+                    return Err(format!("no finite current at t = {t:.3} s"));
+                }
+                if current > peak.0 {
+                    peak = (current, j);
+                }
+            }
+        }
+        Ok(peak)
+    }
+}
+
 impl Trajectory {
-    /// Refuses a trajectory that is non-finite, leaves the nominal workspace or comes closer
-    /// to a singularity than the configured margin, before anything moves.
-    pub fn validate(&self, links: &Links, control: &ControlParams) -> Result<(), TrajectoryError> {
+    /// Refuses a trajectory that is non-finite, leaves the nominal workspace, comes closer to
+    /// a singularity than the configured margin, or needs more than
+    /// [`FEEDFORWARD_CURRENT_SHARE`] of the amplifier's limit, before anything moves.
+    pub fn validate(
+        &self,
+        robot: &RobotParams,
+        control: &ControlParams,
+    ) -> Result<(), TrajectoryError> {
+        let links = &robot.links;
         match self {
             Trajectory::Hold { position_m } => {
                 if !position_m.iter().all(|v| v.is_finite()) {
@@ -216,6 +264,23 @@ impl Trajectory {
                     let a = TAU * f64::from(i) / f64::from(n);
                     let p = Vector2::from(c.center_m) + c.radius_m * Vector2::new(a.cos(), a.sin());
                     check_point(links, control, p).map_err(|r| refuse("radius_m", r))?;
+                }
+                let (current, joint) =
+                    c.peak_current_a(robot).map_err(|r| refuse("radius_m", r))?;
+                let allowed = FEEDFORWARD_CURRENT_SHARE * robot.current_limit_a;
+                if current > allowed {
+                    return Err(refuse(
+                        "period_s",
+                        format!(
+                            "the circle needs {current:.2} A on joint {} at {} s per turn, over \
+                             {allowed:.2} A ({:.0} % of the {} A amplifier limit): give a longer \
+                             period_s or a smaller radius_m",
+                            if joint == 0 { 1 } else { 4 },
+                            c.period_s,
+                            FEEDFORWARD_CURRENT_SHARE * 100.0,
+                            robot.current_limit_a
+                        ),
+                    ));
                 }
                 Ok(())
             }
@@ -288,11 +353,39 @@ mod tests {
     }
 
     #[test]
+    fn the_paper_circles_need_little_current_and_fast_ones_are_refused() {
+        let cfg = Config::default_config().unwrap();
+        let (slow, _) = circle().peak_current_a(&cfg.robot).unwrap();
+        let big = Circle {
+            radius_m: 0.01,
+            ..circle()
+        };
+        let (moderate, _) = big.peak_current_a(&cfg.robot).unwrap();
+        let fast = Circle {
+            period_s: 0.2,
+            ramp_s: 0.1,
+            ..big
+        };
+        let (faster, _) = fast.peak_current_a(&cfg.robot).unwrap();
+        assert!(
+            slow < moderate && moderate < faster,
+            "{slow} {moderate} {faster}"
+        );
+        let limit = FEEDFORWARD_CURRENT_SHARE * cfg.robot.current_limit_a;
+        assert!(moderate < limit, "{moderate} A for a 10 mm circle in 2 s");
+        // Ten times faster needs about a hundred times the acceleration.
+        assert!(
+            faster > 20.0 * moderate,
+            "inertial current scales with speed²: {moderate} → {faster}"
+        );
+    }
+
+    #[test]
     fn validation_names_the_field() {
         let cfg = Config::default_config().unwrap();
-        let (l, ctl) = (&cfg.robot.links, &cfg.control);
+        let (l, ctl) = (&cfg.robot, &cfg.control);
         assert!(Trajectory::Circle(circle()).validate(l, ctl).is_ok());
-        let cases: [(Circle, &str); 7] = [
+        let cases: [(Circle, &str); 9] = [
             (
                 Circle {
                     radius_m: f64::NAN,
@@ -343,6 +436,23 @@ mod tests {
                     ..circle()
                 },
                 "ramp_s",
+            ),
+            // A 10 mm circle in 20 ms would need hundreds of amperes.
+            (
+                Circle {
+                    radius_m: 0.01,
+                    period_s: 0.02,
+                    ramp_s: 0.01,
+                    ..circle()
+                },
+                "period_s",
+            ),
+            (
+                Circle {
+                    turns: f64::NAN,
+                    ..circle()
+                },
+                "turns",
             ),
         ];
         for (c, field) in cases {

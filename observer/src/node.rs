@@ -2,21 +2,23 @@
 //!
 //! Takes Sensors(k), publishes Estimate(k), serves the newest estimate as a queryable
 //! (postcard, or JSON with `format=json`), `stats` and `reset`, and holds a liveliness token.
-//! A sample older than or equal to the last one is stale and never used; a plant that restarts
-//! at step 0 restarts the observer with it.
+//! Sensors go through a [`StreamOrder`]: a late (reordered) sample is never used, losses and
+//! late arrivals are counted. A sample of another run that no reset announced (a restarted
+//! plant) restarts the observer; late samples of runs left behind are dropped.
 
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use panto_bus::node::{is_set, RateMeter, Stepping};
-use panto_bus::{Bus, BusError, StreamQos};
+use panto_bus::node::{injected_counters, is_set, RateMeter, Stepping};
+use panto_bus::{Bus, BusError, StreamQos, Subscriber};
 use panto_model::Config;
-use panto_protocol::{keys, Ack, Estimate, Header, NodeStats, ResetRequest, Sensors};
+use panto_protocol::{
+    keys, Ack, Arrival, Estimate, Header, NodeStats, ResetRequest, Run, Runs, Sensors, StreamOrder,
+};
 
 use crate::Observer;
 
 const POLL: Duration = Duration::from_millis(20);
-
 /// Runs until `shutdown` is raised.
 pub fn run(
     bus: &Bus,
@@ -26,63 +28,125 @@ pub fn run(
     shutdown: &AtomicBool,
 ) -> Result<(), BusError> {
     let _token = bus.liveliness_token(&keys::alive(robot, "observer"))?;
-    let mut sensors = bus.subscriber::<Sensors>(&keys::sensors(robot), 64)?;
-    let estimates = bus.publisher::<Estimate>(&keys::estimate(robot), StreamQos::Control)?;
-    let estimate_q = bus.queryable(&keys::estimate(robot))?;
-    let stats_q = bus.queryable(&keys::stats(robot, "observer"))?;
-    let reset_q = bus.queryable(&keys::reset(robot, "observer"))?;
-    let mut observer = Observer::from_config(config);
-    let mut latest: Option<Estimate> = None;
-    let mut last_seq: Option<u64> = None;
-    // The run being observed, and the one a reset pinned (samples of other runs are stale).
-    let mut epoch: Option<u32> = None;
-    let mut pinned: Option<u32> = None;
-    let mut stale = 0u64;
-    let mut rate = RateMeter::new();
+    let mut node = ObserverNode {
+        config,
+        stepping,
+        sensors: bus.subscriber::<Sensors>(&keys::sensors(robot), 64)?,
+        estimates: bus.publisher::<Estimate>(&keys::estimate(robot), StreamQos::Control)?,
+        estimate_q: bus.queryable(&keys::estimate(robot))?,
+        stats_q: bus.queryable(&keys::stats(robot, "observer"))?,
+        reset_q: bus.queryable(&keys::reset(robot, "observer"))?,
+        observer: Observer::from_config(config),
+        latest: None,
+        runs: Runs::default(),
+        order: StreamOrder::new(),
+        stale: 0,
+        rate: RateMeter::new(),
+    };
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "observer up");
     while !is_set(shutdown) {
-        while let Some(request) = estimate_q.try_next() {
-            match &latest {
+        node.serve()?;
+        let sample = match stepping {
+            Stepping::Lockstep => match node.sensors.recv_timeout(POLL) {
+                Some(s) => node.admit(s)?,
+                None => None,
+            },
+            Stepping::Realtime => {
+                let mut newest = None;
+                while let Some(s) = node.sensors.try_recv() {
+                    if let Some(s) = node.admit(s)? {
+                        if newest.replace(s).is_some() {
+                            node.stale += 1;
+                        }
+                    }
+                }
+                match newest {
+                    Some(s) => Some(s),
+                    None => match node.sensors.recv_timeout(POLL) {
+                        Some(s) => node.admit(s)?,
+                        None => None,
+                    },
+                }
+            }
+        };
+        if let Some(s) = sample {
+            let estimate = node.observer.step(&s);
+            node.rate.tick();
+            node.estimates.put(&estimate)?;
+            node.latest = Some(estimate);
+        }
+    }
+    tracing::info!(samples = node.observer.stats().samples, "observer stopping");
+    Ok(())
+}
+
+struct ObserverNode<'a> {
+    config: &'a Config,
+    stepping: Stepping,
+    sensors: Subscriber<Sensors>,
+    estimates: panto_bus::Publisher<Estimate>,
+    estimate_q: panto_bus::Queryable,
+    stats_q: panto_bus::Queryable,
+    reset_q: panto_bus::Queryable,
+    observer: Observer,
+    latest: Option<Estimate>,
+    runs: Runs,
+    order: StreamOrder,
+    stale: u64,
+    rate: RateMeter,
+}
+
+impl ObserverNode<'_> {
+    /// The sample to step on, if it is the next of a followed run. The plant republishes
+    /// Sensors(k) while it waits: so does the observer its Estimate(k), for a controller that
+    /// joined after the first one.
+    fn admit(&mut self, s: Sensors) -> Result<Option<Sensors>, BusError> {
+        let run = self.runs.follow(s.header.epoch);
+        if run == Run::NotFollowed {
+            self.stale += 1;
+            return Ok(None);
+        }
+        if let Run::Started { .. } = run {
+            // A new run (the plant was reset or restarted): start afresh.
+            self.observer.reset();
+            self.order.forget();
+            self.latest = None;
+        }
+        Ok(match self.order.arrive(&s.header) {
+            Arrival::Late => None,
+            Arrival::Repeat => {
+                if let Some(e) = self.latest.filter(|e| e.header.seq == s.header.seq) {
+                    self.estimates.put(&e)?;
+                }
+                None
+            }
+            Arrival::NewRun | Arrival::Next { .. } => Some(s),
+        })
+    }
+
+    fn serve(&mut self) -> Result<(), BusError> {
+        while let Some(request) = self.estimate_q.try_next() {
+            match &self.latest {
                 Some(e) => request.reply(e)?,
                 None => request.reply_error("no estimate yet: no sensor sample received")?,
             }
         }
-        while let Some(request) = stats_q.try_next() {
-            let o = observer.stats();
-            let stats = NodeStats {
-                header: Header::new(last_seq.unwrap_or(0), 0),
-                node: "observer".into(),
-                stepping: stepping.name().into(),
-                uptime_s: rate.uptime_s(),
-                steps: o.samples,
-                step_rate_hz: rate.rate_hz(),
-                decode_errors: sensors.decode_errors(),
-                stale_samples: stale,
-                overruns: 0,
-                latency_p50_us: 0.0,
-                latency_p99_us: 0.0,
-                latency_max_us: 0.0,
-                counters: vec![
-                    ("skipped".into(), o.skipped),
-                    ("rejected".into(), o.rejected),
-                    ("resets".into(), o.resets),
-                ],
-            };
-            request.reply(&stats)?;
+        while let Some(request) = self.stats_q.try_next() {
+            request.reply(&self.stats())?;
         }
-        while let Some(request) = reset_q.try_next() {
-            let ack = match request.decode::<ResetRequest>() {
+        while let Some(request) = self.reset_q.try_next() {
+            let ack = match self.reset_q.decode::<ResetRequest>(&request) {
                 Some(Err(e)) => Ack {
                     header: Header::new(0, 0),
                     accepted: false,
                     reason: format!("request: {e}"),
                 },
                 decoded => {
-                    observer = Observer::from_config(config);
-                    latest = None;
-                    last_seq = None;
-                    pinned = decoded.and_then(Result::ok).map(|r| r.header.epoch);
-                    epoch = pinned;
+                    self.observer = Observer::from_config(self.config);
+                    self.latest = None;
+                    self.order.forget();
+                    self.runs
+                        .reset(decoded.and_then(Result::ok).map(|r| r.header.epoch));
                     Ack {
                         header: Header::new(0, 0),
                         accepted: true,
@@ -92,51 +156,36 @@ pub fn run(
             };
             request.reply(&ack)?;
         }
-        let sample = match stepping {
-            Stepping::Lockstep => sensors.recv_timeout(POLL),
-            Stepping::Realtime => match sensors.latest() {
-                (Some(s), skipped) => {
-                    stale += skipped;
-                    Some(s)
-                }
-                (None, _) => sensors.recv_timeout(POLL),
-            },
-        };
-        let Some(s) = sample else { continue };
-        let seq = s.header.seq;
-        if pinned.is_some_and(|e| e != s.header.epoch) {
-            stale += 1;
-            continue;
-        }
-        if epoch != Some(s.header.epoch) {
-            // A new run (the plant was reset or restarted): start afresh.
-            observer.reset();
-            last_seq = None;
-            epoch = Some(s.header.epoch);
-        }
-        match last_seq {
-            // The plant restarted: so does the observer.
-            Some(last) if seq == 0 && last > 0 => observer.reset(),
-            // The plant republishes Sensors(k) while it waits: so does the observer its
-            // Estimate(k), for a controller that joined after the first one.
-            Some(last) if seq == last => {
-                if let Some(e) = latest.filter(|e| e.header.seq == seq) {
-                    estimates.put(&e)?;
-                }
-                continue;
-            }
-            Some(last) if seq < last => {
-                stale += 1;
-                continue;
-            }
-            _ => {}
-        }
-        last_seq = Some(seq);
-        let estimate = observer.step(&s);
-        rate.tick();
-        estimates.put(&estimate)?;
-        latest = Some(estimate);
+        Ok(())
     }
-    tracing::info!(samples = observer.stats().samples, "observer stopping");
-    Ok(())
+
+    fn stats(&self) -> NodeStats {
+        let o = self.observer.stats();
+        let bad_requests = self.reset_q.bad_requests();
+        NodeStats {
+            header: Header::new(self.order.newest().map_or(0, |(_, seq)| seq), 0),
+            node: "observer".into(),
+            stepping: self.stepping.name().into(),
+            uptime_s: self.rate.uptime_s(),
+            steps: o.samples,
+            step_rate_hz: self.rate.rate_hz(),
+            decode_errors: self.sensors.decode_errors(),
+            stale_samples: self.stale,
+            overruns: 0,
+            latency_p50_us: 0.0,
+            latency_p99_us: 0.0,
+            latency_max_us: 0.0,
+            counters: [
+                ("skipped".into(), o.skipped),
+                ("rejected".into(), o.rejected),
+                ("resets".into(), o.resets),
+                ("sensors_lost".into(), self.order.lost),
+                ("sensors_late".into(), self.order.late),
+                ("bad_requests".into(), bad_requests),
+            ]
+            .into_iter()
+            .chain(injected_counters(&[self.sensors.injected()]))
+            .collect(),
+        }
+    }
 }

@@ -5,14 +5,24 @@
 //! every 200 ms for late joiners), so simulated time advances only while a controller answers.
 //! Realtime: absolute deadlines every period, zero-order hold of the latest command, the
 //! watchdog brakes when no fresh command came within `plant.watchdog_periods`.
+//!
+//! Each start is a new run (an epoch drawn from the clock), so the other nodes tell a restarted
+//! plant from a late sample. The plant watches the controllers' liveliness: while more than one
+//! controller of its robot is alive it follows neither, brakes and flags
+//! `CONTROLLER_CONFLICT` in Sensors.
 
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use panto_bus::node::{is_set, LatencyWindow, RateMeter, Stepping};
-use panto_bus::{Bus, BusError, Publisher, Queryable, RateLimit, StreamQos, Subscriber, Waited};
+use panto_bus::node::{fresh_epoch, injected_counters, is_set, LatencyWindow, RateMeter, Stepping};
+use panto_bus::{
+    Bus, BusError, LivelinessWatch, Publisher, Queryable, RateLimit, StreamQos, Subscriber, Waited,
+};
 use panto_model::Config;
-use panto_protocol::{keys, Ack, Command, Header, NodeStats, ResetRequest, Sensors, Truth};
+use panto_protocol::{
+    keys, sensor_flags, Ack, Arrival, Command, Header, NodeStats, ResetRequest, Sensors,
+    StreamOrder, Truth,
+};
 
 use crate::{Plant, PlantError};
 
@@ -63,15 +73,23 @@ struct PlantNode<'a> {
     watchdog_trips: u64,
     trip_warning: RateLimit,
     braking: bool,
+    /// Realtime: the order of the commands of this run (a late one never replaces the held).
+    command_order: StreamOrder,
+    controllers: LivelinessWatch,
+    /// More than one controller alive: follow neither.
+    conflict: bool,
+    controller_conflicts: u64,
 }
 
 /// Runs until `shutdown` is raised.
 pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Result<(), NodeError> {
     let robot = options.robot.as_str();
     let _token = bus.liveliness_token(&keys::alive(robot, "plant"))?;
+    let mut plant = Plant::from_config(&options.config, options.start_position_m, options.seed)?;
+    plant.set_epoch(fresh_epoch());
     let mut node = PlantNode {
         options,
-        plant: Plant::from_config(&options.config, options.start_position_m, options.seed)?,
+        plant,
         sensors: bus.publisher(&keys::sensors(robot), StreamQos::Control)?,
         truth: bus.publisher(&keys::truth(robot), StreamQos::Telemetry)?,
         commands: bus.subscriber(&keys::command(robot), 64)?,
@@ -87,8 +105,18 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
         watchdog_trips: 0,
         trip_warning: RateLimit::new(),
         braking: false,
+        command_order: StreamOrder::new(),
+        controllers: bus.liveliness_watch(&keys::controller_instances(robot))?,
+        conflict: false,
+        controller_conflicts: 0,
     };
-    tracing::info!(robot, stepping = options.stepping.name(), zid = %bus.id(), "plant-sim up");
+    tracing::info!(
+        robot,
+        stepping = options.stepping.name(),
+        run = node.plant.epoch(),
+        zid = %bus.id(),
+        "plant-sim up"
+    );
     node.publish()?;
     match options.stepping {
         Stepping::Lockstep => node.lockstep(shutdown)?,
@@ -101,6 +129,9 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
 impl PlantNode<'_> {
     fn publish(&mut self) -> Result<(), BusError> {
         let mut sensors = self.plant.sensors();
+        if self.conflict {
+            sensors.flags |= sensor_flags::CONTROLLER_CONFLICT;
+        }
         let mut truth = self.plant.truth();
         if self.options.stepping == Stepping::Realtime {
             let now = wall_clock_ns();
@@ -127,6 +158,19 @@ impl PlantNode<'_> {
         let timeout = Duration::from_secs_f64(self.options.config.plant.step_timeout_s);
         while !is_set(shutdown) {
             self.serve()?;
+            if self.check_controllers() {
+                // Two controllers: no command is followed; the robot is brought to rest.
+                let (_, ignored) = self.commands.latest();
+                self.stale += ignored;
+                if self.plant.is_moving() {
+                    self.brake_to_rest("two controllers alive", shutdown)?;
+                }
+                if self.last_publish.elapsed() >= REPUBLISH {
+                    self.publish()?;
+                }
+                std::thread::sleep(POLL);
+                continue;
+            }
             let k = self.plant.step_index();
             match self
                 .commands
@@ -141,8 +185,17 @@ impl PlantNode<'_> {
                 }
                 Waited::Ahead(_) => self.stale += 1,
                 Waited::TimedOut => {
-                    if self.last_step.elapsed() >= timeout && self.plant.is_moving() {
-                        self.brake_to_rest(timeout, shutdown)?;
+                    // A live controller that stops answering has ended its motion (simulated
+                    // time stands still meanwhile); with none alive, the robot is left moving.
+                    if self.last_step.elapsed() >= timeout
+                        && self.plant.is_moving()
+                        && self.controllers.alive().is_empty()
+                    {
+                        let why = format!(
+                            "no Command({k}) for {:.1} s while moving, and no controller alive",
+                            timeout.as_secs_f64()
+                        );
+                        self.brake_to_rest(&why, shutdown)?;
                     }
                     if self.last_publish.elapsed() >= REPUBLISH {
                         self.publish()?;
@@ -153,16 +206,12 @@ impl PlantNode<'_> {
         Ok(())
     }
 
-    /// Lockstep, no command within the step timeout while moving: the controller is gone.
-    /// Zero torque, stepping alone (publishing each step) until the mechanism is at rest, for
-    /// at most `BRAKE_LIMIT_S` of simulated time.
-    fn brake_to_rest(&mut self, timeout: Duration, shutdown: &AtomicBool) -> Result<(), NodeError> {
+    /// Lockstep, no command within the step timeout while moving (the controller is gone),
+    /// or two controllers: zero torque, stepping alone (publishing each step) until the
+    /// mechanism is at rest, for at most `BRAKE_LIMIT_S` of simulated time.
+    fn brake_to_rest(&mut self, why: &str, shutdown: &AtomicBool) -> Result<(), NodeError> {
         let k = self.plant.step_index();
-        tracing::warn!(
-            step = k,
-            "no Command({k}) for {:.1} s while moving: braking to rest (zero torque)",
-            timeout.as_secs_f64()
-        );
+        tracing::warn!(step = k, "{why}: braking to rest (zero torque)");
         self.watchdog_trips += 1;
         let limit = (BRAKE_LIMIT_S / self.options.config.control.period_s()).ceil() as u64;
         let mut steps = 0;
@@ -192,11 +241,25 @@ impl PlantNode<'_> {
         let mut next = Instant::now() + period;
         while !is_set(shutdown) {
             self.serve()?;
-            let (latest, skipped) = self.commands.latest();
-            self.stale += skipped;
-            if let Some(command) = latest.filter(|c| c.header.epoch == self.plant.epoch()) {
-                self.note_command(&command);
-                held = Some(command);
+            if self.check_controllers() {
+                held = None;
+            }
+            while let Some(command) = self.commands.try_recv() {
+                if command.header.epoch != self.plant.epoch() {
+                    self.stale += 1;
+                    continue;
+                }
+                match self.command_order.arrive(&command.header) {
+                    Arrival::NewRun | Arrival::Next { .. } => {
+                        self.note_command(&command);
+                        // Two controllers: nothing is held; else the newest replaces it.
+                        if self.conflict || held.replace(command).is_some() {
+                            self.stale += 1;
+                        }
+                    }
+                    // Late: never replaces a newer command.
+                    Arrival::Late | Arrival::Repeat => {}
+                }
             }
             let k = self.plant.step_index();
             // A command answers Sensors(seq); it is fresh while k − seq < watchdog.
@@ -241,12 +304,32 @@ impl PlantNode<'_> {
         Ok(())
     }
 
+    /// Polls the controllers' liveliness; true while more than one is alive.
+    fn check_controllers(&mut self) -> bool {
+        if self.controllers.poll() {
+            let alive = self.controllers.alive();
+            let conflict = alive.len() > 1;
+            if conflict && !self.conflict {
+                self.controller_conflicts += 1;
+                tracing::warn!(
+                    controllers = ?alive,
+                    "{} controllers alive for this robot: following neither, braking",
+                    alive.len()
+                );
+            } else if !conflict && self.conflict {
+                tracing::warn!("one controller again: following its commands");
+            }
+            self.conflict = conflict;
+        }
+        self.conflict
+    }
+
     fn serve(&mut self) -> Result<(), NodeError> {
         while let Some(request) = self.stats_q.try_next() {
             request.reply(&self.stats())?;
         }
         while let Some(request) = self.reset_q.try_next() {
-            let ack = match request.decode::<ResetRequest>() {
+            let ack = match self.reset_q.decode::<ResetRequest>(&request) {
                 Some(Ok(r)) => {
                     let position = r.position_m.unwrap_or(self.options.start_position_m);
                     match Plant::from_config(&self.options.config, position, r.seed) {
@@ -255,6 +338,7 @@ impl PlantNode<'_> {
                             self.plant = plant;
                             self.last_step = Instant::now();
                             self.braking = false;
+                            self.command_order.forget();
                             self.latency.clear();
                             self.published_at.iter_mut().for_each(|p| *p = None);
                             self.publish()?;
@@ -292,7 +376,17 @@ impl PlantNode<'_> {
                 ("refused_steps".into(), s.refused_steps),
                 ("braked_steps".into(), s.braked_steps),
                 ("watchdog_trips".into(), self.watchdog_trips),
-            ],
+                ("commands_late".into(), self.command_order.late),
+                (
+                    "controllers_alive".into(),
+                    self.controllers.alive().len() as u64,
+                ),
+                ("controller_conflicts".into(), self.controller_conflicts),
+                ("bad_requests".into(), self.reset_q.bad_requests()),
+            ]
+            .into_iter()
+            .chain(injected_counters(&[self.commands.injected()]))
+            .collect(),
         }
     }
 }

@@ -78,6 +78,17 @@ pub fn alive(robot: &str, node: &str) -> String {
     format!("panto/{robot}/alive/{node}")
 }
 
+/// Liveliness token of one controller process (`<zid>` is its Zenoh id): two alive at once
+/// means two controllers for one plant.
+pub fn controller_instance(robot: &str, zid: &str) -> String {
+    format!("panto/{robot}/alive/controller/{zid}")
+}
+
+/// Every controller process of one robot.
+pub fn controller_instances(robot: &str) -> String {
+    format!("panto/{robot}/alive/controller/*")
+}
+
 /// Every liveliness token of one robot.
 pub fn alive_all(robot: &str) -> String {
     format!("panto/{robot}/alive/*")

@@ -5,7 +5,8 @@
 //! - message types: [`Header`], [`Sensors`], [`Truth`], [`Command`], [`Estimate`];
 //! - [`encode`] / [`decode`]: postcard, the only codec entry points; decode rejects trailing
 //!   bytes and any version other than [`PROTOCOL_VERSION`];
-//! - [`keys`]: key expressions as functions of the robot id.
+//! - [`keys`]: key expressions as functions of the robot id;
+//! - [`StreamOrder`]: which received samples are next, repeated or late.
 //!
 //! Field and variant order is the wire format: append only (golden byte tests pin it).
 //! Vectors are `[f64; 2]` in SI units, joint order (q1, q4) and task order (x, y).
@@ -13,8 +14,10 @@
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 pub mod keys;
+pub mod order;
 pub mod requests;
 
+pub use order::{Arrival, Run, Runs, StreamOrder};
 pub use requests::*;
 
 /// Version stamped on every message; decode refuses any other.
@@ -57,6 +60,8 @@ pub mod sensor_flags {
     pub const CURRENT_SATURATED: u32 = 1 << 1;
     /// The plant refused a step (non-finite or unreachable state) and braked.
     pub const STEP_REFUSED: u32 = 1 << 2;
+    /// More than one controller is alive for this robot: the plant follows neither and brakes.
+    pub const CONTROLLER_CONFLICT: u32 = 1 << 3;
 }
 
 /// Raw sensor readings at step k, as real drivers would report them.
@@ -317,9 +322,97 @@ mod tests {
 
         #[test]
         fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..64)) {
-            let _ = decode::<Sensors>(&bytes);
-            let _ = decode::<Estimate>(&bytes);
-            let _ = decode::<Command>(&bytes);
+            decode_as_every_type(&bytes);
+        }
+    }
+
+    /// Decodes as every message type (and as JSON): only errors, never a panic.
+    fn decode_as_every_type(bytes: &[u8]) {
+        let _ = decode::<Sensors>(bytes);
+        let _ = decode::<Truth>(bytes);
+        let _ = decode::<Command>(bytes);
+        let _ = decode::<Estimate>(bytes);
+        let _ = decode::<TrajectoryRequest>(bytes);
+        let _ = decode::<Ack>(bytes);
+        let _ = decode::<ConfigRequest>(bytes);
+        let _ = decode::<ConfigReply>(bytes);
+        let _ = decode::<ControllerStatus>(bytes);
+        let _ = decode::<ResetRequest>(bytes);
+        let _ = decode::<NodeStats>(bytes);
+        let _ = decode_json::<TrajectoryRequest>(bytes);
+        let _ = decode_json::<ConfigRequest>(bytes);
+        let _ = decode_json::<ResetRequest>(bytes);
+    }
+
+    /// Valid encodings of every request and reply, for mutation.
+    fn valid_encodings() -> Vec<Vec<u8>> {
+        let h = Header::new(7, 9).in_epoch(3);
+        vec![
+            encode(&sensors()),
+            encode(&TrajectoryRequest {
+                header: h,
+                command: TrajectoryCommand::Circle(CircleParams {
+                    center_m: [0.015, 0.06],
+                    radius_m: 5e-5,
+                    period_s: 2.0,
+                    turns: 1.0,
+                    ramp_s: 0.5,
+                }),
+            }),
+            encode(&ConfigRequest {
+                header: h,
+                measurement: Some(Measurement::Task),
+                dob: Some(true),
+                kp_per_s2: Some(1.0),
+                kv_per_s: None,
+            }),
+            encode(&ResetRequest {
+                header: h,
+                seed: 1,
+                position_m: Some([0.01, 0.06]),
+                measurement: None,
+                dob: None,
+            }),
+            encode(&NodeStats {
+                header: h,
+                node: "plant".into(),
+                stepping: "lockstep".into(),
+                uptime_s: 1.0,
+                steps: 2,
+                step_rate_hz: 3.0,
+                decode_errors: 0,
+                stale_samples: 0,
+                overruns: 0,
+                latency_p50_us: 0.0,
+                latency_p99_us: 0.0,
+                latency_max_us: 0.0,
+                counters: vec![("a".into(), 1)],
+            }),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(20_000))]
+
+        /// Valid messages with bytes flipped, cut or appended, and huge length prefixes
+        /// spliced in: decoding any of them as any type only ever fails cleanly.
+        #[test]
+        fn mutated_messages_never_panic(which in 0usize..5, at in any::<usize>(), byte in any::<u8>(),
+                                        op in 0u8..4, cut in any::<usize>()) {
+            let mut bytes = valid_encodings().swap_remove(which);
+            let i = at % bytes.len();
+            match op {
+                0 => bytes[i] = byte,
+                1 => bytes.truncate(cut % bytes.len()),
+                2 => bytes.push(byte),
+                // A varint length of 2^63 where a string or sequence length may be.
+                _ => {
+                    let tail = bytes.split_off(i);
+                    bytes.extend_from_slice(&[0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x7f]);
+                    bytes.extend(tail);
+                }
+            }
+            decode_as_every_type(&bytes);
         }
     }
 }

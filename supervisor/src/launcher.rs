@@ -32,9 +32,11 @@ pub struct LaunchOptions {
     pub zenoh: Option<PathBuf>,
     /// The endpoint every node connects to (the supervisor's own session listens there).
     pub hub: String,
-    /// Extra arguments for plant-sim (e.g. `--seed 3`) and the controller (`--case task-pd`).
+    /// Extra arguments for plant-sim (e.g. `--seed 3`), the controller (`--case task-pd`)
+    /// and the observer.
     pub plant_args: Vec<String>,
     pub controller_args: Vec<String>,
+    pub observer_args: Vec<String>,
 }
 
 /// ZENOH_RUNTIME for nodes started here (see zenoh-runtime): one worker per pool.
@@ -101,7 +103,7 @@ impl NodeSet {
             match name {
                 "plant" => cmd.args(&options.plant_args),
                 "controller" => cmd.args(&options.controller_args),
-                _ => &mut cmd,
+                _ => cmd.args(&options.observer_args),
             };
             // One thread per zenoh runtime pool unless the user chose: three processes share
             // two cores, and idle pool threads only add context switches to the loop.

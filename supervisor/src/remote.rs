@@ -59,7 +59,7 @@ impl BusArgs {
             config_file: self.zenoh.clone(),
             mode,
             connect: self.connect.clone(),
-            listen: vec![],
+            ..Default::default()
         };
         Ok(Client::connect(&options, &self.robot)?)
     }
@@ -139,6 +139,7 @@ fn launch(
         hub: hub.to_string(),
         plant_args,
         controller_args,
+        observer_args: vec![],
     })
     .map_err(|e| anyhow!(e))?;
     client.wait_alive(
@@ -637,14 +638,24 @@ fn degraded_reasons(
             c.dob_weight
         ));
     }
-    for s in stats {
-        if let Some((_, trips)) = s
-            .counters
+    let counter = |s: &panto_protocol::NodeStats, name: &str| {
+        s.counters
             .iter()
-            .find(|(n, v)| n == "watchdog_trips" && *v > 0)
-        {
+            .find(|(n, _)| n == name)
+            .map_or(0, |(_, v)| *v)
+    };
+    for s in stats {
+        let trips = counter(s, "watchdog_trips");
+        if trips > 0 {
             reasons.push(format!(
                 "{}: watchdog tripped {trips} time(s) (zero torque)",
+                s.node
+            ));
+        }
+        let controllers = counter(s, "controllers_alive");
+        if controllers > 1 {
+            reasons.push(format!(
+                "{}: {controllers} controllers alive for one plant: following neither, braked",
                 s.node
             ));
         }

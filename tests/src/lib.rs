@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use panto_model::Config;
 
 pub mod netns;
+pub mod stack;
 
 /// The directory cargo put the workspace binaries in (target/<profile>), found from the
 /// running test executable (target/<profile>/deps/<test>).
@@ -47,19 +48,26 @@ pub fn config_file(tag: &str, turns: f64) -> (Config, PathBuf) {
 
 /// Runs `pantograph` with `args` (bounded by `timeout`) and returns its output.
 pub fn pantograph(args: &[&str], timeout: Duration) -> Output {
-    let mut child = Command::new(binary("pantograph"))
+    let child = Command::new(binary("pantograph"))
         .args(args)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("pantograph: {e}"));
+    wait_output(child, timeout)
+}
+
+/// Waits (bounded) for a child with piped output to exit; kills it and panics after
+/// `timeout`, with what it printed on stderr.
+pub fn wait_output(mut child: Child, timeout: Duration) -> Output {
     let deadline = Instant::now() + timeout;
     while child.try_wait().ok().flatten().is_none() {
         if Instant::now() > deadline {
             let _ = child.kill();
             let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
             panic!(
-                "pantograph {args:?} timed out after {timeout:?}; stderr: {}",
+                "process {} timed out after {timeout:?}; stderr: {}",
+                out.status,
                 String::from_utf8_lossy(&out.stderr)
             );
         }

@@ -41,6 +41,7 @@ fn start_nodes(config: &std::path::Path) -> (Client, NodeSet) {
         hub,
         plant_args: vec![],
         controller_args: vec![],
+        observer_args: vec![],
     })
     .unwrap();
     client

@@ -4,194 +4,17 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use nix::sys::signal::{kill, Signal};
-use nix::unistd::Pid;
-use panto_e2e::{bin_dir, binary, config_file, Reaped};
+use panto_e2e::stack::{
+    assert_at_rest, circle, circle_wait, max_error, newest, start, start_with, words, Flags,
+};
 use panto_model::Config;
-use panto_protocol::{keys, sensor_flags, NodeStats, Sensors, Truth};
-use panto_supervisor::client::{BusOptions, Client};
-use panto_supervisor::launcher::{free_endpoint, LaunchOptions, NodeSet};
+use panto_protocol::{keys, sensor_flags, Sensors};
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-struct Stack {
-    client: Client,
-    nodes: NodeSet,
-    hub: String,
-    config_path: std::path::PathBuf,
-    stepping: &'static str,
-}
-
-fn start(tag: &str, config: &Config, stepping: &'static str, case: &str) -> Stack {
-    let (_, path) = config_file(tag, config.trajectory.turns);
-    std::fs::write(&path, toml::to_string(config).unwrap()).unwrap();
-    let hub = free_endpoint().unwrap();
-    let client = Client::connect(
-        &BusOptions {
-            mode: Some("router".into()),
-            listen: vec![hub.clone()],
-            ..Default::default()
-        },
-        "r0",
-    )
-    .unwrap();
-    let nodes = NodeSet::launch(&LaunchOptions {
-        bin_dir: bin_dir(),
-        robot: "r0".into(),
-        stepping: stepping.into(),
-        config: Some(path.clone()),
-        zenoh: None,
-        hub: hub.clone(),
-        plant_args: vec![],
-        controller_args: vec!["--case".into(), case.into()],
-    })
-    .unwrap();
-    client
-        .wait_alive(
-            &["plant", "observer", "controller"],
-            Duration::from_secs(20),
-        )
-        .unwrap();
-    Stack {
-        client,
-        nodes,
-        hub,
-        config_path: path,
-        stepping,
-    }
-}
-
-impl Stack {
-    fn pid(&self, node: &str) -> u32 {
-        self.nodes
-            .pids()
-            .into_iter()
-            .find(|(n, _)| n == node)
-            .map(|(_, p)| p)
-            .unwrap()
-    }
-
-    fn sigkill(&self, node: &str) {
-        kill(Pid::from_raw(self.pid(node) as i32), Signal::SIGKILL).unwrap();
-    }
-
-    fn stats(&self, node: &str) -> NodeStats {
-        self.client.stats(node).unwrap()
-    }
-
-    fn counter(&self, node: &str, name: &str) -> u64 {
-        let s = self.stats(node);
-        s.counters
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| *v)
-            .unwrap_or_else(|| panic!("{node} has no counter {name}: {s:?}"))
-    }
-
-    fn truth(&self) -> panto_bus::Subscriber<Truth> {
-        self.client
-            .bus
-            .subscriber(&keys::truth("r0"), 4096)
-            .unwrap()
-    }
-
-    /// `pantograph <args> --connect <hub>`.
-    fn cli(&self, args: &[&str]) -> Command {
-        let mut cmd = Command::new(binary("pantograph"));
-        cmd.args(args).args(["--connect", &self.hub]);
-        cmd
-    }
-
-    fn status(&self) -> serde_json::Value {
-        let out = self.cli(&["status", "--json"]).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
-    }
-
-    /// Waits (bounded) until `done` holds for the plant's stats.
-    fn wait_plant(&self, what: &str, within: Duration, done: impl Fn(&NodeStats) -> bool) {
-        let deadline = Instant::now() + within;
-        loop {
-            let s = self.stats("plant");
-            if done(&s) {
-                return;
-            }
-            assert!(Instant::now() < deadline, "{what} within {within:?}: {s:?}");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    /// Starts a second observer process, connected to the hub.
-    fn restart_observer(&self) -> Reaped {
-        let listen = free_endpoint().unwrap();
-        let child = Command::new(binary("observer"))
-            .args(["--robot", "r0", "--stepping", self.stepping, "--config"])
-            .arg(&self.config_path)
-            .args(["--connect", &self.hub, "--listen", &listen])
-            .stdin(Stdio::null())
-            .spawn()
-            .unwrap();
-        Reaped(child)
-    }
-}
-
-/// The newest truth sample, waiting (bounded) for one.
-fn newest<M: panto_protocol::Message>(truth: &mut panto_bus::Subscriber<M>) -> M {
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let mut last = None;
-    loop {
-        while let Some(t) = truth.try_recv() {
-            last = Some(t);
-        }
-        if let Some(t) = last {
-            return t;
-        }
-        assert!(Instant::now() < deadline, "no truth sample");
-        if let Some(t) = truth.recv_timeout(Duration::from_millis(100)) {
-            last = Some(t);
-        }
-    }
-}
-
-fn circle(stack: &Stack, turns: &str) {
-    let out = stack
-        .cli(&["circle", "--diameter", "100um", "--turns", turns])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-fn assert_at_rest(truth: &Truth) {
-    let finite = truth
-        .q_rad
-        .iter()
-        .chain(&truth.qd_rad_s)
-        .chain(&truth.position_m)
-        .chain(&truth.torque_nm)
-        .all(|v| v.is_finite());
-    assert!(finite, "NaN or infinity in the truth: {truth:?}");
-    assert_eq!(truth.torque_nm, [0.0, 0.0], "torque is cut: {truth:?}");
-    assert!(
-        truth
-            .qd_rad_s
-            .iter()
-            .all(|w| w.abs() <= panto_plant_sim::REST_RAD_S),
-        "at rest: {truth:?}"
-    );
 }
 
 #[test]
@@ -292,35 +115,6 @@ fn controller_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout
     );
 }
 
-/// `circle --wait --json` as a child process; returns its max error in µm.
-fn circle_wait(stack: &Stack, turns: &str) -> std::process::Child {
-    stack
-        .cli(&[
-            "circle",
-            "--diameter",
-            "100um",
-            "--turns",
-            turns,
-            "--wait",
-            "--json",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
-}
-
-fn max_error(child: std::process::Child) -> f64 {
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    v["cases"][0]["max_um"].as_f64().unwrap()
-}
-
 #[test]
 fn observer_killed_the_dob_fades_out_and_comes_back_with_a_new_observer() {
     let _guard = serial();
@@ -395,4 +189,295 @@ fn supervisor_killed_mid_circle_leaves_control_unaffected() {
         "the plant ran the whole circle: {steps} steps"
     );
     assert_eq!(stack.status()["degraded"], serde_json::json!([]));
+}
+
+/// Realtime 1 kHz with the DOB (gain and age limit as for a remote observer), every node
+/// dropping and reordering what it receives.
+fn lossy_realtime_config() -> Config {
+    let mut config = Config::default_config().unwrap();
+    config.control.rate_hz = 1000.0;
+    config.control.dob_gain_rad_s = 200.0;
+    config.control.estimate_delay_steps = 2;
+    config.control.max_estimate_age_s = 0.006;
+    config.trajectory.turns = 2.0;
+    config
+}
+
+#[test]
+fn sample_loss_and_reordering_in_realtime_are_counted_and_late_samples_never_used() {
+    let _guard = serial();
+    let inject = |seed: u32| {
+        words(&format!(
+            "--inject-faults drop=0.03,reorder=0.03,seed={seed}"
+        ))
+    };
+    let flags = Flags {
+        plant: inject(1),
+        controller: [words("--case task-dob"), inject(2)].concat(),
+        observer: inject(3),
+    };
+    let stack = start_with(
+        "fault-loss-rt",
+        &lossy_realtime_config(),
+        "realtime",
+        &flags,
+    );
+    // The commands as they leave the controller (the test's session injects nothing).
+    let mut commands = stack
+        .client
+        .bus
+        .subscriber::<panto_protocol::Command>(&keys::command("r0"), 1 << 16)
+        .unwrap();
+    let max = max_error(circle_wait(&stack, "2"));
+    let mut seqs = Vec::new();
+    while let Some(c) = commands.try_recv() {
+        seqs.push((c.header.epoch, c.header.seq));
+    }
+    drop(commands);
+    // Never a command for an older sample than one already answered.
+    assert!(seqs.len() > 3000, "{} commands seen", seqs.len());
+    let backwards = seqs
+        .windows(2)
+        .filter(|w| w[0].0 == w[1].0 && w[1].1 <= w[0].1)
+        .count();
+    assert_eq!(backwards, 0, "commands answered a late sample");
+
+    let c = |name: &str| stack.counter("controller", name);
+    let (dropped, late) = (c("injected_dropped"), c("injected_late"));
+    assert!(
+        dropped > 50 && late > 50,
+        "injected {dropped} drops, {late} late"
+    );
+    // What the controller saw: every held-back sample is a gap and then a late arrival.
+    let seen_late = c("sensors_late") + c("estimates_late");
+    let seen_lost = c("sensors_lost") + c("estimates_lost");
+    assert!(
+        c("sensors_late") > 0 && c("estimates_late") > 0,
+        "late seen"
+    );
+    assert!(
+        c("sensors_lost") > 0 && c("estimates_lost") > 0,
+        "loss seen"
+    );
+    assert!(seen_late <= late, "{seen_late} late seen, {late} injected");
+    assert!(
+        seen_lost >= dropped,
+        "{seen_lost} lost seen, {dropped} dropped"
+    );
+    let o = |name: &str| stack.counter("observer", name);
+    assert!(o("injected_dropped") > 0 && o("sensors_lost") > 0 && o("sensors_late") > 0);
+    assert!(stack.counter("plant", "injected_late") > 0);
+    assert!(
+        stack.counter("plant", "commands_late") > 0,
+        "late commands seen by the plant"
+    );
+    // The loop still tracks: the realtime DOB at 1 kHz, a few samples missing.
+    assert!(
+        max.is_finite() && max < 100.0,
+        "max {max} µm under 3 % loss"
+    );
+    eprintln!("realtime, 3 % drop + 3 % reorder on every stream: max {max:.2} µm");
+}
+
+#[test]
+fn lost_estimates_in_lockstep_are_skipped_without_waiting() {
+    let _guard = serial();
+    let config = Config::default_config().unwrap();
+    let flags = Flags {
+        controller: words(
+            "--case task-dob --inject-faults drop=0.02,reorder=0.02,seed=5,keys=estimate",
+        ),
+        ..Flags::default()
+    };
+    let stack = start_with("fault-loss-ls", &config, "lockstep", &flags);
+    let started = Instant::now();
+    // 1.25 turns = 35 000 steps: about 700 estimates dropped and 700 late. Waiting the full
+    // second for each would take over ten minutes.
+    let max = max_error(circle_wait(&stack, "1.25"));
+    let took = started.elapsed();
+    let c = |name: &str| stack.counter("controller", name);
+    let (dropped, late) = (c("injected_dropped"), c("injected_late"));
+    assert!(
+        dropped > 300 && late > 300,
+        "{dropped} dropped, {late} late"
+    );
+    assert!(c("estimates_late") > 300, "late estimates dropped");
+    assert!(
+        c("estimates_missing") >= dropped,
+        "a step without its estimate for each lost one"
+    );
+    assert_eq!(c("sensors_lost"), 0, "the sensor stream was left alone");
+    assert!(
+        took < Duration::from_secs(120),
+        "the circle took {took:?}: the controller waited for lost estimates"
+    );
+    // One missing estimate in fifty: the DOB weight dips and recovers.
+    assert!(max < 10.0, "max {max} µm with 2 % of the estimates lost");
+    eprintln!("lockstep, 2 % of estimates dropped + 2 % late: max {max:.3} µm in {took:?}");
+}
+
+#[test]
+fn a_restarted_plant_or_controller_rejoins_without_restarting_the_others() {
+    let _guard = serial();
+    let mut config = Config::default_config().unwrap();
+    config.plant.step_timeout_s = 0.5;
+    let mut stack = start("fault-restart", &config, "lockstep", "task-dob");
+    let observer_pid = stack.pid("observer");
+
+    // The plant dies mid-circle and a new one starts: a new run the others follow.
+    circle(&stack, "3");
+    stack.wait_plant("the circle under way", Duration::from_secs(180), |s| {
+        s.steps > 5000
+    });
+    stack.sigkill("plant");
+    let plant = panto_e2e::Reaped(stack.spawn("plant-sim", &[]).spawn().unwrap());
+    stack
+        .client
+        .wait_alive(&["plant"], Duration::from_secs(20))
+        .unwrap();
+    stack.wait_plant("the new plant answers", Duration::from_secs(20), |s| {
+        s.steps == 0
+    });
+    // The controller noticed the new run and stopped: a new plant is not steered by the
+    // trajectory of the old one.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while stack.counter("controller", "plant_restarts") == 0 {
+        assert!(Instant::now() < deadline, "the controller saw the restart");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let status = stack.client.controller_status().unwrap();
+    assert_eq!(
+        status.motion,
+        panto_protocol::MotionState::Stopped,
+        "{status:?}"
+    );
+    let with_new_plant = max_error(circle_wait(&stack, "1.25"));
+    assert!(
+        with_new_plant <= 2.0,
+        "max {with_new_plant} µm after the plant restart"
+    );
+
+    // The controller dies and a new one starts, once the dead one's liveliness is gone (a
+    // controller does not start while another is alive).
+    stack.sigkill("controller");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while stack
+        .client
+        .alive()
+        .unwrap()
+        .iter()
+        .any(|n| n == "controller")
+    {
+        assert!(
+            Instant::now() < deadline,
+            "the dead controller's token stays"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let controller = panto_e2e::Reaped(
+        stack
+            .spawn("controller", &["--case", "task-dob"])
+            .spawn()
+            .unwrap(),
+    );
+    stack
+        .client
+        .wait_alive(&["controller"], Duration::from_secs(20))
+        .unwrap();
+    let with_new_controller = max_error(circle_wait(&stack, "1.25"));
+    assert!(
+        with_new_controller <= 2.0,
+        "max {with_new_controller} µm after the controller restart"
+    );
+    assert_eq!(stack.pid("observer"), observer_pid);
+    assert!(panto_e2e::process_exists(observer_pid), "observer kept");
+    // All three alive again. (The kill, with the mechanism still settling after the circle,
+    // may have tripped the new plant's step timeout: that is reported, and is right.)
+    let status = stack.status();
+    assert!(
+        !status["degraded"].to_string().contains("not alive"),
+        "{status}"
+    );
+    drop((controller, plant));
+    stack.nodes.shutdown(Duration::from_secs(5));
+}
+
+#[test]
+fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
+    let _guard = serial();
+    let config = Config::default_config().unwrap();
+    let stack = start("fault-second", &config, "lockstep", "task-dob");
+    // Started like the first: it sees the first one's liveliness and refuses.
+    let child = stack
+        .spawn("controller", &["--case", "task-pd"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = panto_e2e::wait_output(child, Duration::from_secs(30));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("another controller is alive for robot r0"),
+        "{stderr}"
+    );
+    assert_eq!(stack.counter("plant", "controller_conflicts"), 0);
+
+    // One that skips the check (two started at once would race past it): the plant follows
+    // neither and brings the robot to rest.
+    circle(&stack, "3");
+    stack.wait_plant("the circle under way", Duration::from_secs(180), |s| {
+        s.steps > 5000
+    });
+    let second = panto_e2e::Reaped(
+        stack
+            .spawn(
+                "controller",
+                &["--case", "task-pd", "--allow-second-controller"],
+            )
+            .spawn()
+            .unwrap(),
+    );
+    stack.wait_plant("the conflict is seen", Duration::from_secs(20), |s| {
+        s.counters
+            .iter()
+            .any(|(n, v)| n == "controller_conflicts" && *v == 1)
+    });
+    // Braked to rest, then no step while two are alive.
+    std::thread::sleep(Duration::from_millis(500));
+    let steps = stack.stats("plant").steps;
+    std::thread::sleep(Duration::from_millis(700));
+    assert_eq!(
+        stack.stats("plant").steps,
+        steps,
+        "no step with two controllers"
+    );
+    assert_at_rest(&newest(&mut stack.truth()));
+    let s = newest(
+        &mut stack
+            .client
+            .bus
+            .subscriber::<Sensors>(&keys::sensors("r0"), 4096)
+            .unwrap(),
+    );
+    assert_ne!(s.flags & sensor_flags::CONTROLLER_CONFLICT, 0, "{s:?}");
+    let status = stack.status();
+    assert!(
+        status["degraded"]
+            .to_string()
+            .contains("2 controllers alive for one plant"),
+        "{status}"
+    );
+    // The second goes: the first controls again. SIGKILL: after a clean exit of this peer,
+    // queries through the hub wait for a final reply that never comes (a Zenoh routing
+    // problem, noted in the README; the class of eclipse-zenoh/zenoh#2454).
+    let mut second = second;
+    second.0.kill().unwrap();
+    drop(second);
+    stack.wait_plant("one controller again", Duration::from_secs(20), |s| {
+        s.counters
+            .iter()
+            .any(|(n, v)| n == "controllers_alive" && *v == 1)
+    });
+    let max = max_error(circle_wait(&stack, "1.25"));
+    assert!(max <= 2.0, "max {max} µm after the conflict");
 }

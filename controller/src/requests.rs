@@ -1,0 +1,197 @@
+//! What the controller's requests do, without the bus: each handler validates the whole
+//! request before it changes anything, and a refusal names the field at fault. The node
+//! decodes the request and replies; the property tests drive these with any input.
+
+use panto_protocol::{ConfigRequest, TrajectoryCommand, TrajectoryRequest};
+
+use crate::{Controller, GainError, Mode, Trajectory};
+
+/// Starts, holds or stops; a refused trajectory changes nothing.
+pub fn apply_trajectory(controller: &mut Controller, r: &TrajectoryRequest) -> Result<(), String> {
+    match r.command {
+        TrajectoryCommand::Circle(c) => controller
+            .set_trajectory(Trajectory::Circle(c.into()))
+            .map_err(|e| e.to_string()),
+        TrajectoryCommand::Hold { position_m } => controller
+            .set_trajectory(Trajectory::Hold { position_m })
+            .map_err(|e| e.to_string()),
+        TrajectoryCommand::Stop => {
+            controller.stop();
+            Ok(())
+        }
+    }
+}
+
+/// Measurement, DOB and gains, all or nothing: a trial copy takes every change first.
+pub fn apply_config(controller: &mut Controller, r: &ConfigRequest) -> Result<(), String> {
+    let current = controller.mode();
+    let mode = Mode {
+        measurement: r.measurement.unwrap_or(current.measurement),
+        dob: r.dob.unwrap_or(current.dob),
+    };
+    let kp = r.kp_per_s2.unwrap_or(controller.control().kp_per_s2);
+    let kv = r.kv_per_s.unwrap_or(controller.control().kv_per_s);
+    let mut trial = controller.clone();
+    trial.set_mode(mode).map_err(|e| format!("dob: {e}"))?;
+    trial.set_gains(kp, kv).map_err(|e| match e {
+        GainError::Invalid { .. } => e.to_string(),
+        GainError::Unstable(s) => format!("kp_per_s2, kv_per_s: {s}"),
+    })?;
+    *controller = trial;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use panto_model::Config;
+    use panto_protocol::{decode, CircleParams, Header, Measurement, Sensors};
+    use proptest::prelude::*;
+
+    fn controller() -> Controller {
+        let config = Config::default_config().unwrap();
+        Controller::from_config(&config, crate::Case::TaskDob.mode()).unwrap()
+    }
+
+    fn sensors(seq: u64) -> Sensors {
+        let config = Config::default_config().unwrap();
+        let mut plant =
+            panto_plant_sim::Plant::from_config(&config, config.trajectory.center_m, 1).unwrap();
+        let mut s = plant.sensors();
+        s.header.seq = seq;
+        plant.brake();
+        s
+    }
+
+    /// Any f64, with the special values drawn often.
+    fn any_f64() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(f64::NEG_INFINITY),
+            Just(0.0),
+            Just(-0.0),
+            Just(f64::MAX),
+            Just(f64::MIN_POSITIVE),
+            -1.0..1.0f64,
+            -1e3..1e3f64,
+            any::<f64>(),
+        ]
+    }
+
+    fn any_circle() -> impl Strategy<Value = CircleParams> {
+        (
+            any_f64(),
+            0.0..0.12f64,
+            any_f64(),
+            any_f64(),
+            any_f64(),
+            any_f64(),
+        )
+            .prop_map(|(x, y, radius_m, period_s, turns, ramp_s)| CircleParams {
+                center_m: [x.clamp(-0.05, 0.08), y],
+                radius_m: radius_m.abs().min(0.02),
+                period_s,
+                turns,
+                ramp_s,
+            })
+    }
+
+    /// Found by the property test below: a gain of 1e300 once made the eigenvalue search
+    /// spin forever inside the request handler.
+    #[test]
+    fn absurd_gains_are_refused_at_once() {
+        let mut ctl = controller();
+        for kp in [1e300, f64::MAX, 1e30] {
+            let r = ConfigRequest {
+                header: Header::new(0, 0),
+                measurement: None,
+                dob: None,
+                kp_per_s2: Some(kp),
+                kv_per_s: None,
+            };
+            let reason = apply_config(&mut ctl, &r).unwrap_err();
+            assert!(reason.starts_with("kp_per_s2, kv_per_s:"), "{reason}");
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(3000))]
+
+        /// Whatever the circle, the handler does not panic; an accepted one gives finite
+        /// references and finite, limited currents; a refused one changes nothing.
+        #[test]
+        fn any_circle_is_refused_or_safe(c in any_circle()) {
+            let mut ctl = controller();
+            let before = ctl.trajectory();
+            let r = TrajectoryRequest { header: Header::new(0, 0), command: TrajectoryCommand::Circle(c) };
+            match apply_trajectory(&mut ctl, &r) {
+                Ok(()) => {
+                    let t = ctl.trajectory().unwrap();
+                    for i in 0..=16 {
+                        let at = t.duration_s() * f64::from(i) / 16.0;
+                        let reference = t.sample(at);
+                        prop_assert!(reference.position_m.iter().chain(&reference.velocity_m_s)
+                            .chain(&reference.acceleration_m_s2).all(|v| v.is_finite()), "{c:?} at {at}");
+                    }
+                    let command = ctl.step(&sensors(0), None);
+                    let limit = Config::default_config().unwrap().robot.current_limit_a;
+                    prop_assert!(command.current_a.iter().all(|i| i.is_finite() && i.abs() <= limit));
+                }
+                Err(reason) => {
+                    prop_assert!(ctl.trajectory() == before, "{reason}");
+                    let field = reason.split(':').next().unwrap_or_default();
+                    prop_assert!(["center_m", "radius_m", "period_s", "turns", "ramp_s"].contains(&field), "{reason}");
+                }
+            }
+        }
+
+        /// Any gains and mode: accepted ones pass the stability check, refused ones change
+        /// nothing and name the field.
+        #[test]
+        fn any_config_is_refused_or_stable(kp in proptest::option::of(any_f64()),
+                                           kv in proptest::option::of(any_f64()),
+                                           dob in proptest::option::of(any::<bool>()),
+                                           joint in any::<bool>()) {
+            let mut ctl = controller();
+            let (mode, control) = (ctl.mode(), *ctl.control());
+            let r = ConfigRequest {
+                header: Header::new(0, 0),
+                measurement: Some(if joint { Measurement::Joint } else { Measurement::Task }),
+                dob,
+                kp_per_s2: kp,
+                kv_per_s: kv,
+            };
+            match apply_config(&mut ctl, &r) {
+                Ok(()) => {
+                    let c = ctl.control();
+                    prop_assert!(c.kp_per_s2.is_finite() && c.kp_per_s2 > 0.0);
+                    prop_assert!(c.kv_per_s.is_finite() && c.kv_per_s >= 0.0);
+                    if ctl.mode().dob {
+                        prop_assert!(crate::stability::check(c).is_ok());
+                    }
+                }
+                Err(reason) => {
+                    prop_assert_eq!(ctl.mode(), mode);
+                    prop_assert_eq!(ctl.control(), &control);
+                    let field = reason.split(':').next().unwrap_or_default();
+                    prop_assert!(["kp_per_s2", "kv_per_s", "kp_per_s2, kv_per_s", "dob"].contains(&field), "{reason}");
+                }
+            }
+        }
+
+        /// Bytes off the network: whatever decodes is handled like any request, the rest is
+        /// refused by the decoder; nothing panics.
+        #[test]
+        fn any_bytes_to_every_handler(bytes in proptest::collection::vec(any::<u8>(), 0..96)) {
+            let mut ctl = controller();
+            if let Ok(r) = decode::<TrajectoryRequest>(&bytes) {
+                let _ = apply_trajectory(&mut ctl, &r);
+            }
+            if let Ok(r) = decode::<ConfigRequest>(&bytes) {
+                let _ = apply_config(&mut ctl, &r);
+            }
+            let _ = ctl.step(&sensors(1), None);
+        }
+    }
+}

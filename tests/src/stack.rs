@@ -1,0 +1,254 @@
+//! A stack of the three node processes on loopback for fault and bad-input tests, with the
+//! helpers those tests share.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use panto_model::Config;
+use panto_protocol::{keys, NodeStats, Truth};
+use panto_supervisor::client::{BusOptions, Client};
+use panto_supervisor::launcher::{free_endpoint, LaunchOptions, NodeSet};
+
+use crate::{bin_dir, binary, config_file, Reaped};
+
+/// Three node processes on loopback, connected to a client that listens on the hub.
+pub struct Stack {
+    pub client: Client,
+    pub nodes: NodeSet,
+    pub hub: String,
+    pub config_path: std::path::PathBuf,
+    pub stepping: &'static str,
+}
+
+/// Extra flags per node.
+#[derive(Debug, Clone, Default)]
+pub struct Flags {
+    pub plant: Vec<String>,
+    pub controller: Vec<String>,
+    pub observer: Vec<String>,
+}
+
+/// Words of a flag string, e.g. `"--inject-faults drop=0.1"`.
+pub fn words(s: &str) -> Vec<String> {
+    s.split_whitespace().map(str::to_string).collect()
+}
+
+/// The three nodes with the controller in `case`.
+pub fn start(tag: &str, config: &Config, stepping: &'static str, case: &str) -> Stack {
+    start_with(
+        tag,
+        config,
+        stepping,
+        &Flags {
+            controller: words(&format!("--case {case}")),
+            ..Flags::default()
+        },
+    )
+}
+
+/// The three nodes with extra flags.
+pub fn start_with(tag: &str, config: &Config, stepping: &'static str, flags: &Flags) -> Stack {
+    let (_, path) = config_file(tag, config.trajectory.turns);
+    std::fs::write(&path, toml::to_string(config).unwrap()).unwrap();
+    let hub = free_endpoint().unwrap();
+    let client = Client::connect(
+        &BusOptions {
+            mode: Some("router".into()),
+            listen: vec![hub.clone()],
+            ..Default::default()
+        },
+        "r0",
+    )
+    .unwrap();
+    let nodes = NodeSet::launch(&LaunchOptions {
+        bin_dir: bin_dir(),
+        robot: "r0".into(),
+        stepping: stepping.into(),
+        config: Some(path.clone()),
+        zenoh: None,
+        hub: hub.clone(),
+        plant_args: flags.plant.clone(),
+        controller_args: flags.controller.clone(),
+        observer_args: flags.observer.clone(),
+    })
+    .unwrap();
+    client
+        .wait_alive(
+            &["plant", "observer", "controller"],
+            Duration::from_secs(20),
+        )
+        .unwrap();
+    Stack {
+        client,
+        nodes,
+        hub,
+        config_path: path,
+        stepping,
+    }
+}
+
+impl Stack {
+    pub fn pid(&self, node: &str) -> u32 {
+        self.nodes
+            .pids()
+            .into_iter()
+            .find(|(n, _)| n == node)
+            .map(|(_, p)| p)
+            .unwrap()
+    }
+
+    pub fn sigkill(&self, node: &str) {
+        kill(Pid::from_raw(self.pid(node) as i32), Signal::SIGKILL).unwrap();
+    }
+
+    pub fn stats(&self, node: &str) -> NodeStats {
+        self.client.stats(node).unwrap()
+    }
+
+    pub fn counter(&self, node: &str, name: &str) -> u64 {
+        let s = self.stats(node);
+        s.counters
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| *v)
+            .unwrap_or_else(|| panic!("{node} has no counter {name}: {s:?}"))
+    }
+
+    pub fn truth(&self) -> panto_bus::Subscriber<Truth> {
+        self.client
+            .bus
+            .subscriber(&keys::truth("r0"), 4096)
+            .unwrap()
+    }
+
+    /// `pantograph <args> --connect <hub>`.
+    pub fn cli(&self, args: &[&str]) -> Command {
+        let mut cmd = Command::new(binary("pantograph"));
+        cmd.args(args).args(["--connect", &self.hub]);
+        cmd
+    }
+
+    pub fn status(&self) -> serde_json::Value {
+        let out = self.cli(&["status", "--json"]).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    }
+
+    /// Waits (bounded) until `done` holds for the plant's stats (a plant that does not answer
+    /// yet, e.g. one starting, is waited for too).
+    pub fn wait_plant(&self, what: &str, within: Duration, done: impl Fn(&NodeStats) -> bool) {
+        let deadline = Instant::now() + within;
+        loop {
+            let s = self.client.stats("plant");
+            if s.as_ref().is_ok_and(&done) {
+                return;
+            }
+            assert!(Instant::now() < deadline, "{what} within {within:?}: {s:?}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Starts another observer process, connected to the hub.
+    pub fn restart_observer(&self) -> Reaped {
+        Reaped(self.spawn("observer", &[]).spawn().unwrap())
+    }
+
+    /// Another process of `binary` (plant-sim, controller, observer) for robot r0, connected
+    /// to the hub and to every node of the stack, with `extra` flags; not started.
+    pub fn spawn(&self, binary_name: &str, extra: &[&str]) -> Command {
+        let listen = free_endpoint().unwrap();
+        let mut cmd = Command::new(binary(binary_name));
+        cmd.args(["--robot", "r0", "--stepping", self.stepping, "--config"])
+            .arg(&self.config_path)
+            .args(["--connect", &self.hub, "--listen", &listen])
+            .args(extra)
+            .stdin(Stdio::null());
+        cmd
+    }
+}
+
+/// The newest truth sample, waiting (bounded) for one.
+pub fn newest<M: panto_protocol::Message>(truth: &mut panto_bus::Subscriber<M>) -> M {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut last = None;
+    loop {
+        while let Some(t) = truth.try_recv() {
+            last = Some(t);
+        }
+        if let Some(t) = last {
+            return t;
+        }
+        assert!(Instant::now() < deadline, "no truth sample");
+        if let Some(t) = truth.recv_timeout(Duration::from_millis(100)) {
+            last = Some(t);
+        }
+    }
+}
+
+pub fn circle(stack: &Stack, turns: &str) {
+    let out = stack
+        .cli(&["circle", "--diameter", "100um", "--turns", turns])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+pub fn assert_at_rest(truth: &Truth) {
+    let finite = truth
+        .q_rad
+        .iter()
+        .chain(&truth.qd_rad_s)
+        .chain(&truth.position_m)
+        .chain(&truth.torque_nm)
+        .all(|v| v.is_finite());
+    assert!(finite, "NaN or infinity in the truth: {truth:?}");
+    assert_eq!(truth.torque_nm, [0.0, 0.0], "torque is cut: {truth:?}");
+    assert!(
+        truth
+            .qd_rad_s
+            .iter()
+            .all(|w| w.abs() <= panto_plant_sim::REST_RAD_S),
+        "at rest: {truth:?}"
+    );
+}
+
+/// `circle --wait --json` as a child process; returns its max error in µm.
+pub fn circle_wait(stack: &Stack, turns: &str) -> std::process::Child {
+    stack
+        .cli(&[
+            "circle",
+            "--diameter",
+            "100um",
+            "--turns",
+            turns,
+            "--wait",
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+pub fn max_error(child: std::process::Child) -> f64 {
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v["cases"][0]["max_um"].as_f64().unwrap()
+}
