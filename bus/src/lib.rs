@@ -375,6 +375,16 @@ impl Bus {
         Ok(out)
     }
 
+    /// Puts raw bytes on `key`, bypassing the codec (tools and fault tests: a node must
+    /// survive whatever arrives).
+    pub fn put_raw(&self, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
+        self.session
+            .put(key.to_string(), payload)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_err(format!("put {key}")))
+    }
+
     /// Closes the session (liveliness tokens disappear at once for the others).
     pub fn close(self) -> Result<(), BusError> {
         self.session
