@@ -155,6 +155,8 @@ pub fn run(
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "controller up");
     while !is_set(shutdown) {
         node.serve()?;
+        // Drained even while stopped: an undrained queue would push back on the observer.
+        node.drain_estimates();
         match stepping {
             Stepping::Lockstep => {
                 if let Some(s) = node.sensors.recv_timeout(POLL) {
@@ -292,11 +294,15 @@ impl ControllerNode<'_> {
         Ok(())
     }
 
-    /// Lockstep: Estimate(seq − d), waited for; realtime: the newest one.
-    fn estimate_for(&mut self, seq: u64) -> Option<Estimate> {
+    fn drain_estimates(&mut self) {
         while let Some(e) = self.estimates.try_recv() {
             self.remember(e);
         }
+    }
+
+    /// Lockstep: Estimate(seq − d), waited for; realtime: the newest one.
+    fn estimate_for(&mut self, seq: u64) -> Option<Estimate> {
+        self.drain_estimates();
         match self.stepping {
             Stepping::Realtime => self
                 .recent

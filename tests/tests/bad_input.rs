@@ -227,6 +227,15 @@ fn fuzz(stack: &Stack, stop: &AtomicBool) -> Sent {
                 "{key}: {replies:?}"
             );
         }
+        // The observer's newest estimate (none for a moment after a reset: an error reply).
+        let replies = ask(keys::estimate("r0"), rng.vec(32));
+        assert!(
+            replies.len() == 1
+                && replies[0]
+                    .as_ref()
+                    .map_or_else(|e| e.contains("no estimate yet"), |_| true),
+            "estimate: {replies:?}"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     sent
