@@ -126,10 +126,16 @@ impl Runs {
         self.current
     }
 
-    /// A reset announced `epoch` (None: whichever run comes next).
+    /// A reset announced `epoch` (None: whichever run comes next, the current one included).
+    /// The run replaced is left behind, unless the reset announces that same run again.
     pub fn reset(&mut self, epoch: Option<u32>) {
-        if let Some(old) = self.current.take() {
-            self.leave(old);
+        if let (Some(old), Some(new)) = (self.current, epoch) {
+            if old != new {
+                self.leave(old);
+            }
+        }
+        if let Some(new) = epoch {
+            self.left.retain(|e| *e != new);
         }
         self.pinned = epoch;
         self.current = epoch;
@@ -164,9 +170,18 @@ mod tests {
         assert_eq!(runs.follow(9), Run::NotFollowed);
         assert_eq!(runs.follow(7), Run::NotFollowed);
         assert_eq!(runs.current(), Some(3));
-        // A reset without a run: whichever comes next.
+        // A reset without a run: whichever comes next, the current one included.
         runs.reset(None);
-        assert_eq!(runs.follow(4), Run::Started { previous: None });
+        assert_eq!(runs.follow(3), Run::Started { previous: None });
+        assert_eq!(runs.follow(3), Run::Same);
+        // A reset announcing the current run again, or a run left long ago: followed.
+        runs.reset(Some(3));
+        assert_eq!(runs.follow(3), Run::Started { previous: None });
+        assert_eq!(runs.follow(3), Run::Same);
+        runs.reset(Some(7));
+        assert_eq!(runs.follow(7), Run::Started { previous: None });
+        assert_eq!(runs.follow(7), Run::Same);
+        assert_eq!(runs.follow(3), Run::NotFollowed);
     }
 
     fn at(epoch: u32, seq: u64) -> Header {
