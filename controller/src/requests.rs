@@ -116,7 +116,11 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(3000))]
+        // A fixed seed: the suite is deterministic; change it to explore further.
+        #![proptest_config(ProptestConfig {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_0005),
+            ..ProptestConfig::with_cases(3000)
+        })]
 
         /// Whatever the circle, the handler does not panic; an accepted one gives finite
         /// references and finite, limited currents; a refused one changes nothing.

@@ -204,15 +204,23 @@ impl Circle {
     /// dynamics M q̈ + b + g + friction along the reference, through the first ramp and one
     /// cruising turn), with the joint that needs it.
     pub fn peak_current_a(&self, robot: &RobotParams) -> Result<(f64, usize), String> {
-        let span = (self.ramp_s + self.period_s).min(self.duration_s());
+        let duration = self.duration_s();
+        let span = (self.ramp_s + self.period_s).min(duration);
         let n = 720;
-        // Joint rates by central differences of the inverse kinematics.
-        let h = 1e-4 * self.period_s.min(1.0);
+        // Joint rates by central differences of the inverse kinematics, inside [0, duration]
+        // however short the circle (found by the property test: a clamp with crossed bounds
+        // panicked on a circle shorter than two steps h).
+        let h = (1e-4 * self.period_s.min(1.0)).min(duration / 4.0);
+        if !(h.is_finite() && h > 0.0) {
+            return Err(format!("no rates over a circle of {duration} s"));
+        }
         let per_amp = robot.gear_ratio * robot.torque_constant_nm_per_a;
         let joints = |t: f64| inverse(&robot.links, self.sample(t).position_m);
         let mut peak = (0.0, 0);
         for i in 0..=n {
-            let t = (span * f64::from(i) / f64::from(n)).clamp(h, self.duration_s() - h);
+            let t = (span * f64::from(i) / f64::from(n))
+                .max(h)
+                .min(duration - h);
             let (qm, q, qp) = (
                 joints(t - h).map_err(|e| e.to_string())?,
                 joints(t).map_err(|e| e.to_string())?,
@@ -373,6 +381,14 @@ mod tests {
         );
         let limit = FEEDFORWARD_CURRENT_SHARE * cfg.robot.current_limit_a;
         assert!(moderate < limit, "{moderate} A for a 10 mm circle in 2 s");
+        // Shorter than two difference steps: an answer, not a panic.
+        let blink = Circle {
+            period_s: 1e-9,
+            turns: 1e-3,
+            ramp_s: 0.0,
+            ..circle()
+        };
+        assert!(blink.peak_current_a(&cfg.robot).is_ok_and(|(i, _)| i > 1e3));
         // Ten times faster needs about a hundred times the acceleration.
         assert!(
             faster > 20.0 * moderate,

@@ -392,7 +392,10 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(20_000))]
+        #![proptest_config(ProptestConfig {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_0001),
+            ..ProptestConfig::with_cases(20_000)
+        })]
 
         /// Valid messages with bytes flipped, cut or appended, and huge length prefixes
         /// spliced in: decoding any of them as any type only ever fails cleanly.
