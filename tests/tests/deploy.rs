@@ -450,7 +450,7 @@ fn spawn_logged(
 }
 
 /// Puts Command(seq) for seq in `seqs` on the command key, as a rogue would.
-fn rogue_commands(session: &Path, endpoint: &str, seqs: std::ops::Range<u64>) {
+fn rogue_commands(session: &Path, endpoint: &str, count: u64) {
     let bus = panto_bus::Bus::open(&panto_bus::BusOptions {
         config_file: Some(session.to_path_buf()),
         connect: vec![endpoint.to_string()],
@@ -463,10 +463,24 @@ fn rogue_commands(session: &Path, endpoint: &str, seqs: std::ops::Range<u64>) {
             panto_bus::StreamQos::Control,
         )
         .unwrap();
+    // The rogue reads the plant's run off the sensor stream (anyone may subscribe), so that
+    // its commands are not stale by run: only access control can stop them.
+    let mut sensors = bus
+        .subscriber::<panto_protocol::Sensors>(&panto_protocol::keys::sensors("r0"), 64)
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    // And the step it waits at: Command(k), Command(k + 1)… would each step it.
+    let (epoch, k) = loop {
+        if let Some(s) = sensors.recv_timeout(Duration::from_millis(100)) {
+            break (s.header.epoch, s.header.seq);
+        }
+        assert!(Instant::now() < deadline, "the rogue sees no sensor sample");
+    };
+    drop(sensors);
     std::thread::sleep(Duration::from_millis(500));
-    for seq in seqs {
+    for seq in k..k + count {
         let command = panto_protocol::Command {
-            header: panto_protocol::Header::new(seq, 0),
+            header: panto_protocol::Header::new(seq, 0).in_epoch(epoch),
             current_a: [0.5, -0.5],
         };
         publisher.put(&command).unwrap();
@@ -485,7 +499,15 @@ fn plant_steps(session: &Path, endpoint: &str) -> u64 {
         "r0",
     )
     .unwrap();
-    client.stats("plant").unwrap().steps
+    // Steps taken on a command: the plant's own braking steps (a robot left moving with no
+    // controller alive is braked to rest) are not commands.
+    let s = client.stats("plant").unwrap();
+    let braked = s
+        .counters
+        .iter()
+        .find(|(n, _)| n == "braked_steps")
+        .map_or(0, |(_, v)| *v);
+    s.steps - braked
 }
 
 #[test]
@@ -564,7 +586,7 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     };
     status(&dir);
     assert_eq!(plant_steps(&supervisor, &ep), 0);
-    rogue_commands(&supervisor, &ep, 0..20);
+    rogue_commands(&supervisor, &ep, 20);
     let moved = plant_steps(&supervisor, &ep);
     assert!(
         moved >= 10,
@@ -586,7 +608,7 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
         "the supervisor may query: {s}"
     );
     let before = plant_steps(&supervisor, &ep);
-    rogue_commands(&supervisor, &ep, before..before + 20);
+    rogue_commands(&supervisor, &ep, 20);
     let after = plant_steps(&supervisor, &ep);
     assert_eq!(
         before, after,
