@@ -242,7 +242,15 @@ fn sample_loss_and_reordering_in_realtime_are_counted_and_late_samples_never_use
         .count();
     assert_eq!(backwards, 0, "commands answered a late sample");
 
-    let c = |name: &str| stack.counter("controller", name);
+    // One snapshot: the realtime loop runs on between two stats queries.
+    let snapshot = stack.stats("controller");
+    let c = |name: &str| {
+        snapshot
+            .counters
+            .iter()
+            .find(|(n, _)| n == name)
+            .map_or(0, |(_, v)| *v)
+    };
     let (dropped, late) = (c("injected_dropped"), c("injected_late"));
     assert!(
         dropped > 50 && late > 50,
