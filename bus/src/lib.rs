@@ -263,6 +263,28 @@ impl Bus {
         })
     }
 
+    /// A subscriber that hands every sample, undecoded, to `on_sample` on zenoh's receive
+    /// thread, so nothing queues in zenoh: `on_sample` must return at once (push into a queue
+    /// of its own), or it pushes back on every publisher of `key_expr`. For recorders.
+    pub fn subscribe_raw(
+        &self,
+        key_expr: &str,
+        on_sample: impl Fn(RawSample) + Send + Sync + 'static,
+    ) -> Result<RawSubscriber, BusError> {
+        let inner = self
+            .session
+            .declare_subscriber(key_expr.to_string())
+            .callback(move |sample| {
+                on_sample(RawSample {
+                    key: sample.key_expr().as_str().to_string(),
+                    payload: sample.payload().to_bytes().into_owned(),
+                })
+            })
+            .wait()
+            .map_err(zenoh_err(format!("declare subscriber {key_expr}")))?;
+        Ok(RawSubscriber { _inner: inner })
+    }
+
     pub fn queryable(&self, key: &str) -> Result<Queryable, BusError> {
         let inner = self
             .session
@@ -475,6 +497,18 @@ impl Default for RateLimit {
 }
 
 /// Typed subscriber with a bounded queue.
+/// One sample as received: its key and undecoded payload.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RawSample {
+    pub key: String,
+    pub payload: Vec<u8>,
+}
+
+/// Undeclares its callback subscriber when dropped.
+pub struct RawSubscriber {
+    _inner: zenoh::pubsub::Subscriber<()>,
+}
+
 pub struct Subscriber<M> {
     inner: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
     key: String,

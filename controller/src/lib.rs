@@ -312,6 +312,7 @@ impl Controller {
         Command {
             header: Header::new(seq, sensors.header.stamp_ns).in_epoch(sensors.header.epoch),
             current_a: current.into(),
+            estimate_seq: estimate.map(|e| e.header.seq),
         }
     }
 

@@ -22,8 +22,9 @@ use panto_bus::node::{injected_counters, is_set, LatencyWindow, RateMeter, Stepp
 use panto_bus::{Bus, BusError, Publisher, Queryable, Request, StreamQos, Subscriber};
 use panto_model::Config;
 use panto_protocol::{
-    keys, Ack, Arrival, Command, ConfigReply, ConfigRequest, ControllerStatus, Estimate, Header,
-    MotionState, NodeStats, ResetRequest, Run, Runs, Sensors, StreamOrder, TrajectoryRequest,
+    keys, Ack, Arrival, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerEvent,
+    ControllerStatus, Estimate, Header, MotionState, NodeStats, ResetRequest, Run, Runs, Sensors,
+    StreamOrder, TrajectoryCommand, TrajectoryRequest,
 };
 
 use crate::requests::{apply_config, apply_trajectory};
@@ -64,6 +65,12 @@ struct ControllerNode<'a> {
     stepping: Stepping,
     controller: Controller,
     commands: Publisher<Command>,
+    /// State changes, each published with the first step it applies to (for recordings).
+    events: Publisher<ControllerEvent>,
+    /// Changes made since the last step, announced with the next one.
+    unannounced: Vec<ControllerChange>,
+    /// The configuration as TOML, carried by each `Fresh` event.
+    config_toml: String,
     sensors: Subscriber<Sensors>,
     estimates: Subscriber<Estimate>,
     queries: [Queryable; 5],
@@ -128,6 +135,9 @@ pub fn run(
         stepping,
         controller: Controller::from_config(config, mode)?,
         commands: bus.publisher(&keys::command(robot), StreamQos::Control)?,
+        events: bus.publisher(&keys::controller_event(robot), StreamQos::Control)?,
+        unannounced: Vec::with_capacity(8),
+        config_toml: toml::to_string(config).unwrap_or_default(),
         sensors: bus.subscriber(&keys::sensors(robot), 64)?,
         estimates: bus.subscriber(&keys::estimate(robot), 256)?,
         queries: [
@@ -152,6 +162,7 @@ pub fn run(
         estimate_age: LatencyWindow::new(4096),
         rate: RateMeter::new(),
     };
+    node.fresh();
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "controller up");
     while !is_set(shutdown) {
         node.serve()?;
@@ -236,10 +247,13 @@ impl ControllerNode<'_> {
                     tracing::warn!("gains not carried over the plant restart: {e}");
                 }
                 self.controller = c;
+                self.fresh();
             }
             Err(e) => {
                 tracing::warn!("controller kept, trajectory stopped: {e}");
                 self.controller.stop();
+                self.unannounced
+                    .push(ControllerChange::Trajectory(TrajectoryCommand::Stop));
             }
         }
         self.estimate_age.clear();
@@ -280,6 +294,12 @@ impl ControllerNode<'_> {
         let received = Instant::now();
         let seq = s.header.seq;
         let estimate = self.estimate_for(seq);
+        for change in self.unannounced.drain(..) {
+            self.events.put(&ControllerEvent {
+                header: s.header,
+                change,
+            })?;
+        }
         if let Some(e) = estimate.filter(|e| e.header.seq <= seq) {
             let period_us = self.controller.control().period_s() * 1e6;
             self.estimate_age
@@ -411,6 +431,8 @@ impl ControllerNode<'_> {
             Some(Err(e)) => ack(false, format!("request: {e}")),
             Some(Ok(r)) => match apply_trajectory(&mut self.controller, &r) {
                 Ok(()) => {
+                    self.unannounced
+                        .push(ControllerChange::Trajectory(r.command));
                     self.last_command = None;
                     ack(true, String::new())
                 }
@@ -431,7 +453,15 @@ impl ControllerNode<'_> {
         let outcome = match self.queries[1].decode::<ConfigRequest>(request) {
             None => Ok(()),
             Some(Err(e)) => Err(format!("request: {e}")),
-            Some(Ok(r)) => apply_config(&mut self.controller, &r),
+            Some(Ok(r)) => apply_config(&mut self.controller, &r).map(|()| {
+                let reads_only = r.measurement.is_none()
+                    && r.dob.is_none()
+                    && r.kp_per_s2.is_none()
+                    && r.kv_per_s.is_none();
+                if !reads_only {
+                    self.unannounced.push(ControllerChange::Config(r));
+                }
+            }),
         };
         let mode = self.controller.mode();
         let control = self.controller.control();
@@ -465,6 +495,7 @@ impl ControllerNode<'_> {
                 match Controller::from_config(self.config, mode) {
                     Ok(c) => {
                         self.controller = c;
+                        self.fresh();
                         self.recent.clear();
                         self.estimate_age.clear();
                         self.observer_lost = None;
@@ -481,6 +512,24 @@ impl ControllerNode<'_> {
             }
         };
         request.reply(&reply)
+    }
+
+    /// Announces a fresh controller (what came before it no longer matters).
+    fn fresh(&mut self) {
+        let mode = self.controller.mode();
+        let control = self.controller.control();
+        let fresh = ControllerChange::Fresh {
+            measurement: mode.measurement,
+            dob: mode.dob,
+            kp_per_s2: control.kp_per_s2,
+            kv_per_s: control.kv_per_s,
+            rate_hz: control.rate_hz,
+            estimate_delay_steps: control.estimate_delay_steps,
+            lockstep: self.stepping == Stepping::Lockstep,
+            config_toml: self.config_toml.clone(),
+        };
+        self.unannounced.clear();
+        self.unannounced.push(fresh);
     }
 
     fn status(&self) -> ControllerStatus {

@@ -18,6 +18,7 @@ fn plant_step(c: &mut Criterion) {
     let command = Command {
         header: Header::new(0, 0),
         current_a: [1e-3, -1e-3],
+        estimate_seq: None,
     };
     c.bench_function("plant step (4 RK4 sub-steps)", |b| {
         b.iter(|| {

@@ -302,6 +302,7 @@ mod tests {
         Command {
             header: Header::new(0, 0),
             current_a: current,
+            estimate_seq: None,
         }
     }
 

@@ -45,6 +45,11 @@ pub fn estimate(robot: &str) -> String {
     format!("panto/{robot}/observer/estimate")
 }
 
+/// The controller's state changes, each stamped with the first step it applies to.
+pub fn controller_event(robot: &str) -> String {
+    format!("panto/{robot}/controller/event")
+}
+
 /// Queryable: circle, hold or stop.
 pub fn trajectory(robot: &str) -> String {
     format!("panto/{robot}/controller/trajectory")

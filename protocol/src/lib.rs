@@ -11,6 +11,7 @@
 //! Field and variant order is the wire format: append only (golden byte tests pin it).
 //! Vectors are `[f64; 2]` in SI units, joint order (q1, q4) and task order (x, y).
 
+use schemars::JsonSchema;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 pub mod keys;
@@ -21,10 +22,10 @@ pub use order::{Arrival, Run, Runs, StreamOrder};
 pub use requests::*;
 
 /// Version stamped on every message; decode refuses any other.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Carried first by every message.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Header {
     pub version: u16,
     /// The run the sample belongs to: set by a reset, so that samples of an earlier run still
@@ -65,7 +66,7 @@ pub mod sensor_flags {
 }
 
 /// Raw sensor readings at step k, as real drivers would report them.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Sensors {
     pub header: Header,
     /// Quadrature encoder counts of motors 1 and 4 (homing offset included).
@@ -79,7 +80,7 @@ pub struct Sensors {
 }
 
 /// Ground truth at step k: for evaluation and recording only, never read by the controller.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Truth {
     pub header: Header,
     pub q_rad: [f64; 2],
@@ -90,14 +91,17 @@ pub struct Truth {
 }
 
 /// The controller's answer to Sensors(k): motor currents to hold until the next step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Command {
     pub header: Header,
     pub current_a: [f64; 2],
+    /// Step index of the estimate this command used (None: it used none), so that a recording
+    /// replays bit for bit in realtime too, where the controller takes the newest estimate.
+    pub estimate_seq: Option<u64>,
 }
 
 /// The observer's disturbance estimates from Sensors(k).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Estimate {
     pub header: Header,
     /// False until the filters have started, after a reset, or on a non-finite result.
@@ -127,7 +131,8 @@ impl_message!(
     ConfigReply,
     ControllerStatus,
     ResetRequest,
-    NodeStats
+    NodeStats,
+    ControllerEvent
 );
 
 /// Why bytes could not be decoded.
@@ -209,7 +214,7 @@ mod tests {
         assert_eq!(
             hex,
             concat!(
-                "01",
+                "02",
                 "00",
                 "07",
                 "e0dc2a", // version, epoch, // version, seq, stamp_ns (varints)
@@ -229,9 +234,10 @@ mod tests {
         let c = Command {
             header: Header::new(1, 2),
             current_a: [1.0, -1.0],
+            estimate_seq: Some(0),
         };
         let hex: String = encode(&c).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(hex, "01000102000000000000f03f000000000000f0bf");
+        assert_eq!(hex, "02000102000000000000f03f000000000000f0bf0100");
     }
 
     #[test]
@@ -246,7 +252,7 @@ mod tests {
                 expected: PROTOCOL_VERSION
             }
         );
-        assert!(err.to_string().contains('9') && err.to_string().contains('1'));
+        assert!(err.to_string().contains('9') && err.to_string().contains('2'));
     }
 
     #[test]
@@ -278,7 +284,7 @@ mod tests {
         };
         let text = String::from_utf8(encode_json(&e)).unwrap();
         assert!(
-            text.starts_with("{\"header\":{\"version\":1,\"epoch\":0,\"seq\":4"),
+            text.starts_with("{\"header\":{\"version\":2,\"epoch\":0,\"seq\":4"),
             "{text}"
         );
         assert!(
@@ -286,15 +292,15 @@ mod tests {
             "{text}"
         );
         assert_eq!(decode_json::<Estimate>(text.as_bytes()).unwrap(), e);
-        let wrong = text.replace("\"version\":1", "\"version\":2");
+        let wrong = text.replace("\"version\":2", "\"version\":1");
         assert!(matches!(
             decode_json::<Estimate>(wrong.as_bytes()),
-            Err(DecodeError::Version { found: 2, .. })
+            Err(DecodeError::Version { found: 1, .. })
         ));
-        let req = r#"{"header":{"version":1,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
+        let req = r#"{"header":{"version":2,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
         let parsed: TrajectoryRequest = decode_json(req.as_bytes()).unwrap();
         assert!(matches!(parsed.command, TrajectoryCommand::Circle(c) if c.radius_m == 5e-5));
-        let stop = r#"{"header":{"version":1,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
+        let stop = r#"{"header":{"version":2,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
         assert_eq!(
             decode_json::<TrajectoryRequest>(stop.as_bytes())
                 .unwrap()

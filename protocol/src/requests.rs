@@ -4,12 +4,13 @@
 //! a request payload is read in the same format as the reply. JSON field names are the Rust
 //! field names below, enum variants are snake_case.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::Header;
 
 /// Where the controller measures the robot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Measurement {
     /// Motor encoders, mapped through the nominal kinematics.
@@ -19,7 +20,7 @@ pub enum Measurement {
 }
 
 /// A circle in task space (SI units), as on the wire.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CircleParams {
     pub center_m: [f64; 2],
     pub radius_m: f64,
@@ -28,7 +29,7 @@ pub struct CircleParams {
     pub ramp_s: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TrajectoryCommand {
     Circle(CircleParams),
@@ -56,7 +57,7 @@ pub struct Ack {
 
 /// Query payload on `panto/<robot>/controller/config`; absent fields are left as they are.
 /// An empty request (every field `None`) only reads the configuration.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ConfigRequest {
     pub header: Header,
     pub measurement: Option<Measurement>,
@@ -145,4 +146,35 @@ pub struct NodeStats {
     pub latency_max_us: f64,
     /// Other counters, by name.
     pub counters: Vec<(String, u64)>,
+}
+
+/// What changed in the controller, as [`ControllerEvent::change`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerChange {
+    /// A fresh controller (start, reset, plant restart): stopped, in this mode, with these gains.
+    Fresh {
+        measurement: Measurement,
+        dob: bool,
+        kp_per_s2: f64,
+        kv_per_s: f64,
+        rate_hz: f64,
+        estimate_delay_steps: u32,
+        lockstep: bool,
+        /// The configuration file the controller runs with (TOML), for replay.
+        config_toml: String,
+    },
+    /// An accepted trajectory request.
+    Trajectory(TrajectoryCommand),
+    /// An accepted configuration request (as it was sent).
+    Config(ConfigRequest),
+}
+
+/// Published on `panto/<robot>/controller/event` for each change of the controller's state,
+/// stamped with the first step it applies to (`header.seq`, `header.epoch`): with the Sensors
+/// and Estimates, enough to replay a recording in-process bit for bit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ControllerEvent {
+    pub header: Header,
+    pub change: ControllerChange,
 }

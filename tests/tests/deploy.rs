@@ -482,6 +482,7 @@ fn rogue_commands(session: &Path, endpoint: &str, count: u64) {
         let command = panto_protocol::Command {
             header: panto_protocol::Header::new(seq, 0).in_epoch(epoch),
             current_a: [0.5, -0.5],
+            estimate_seq: None,
         };
         publisher.put(&command).unwrap();
         std::thread::sleep(Duration::from_millis(10));
