@@ -8,6 +8,11 @@
 //! - [`tolerance`]: Monte Carlo over random link-length errors, on every core;
 //! - [`metrics`]: absolute and offset-removed error statistics;
 //! - [`report`]: tables for people, JSON for scripts;
+//! - [`recording`]: MCAP recordings (JSON with schemas, and the postcard bytes), written and
+//!   read; [`recorder`]: the live recorder on the bus;
+//! - [`replay`]: a recording fed to a controller in-process, compared bit for bit;
+//! - [`output`]: the recordings and figures `experiment` and `demo` write;
+//! - [`plot`]: figures of a run (path, error, torques, disturbance estimate);
 //! - [`launcher`] and [`manifest`]: starting nodes on this machine, or this host's share of a
 //!   multi-host deployment.
 
@@ -18,5 +23,10 @@ pub mod experiment;
 pub mod launcher;
 pub mod manifest;
 pub mod metrics;
+pub mod output;
+pub mod plot;
+pub mod recorder;
+pub mod recording;
+pub mod replay;
 pub mod report;
 pub mod tolerance;

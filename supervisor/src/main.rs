@@ -1,7 +1,7 @@
 //! `pantograph`: the supervisor command line. Parses arguments, loads the configuration and
 //! calls the library; every error is one line on stderr and a non-zero exit code.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
@@ -9,8 +9,9 @@ use clap::{Parser, Subcommand};
 use panto_controller::Case;
 use panto_model::units::{parse_frequency_hz, parse_length_m};
 use panto_model::Config;
-use panto_supervisor::experiment::{run_experiment, CircleSpec, DEFAULT_CIRCLES};
-use panto_supervisor::{report, tolerance};
+use panto_supervisor::experiment::{run_experiment, CaseResult, CircleSpec, DEFAULT_CIRCLES};
+use panto_supervisor::recording::Recording;
+use panto_supervisor::{output, plot, replay, report, tolerance};
 
 mod remote;
 
@@ -60,6 +61,37 @@ enum Command {
     Status(remote::StatusArgs),
     /// The observer's live disturbance estimate.
     Estimate(remote::EstimateArgs),
+    /// Record every stream of a robot into an MCAP file (Foxglove, the mcap tools), until
+    /// --duration or Ctrl-C.
+    Record(remote::RecordArgs),
+    /// Feed a recording's Sensors and Estimates to a controller in-process and check that it
+    /// gives the recorded Commands bit for bit.
+    Replay {
+        /// The recording (.mcap).
+        file: PathBuf,
+        /// Replay against this configuration (TOML) instead of the one the controller
+        /// announced in the recording (to see what a change would have commanded).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Draw a recording's last circle: reference vs actual path (µm around the centre), error,
+    /// torques and disturbance estimate.
+    Plot {
+        /// The recording (.mcap).
+        file: PathBuf,
+        /// The figure: .png or .svg.
+        #[arg(short, long, value_name = "FIG")]
+        output: PathBuf,
+        /// Size in pixels, WIDTHxHEIGHT.
+        #[arg(long, default_value = "900x1200", value_parser = parse_size)]
+        size: (u32, u32),
+        /// Configuration of the run (PSD resolution, rate); default: the recorded one.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
     /// Run the paper's four cases in-process on its circles and print the error table.
     Experiment {
         #[command(flatten)]
@@ -73,6 +105,12 @@ enum Command {
         /// Turns per circle (overrides trajectory.turns; scored after the first period).
         #[arg(long)]
         turns: Option<f64>,
+        /// Folder for one recording and one figure per case, and the joint-vs-task figure.
+        #[arg(long, default_value = "out", value_name = "DIR")]
+        out: PathBuf,
+        /// Only the table: no recordings or figures.
+        #[arg(long)]
+        no_out: bool,
     },
     /// Monte Carlo over random link-length errors: joint vs task measurement.
     Tolerance {
@@ -119,6 +157,17 @@ pub fn parse_circle(s: &str) -> Result<CircleSpec, String> {
     s.parse()
 }
 
+/// `WIDTHxHEIGHT` in pixels, e.g. 1200x900.
+pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let bad = || format!("size {s:?}: expected WIDTHxHEIGHT in pixels, e.g. 1200x900");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (w, h): (u32, u32) = (w.parse().map_err(|_| bad())?, h.parse().map_err(|_| bad())?);
+    if !(64..=10_000).contains(&w) || !(64..=10_000).contains(&h) {
+        return Err(format!("size {s:?}: each side must be 64 to 10000 pixels"));
+    }
+    Ok((w, h))
+}
+
 fn load_config(common: &Common) -> Result<Config> {
     let mut config = remote::load_config_file(common.config.as_deref())?;
     if let Some(rate) = common.rate {
@@ -139,11 +188,33 @@ fn run(cli: Cli) -> Result<()> {
         Command::Dob(args) => remote::dob(args)?,
         Command::Status(args) => remote::status(args)?,
         Command::Estimate(args) => remote::estimate(args)?,
+        Command::Record(args) => remote::record(args)?,
+        Command::Replay { file, config, json } => {
+            let config = config
+                .map(|path| remote::load_config_file(Some(&path)))
+                .transpose()?;
+            replay(&file, config.as_ref(), json)?;
+        }
+        Command::Plot {
+            file,
+            output,
+            size,
+            config,
+        } => {
+            let config = config
+                .map(|path| remote::load_config_file(Some(&path)))
+                .transpose()?;
+            let trace = output::trace_of_recording(&file, config.as_ref())?;
+            plot::draw(&[&trace], &output, size)?;
+            println!("{}: {}", output.display(), trace.title);
+        }
         Command::Experiment {
             common,
             cases,
             circles,
             turns,
+            out,
+            no_out,
         } => {
             let mut config = load_config(&common)?;
             if let Some(turns) = turns {
@@ -151,7 +222,14 @@ fn run(cli: Cli) -> Result<()> {
                 config.validate().context("--turns")?;
             }
             let cases: Vec<Case> = cases.into_iter().map(|c| c.0).collect();
-            let results = run_experiment(&config, &cases, &circles, common.seed)?;
+            let (results, written) = if no_out {
+                (
+                    run_experiment(&config, &cases, &circles, common.seed)?,
+                    vec![],
+                )
+            } else {
+                experiment_with_outputs(&config, &cases, &circles, common.seed, &out)?
+            };
             if common.json {
                 println!("{}", serde_json::json!({ "cases": results }));
             } else {
@@ -164,6 +242,12 @@ fn run(cli: Cli) -> Result<()> {
                 );
                 print!("{}", report::experiment_table(&results));
                 print!("\n{}", report::case_legend(&cases));
+                if !written.is_empty() {
+                    println!("\nWritten to {}:", out.display());
+                    for path in &written {
+                        println!("  {}", path.display());
+                    }
+                }
             }
         }
         Command::Tolerance {
@@ -192,13 +276,89 @@ fn run(cli: Cli) -> Result<()> {
                 cases: cases.into_iter().map(|c| c.0).collect(),
                 threads,
             };
-            let report = tolerance::run(&config, &options, &|_| {})?;
+            let bar = output::progress_bar(samples as u64, "robots");
+            let report = tolerance::run(&config, &options, &|done| bar.set_position(done as u64))?;
+            bar.finish_and_clear();
             if common.json {
                 println!("{}", serde_json::to_string(&report)?);
             } else {
                 print!("{}", report::tolerance_table(&report));
             }
         }
+    }
+    Ok(())
+}
+
+/// The experiment, each case recorded, and the figures.
+fn experiment_with_outputs(
+    config: &Config,
+    cases: &[Case],
+    circles: &[CircleSpec],
+    seed: u64,
+    out: &Path,
+) -> Result<(Vec<CaseResult>, Vec<PathBuf>)> {
+    output::create_dir(out)?;
+    let mut results = Vec::new();
+    let mut written = Vec::new();
+    for spec in circles {
+        let mut traces = Vec::new();
+        for &case in cases {
+            let (result, trace, recording) = output::record_case(config, case, spec, seed, out)?;
+            results.push(result);
+            written.push(recording);
+            traces.push((case, trace));
+        }
+        written.extend(output::write_figures(out, &spec.name, &traces)?);
+    }
+    Ok((results, written))
+}
+
+fn replay(file: &Path, config: Option<&Config>, json: bool) -> Result<()> {
+    let recording = Recording::open(file)?;
+    let runs = recording.runs();
+    let mut reports = Vec::new();
+    let mut errors = Vec::new();
+    for run in &runs {
+        let bar = output::progress_bar(run.commands.len() as u64, "replay");
+        let mut progress = |done: u64, _| bar.set_position(done);
+        match replay::replay_run(run, config, &mut progress) {
+            Ok(r) => reports.push(r),
+            Err(e) => errors.push(e.to_string()),
+        }
+        bar.finish_and_clear();
+    }
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({ "runs": reports, "not_replayed": errors, "malformed": recording.malformed })
+        );
+    } else {
+        for r in &reports {
+            match &r.mismatch {
+                None => println!(
+                    "run {}: {} commands, steps {}..={}: identical bit for bit",
+                    r.epoch, r.commands, r.first_step, r.last_step
+                ),
+                Some(m) => println!(
+                    "run {}: first difference at step {}: recorded {:?} A (estimate {:?}), replayed {:?} A (estimate {:?})",
+                    r.epoch,
+                    m.seq,
+                    m.recorded_current_a,
+                    m.recorded_estimate_seq,
+                    m.replayed_current_a,
+                    m.replayed_estimate_seq
+                ),
+            }
+        }
+        for e in &errors {
+            println!("{e}");
+        }
+    }
+    if reports.is_empty() {
+        bail!("{}: no run could be replayed", file.display());
+    }
+    if reports.iter().any(|r| !r.identical()) {
+        bail!("{}: the replay differs from the recording", file.display());
     }
     Ok(())
 }

@@ -14,7 +14,7 @@ pub struct ErrorStats {
 }
 
 /// Summary of one run's tracking error, in micrometres.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct ErrorSummary {
     pub samples: u64,
     pub rms_um: f64,

@@ -18,7 +18,8 @@ use panto_supervisor::distributed::{collect, run_case};
 use panto_supervisor::experiment::{CaseResult, CircleSpec, Scorer};
 use panto_supervisor::launcher::{default_bin_dir, free_endpoint, LaunchOptions, NodeSet};
 use panto_supervisor::manifest::Loaded;
-use panto_supervisor::report;
+use panto_supervisor::recorder::Recorder;
+use panto_supervisor::{output, report};
 
 use crate::{parse_case, parse_circle, CaseArg};
 
@@ -274,6 +275,12 @@ pub struct DemoArgs {
     /// Print one JSON object, as `experiment --json`.
     #[arg(long)]
     json: bool,
+    /// Folder for one recording and one figure per case, and the joint-vs-task figure.
+    #[arg(long, default_value = "out", value_name = "DIR")]
+    out: PathBuf,
+    /// Only the table: no recordings or figures.
+    #[arg(long)]
+    no_out: bool,
 }
 
 pub fn demo(args: DemoArgs) -> Result<()> {
@@ -297,14 +304,26 @@ pub fn demo(args: DemoArgs) -> Result<()> {
     if !args.json {
         println!("pantograph demo: starting plant-sim, observer and controller on loopback ({hub}), lockstep");
     }
+    if !args.no_out {
+        output::create_dir(&args.out)?;
+    }
     let (client, mut nodes) = launch(&launch_args, &hub, "lockstep", vec![], vec![])?;
     let mut results: Vec<CaseResult> = Vec::new();
+    let mut traces = Vec::new();
+    let mut written = Vec::new();
     let started = std::time::Instant::now();
     for CaseArg(case) in &args.cases {
+        let bar = output::progress_bar(0, case.name());
         let mut progress = |done: u64, total: u64| {
-            if !args.json {
-                eprint!("\r  {:<10} {:>3}%", case.name(), 100 * done / total.max(1));
-            }
+            bar.set_length(total);
+            bar.set_position(done);
+        };
+        let recording = args
+            .out
+            .join(format!("{}.mcap", output::stem(&args.circle, *case)));
+        let recorder = match args.no_out {
+            true => None,
+            false => Some(Recorder::start(&client.bus, &client.robot, &recording)?),
         };
         let result = run_case(
             &client,
@@ -315,10 +334,28 @@ pub fn demo(args: DemoArgs) -> Result<()> {
             None,
             &mut progress,
         );
-        if !args.json {
-            eprintln!();
-        }
+        bar.finish_and_clear();
         results.push(result.map_err(|e| anyhow!("{}: {e}", case.name()))?);
+        if let Some(recorder) = recorder {
+            let summary = recorder.stop()?;
+            if summary.gaps() > 0 || summary.dropped > 0 {
+                tracing::warn!(
+                    gaps = summary.gaps(),
+                    dropped = summary.dropped,
+                    "{}: the recording missed samples",
+                    recording.display()
+                );
+            }
+            traces.push((*case, output::trace_of_recording(&recording, None)?));
+            written.push(recording);
+        }
+    }
+    if !args.no_out {
+        written.extend(output::write_figures(
+            &args.out,
+            &args.circle.name,
+            &traces,
+        )?);
     }
     let elapsed = started.elapsed();
     let killed = nodes.shutdown(Duration::from_secs(3));
@@ -341,9 +378,82 @@ pub fn demo(args: DemoArgs) -> Result<()> {
             "\nThe same run in one process gives the same numbers: `pantograph experiment --circles {} --turns {} --seed {}`",
             args.circle.name, args.turns, args.seed
         );
+        if !written.is_empty() {
+            println!("\nWritten to {}:", args.out.display());
+            for path in &written {
+                println!("  {}", path.display());
+            }
+        }
     }
     if !killed.is_empty() {
         bail!("had to kill {} at shutdown", killed.join(", "));
+    }
+    Ok(())
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecordArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The recording to write (.mcap).
+    file: PathBuf,
+    /// Stop after this long, e.g. 5s (default: at Ctrl-C).
+    #[arg(long, value_parser = parse_time_s)]
+    duration: Option<f64>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn record(args: RecordArgs) -> Result<()> {
+    let client = args.bus.client()?;
+    let shutdown = shutdown_flag()?;
+    let recorder = Recorder::start(&client.bus, &client.robot, &args.file)?;
+    eprintln!(
+        "recording {} into {}{}",
+        keys::all(&client.robot),
+        args.file.display(),
+        match args.duration {
+            Some(d) => format!(" for {d} s"),
+            None => ", Ctrl-C to stop".into(),
+        }
+    );
+    let started = std::time::Instant::now();
+    while !is_set(&shutdown)
+        && args
+            .duration
+            .is_none_or(|d| started.elapsed().as_secs_f64() < d)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let summary = recorder.stop()?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+        return Ok(());
+    }
+    println!(
+        "{:<36} {:>9} {:>6} {:>6} {:>8}",
+        "key", "messages", "gaps", "late", "repeats"
+    );
+    for (key, c) in &summary.streams {
+        println!(
+            "{key:<36} {:>9} {:>6} {:>6} {:>8}",
+            c.messages, c.gaps, c.late, c.repeats
+        );
+    }
+    println!(
+        "{}: {} messages, {} sequence gaps, {} dropped by the recorder, {} malformed",
+        args.file.display(),
+        summary.messages(),
+        summary.gaps(),
+        summary.dropped,
+        summary.malformed
+    );
+    if summary.messages() == 0 {
+        eprintln!(
+            "warning: nothing was published on {} while recording",
+            keys::all(&client.robot)
+        );
     }
     Ok(())
 }

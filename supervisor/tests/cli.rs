@@ -16,6 +16,7 @@ fn pantograph(args: &[&str]) -> std::process::Output {
 fn experiment_json_has_the_documented_shape() {
     let out = pantograph(&[
         "experiment",
+        "--no-out",
         "--json",
         "--cases",
         "joint-pd,task-dob",
@@ -61,14 +62,58 @@ fn experiment_json_has_the_documented_shape() {
     assert!(cases[1]["max_um"].as_f64().unwrap_or(f64::NAN) <= 2.0);
 }
 
+/// Width and height from a PNG's IHDR chunk.
+fn png_size(path: &std::path::Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).expect("figure written");
+    assert!(
+        bytes.len() > 10_000,
+        "{}: a non-empty figure",
+        path.display()
+    );
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+    (be(16), be(20))
+}
+
 #[test]
-fn table_lists_every_case() {
-    let out = pantograph(&["experiment", "--circles", "d100um"]);
-    assert!(out.status.success());
+fn table_lists_every_case_and_the_out_folder_has_a_recording_and_figure_each() {
+    let dir = std::env::temp_dir().join(format!("pantograph-out-{}", std::process::id()));
+    let out = pantograph(&[
+        "experiment",
+        "--circles",
+        "d100um",
+        "--turns",
+        "1.2",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     for case in ["joint-pd", "joint-dob", "task-pd", "task-dob"] {
         assert!(text.contains(case), "{case} missing from\n{text}");
+        assert_eq!(
+            png_size(&dir.join(format!("d100um-{case}.png"))),
+            (900, 1200)
+        );
+        let recording = dir.join(format!("d100um-{case}.mcap"));
+        assert!(text.contains(recording.to_str().unwrap()), "{text}");
+        // Each in-process recording replays, like one made across processes.
+        let replay = pantograph(&["replay", recording.to_str().unwrap()]);
+        assert!(
+            String::from_utf8_lossy(&replay.stdout).contains("identical bit for bit"),
+            "{}",
+            String::from_utf8_lossy(&replay.stderr)
+        );
     }
+    assert_eq!(
+        png_size(&dir.join("d100um-joint-vs-task.png")),
+        (1600, 1200)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn bad_config(edit: impl Fn(&str) -> String, expect: &str) {

@@ -1,0 +1,321 @@
+//! Replay: the recorded Sensors and Estimates fed to a controller in-process, which must give
+//! the recorded Commands bit for bit.
+//!
+//! A run replays from the controller's `Fresh` event (its start, a reset, a plant restart):
+//! a new controller in the recorded mode and gains, then each recorded change at the step it
+//! was stamped with, each Command(k) computed from Sensors(k) and the estimate the recorded
+//! command says it used. The configuration is the one the controller announced with its start
+//! (in the `Fresh` event), unless one is given to replay against.
+
+use panto_controller::requests::{apply_config, apply_trajectory};
+use panto_controller::{Controller, Mode};
+use panto_model::Config;
+use panto_protocol::{Command, ControllerChange, Header, TrajectoryRequest};
+use serde::Serialize;
+
+use crate::recording::RunRecord;
+
+/// Why a run cannot be replayed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplayError {
+    #[error(
+        "run {epoch}: the recording does not hold the controller's start (record from before a \
+         reset or before the controller starts)"
+    )]
+    NoStart { epoch: u32 },
+    #[error("run {epoch}: Sensors({seq}) answered by a recorded command is not in the recording")]
+    MissingSensors { epoch: u32, seq: u64 },
+    #[error("run {epoch}: Estimate({estimate}) used by Command({seq}) is not in the recording")]
+    MissingEstimate { epoch: u32, seq: u64, estimate: u64 },
+    #[error("run {epoch}: {missing} commands missing between steps {first} and {last} (lockstep commands every step)")]
+    Gaps {
+        epoch: u32,
+        missing: u64,
+        first: u64,
+        last: u64,
+    },
+    #[error("run {epoch}: the recorded configuration does not apply here: {reason}")]
+    Config { epoch: u32, reason: String },
+}
+
+/// The first command that differs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Mismatch {
+    pub seq: u64,
+    pub recorded_current_a: [f64; 2],
+    pub replayed_current_a: [f64; 2],
+    pub recorded_estimate_seq: Option<u64>,
+    pub replayed_estimate_seq: Option<u64>,
+}
+
+/// Outcome of one run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunReplay {
+    pub epoch: u32,
+    /// Commands compared (up to and including the first mismatch).
+    pub commands: u64,
+    pub first_step: u64,
+    pub last_step: u64,
+    pub mismatch: Option<Mismatch>,
+}
+
+impl RunReplay {
+    pub fn identical(&self) -> bool {
+        self.mismatch.is_none()
+    }
+}
+
+fn same(a: &Command, b: &Command) -> bool {
+    a.header == b.header
+        && a.estimate_seq == b.estimate_seq
+        && a.current_a[0].to_bits() == b.current_a[0].to_bits()
+        && a.current_a[1].to_bits() == b.current_a[1].to_bits()
+}
+
+/// Replays one run; `progress(done, total)` is called now and then.
+/// The configuration a run's controller started with, from its first `Fresh` event.
+pub fn recorded_config(run: &RunRecord) -> Result<Config, ReplayError> {
+    let epoch = run.epoch;
+    let toml = run
+        .events
+        .iter()
+        .find_map(|e| match &e.change {
+            ControllerChange::Fresh { config_toml, .. } => Some(config_toml),
+            _ => None,
+        })
+        .ok_or(ReplayError::NoStart { epoch })?;
+    Config::from_toml_str(toml, "the recorded configuration").map_err(|e| ReplayError::Config {
+        epoch,
+        reason: e.to_string(),
+    })
+}
+
+/// Replays one run against `config` (None: the recorded one); `progress(done, total)` is
+/// called now and then.
+pub fn replay_run(
+    run: &RunRecord,
+    config: Option<&Config>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<RunReplay, ReplayError> {
+    let epoch = run.epoch;
+    let start = run
+        .events
+        .iter()
+        .position(|e| matches!(e.change, ControllerChange::Fresh { .. }))
+        .ok_or(ReplayError::NoStart { epoch })?;
+    let events = &run.events[start..];
+    let from = events[0].header.seq;
+    let ControllerChange::Fresh { lockstep, .. } = events[0].change else {
+        return Err(ReplayError::NoStart { epoch });
+    };
+    let config = match config {
+        Some(c) => *c,
+        None => recorded_config(run)?,
+    };
+    let commands: Vec<&Command> = run.commands.range(from..).map(|(_, c)| c).collect();
+    let (first, last) = match (commands.first(), commands.last()) {
+        (Some(a), Some(b)) => (a.header.seq, b.header.seq),
+        _ => (from, from),
+    };
+    if lockstep {
+        let missing = (last - first + 1).saturating_sub(commands.len() as u64);
+        if missing > 0 {
+            return Err(ReplayError::Gaps {
+                epoch,
+                missing,
+                first,
+                last,
+            });
+        }
+    }
+    let mut controller: Option<Controller> = None;
+    let mut next_event = 0;
+    let total = commands.len() as u64;
+    for (done, recorded) in commands.iter().enumerate() {
+        let seq = recorded.header.seq;
+        while let Some(event) = events.get(next_event).filter(|e| e.header.seq <= seq) {
+            apply(&mut controller, &event.change, &config)
+                .map_err(|reason| ReplayError::Config { epoch, reason })?;
+            next_event += 1;
+        }
+        let sensors = run
+            .sensors
+            .get(&seq)
+            .ok_or(ReplayError::MissingSensors { epoch, seq })?;
+        let estimate = match recorded.estimate_seq {
+            None => None,
+            Some(e) => Some(run.estimates.get(&e).ok_or(ReplayError::MissingEstimate {
+                epoch,
+                seq,
+                estimate: e,
+            })?),
+        };
+        let Some(c) = controller.as_mut() else {
+            return Err(ReplayError::NoStart { epoch });
+        };
+        let replayed = c.step(sensors, estimate);
+        if !same(&replayed, recorded) {
+            return Ok(RunReplay {
+                epoch,
+                commands: done as u64 + 1,
+                first_step: first,
+                last_step: seq,
+                mismatch: Some(Mismatch {
+                    seq,
+                    recorded_current_a: recorded.current_a,
+                    replayed_current_a: replayed.current_a,
+                    recorded_estimate_seq: recorded.estimate_seq,
+                    replayed_estimate_seq: replayed.estimate_seq,
+                }),
+            });
+        }
+        if done % 4096 == 0 {
+            progress(done as u64, total);
+        }
+    }
+    progress(total, total);
+    Ok(RunReplay {
+        epoch,
+        commands: total,
+        first_step: first,
+        last_step: last,
+        mismatch: None,
+    })
+}
+
+/// Applies one recorded change, as the controller node did.
+fn apply(
+    controller: &mut Option<Controller>,
+    change: &ControllerChange,
+    config: &Config,
+) -> Result<(), String> {
+    match *change {
+        ControllerChange::Fresh {
+            measurement,
+            dob,
+            kp_per_s2,
+            kv_per_s,
+            ..
+        } => {
+            let mut c = Controller::from_config(config, Mode { measurement, dob })
+                .map_err(|e| e.to_string())?;
+            c.set_gains(kp_per_s2, kv_per_s)
+                .map_err(|e| e.to_string())?;
+            *controller = Some(c);
+        }
+        ControllerChange::Trajectory(command) => {
+            let c = controller.as_mut().ok_or("a trajectory before the start")?;
+            apply_trajectory(
+                c,
+                &TrajectoryRequest {
+                    header: Header::new(0, 0),
+                    command,
+                },
+            )
+            .map_err(|e| format!("recorded trajectory refused here: {e}"))?;
+        }
+        ControllerChange::Config(request) => {
+            let c = controller
+                .as_mut()
+                .ok_or("a configuration before the start")?;
+            apply_config(c, &request)
+                .map_err(|e| format!("recorded configuration refused here: {e}"))?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::closed_loop::ClosedLoop;
+    use crate::experiment::circle;
+    use panto_controller::{Case, Trajectory};
+    use panto_protocol::{ControllerEvent, TrajectoryCommand};
+
+    /// A short in-process task-dob circle as a recording would hold it.
+    fn recorded_run(steps: u64) -> RunRecord {
+        let config = Config::default_config().unwrap();
+        let c = circle(&config, 50e-6);
+        let mode = Case::TaskDob.mode();
+        let mut sim = ClosedLoop::new(&config, mode, Trajectory::Circle(c), 3).unwrap();
+        let control = config.control;
+        let mut run = RunRecord::default();
+        for change in [
+            ControllerChange::Fresh {
+                measurement: mode.measurement,
+                dob: mode.dob,
+                kp_per_s2: control.kp_per_s2,
+                kv_per_s: control.kv_per_s,
+                rate_hz: control.rate_hz,
+                estimate_delay_steps: control.estimate_delay_steps,
+                lockstep: true,
+                config_toml: toml::to_string(&config).unwrap(),
+            },
+            ControllerChange::Trajectory(TrajectoryCommand::Circle(c.into())),
+        ] {
+            run.events.push(ControllerEvent {
+                header: Header::new(0, 0),
+                change,
+            });
+        }
+        for k in 0..steps {
+            let r = sim.step();
+            run.sensors.insert(k, r.sensors);
+            run.truth.insert(k, r.truth);
+            run.estimates.insert(k, r.estimate);
+            run.commands.insert(k, r.command);
+        }
+        run
+    }
+
+    #[test]
+    fn an_untouched_run_replays_bit_for_bit() {
+        let run = recorded_run(3000);
+        let r = replay_run(&run, None, &mut |_, _| {}).unwrap();
+        assert!(r.identical(), "{r:?}");
+        assert_eq!((r.commands, r.first_step, r.last_step), (3000, 0, 2999));
+    }
+
+    #[test]
+    fn the_first_differing_step_is_reported() {
+        let mut run = recorded_run(3000);
+        let c = run.commands.get_mut(&1234).unwrap();
+        c.current_a[1] = f64::from_bits(c.current_a[1].to_bits() ^ 1);
+        let r = replay_run(&run, None, &mut |_, _| {}).unwrap();
+        assert_eq!(r.mismatch.map(|m| m.seq), Some(1234));
+        assert_eq!(r.commands, 1235);
+        // Replayed against another configuration (a PSD scale 0.1 % off), the commands differ.
+        let mut other = Config::default_config().unwrap();
+        other.sensors.psd_resolution_m *= 1.001;
+        let run = recorded_run(3000);
+        let r = replay_run(&run, Some(&other), &mut |_, _| {}).unwrap();
+        assert!(r.mismatch.is_some());
+    }
+
+    #[test]
+    fn missing_pieces_are_named() {
+        let mut run = recorded_run(500);
+        run.commands.remove(&200);
+        let err = replay_run(&run, None, &mut |_, _| {}).unwrap_err();
+        assert!(matches!(err, ReplayError::Gaps { missing: 1, .. }), "{err}");
+        let mut run = recorded_run(500);
+        run.estimates.remove(&99);
+        let err = replay_run(&run, None, &mut |_, _| {}).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ReplayError::MissingEstimate {
+                    seq: 100,
+                    estimate: 99,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        let mut run = recorded_run(500);
+        run.events.remove(0);
+        let err = replay_run(&run, None, &mut |_, _| {}).unwrap_err();
+        assert!(matches!(err, ReplayError::NoStart { .. }), "{err}");
+    }
+}
