@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand};
 use panto_controller::Case;
 use panto_model::units::{parse_frequency_hz, parse_length_m};
 use panto_model::Config;
-use panto_supervisor::experiment::{run_experiment, CaseResult, CircleSpec, DEFAULT_CIRCLES};
+use panto_supervisor::experiment::{run_case_with, CaseResult, CircleSpec, DEFAULT_CIRCLES};
 use panto_supervisor::recording::Recording;
 use panto_supervisor::{output, plot, replay, report, tolerance};
 
@@ -224,7 +224,7 @@ fn run(cli: Cli) -> Result<()> {
             let cases: Vec<Case> = cases.into_iter().map(|c| c.0).collect();
             let (results, written) = if no_out {
                 (
-                    run_experiment(&config, &cases, &circles, common.seed)?,
+                    experiment_table_only(&config, &cases, &circles, common.seed)?,
                     vec![],
                 )
             } else {
@@ -289,6 +289,32 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+/// The experiment without outputs, with a progress bar per case.
+fn experiment_table_only(
+    config: &Config,
+    cases: &[Case],
+    circles: &[CircleSpec],
+    seed: u64,
+) -> Result<Vec<CaseResult>> {
+    let mut results = Vec::new();
+    for spec in circles {
+        for &case in cases {
+            let steps = panto_supervisor::experiment::circle(config, spec.radius_m).duration_s()
+                * config.control.rate_hz;
+            let bar = output::progress_bar(steps.round() as u64, case.name());
+            let result = run_case_with(config, case, spec, seed, |r| {
+                let k = r.sensors.header.seq;
+                if k % 4096 == 0 {
+                    bar.set_position(k);
+                }
+            })?;
+            bar.finish_and_clear();
+            results.push(result);
+        }
+    }
+    Ok(results)
+}
+
 /// The experiment, each case recorded, and the figures.
 fn experiment_with_outputs(
     config: &Config,
@@ -318,7 +344,9 @@ fn replay(file: &Path, config: Option<&Config>, json: bool) -> Result<()> {
     let runs = recording.runs();
     let mut reports = Vec::new();
     let mut errors = Vec::new();
-    for run in &runs {
+    // A run with no command in the file (the tail of one that ended before recording) has
+    // nothing to compare.
+    for run in runs.iter().filter(|r| !r.commands.is_empty()) {
         let bar = output::progress_bar(run.commands.len() as u64, "replay");
         let mut progress = |done: u64, _| bar.set_position(done);
         match replay::replay_run(run, config, &mut progress) {
