@@ -27,7 +27,7 @@ use panto_protocol::{
     StreamOrder, TrajectoryCommand, TrajectoryRequest,
 };
 
-use crate::requests::{apply_config, apply_trajectory};
+use crate::requests::{apply_config, apply_trajectory, fresh_change};
 use crate::{Controller, Mode, StabilityError};
 
 const POLL: Duration = Duration::from_millis(20);
@@ -516,18 +516,11 @@ impl ControllerNode<'_> {
 
     /// Announces a fresh controller (what came before it no longer matters).
     fn fresh(&mut self) {
-        let mode = self.controller.mode();
-        let control = self.controller.control();
-        let fresh = ControllerChange::Fresh {
-            measurement: mode.measurement,
-            dob: mode.dob,
-            kp_per_s2: control.kp_per_s2,
-            kv_per_s: control.kv_per_s,
-            rate_hz: control.rate_hz,
-            estimate_delay_steps: control.estimate_delay_steps,
-            lockstep: self.stepping == Stepping::Lockstep,
-            config_toml: self.config_toml.clone(),
-        };
+        let fresh = fresh_change(
+            &self.controller,
+            self.stepping == Stepping::Lockstep,
+            self.config_toml.clone(),
+        );
         self.unannounced.clear();
         self.unannounced.push(fresh);
     }

@@ -2,9 +2,30 @@
 //! request before it changes anything, and a refusal names the field at fault. The node
 //! decodes the request and replies; the property tests drive these with any input.
 
-use panto_protocol::{ConfigRequest, TrajectoryCommand, TrajectoryRequest};
+use panto_protocol::{ConfigRequest, ControllerChange, TrajectoryCommand, TrajectoryRequest};
 
 use crate::{Controller, GainError, Mode, Trajectory};
+
+/// The `Fresh` event a new controller announces: its mode, gains, rate, estimate delay,
+/// stepping and whole configuration (`config_toml`), which is what replay starts from.
+pub fn fresh_change(
+    controller: &Controller,
+    lockstep: bool,
+    config_toml: String,
+) -> ControllerChange {
+    let mode = controller.mode();
+    let control = controller.control();
+    ControllerChange::Fresh {
+        measurement: mode.measurement,
+        dob: mode.dob,
+        kp_per_s2: control.kp_per_s2,
+        kv_per_s: control.kv_per_s,
+        rate_hz: control.rate_hz,
+        estimate_delay_steps: control.estimate_delay_steps,
+        lockstep,
+        config_toml,
+    }
+}
 
 /// Starts, holds or stops; a refused trajectory changes nothing.
 pub fn apply_trajectory(controller: &mut Controller, r: &TrajectoryRequest) -> Result<(), String> {

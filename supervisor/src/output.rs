@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use panto_controller::Case;
+use panto_controller::requests::fresh_change;
+use panto_controller::{Case, Controller};
 use panto_model::Config;
 use panto_protocol::{ControllerChange, ControllerEvent, Header, TrajectoryCommand};
 
@@ -53,18 +54,9 @@ pub fn record_case(
     let mut builder = TraceBuilder::new(config, circle, mode, &label);
     let bar = progress_bar(builder.steps(), case.name());
     // The controller's start and circle, as the controller node announces them.
-    let control = &config.control;
+    let fresh = Controller::from_config(config, mode)?;
     let changes = [
-        ControllerChange::Fresh {
-            measurement: mode.measurement,
-            dob: mode.dob,
-            kp_per_s2: control.kp_per_s2,
-            kv_per_s: control.kv_per_s,
-            rate_hz: control.rate_hz,
-            estimate_delay_steps: control.estimate_delay_steps,
-            lockstep: true,
-            config_toml: toml::to_string(config)?,
-        },
+        fresh_change(&fresh, true, toml::to_string(config)?),
         ControllerChange::Trajectory(TrajectoryCommand::Circle(circle.into())),
     ];
     for change in changes {
@@ -74,7 +66,7 @@ pub fn record_case(
         };
         writer.write_message(Stream::Event, ROBOT, &event, 0)?;
     }
-    let delay = u64::from(control.estimate_delay_steps);
+    let delay = u64::from(config.control.estimate_delay_steps);
     let mut recent = std::collections::VecDeque::with_capacity(delay as usize + 1);
     let mut failed = None;
     let result = run_case_with(config, case, spec, seed, |r| {

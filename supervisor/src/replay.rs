@@ -230,6 +230,7 @@ mod tests {
     use super::*;
     use crate::closed_loop::ClosedLoop;
     use crate::experiment::circle;
+    use panto_controller::requests::fresh_change;
     use panto_controller::{Case, Trajectory};
     use panto_protocol::{ControllerEvent, TrajectoryCommand};
 
@@ -239,19 +240,10 @@ mod tests {
         let c = circle(&config, 50e-6);
         let mode = Case::TaskDob.mode();
         let mut sim = ClosedLoop::new(&config, mode, Trajectory::Circle(c), 3).unwrap();
-        let control = config.control;
         let mut run = RunRecord::default();
+        let fresh = Controller::from_config(&config, mode).unwrap();
         for change in [
-            ControllerChange::Fresh {
-                measurement: mode.measurement,
-                dob: mode.dob,
-                kp_per_s2: control.kp_per_s2,
-                kv_per_s: control.kv_per_s,
-                rate_hz: control.rate_hz,
-                estimate_delay_steps: control.estimate_delay_steps,
-                lockstep: true,
-                config_toml: toml::to_string(&config).unwrap(),
-            },
+            fresh_change(&fresh, true, toml::to_string(&config).unwrap()),
             ControllerChange::Trajectory(TrajectoryCommand::Circle(c.into())),
         ] {
             run.events.push(ControllerEvent {
