@@ -19,7 +19,7 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use panto_bus::node::{injected_counters, is_set, LatencyWindow, RateMeter, Stepping};
-use panto_bus::{Bus, BusError, Publisher, Queryable, Request, StreamQos, Subscriber};
+use panto_bus::{Bus, BusError, Publisher, Queryable, RateLimit, Request, StreamQos, Subscriber};
 use panto_model::Config;
 use panto_protocol::{
     keys, Ack, Arrival, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerEvent,
@@ -31,6 +31,8 @@ use crate::requests::{apply_config, apply_trajectory, fresh_change};
 use crate::{Controller, Mode, StabilityError};
 
 const POLL: Duration = Duration::from_millis(20);
+/// Changes queued for announcement between two steps, at most.
+const MAX_UNANNOUNCED: usize = 256;
 /// Longest wait for Estimate(k − d) in lockstep before stepping without it (shorter than the
 /// plant's default step timeout, so that a dead observer never trips the plant).
 const ESTIMATE_WAIT: Duration = Duration::from_secs(1);
@@ -71,6 +73,8 @@ struct ControllerNode<'a> {
     unannounced: Vec<ControllerChange>,
     /// The configuration as TOML, carried by each `Fresh` event.
     config_toml: String,
+    events_dropped: u64,
+    events_warn: RateLimit,
     sensors: Subscriber<Sensors>,
     estimates: Subscriber<Estimate>,
     queries: [Queryable; 5],
@@ -138,6 +142,8 @@ pub fn run(
         events: bus.publisher(&keys::controller_event(robot), StreamQos::Control)?,
         unannounced: Vec::with_capacity(8),
         config_toml: toml::to_string(config).unwrap_or_default(),
+        events_dropped: 0,
+        events_warn: RateLimit::new(),
         sensors: bus.subscriber(&keys::sensors(robot), 64)?,
         estimates: bus.subscriber(&keys::estimate(robot), 256)?,
         queries: [
@@ -252,8 +258,7 @@ impl ControllerNode<'_> {
             Err(e) => {
                 tracing::warn!("controller kept, trajectory stopped: {e}");
                 self.controller.stop();
-                self.unannounced
-                    .push(ControllerChange::Trajectory(TrajectoryCommand::Stop));
+                self.announce(ControllerChange::Trajectory(TrajectoryCommand::Stop));
             }
         }
         self.estimate_age.clear();
@@ -431,8 +436,7 @@ impl ControllerNode<'_> {
             Some(Err(e)) => ack(false, format!("request: {e}")),
             Some(Ok(r)) => match apply_trajectory(&mut self.controller, &r) {
                 Ok(()) => {
-                    self.unannounced
-                        .push(ControllerChange::Trajectory(r.command));
+                    self.announce(ControllerChange::Trajectory(r.command));
                     self.last_command = None;
                     ack(true, String::new())
                 }
@@ -459,7 +463,7 @@ impl ControllerNode<'_> {
                     && r.kp_per_s2.is_none()
                     && r.kv_per_s.is_none();
                 if !reads_only {
-                    self.unannounced.push(ControllerChange::Config(r));
+                    self.announce(ControllerChange::Config(r));
                 }
             }),
         };
@@ -512,6 +516,31 @@ impl ControllerNode<'_> {
             }
         };
         request.reply(&reply)
+    }
+
+    /// Queues a change for the next step's announcement. A trajectory right after another
+    /// replaces it (only the last one acts); past `MAX_UNANNOUNCED` changes without a step (a
+    /// client flooding a stopped lockstep controller) further ones are counted, not queued,
+    /// and a replay of this run will say where it differs.
+    fn announce(&mut self, change: ControllerChange) {
+        if let (Some(last @ ControllerChange::Trajectory(_)), ControllerChange::Trajectory(_)) =
+            (self.unannounced.last_mut(), &change)
+        {
+            *last = change;
+            return;
+        }
+        if self.unannounced.len() >= MAX_UNANNOUNCED {
+            self.events_dropped += 1;
+            if let Some(suppressed) = self.events_warn.allow() {
+                tracing::warn!(
+                    dropped = self.events_dropped,
+                    suppressed,
+                    "too many changes without a step: not announced (a recording of this run will not replay)"
+                );
+            }
+            return;
+        }
+        self.unannounced.push(change);
     }
 
     /// Announces a fresh controller (what came before it no longer matters).
@@ -571,6 +600,7 @@ impl ControllerNode<'_> {
                 ("estimates_lost".into(), self.estimate_order.lost),
                 ("estimates_late".into(), self.estimate_order.late),
                 ("plant_restarts".into(), self.plant_restarts),
+                ("events_not_announced".into(), self.events_dropped),
                 (
                     "bad_requests".into(),
                     self.queries.iter().map(Queryable::bad_requests).sum(),
