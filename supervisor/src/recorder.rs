@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use panto_bus::{Bus, BusError, RawSample, RawSubscriber};
+use panto_bus::{Bus, BusError, RateLimit, RawSample, RawSubscriber};
 use panto_protocol::keys;
 
 use crate::recording::{RecordSummary, RecordingError, RecordingWriter};
@@ -103,13 +103,25 @@ fn write_all(
     rx: Receiver<(RawSample, u64)>,
     stopping: &AtomicBool,
 ) -> Result<RecordSummary, RecordingError> {
+    let mut warn = RateLimit::new();
+    let mut write = |writer: &mut RecordingWriter<_>, (sample, at): (RawSample, u64)| {
+        let before = writer.summary().malformed;
+        writer.write(&sample.key, &sample.payload, at)?;
+        let malformed = writer.summary().malformed;
+        if malformed > before {
+            if let Some(suppressed) = warn.allow() {
+                tracing::warn!(key = %sample.key, malformed, suppressed, "not recorded: a sample that does not decode");
+            }
+        }
+        Ok::<(), RecordingError>(())
+    };
     while !stopping.load(Ordering::SeqCst) {
-        if let Ok((sample, at)) = rx.recv_timeout(Duration::from_millis(20)) {
-            writer.write(&sample.key, &sample.payload, at)?;
+        if let Ok(sample) = rx.recv_timeout(Duration::from_millis(20)) {
+            write(&mut writer, sample)?;
         }
     }
-    while let Ok((sample, at)) = rx.try_recv() {
-        writer.write(&sample.key, &sample.payload, at)?;
+    while let Ok(sample) = rx.try_recv() {
+        write(&mut writer, sample)?;
     }
     writer.finish()
 }

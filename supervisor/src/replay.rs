@@ -113,6 +113,15 @@ pub fn replay_run(
         None => recorded_config(run)?,
     };
     let commands: Vec<&Command> = run.commands.range(from..).map(|(_, c)| c).collect();
+    if commands.is_empty() {
+        return Ok(RunReplay {
+            epoch,
+            commands: 0,
+            first_step: from,
+            last_step: from,
+            mismatch: None,
+        });
+    }
     let (first, last) = match (commands.first(), commands.last()) {
         (Some(a), Some(b)) => (a.header.seq, b.header.seq),
         _ => (from, from),
