@@ -423,30 +423,17 @@ impl Recording {
     /// The runs, in the order they first appear.
     pub fn runs(&self) -> Vec<RunRecord> {
         let mut runs: Vec<RunRecord> = Vec::new();
+        // Each message decoded once, as its type; its header says which run it belongs to.
         for m in &self.messages {
-            let Ok((header, _)) = m.stream.to_json(&m.payload) else {
-                continue;
-            };
-            let epoch = header.epoch;
-            let index = match runs.iter().position(|r| r.epoch == epoch) {
-                Some(i) => i,
-                None => {
-                    runs.push(RunRecord {
-                        epoch,
-                        ..RunRecord::default()
-                    });
-                    runs.len() - 1
-                }
-            };
-            let run = &mut runs[index];
+            let payload = &m.payload;
             match m.stream {
-                Stream::Sensors => insert(&mut run.sensors, &m.payload),
-                Stream::Truth => insert(&mut run.truth, &m.payload),
-                Stream::Command => insert(&mut run.commands, &m.payload),
-                Stream::Estimate => insert(&mut run.estimates, &m.payload),
+                Stream::Sensors => file(&mut runs, payload, |r| &mut r.sensors),
+                Stream::Truth => file(&mut runs, payload, |r| &mut r.truth),
+                Stream::Command => file(&mut runs, payload, |r| &mut r.commands),
+                Stream::Estimate => file(&mut runs, payload, |r| &mut r.estimates),
                 Stream::Event => {
-                    if let Ok(e) = decode::<ControllerEvent>(&m.payload) {
-                        run.events.push(e);
+                    if let Ok(e) = decode::<ControllerEvent>(payload) {
+                        run_of(&mut runs, e.header.epoch).events.push(e);
                     }
                 }
             }
@@ -455,9 +442,30 @@ impl Recording {
     }
 }
 
-fn insert<M: Message>(map: &mut BTreeMap<u64, M>, payload: &[u8]) {
+/// The run `epoch` of `runs`, added at the end on its first message.
+fn run_of(runs: &mut Vec<RunRecord>, epoch: u32) -> &mut RunRecord {
+    let index = match runs.iter().position(|r| r.epoch == epoch) {
+        Some(i) => i,
+        None => {
+            runs.push(RunRecord {
+                epoch,
+                ..RunRecord::default()
+            });
+            runs.len() - 1
+        }
+    };
+    &mut runs[index]
+}
+
+/// Files a decoded message under its run and step index.
+fn file<M: Message>(
+    runs: &mut Vec<RunRecord>,
+    payload: &[u8],
+    stream: impl Fn(&mut RunRecord) -> &mut BTreeMap<u64, M>,
+) {
     if let Ok(m) = decode::<M>(payload) {
-        map.insert(m.header().seq, m);
+        let header = *m.header();
+        stream(run_of(runs, header.epoch)).insert(header.seq, m);
     }
 }
 

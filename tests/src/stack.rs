@@ -37,6 +37,17 @@ pub fn words(s: &str) -> Vec<String> {
     s.split_whitespace().map(str::to_string).collect()
 }
 
+/// Realtime at 1 kHz with a DOB that is stable there: 2 steps of estimate delay, a slower DOB
+/// and an estimate age limit to match.
+pub fn realtime_dob_config() -> Config {
+    let mut config = Config::default_config().unwrap();
+    config.control.rate_hz = 1000.0;
+    config.control.dob_gain_rad_s = 200.0;
+    config.control.estimate_delay_steps = 2;
+    config.control.max_estimate_age_s = 0.006;
+    config
+}
+
 /// The three nodes with the controller in `case`.
 pub fn start(tag: &str, config: &Config, stepping: &'static str, case: &str) -> Stack {
     start_with(

@@ -7,7 +7,8 @@
 use std::time::{Duration, Instant};
 
 use panto_e2e::stack::{
-    assert_at_rest, circle, circle_wait, max_error, newest, start, start_with, words, Flags,
+    assert_at_rest, circle, circle_wait, max_error, newest, realtime_dob_config, start, start_with,
+    words, Flags,
 };
 use panto_model::Config;
 use panto_protocol::{keys, sensor_flags, Sensors};
@@ -194,11 +195,7 @@ fn supervisor_killed_mid_circle_leaves_control_unaffected() {
 /// Realtime 1 kHz with the DOB (gain and age limit as for a remote observer), every node
 /// dropping and reordering what it receives.
 fn lossy_realtime_config() -> Config {
-    let mut config = Config::default_config().unwrap();
-    config.control.rate_hz = 1000.0;
-    config.control.dob_gain_rad_s = 200.0;
-    config.control.estimate_delay_steps = 2;
-    config.control.max_estimate_age_s = 0.006;
+    let mut config = realtime_dob_config();
     config.trajectory.turns = 2.0;
     config
 }

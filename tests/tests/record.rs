@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use panto_e2e::stack::{circle_wait, max_error, start, Stack};
+use panto_e2e::stack::{circle_wait, max_error, realtime_dob_config, start, Stack};
 use panto_e2e::{pantograph, wait_output};
 use panto_model::Config;
 use panto_protocol::{decode_json, Command as Cmd, Estimate, Header, ResetRequest, Sensors, Truth};
@@ -283,12 +283,7 @@ fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_
 #[test]
 fn a_realtime_run_records_every_plant_step_and_replays_with_the_estimates_it_used() {
     let _guard = serial();
-    let mut config = Config::default_config().unwrap();
-    // The realtime settings of the fault tests: a DOB stable at 1 kHz with 2 steps of delay.
-    config.control.rate_hz = 1000.0;
-    config.control.dob_gain_rad_s = 200.0;
-    config.control.estimate_delay_steps = 2;
-    config.control.max_estimate_age_s = 0.006;
+    let mut config = realtime_dob_config();
     config.trajectory.turns = 1.0;
     let dir = scratch("rt");
     let file = dir.join("run.mcap");
