@@ -15,6 +15,7 @@
 
 pub mod inject;
 pub mod node;
+pub mod pingpong;
 
 use std::marker::PhantomData;
 use std::path::PathBuf;
@@ -216,6 +217,19 @@ impl Bus {
         key: &str,
         qos: StreamQos,
     ) -> Result<Publisher<M>, BusError> {
+        Ok(Publisher {
+            inner: self.declare_publisher(key, qos)?,
+            _m: PhantomData,
+        })
+    }
+
+    /// The one place a stream's QoS becomes zenoh settings (typed publishers and the bench's
+    /// ping-pong, so that the floor is measured with exactly the nodes' settings).
+    fn declare_publisher(
+        &self,
+        key: &str,
+        qos: StreamQos,
+    ) -> Result<zenoh::pubsub::Publisher<'static>, BusError> {
         let builder = self.session.declare_publisher(key.to_string());
         let builder = match qos {
             StreamQos::Control => builder
@@ -226,13 +240,22 @@ impl Bus {
                 .priority(Priority::Data)
                 .congestion_control(CongestionControl::Block),
         };
-        let inner = builder
+        builder
             .wait()
-            .map_err(zenoh_err(format!("declare publisher {key}")))?;
-        Ok(Publisher {
-            inner,
-            _m: PhantomData,
-        })
+            .map_err(zenoh_err(format!("declare publisher {key}")))
+    }
+
+    /// The FIFO subscriber behind [`Self::subscriber`] (and the bench's ping-pong).
+    fn declare_fifo(
+        &self,
+        key: &str,
+        depth: usize,
+    ) -> Result<zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>, BusError> {
+        self.session
+            .declare_subscriber(key.to_string())
+            .with(zenoh::handlers::FifoChannel::new(depth.max(1)))
+            .wait()
+            .map_err(zenoh_err(format!("declare subscriber {key}")))
     }
 
     /// A subscriber with a bounded FIFO of `depth` samples (the oldest are never dropped:
@@ -242,12 +265,7 @@ impl Bus {
         key: &str,
         depth: usize,
     ) -> Result<Subscriber<M>, BusError> {
-        let inner = self
-            .session
-            .declare_subscriber(key.to_string())
-            .with(zenoh::handlers::FifoChannel::new(depth.max(1)))
-            .wait()
-            .map_err(zenoh_err(format!("declare subscriber {key}")))?;
+        let inner = self.declare_fifo(key, depth)?;
         let inject = self
             .faults
             .as_ref()
