@@ -18,7 +18,7 @@ use std::collections::VecDeque;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use panto_bus::node::{injected_counters, is_set, LatencyWindow, RateMeter, Stepping};
+use panto_bus::node::{injected_counters, is_set, LatencyHistogram, RateMeter, Stepping};
 use panto_bus::{Bus, BusError, Publisher, Queryable, RateLimit, Request, StreamQos, Subscriber};
 use panto_model::Config;
 use panto_protocol::{
@@ -95,10 +95,10 @@ struct ControllerNode<'a> {
     /// estimate arrives the controller steps without waiting (the DOB fades out), so a dead
     /// observer never slows the loop.
     observer_lost: Option<u64>,
-    compute: LatencyWindow,
+    compute: LatencyHistogram,
     /// Age of the estimate each step saw, Sensors(k) seq minus Estimate seq, in µs: the
     /// observer's round trip, wherever it runs.
-    estimate_age: LatencyWindow,
+    estimate_age: LatencyHistogram,
     rate: RateMeter,
 }
 
@@ -132,8 +132,6 @@ pub fn run(
             });
         }
     }
-    let _token = bus.liveliness_token(&keys::alive(robot, "controller"))?;
-    let _instance = bus.liveliness_token(&keys::controller_instance(robot, &bus.id()))?;
     let mut node = ControllerNode {
         config,
         stepping,
@@ -164,11 +162,14 @@ pub fn run(
         plant_restarts: 0,
         missing_estimates: 0,
         observer_lost: None,
-        compute: LatencyWindow::new(4096),
-        estimate_age: LatencyWindow::new(4096),
+        compute: LatencyHistogram::new(),
+        estimate_age: LatencyHistogram::new(),
         rate: RateMeter::new(),
     };
     node.fresh();
+    // Alive once every queryable is declared: a client that saw the token gets answers.
+    let _token = bus.liveliness_token(&keys::alive(robot, "controller"))?;
+    let _instance = bus.liveliness_token(&keys::controller_instance(robot, &bus.id()))?;
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "controller up");
     while !is_set(shutdown) {
         node.serve()?;

@@ -27,7 +27,6 @@ pub fn run(
     stepping: Stepping,
     shutdown: &AtomicBool,
 ) -> Result<(), BusError> {
-    let _token = bus.liveliness_token(&keys::alive(robot, "observer"))?;
     let mut node = ObserverNode {
         config,
         stepping,
@@ -43,6 +42,8 @@ pub fn run(
         stale: 0,
         rate: RateMeter::new(),
     };
+    // Alive once every queryable is declared: a client that saw the token gets answers.
+    let _token = bus.liveliness_token(&keys::alive(robot, "observer"))?;
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "observer up");
     while !is_set(shutdown) {
         node.serve()?;

@@ -14,7 +14,9 @@
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use panto_bus::node::{fresh_epoch, injected_counters, is_set, LatencyWindow, RateMeter, Stepping};
+use panto_bus::node::{
+    fresh_epoch, injected_counters, is_set, LatencyHistogram, RateMeter, Stepping,
+};
 use panto_bus::{
     Bus, BusError, LivelinessWatch, Publisher, Queryable, RateLimit, StreamQos, Subscriber, Waited,
 };
@@ -62,7 +64,7 @@ struct PlantNode<'a> {
     stats_q: Queryable,
     reset_q: Queryable,
     published_at: Vec<Option<(u64, Instant)>>,
-    latency: LatencyWindow,
+    latency: LatencyHistogram,
     rate: RateMeter,
     stale: u64,
     overruns: u64,
@@ -84,7 +86,6 @@ struct PlantNode<'a> {
 /// Runs until `shutdown` is raised.
 pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Result<(), NodeError> {
     let robot = options.robot.as_str();
-    let _token = bus.liveliness_token(&keys::alive(robot, "plant"))?;
     let mut plant = Plant::from_config(&options.config, options.start_position_m, options.seed)?;
     plant.set_epoch(fresh_epoch());
     let mut node = PlantNode {
@@ -96,7 +97,7 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
         stats_q: bus.queryable(&keys::stats(robot, "plant"))?,
         reset_q: bus.queryable(&keys::reset(robot, "plant"))?,
         published_at: vec![None; HISTORY],
-        latency: LatencyWindow::new(4096),
+        latency: LatencyHistogram::new(),
         rate: RateMeter::new(),
         stale: 0,
         overruns: 0,
@@ -110,6 +111,8 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
         conflict: false,
         controller_conflicts: 0,
     };
+    // Alive once every queryable is declared: a client that saw the token gets answers.
+    let _token = bus.liveliness_token(&keys::alive(robot, "plant"))?;
     tracing::info!(
         robot,
         stepping = options.stepping.name(),
@@ -245,21 +248,7 @@ impl PlantNode<'_> {
                 held = None;
             }
             while let Some(command) = self.commands.try_recv() {
-                if command.header.epoch != self.plant.epoch() {
-                    self.stale += 1;
-                    continue;
-                }
-                match self.command_order.arrive(&command.header) {
-                    Arrival::NewRun | Arrival::Next { .. } => {
-                        self.note_command(&command);
-                        // Two controllers: nothing is held; else the newest replaces it.
-                        if self.conflict || held.replace(command).is_some() {
-                            self.stale += 1;
-                        }
-                    }
-                    // Late: never replaces a newer command.
-                    Arrival::Late | Arrival::Repeat => {}
-                }
+                self.take_command(command, &mut held);
             }
             let k = self.plant.step_index();
             // A command answers Sensors(seq); it is fresh while k − seq < watchdog.
@@ -292,16 +281,43 @@ impl PlantNode<'_> {
             self.publish()?;
             let now = Instant::now();
             if now > next + period {
+                // A whole period late: that tick is lost.
                 self.overruns += 1;
                 next = now + period;
             } else {
-                if next > now {
-                    std::thread::sleep(next - now);
+                // Until the next tick, commands are taken as they arrive (not at the tick),
+                // so that the latency measured is the loop's, not the tick's.
+                while let Some(left) = next.checked_duration_since(Instant::now()) {
+                    if left.is_zero() {
+                        break;
+                    }
+                    if let Some(command) = self.commands.recv_timeout(left) {
+                        self.take_command(command, &mut held);
+                    }
                 }
                 next += period;
             }
         }
         Ok(())
+    }
+
+    /// Realtime: files a received command; only a newer one of this run replaces the held.
+    fn take_command(&mut self, command: Command, held: &mut Option<Command>) {
+        if command.header.epoch != self.plant.epoch() {
+            self.stale += 1;
+            return;
+        }
+        match self.command_order.arrive(&command.header) {
+            Arrival::NewRun | Arrival::Next { .. } => {
+                self.note_command(&command);
+                // Two controllers: nothing is held; else the newest replaces it.
+                if self.conflict || held.replace(command).is_some() {
+                    self.stale += 1;
+                }
+            }
+            // Late: never replaces a newer command.
+            Arrival::Late | Arrival::Repeat => {}
+        }
     }
 
     /// Polls the controllers' liveliness; true while more than one is alive.
