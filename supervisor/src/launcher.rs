@@ -49,9 +49,48 @@ pub struct NodeSet {
 }
 
 /// A loopback TCP endpoint on a port that was free a moment ago.
+///
+/// The port is drawn at random *below* the kernel's ephemeral range: a port from that range
+/// (what binding port 0 gives) can be taken, between this check and the node's own bind, as
+/// the local port of any outgoing connection, and with a dozen nodes dialling each other on
+/// two cores that happens. Falls back to port 0 when no such port is free.
 pub fn free_endpoint() -> std::io::Result<String> {
+    let ephemeral_low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|r| {
+            r.split_whitespace()
+                .next()
+                .and_then(|p| p.parse::<u16>().ok())
+        })
+        .unwrap_or(32768);
+    let (low, high) = (10_000u16, ephemeral_low.max(10_001));
+    let mut state = port_seed();
+    for _ in 0..64 {
+        state = splitmix64(state);
+        let port = low + (state % u64::from(high - low)) as u16;
+        if TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return Ok(format!("tcp/127.0.0.1:{port}"));
+        }
+    }
     let listener = TcpListener::bind("127.0.0.1:0")?;
     Ok(format!("tcp/127.0.0.1:{}", listener.local_addr()?.port()))
+}
+
+/// A seed that differs between calls and processes (not for anything secret).
+fn port_seed() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static CALLS: AtomicU64 = AtomicU64::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    nanos ^ (u64::from(std::process::id()) << 32) ^ CALLS.fetch_add(1, Ordering::Relaxed)
+}
+
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// Where the node binaries are: next to the running executable (cargo puts every workspace
@@ -222,5 +261,29 @@ impl NodeSet {
 impl Drop for NodeSet {
     fn drop(&mut self) {
         self.shutdown(Duration::from_secs(3));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn free_endpoints_are_loopback_ports_outside_the_ephemeral_range() {
+        let ephemeral_low: u16 = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+            .ok()
+            .and_then(|r| r.split_whitespace().next().and_then(|p| p.parse().ok()))
+            .unwrap_or(32768);
+        let mut ports = std::collections::BTreeSet::new();
+        for _ in 0..20 {
+            let ep = free_endpoint().unwrap();
+            let port: u16 = ep
+                .strip_prefix("tcp/127.0.0.1:")
+                .and_then(|p| p.parse().ok())
+                .unwrap();
+            assert!((10_000..ephemeral_low).contains(&port), "{ep}");
+            ports.insert(port);
+        }
+        assert!(ports.len() > 15, "drawn at random: {ports:?}");
     }
 }
