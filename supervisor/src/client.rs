@@ -1,5 +1,6 @@
 //! The supervisor's view of one robot on the bus: requests to the nodes and their replies.
 
+use std::sync::Arc;
 use std::time::Duration;
 
 pub use panto_bus::BusOptions;
@@ -26,7 +27,8 @@ pub enum ClientError {
 
 /// A session on the bus, speaking for one robot.
 pub struct Client {
-    pub bus: Bus,
+    /// Shared by the clients of several robots on one session ([`Client::for_robot`]).
+    pub bus: Arc<Bus>,
     pub robot: String,
     pub timeout: Duration,
 }
@@ -34,10 +36,19 @@ pub struct Client {
 impl Client {
     pub fn connect(options: &BusOptions, robot: &str) -> Result<Client, ClientError> {
         Ok(Client {
-            bus: Bus::open(options)?,
+            bus: Arc::new(Bus::open(options)?),
             robot: robot.to_string(),
             timeout: Duration::from_secs(3),
         })
+    }
+
+    /// A client of another robot on the same session.
+    pub fn for_robot(&self, robot: &str) -> Client {
+        Client {
+            bus: Arc::clone(&self.bus),
+            robot: robot.to_string(),
+            timeout: self.timeout,
+        }
     }
 
     /// One request, exactly one reply expected.

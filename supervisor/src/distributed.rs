@@ -1,8 +1,7 @@
 //! The experiment across processes: the same cases, scored the same way, on the real nodes.
 //!
-//! Each lockstep case resets the three nodes (controller first, so that the plant waits at
-//! step 0; then the observer; then the plant, at the circle's start with the case's seed),
-//! commands the circle and scores the Truth stream. With the same configuration, seed and
+//! Each lockstep case resets the three nodes ([`start_circle`]), commands the circle and
+//! scores the Truth stream. With the same configuration, seed and
 //! estimate delay the trajectory is bit-identical to the in-process [`crate::experiment`].
 
 use std::time::{Duration, Instant};
@@ -79,17 +78,17 @@ fn next_epoch() -> u32 {
     NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
-/// One lockstep case on the running nodes, from a reset; scored like the in-process run.
-pub fn run_case(
+/// Resets the three nodes into a new run (controller first, so that the plant waits at step
+/// 0; then the observer; then the plant, at the circle's start with `seed`) and commands the
+/// circle. Returns the run's epoch and, with `subscribe_truth`, a Truth subscription opened
+/// before the plant's reset, so that no step of the run is missed.
+pub fn start_circle(
     client: &Client,
-    config: &Config,
+    circle: Circle,
     case: Case,
-    spec: &CircleSpec,
     seed: u64,
-    positions: Option<&mut Vec<[f64; 2]>>,
-    progress: Progress<'_>,
-) -> Result<CaseResult, String> {
-    let circle: Circle = circle(config, spec.radius_m);
+    subscribe_truth: bool,
+) -> Result<(u32, Option<Subscriber<Truth>>), String> {
     let mode = case.mode();
     let err = |e: crate::client::ClientError| e.to_string();
     let epoch = next_epoch();
@@ -106,10 +105,15 @@ pub fn run_case(
             return Err(format!("{node} refused the reset: {}", ack.reason));
         }
     }
-    let mut truth = client
-        .bus
-        .subscriber::<Truth>(&keys::truth(&client.robot), 1 << 16)
-        .map_err(|e| e.to_string())?;
+    let truth = match subscribe_truth {
+        true => Some(
+            client
+                .bus
+                .subscriber::<Truth>(&keys::truth(&client.robot), 1 << 16)
+                .map_err(|e| e.to_string())?,
+        ),
+        false => None,
+    };
     let ack = client.reset("plant", &reset).map_err(err)?;
     if !ack.accepted {
         return Err(format!("plant refused the reset: {}", ack.reason));
@@ -120,6 +124,23 @@ pub fn run_case(
     if !ack.accepted {
         return Err(format!("circle refused: {}", ack.reason));
     }
+    Ok((epoch, truth))
+}
+
+/// One lockstep case on the running nodes, from a reset; scored like the in-process run.
+pub fn run_case(
+    client: &Client,
+    config: &Config,
+    case: Case,
+    spec: &CircleSpec,
+    seed: u64,
+    positions: Option<&mut Vec<[f64; 2]>>,
+    progress: Progress<'_>,
+) -> Result<CaseResult, String> {
+    let circle: Circle = circle(config, spec.radius_m);
+    let err = |e: crate::client::ClientError| e.to_string();
+    let (epoch, truth) = start_circle(client, circle, case, seed, true)?;
+    let mut truth = truth.ok_or("no truth subscription")?;
     let mut scorer = Scorer::new(circle, config.control.period_s());
     let missing = collect(&mut truth, epoch, 0, &mut scorer, positions, progress)?;
     if missing > 0 {

@@ -13,9 +13,11 @@
 //! - [`replay`]: a recording fed to a controller in-process, compared bit for bit;
 //! - [`output`]: the recordings and figures `experiment` and `demo` write;
 //! - [`plot`]: figures of a run (path, error, torques, disturbance estimate);
+//! - [`bench`]: `pantograph bench`, the loop's speed against Zenoh's own round trip;
 //! - [`launcher`] and [`manifest`]: starting nodes on this machine, or this host's share of a
 //!   multi-host deployment.
 
+pub mod bench;
 pub mod client;
 pub mod closed_loop;
 pub mod distributed;

@@ -92,6 +92,12 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
     },
+    /// Measure the loop against Zenoh's own round trip, in one run: the floor (ping-pong),
+    /// lockstep across processes, realtime rates, the in-process loop, 1-8 robots.
+    Bench(remote::BenchArgs),
+    /// One end of the bench's ping-pong (started by `bench`).
+    #[command(hide = true)]
+    BenchPeer(remote::BenchPeerArgs),
     /// Run the paper's four cases in-process on its circles and print the error table.
     Experiment {
         #[command(flatten)]
@@ -189,6 +195,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Status(args) => remote::status(args)?,
         Command::Estimate(args) => remote::estimate(args)?,
         Command::Record(args) => remote::record(args)?,
+        Command::Bench(args) => remote::bench(args)?,
+        Command::BenchPeer(args) => remote::bench_peer(args)?,
         Command::Replay { file, config, json } => {
             let config = config
                 .map(|path| remote::load_config_file(Some(&path)))

@@ -37,15 +37,10 @@ pub fn words(s: &str) -> Vec<String> {
     s.split_whitespace().map(str::to_string).collect()
 }
 
-/// Realtime at 1 kHz with a DOB that is stable there: 2 steps of estimate delay, a slower DOB
-/// and an estimate age limit to match.
+/// Realtime at 1 kHz with a DOB that is stable there (the bench's realtime configuration): 2
+/// steps of estimate delay, a slower DOB and an estimate age limit to match.
 pub fn realtime_dob_config() -> Config {
-    let mut config = Config::default_config().unwrap();
-    config.control.rate_hz = 1000.0;
-    config.control.dob_gain_rad_s = 200.0;
-    config.control.estimate_delay_steps = 2;
-    config.control.max_estimate_age_s = 0.006;
-    config
+    panto_supervisor::bench::realtime_config(1000.0).unwrap()
 }
 
 /// The three nodes with the controller in `case`.
