@@ -4,7 +4,8 @@
 //!    the payload sizes of Sensors and Command and the nodes' session settings (the same
 //!    Zenoh configuration file, QoS and `ZENOH_RUNTIME`).
 //! 2. **Lockstep** across processes (plant-sim, observer, controller; d = 1 and d = 0): steps
-//!    per second, and its ratio to the floor's round trips per second.
+//!    per second, and its ratio to the floor's round trips per second. Floor and lockstep
+//!    alternate in rounds (5, or 2 with `--quick`) and the medians are reported.
 //! 3. **Realtime** at 1 kHz, then at higher rates until one is not sustained: overrun
 //!    fraction, command latency (plant publishes Sensors(k) → Command(k) arrives at the
 //!    plant), and the age of the estimate the controller used.
@@ -52,6 +53,8 @@ pub struct BenchOptions {
 /// How long each part runs.
 #[derive(Debug, Clone, Copy)]
 struct Windows {
+    /// Rounds of floor and lockstep.
+    rounds: usize,
     warmup: Duration,
     floor: Duration,
     lockstep: Duration,
@@ -66,9 +69,10 @@ impl Windows {
         let s = Duration::from_secs_f64;
         if quick {
             Windows {
+                rounds: 2,
                 warmup: s(0.3),
-                floor: s(2.0),
-                lockstep: s(2.0),
+                floor: s(1.0),
+                lockstep: s(1.0),
                 realtime_1khz: s(3.0),
                 realtime_ladder: s(1.5),
                 in_process: s(0.5),
@@ -76,9 +80,10 @@ impl Windows {
             }
         } else {
             Windows {
+                rounds: 5,
                 warmup: s(1.0),
-                floor: s(10.0),
-                lockstep: s(10.0),
+                floor: s(3.0),
+                lockstep: s(3.0),
                 realtime_1khz: s(30.0),
                 realtime_ladder: s(5.0),
                 in_process: s(3.0),
@@ -115,13 +120,20 @@ pub struct Floor {
     /// Request and reply sizes: an encoded Sensors and an encoded Command.
     pub request_bytes: usize,
     pub reply_bytes: usize,
+    /// Round trips per second of each round (`round_trips_per_s` is their median; the
+    /// percentiles are those of the round closest to it).
+    pub rounds: Vec<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Lockstep {
     pub d: u32,
+    /// Median of the rounds.
     pub steps_per_s: f64,
+    /// Median over the rounds of steps per second over the same round's floor.
     pub ratio_to_floor: f64,
+    /// Steps per second of each round.
+    pub rounds: Vec<f64>,
     /// Steps the controller took without Estimate(k − d) (0 when the observer kept up).
     pub estimates_missing: u64,
 }
@@ -183,27 +195,66 @@ pub struct BenchReport {
 /// Runs every part; `progress` gets one line per part as it starts.
 pub fn run(options: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchReport, String> {
     let w = Windows::of(options.quick);
-    progress("floor: zenoh ping-pong between two processes");
-    let floor = floor(options, &w)?;
-    let mut lockstep = Vec::new();
+    // Floor and lockstep alternate in rounds, so that a slow spell of the machine weighs on
+    // both; each figure is the median of its rounds, each ratio the median of the rounds'.
+    let mut deployments = Vec::new();
     for d in [1, 0] {
-        progress(&format!("lockstep across processes, d = {d}"));
+        progress(&format!("starting the nodes for lockstep, d = {d}"));
         let mut config = Config::default_config().map_err(|e| e.to_string())?;
         config.control.estimate_delay_steps = d;
-        let deployment = Deployment::launch(options, &config, "lockstep", 1)?;
-        let rates = deployment.lockstep_rates(w.warmup, w.lockstep)?;
+        deployments.push((d, Deployment::launch(options, &config, "lockstep", 1)?));
+    }
+    let mut floors: Vec<Floor> = Vec::new();
+    let mut rates: Vec<Vec<f64>> = vec![Vec::new(); deployments.len()];
+    for round in 1..=w.rounds {
+        progress(&format!(
+            "round {round}/{}: zenoh ping-pong, then lockstep d = 1 and d = 0",
+            w.rounds
+        ));
+        floors.push(floor(options, &w)?);
+        for (i, (_, deployment)) in deployments.iter().enumerate() {
+            rates[i].push(
+                deployment
+                    .lockstep_rates(w.warmup, w.lockstep)?
+                    .iter()
+                    .sum(),
+            );
+            deployment.stop()?;
+        }
+    }
+    let floor_rates: Vec<f64> = floors.iter().map(|f| f.round_trips_per_s).collect();
+    let median_floor = median(&floor_rates);
+    let mut floor = floors
+        .iter()
+        .min_by(|a, b| {
+            (a.round_trips_per_s - median_floor)
+                .abs()
+                .total_cmp(&(b.round_trips_per_s - median_floor).abs())
+        })
+        .cloned()
+        .ok_or("no floor round")?;
+    floor.round_trips_per_s = median_floor;
+    floor.rounds = floor_rates.clone();
+    let mut lockstep = Vec::new();
+    for ((d, deployment), rounds) in deployments.iter().zip(rates) {
         let missing = deployment.robots[0]
             .stats("controller")
             .map(|s| counter(&s, "estimates_missing"))
             .unwrap_or(0);
-        let steps_per_s = rates.iter().sum::<f64>();
+        let ratios: Vec<f64> = rounds
+            .iter()
+            .zip(&floor_rates)
+            .map(|(steps, trips)| steps / trips)
+            .collect();
         lockstep.push(Lockstep {
-            d,
-            steps_per_s,
-            ratio_to_floor: steps_per_s / floor.round_trips_per_s,
+            d: *d,
+            steps_per_s: median(&rounds),
+            ratio_to_floor: median(&ratios),
             estimates_missing: missing,
+            rounds,
         });
     }
+    drop(deployments);
     let mut realtime = Vec::new();
     for (i, rate) in std::iter::once(1000.0).chain(LADDER_HZ).enumerate() {
         let window = if i == 0 {
@@ -394,7 +445,19 @@ fn floor(options: &BenchOptions, w: &Windows) -> Result<Floor, String> {
         lost: report.lost,
         request_bytes,
         reply_bytes,
+        rounds: Vec::new(),
     })
+}
+
+/// The median (the mean of the middle two for an even count); 0 when empty.
+pub fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => 0.0,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
 }
 
 /// Waits (bounded) for a child that prints its result on stdout, and returns what it printed.
@@ -508,6 +571,16 @@ impl Deployment {
                 .map_err(|e| format!("robot {}: {e}", robot.robot))?;
         }
         Ok(deployment)
+    }
+
+    /// Stops every robot: in lockstep the loop then waits, idle.
+    fn stop(&self) -> Result<(), String> {
+        for robot in &self.robots {
+            robot
+                .trajectory(panto_protocol::TrajectoryCommand::Stop)
+                .map_err(|e| format!("robot {}: {e}", robot.robot))?;
+        }
+        Ok(())
     }
 
     /// Starts a long circle on every robot (task-dob, from a reset).
@@ -737,10 +810,17 @@ pub fn table(r: &BenchReport) -> String {
         f.rtt_p99_us,
         f.rtt_max_us
     );
+    let rounds = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.0}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let _ = writeln!(out, "{:<46} rounds: {}", "", rounds(&f.rounds));
     for l in &r.lockstep {
         let _ = writeln!(
             out,
-            "{:<46} {:>7.0} steps/s  {:.2} of the floor{}",
+            "{:<46} {:>7.0} steps/s  {:.2} of the floor{}; rounds: {}",
             format!("lockstep, 3 processes, d = {}", l.d),
             l.steps_per_s,
             l.ratio_to_floor,
@@ -748,7 +828,8 @@ pub fn table(r: &BenchReport) -> String {
                 format!(" ({} steps without estimate)", l.estimates_missing)
             } else {
                 String::new()
-            }
+            },
+            rounds(&l.rounds)
         );
     }
     for rt in &r.realtime {

@@ -46,6 +46,8 @@ fn quick_bench_reports_every_part_in_the_documented_shape() {
         number(&report, "floor.request_bytes") > number(&report, "floor.reply_bytes"),
         "Sensors are larger than Commands"
     );
+    let floor_rounds = report["floor"]["rounds"].as_array().unwrap();
+    assert_eq!(floor_rounds.len(), 2, "--quick alternates two rounds");
 
     // Lockstep d = 1 and d = 0, each with its ratio to this run's floor.
     let lockstep = report["lockstep"].as_array().unwrap();
@@ -54,8 +56,24 @@ fn quick_bench_reports_every_part_in_the_documented_shape() {
     for l in lockstep {
         let steps = number(l, "steps_per_s");
         assert!(steps > 10.0, "{l}");
-        let ratio = number(l, "ratio_to_floor");
-        assert!((ratio - steps / floor).abs() < 1e-9 * ratio.max(1.0), "{l}");
+        // Medians of two rounds: the means of the rounds' figures and of their ratios.
+        let rounds: Vec<f64> = l["rounds"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert_eq!(rounds.len(), 2, "{l}");
+        assert!(
+            (steps - 0.5 * (rounds[0] + rounds[1])).abs() < 1e-9 * steps,
+            "{l}"
+        );
+        let floors: Vec<f64> = floor_rounds.iter().map(|v| v.as_f64().unwrap()).collect();
+        let ratio = 0.5 * (rounds[0] / floors[0] + rounds[1] / floors[1]);
+        assert!(
+            (number(l, "ratio_to_floor") - ratio).abs() < 1e-9 * ratio,
+            "{l}"
+        );
         assert_eq!(
             number(l, "estimates_missing"),
             0.0,

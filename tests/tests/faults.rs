@@ -26,13 +26,22 @@ fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stop
     config.trajectory.turns = 10.0;
     let stack = start("fault-rt", &config, "realtime", "task-pd");
     circle(&stack, "10");
-    std::thread::sleep(Duration::from_secs(3));
-    // Subscribed only while read: an undrained queue would push back on the plant.
-    let moving = newest(&mut stack.truth());
-    assert!(
-        moving.qd_rad_s.iter().any(|w| w.abs() > 1e-4),
-        "moving: {moving:?}"
-    );
+    // Moving within 15 s (the circle lasts 20 s); on a loaded machine the start can lag.
+    let started = Instant::now();
+    loop {
+        std::thread::sleep(Duration::from_millis(500));
+        // Subscribed only while read: an undrained queue would push back on the plant.
+        let truth = newest(&mut stack.truth());
+        if truth.qd_rad_s.iter().any(|w| w.abs() > 1e-4) {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(15),
+            "not moving 15 s after the circle: {truth:?}\nplant: {:?}\ncontroller: {:?}",
+            stack.client.stats("plant"),
+            stack.client.stats("controller")
+        );
+    }
     // On a loaded machine a command can come more than 3 periods late: the watchdog trips,
     // briefly, while the controller lives. Count from here.
     let trips = stack.counter("plant", "watchdog_trips");
