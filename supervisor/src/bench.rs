@@ -176,8 +176,8 @@ pub struct Scale {
     pub robots: usize,
     pub aggregate_steps_per_s: f64,
     pub per_robot_steps_per_s: Vec<f64>,
-    /// Aggregate over the one-robot aggregate of this series.
-    pub speedup: f64,
+    /// Aggregate over the one-robot aggregate of this run (None when 1 is not in `--scale`).
+    pub speedup: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -287,17 +287,21 @@ pub fn run(options: &BenchOptions, progress: &dyn Fn(&str)) -> Result<BenchRepor
         let config = Config::default_config().map_err(|e| e.to_string())?;
         let deployment = Deployment::launch(options, &config, "lockstep", robots)?;
         let per_robot = deployment.lockstep_rates(w.warmup, w.scale)?;
-        let aggregate: f64 = per_robot.iter().sum();
-        let one = scale
-            .iter()
-            .find(|s| s.robots == 1)
-            .map_or(aggregate / robots as f64, |s| s.aggregate_steps_per_s);
         scale.push(Scale {
             robots,
-            aggregate_steps_per_s: aggregate,
+            aggregate_steps_per_s: per_robot.iter().sum(),
             per_robot_steps_per_s: per_robot,
-            speedup: aggregate / one,
+            speedup: None,
         });
+    }
+    if let Some(one) = scale
+        .iter()
+        .find(|s| s.robots == 1)
+        .map(|s| s.aggregate_steps_per_s)
+    {
+        for s in &mut scale {
+            s.speedup = Some(s.aggregate_steps_per_s / one);
+        }
     }
     Ok(BenchReport {
         machine: machine(options),
@@ -876,10 +880,11 @@ pub fn table(r: &BenchReport) -> String {
         let high = s.per_robot_steps_per_s.iter().copied().fold(0.0, f64::max);
         let _ = writeln!(
             out,
-            "{:<46} {:>7.0} steps/s  ×{:.2}; per robot {:.0}–{:.0}",
+            "{:<46} {:>7.0} steps/s  {}; per robot {:.0}–{:.0}",
             format!("scale: {} robot(s), lockstep, aggregate", s.robots),
             s.aggregate_steps_per_s,
-            s.speedup,
+            s.speedup
+                .map_or("(no 1-robot run)".to_string(), |x| format!("×{x:.2}")),
             low,
             high
         );
@@ -965,4 +970,126 @@ pub fn check(options: &BenchOptions) -> Result<(), String> {
         return Err("--scale: robot counts must be in 1..=64".into());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn medians() {
+        assert_eq!(median(&[]), 0.0);
+        assert_eq!(median(&[3.0]), 3.0);
+        assert_eq!(median(&[5.0, 1.0, 3.0]), 3.0);
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 2.5);
+    }
+
+    #[test]
+    fn the_timer_floor_counts_ticks_lost() {
+        // 1 kHz for 50 ms: a fraction in [0, 1] (this machine's figure, not asserted).
+        let f = timer_floor(1000.0, Duration::from_millis(50));
+        assert!((0.0..=1.0).contains(&f), "{f}");
+    }
+
+    fn report() -> BenchReport {
+        BenchReport {
+            machine: Machine {
+                cpu: "cpu".into(),
+                cores: 2,
+                os: "linux".into(),
+                transport: "loopback".into(),
+                zenoh_runtime: SMALL_RUNTIME.into(),
+                quick: true,
+            },
+            floor: Floor {
+                round_trips_per_s: 4000.0,
+                rtt_p50_us: 200.0,
+                rtt_p99_us: 800.0,
+                rtt_max_us: 9000.0,
+                round_trips: 8000,
+                lost: 0,
+                request_bytes: 48,
+                reply_bytes: 43,
+                rounds: vec![3900.0, 4100.0],
+            },
+            lockstep: vec![Lockstep {
+                d: 1,
+                steps_per_s: 3400.0,
+                ratio_to_floor: 0.85,
+                rounds: vec![3300.0, 3500.0],
+                estimates_missing: 2,
+            }],
+            realtime: vec![Realtime {
+                rate_hz: 1000.0,
+                seconds: 3.0,
+                steps: 3000,
+                overrun_fraction: 0.002,
+                latency_p50_us: 400.0,
+                latency_p99_us: 2000.0,
+                latency_max_us: 9000.0,
+                estimate_age_p50_us: 1000.0,
+                estimate_age_p99_us: 2000.0,
+                watchdog_trips: 3,
+                sustained: false,
+                timer_overrun_fraction: 0.001,
+            }],
+            highest_sustained_hz: None,
+            in_process: vec![InProcess {
+                case: "task-dob".into(),
+                steps_per_s: 300_000.0,
+                control_steps_per_s: 1e6,
+            }],
+            scale: vec![Scale {
+                robots: 4,
+                aggregate_steps_per_s: 9000.0,
+                per_robot_steps_per_s: vec![2000.0, 2500.0, 2200.0, 2300.0],
+                speedup: None,
+            }],
+        }
+    }
+
+    #[test]
+    fn the_table_names_every_part() {
+        let t = table(&report());
+        for text in [
+            "floor: zenoh ping-pong (48 B / 43 B)",
+            "rounds: 3900 4100",
+            "lockstep, 3 processes, d = 1",
+            "0.85 of the floor (2 steps without estimate); rounds: 3300 3500",
+            "realtime 1000 Hz, 3 s",
+            "0.200 % overruns (timer alone 0.100 %)",
+            "not sustained (3 watchdog trips)",
+            "highest rate sustained               none",
+            "in-process closed loop, task-dob, one core",
+            "(observer + controller alone 1000000 steps/s)",
+            "scale: 4 robot(s), lockstep, aggregate",
+            "(no 1-robot run); per robot 2000–2500",
+            "--quick",
+        ] {
+            assert!(t.contains(text), "{text:?} missing from\n{t}");
+        }
+    }
+
+    #[test]
+    fn the_json_has_the_documented_keys() {
+        let v = serde_json::to_value(report()).unwrap();
+        for key in ["round_trips_per_s", "rtt_p50_us", "rtt_p99_us"] {
+            assert!(v["floor"][key].is_number(), "floor.{key}");
+        }
+        for key in ["d", "steps_per_s", "ratio_to_floor"] {
+            assert!(v["lockstep"][0][key].is_number(), "lockstep.{key}");
+        }
+        for key in [
+            "rate_hz",
+            "overrun_fraction",
+            "latency_p50_us",
+            "latency_p99_us",
+        ] {
+            assert!(v["realtime"][0][key].is_number(), "realtime.{key}");
+        }
+        assert!(v["in_process"][0]["case"].is_string());
+        assert!(v["in_process"][0]["steps_per_s"].is_number());
+        assert!(v["scale"][0]["robots"].is_number());
+        assert!(v["scale"][0]["aggregate_steps_per_s"].is_number());
+    }
 }
