@@ -148,6 +148,16 @@ pub struct NodeStats {
     pub counters: Vec<(String, u64)>,
 }
 
+impl NodeStats {
+    /// The counter called `name`, if the node reports it.
+    pub fn counter(&self, name: &str) -> Option<u64> {
+        self.counters
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| *v)
+    }
+}
+
 /// What changed in the controller, as [`ControllerEvent::change`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -177,4 +187,31 @@ pub enum ControllerChange {
 pub struct ControllerEvent {
     pub header: Header,
     pub change: ControllerChange,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counters_are_found_by_name() {
+        let stats = NodeStats {
+            header: Header::new(0, 0),
+            node: "plant".into(),
+            stepping: "lockstep".into(),
+            uptime_s: 1.0,
+            steps: 10,
+            step_rate_hz: 10.0,
+            decode_errors: 0,
+            stale_samples: 0,
+            overruns: 0,
+            latency_p50_us: 0.0,
+            latency_p99_us: 0.0,
+            latency_max_us: 0.0,
+            counters: vec![("watchdog_trips".into(), 3), ("braked_steps".into(), 7)],
+        };
+        assert_eq!(stats.counter("braked_steps"), Some(7));
+        assert_eq!(stats.counter("watchdog_trips"), Some(3));
+        assert_eq!(stats.counter("nonexistent"), None);
+    }
 }

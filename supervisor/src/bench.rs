@@ -637,12 +637,8 @@ fn next_id() -> u64 {
     NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
-pub fn counter(stats: &NodeStats, name: &str) -> u64 {
-    stats
-        .counters
-        .iter()
-        .find(|(n, _)| n == name)
-        .map_or(0, |(_, v)| *v)
+fn counter(stats: &NodeStats, name: &str) -> u64 {
+    stats.counter(name).unwrap_or(0)
 }
 
 /// The realtime configuration at `rate_hz`: the DOB slowed to 200 rad/s, two steps of

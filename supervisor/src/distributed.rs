@@ -147,13 +147,7 @@ pub fn run_case(
         return Err(format!("{missing} truth samples lost in lockstep"));
     }
     let stats = client.stats("controller").map_err(err)?;
-    let counter = |name: &str| {
-        stats
-            .counters
-            .iter()
-            .find(|(n, _)| n == name)
-            .map_or(0, |(_, v)| *v)
-    };
+    let counter = |name: &str| stats.counter(name).unwrap_or(0);
     Ok(CaseResult {
         case: case.name(),
         circle: spec.name.clone(),

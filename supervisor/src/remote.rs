@@ -563,12 +563,7 @@ pub fn circle(args: CircleArgs) -> Result<()> {
     }
     let after = client.stats("controller")?;
     let grew = |name: &str| {
-        let count = |s: &panto_protocol::NodeStats| {
-            s.counters
-                .iter()
-                .find(|(n, _)| n == name)
-                .map_or(0, |(_, v)| *v)
-        };
+        let count = |s: &panto_protocol::NodeStats| s.counter(name).unwrap_or(0);
         count(&after).saturating_sub(count(&before))
     };
     let result = CaseResult {
@@ -748,12 +743,7 @@ fn degraded_reasons(
             c.dob_weight
         ));
     }
-    let counter = |s: &panto_protocol::NodeStats, name: &str| {
-        s.counters
-            .iter()
-            .find(|(n, _)| n == name)
-            .map_or(0, |(_, v)| *v)
-    };
+    let counter = |s: &panto_protocol::NodeStats, name: &str| s.counter(name).unwrap_or(0);
     for s in stats {
         let trips = counter(s, "watchdog_trips");
         if trips > 0 {
@@ -838,12 +828,7 @@ pub fn status(args: StatusArgs) -> Result<()> {
         }
     }
     if let Some(s) = stats.iter().find(|s| s.node == "controller") {
-        let counter = |name: &str| {
-            s.counters
-                .iter()
-                .find(|(n, _)| n == name)
-                .map_or(0, |(_, v)| *v)
-        };
+        let counter = |name: &str| s.counter(name).unwrap_or(0);
         println!(
             "controller: estimate age p50 {} µs, p99 {} µs, max {} µs; estimates fresh {}, stale {}, missing {}",
             counter("estimate_age_p50_us"),

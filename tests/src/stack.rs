@@ -117,10 +117,7 @@ impl Stack {
 
     pub fn counter(&self, node: &str, name: &str) -> u64 {
         let s = self.stats(node);
-        s.counters
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| *v)
+        s.counter(name)
             .unwrap_or_else(|| panic!("{node} has no counter {name}: {s:?}"))
     }
 
