@@ -42,6 +42,7 @@ pub struct TaskSpaceTerms {
 }
 
 /// Evaluates M, b, g and J̇q̇ at (q, q̇) on the paper's kinematic branch.
+#[inline]
 pub fn evaluate(
     robot: &RobotParams,
     q: Vector2<f64>,
@@ -52,84 +53,107 @@ pub fn evaluate(
 }
 
 /// As [`evaluate`], for a pose already closed.
+///
+/// Written out in scalars from the unit vectors of the pose: the matrix form (J, Jθ2, Jθ3 and the
+/// COM Jacobians as matrices, M = Σ m Jvᵀ Jv + I Jθᵀ Jθ, b = Σ m Jvᵀ a_vp + I Jθᵀ θ̈_vp) is the
+/// test module's reference, which this matches to rounding. The truth evaluates it four times
+/// per sub-step and the observer and controller once or twice per step.
+#[inline]
 pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
     let l = &robot.links;
+    let (l1, l2, l3, l4) = (l.l1_m, l.l2_m, l.l3_m, l.l4_m);
     let [m1, m2, m3, m4] = robot.link_mass_kg;
     let mp = robot.payload_kg;
     let (e1, e4) = (pose.e_q1, pose.e_q4);
     let (e2, e3) = (pose.e_theta2, pose.e_theta3);
     let perp = |v: Vector2<f64>| Vector2::new(-v[1], v[0]);
+    let cross = |a: Vector2<f64>, b: Vector2<f64>| a[0] * b[1] - a[1] * b[0];
+    let (ep1, ep2, ep3, ep4) = (perp(e1), perp(e2), perp(e3), perp(e4));
+    let (w1, w4) = (qd[0], qd[1]);
 
-    let j = pose.jacobian(l);
-    let (jt2, jt3) = pose.distal_jacobians(l, &j);
-    let rates = pose.rates(l, &j, qd);
+    // sin and cos of θ2 − q1, θ3 − q4 and θ3 − θ2.
+    let (s21, c21) = (cross(e1, e2), e1.dot(&e2));
+    let (s34, c34) = (cross(e4, e3), e4.dot(&e3));
+    let (s32, c32) = (cross(e2, e3), e2.dot(&e3));
+    let (inv_l2, inv_l3, inv_s32) = (1.0 / l2, 1.0 / l3, 1.0 / s32);
 
-    // COM Jacobians of the distal links.
-    let half2 = 0.5 * l.l2_m;
-    let half3 = 0.5 * l.l3_m;
-    let ep2 = perp(e2);
-    let ep3 = perp(e3);
-    let jv2 = Matrix2::from_columns(&[
-        l.l1_m * perp(e1) + half2 * ep2 * jt2[0],
-        half2 * ep2 * jt2[1],
-    ]);
-    let jv3 = Matrix2::from_columns(&[
-        half3 * ep3 * jt3[0],
-        l.l4_m * perp(e4) + half3 * ep3 * jt3[1],
-    ]);
+    // J = A⁻¹B (Pose::jacobian): columns −k1 e⊥(θ3) and k4 e⊥(θ2).
+    let k1 = l1 * s21 * inv_s32;
+    let k4 = l4 * s34 * inv_s32;
+    let (j1, j4) = (-k1 * ep3, k4 * ep2);
+    // Rows Jθ2, Jθ3 (Pose::distal_jacobians).
+    let jt2 = [-(k1 * c32 + l1 * c21) * inv_l2, k4 * inv_l2];
+    let jt3 = [-k1 * inv_l3, (k4 * c32 - l4 * c34) * inv_l3];
 
-    let i2 = m2 * l.l2_m * l.l2_m / 12.0;
-    let i3 = m3 * l.l3_m * l.l3_m / 12.0;
+    // Rates and velocity-product accelerations (Pose::rates).
+    let t2d = jt2[0] * w1 + jt2[1] * w4;
+    let t3d = jt3[0] * w1 + jt3[1] * w4;
+    let (w1s, w4s, t2s, t3s) = (w1 * w1, w4 * w4, t2d * t2d, t3d * t3d);
+    let r = l1 * w1s * e1 + l2 * t2s * e2 - l4 * w4s * e4 - l3 * t3s * e3;
+    let t2dd = r.dot(&e3) * inv_l2 * inv_s32;
+    let t3dd = r.dot(&e2) * inv_l3 * inv_s32;
+    let pdd = -l1 * w1s * e1 + l2 * (t2dd * ep2 - t2s * e2);
+
+    // Columns of the distal links' COM Jacobians, and their velocity-product accelerations
+    // (the proximal links rotate about fixed axes and contribute none).
+    let (half2, half3) = (0.5 * l2, 0.5 * l3);
+    let v2 = [l1 * ep1 + half2 * jt2[0] * ep2, half2 * jt2[1] * ep2];
+    let v3 = [half3 * jt3[0] * ep3, l4 * ep4 + half3 * jt3[1] * ep3];
+    let a2 = -l1 * w1s * e1 + half2 * (t2dd * ep2 - t2s * e2);
+    let a3 = -l4 * w4s * e4 + half3 * (t3dd * ep3 - t3s * e3);
+
+    let i2 = m2 * l2 * l2 / 12.0;
+    let i3 = m3 * l3 * l3 / 12.0;
     let rotor = robot.gear_ratio * robot.gear_ratio * robot.rotor_inertia_kgm2;
-    let proximal = Matrix2::new(
-        m1 * l.l1_m * l.l1_m / 3.0 + rotor,
-        0.0,
-        0.0,
-        m4 * l.l4_m * l.l4_m / 3.0 + rotor,
+    let jp = [j1, j4];
+    let mass_entry = |a: usize, b: usize| {
+        m2 * v2[a].dot(&v2[b])
+            + i2 * jt2[a] * jt2[b]
+            + m3 * v3[a].dot(&v3[b])
+            + i3 * jt3[a] * jt3[b]
+            + mp * jp[a].dot(&jp[b])
+    };
+    let m01 = mass_entry(0, 1);
+    let mass = Matrix2::new(
+        m1 * l1 * l1 / 3.0 + rotor + mass_entry(0, 0),
+        m01,
+        m01,
+        m4 * l4 * l4 / 3.0 + rotor + mass_entry(1, 1),
     );
-    let mass = proximal
-        + m2 * jv2.transpose() * jv2
-        + i2 * jt2.transpose() * jt2
-        + m3 * jv3.transpose() * jv3
-        + i3 * jt3.transpose() * jt3
-        + mp * j.transpose() * j;
-    // Exact symmetry (the sum is symmetric up to rounding).
-    let mass = 0.5 * (mass + mass.transpose());
-
-    // Velocity-product accelerations of the distal COMs (the proximal links rotate about fixed
-    // axes and contribute none).
-    let (t2d, t3d) = (rates.theta2_dot, rates.theta3_dot);
-    let a2 = -l.l1_m * e1 * qd[0] * qd[0] + half2 * (ep2 * rates.theta2_ddot_vp - e2 * t2d * t2d);
-    let a3 = -l.l4_m * e4 * qd[1] * qd[1] + half3 * (ep3 * rates.theta3_ddot_vp - e3 * t3d * t3d);
-    let bias = m2 * jv2.transpose() * a2
-        + i2 * jt2.transpose() * rates.theta2_ddot_vp
-        + m3 * jv3.transpose() * a3
-        + i3 * jt3.transpose() * rates.theta3_ddot_vp
-        + mp * j.transpose() * rates.position_ddot_vp;
+    let bias_entry = |a: usize| {
+        m2 * v2[a].dot(&a2)
+            + i2 * jt2[a] * t2dd
+            + m3 * v3[a].dot(&a3)
+            + i3 * jt3[a] * t3dd
+            + mp * jp[a].dot(&pdd)
+    };
+    let bias = Vector2::new(bias_entry(0), bias_entry(1));
 
     let gravity = match robot.plane {
         Plane::Horizontal => Vector2::zeros(),
         Plane::Vertical => {
+            let lift = |a: usize| m2 * v2[a][1] + m3 * v3[a][1] + mp * jp[a][1];
             GRAVITY_M_S2
-                * (Vector2::new(m1 * 0.5 * l.l1_m * e1[0], m4 * 0.5 * l.l4_m * e4[0])
-                    + m2 * jv2.row(1).transpose()
-                    + m3 * jv3.row(1).transpose()
-                    + mp * j.row(1).transpose())
+                * Vector2::new(
+                    m1 * 0.5 * l1 * e1[0] + lift(0),
+                    m4 * 0.5 * l4 * e4[0] + lift(1),
+                )
         }
     };
 
     DynamicsTerms {
         pose: *pose,
-        jacobian: j,
+        jacobian: Matrix2::from_columns(&[j1, j4]),
         mass,
         bias,
         gravity,
-        jdot_qdot: rates.position_ddot_vp,
+        jdot_qdot: pdd,
     }
 }
 
 impl DynamicsTerms {
     /// Maps the terms to task space; an error at a leg singularity.
+    #[inline]
     pub fn task_space(&self, robot: &RobotParams) -> Result<TaskSpaceTerms, KinematicsError> {
         let j_inv = self.pose.jacobian_inverse(&robot.links)?;
         let j_inv_t = j_inv.transpose();
@@ -145,13 +169,31 @@ impl DynamicsTerms {
 }
 
 /// Joint friction τ_f = N·(τc·tanh(N q̇/ε) + bv·N q̇), opposing motion.
+#[inline]
 pub fn friction(robot: &RobotParams, qd: Vector2<f64>) -> Vector2<f64> {
     let n = robot.gear_ratio;
     qd.map(|w| {
         let motor = n * w;
-        n * (robot.coulomb_friction_nm * (motor / robot.friction_smoothing_rad_s).tanh()
+        n * (robot.coulomb_friction_nm * tanh(motor / robot.friction_smoothing_rad_s)
             + robot.viscous_friction_nm_s_per_rad * motor)
     })
+}
+
+/// tanh by one `exp`: (1 − e^(−2|x|)) / (1 + e^(−2|x|)) with the sign of x. Within 4.5e-16 of
+/// `f64::tanh` (four units in the last place of 1) in absolute terms; the relative error grows
+/// as |x| → 0, where friction is nil. Cheaper than `f64::tanh` (its `expm1`); the truth
+/// evaluates it eight times per sub-step.
+#[inline]
+fn tanh(x: f64) -> f64 {
+    let a = x.abs();
+    // tanh(x) rounds to ±1 beyond |x| ≈ 19.06.
+    let magnitude = if a >= 20.0 {
+        1.0
+    } else {
+        let t = (-2.0 * a).exp();
+        (1.0 - t) / (1.0 + t)
+    };
+    magnitude.copysign(x)
 }
 
 /// Kinetic energy ½ q̇ᵀ M q̇ (J).
@@ -190,6 +232,116 @@ mod tests {
 
     fn q_at(robot: &RobotParams, p: [f64; 2]) -> Vector2<f64> {
         inverse(&robot.links, Vector2::from(p)).unwrap()
+    }
+
+    /// The matrix form evaluate_at is written out from.
+    fn reference_terms(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
+        let l = &robot.links;
+        let [m1, m2, m3, m4] = robot.link_mass_kg;
+        let mp = robot.payload_kg;
+        let (e1, e4) = (pose.e_q1, pose.e_q4);
+        let (e2, e3) = (pose.e_theta2, pose.e_theta3);
+        let perp = |v: Vector2<f64>| Vector2::new(-v[1], v[0]);
+
+        let j = pose.jacobian(l);
+        let (jt2, jt3) = pose.distal_jacobians(l, &j);
+        let rates = pose.rates(l, &j, qd);
+
+        // COM Jacobians of the distal links.
+        let half2 = 0.5 * l.l2_m;
+        let half3 = 0.5 * l.l3_m;
+        let ep2 = perp(e2);
+        let ep3 = perp(e3);
+        let jv2 = Matrix2::from_columns(&[
+            l.l1_m * perp(e1) + half2 * ep2 * jt2[0],
+            half2 * ep2 * jt2[1],
+        ]);
+        let jv3 = Matrix2::from_columns(&[
+            half3 * ep3 * jt3[0],
+            l.l4_m * perp(e4) + half3 * ep3 * jt3[1],
+        ]);
+
+        let i2 = m2 * l.l2_m * l.l2_m / 12.0;
+        let i3 = m3 * l.l3_m * l.l3_m / 12.0;
+        let rotor = robot.gear_ratio * robot.gear_ratio * robot.rotor_inertia_kgm2;
+        let proximal = Matrix2::new(
+            m1 * l.l1_m * l.l1_m / 3.0 + rotor,
+            0.0,
+            0.0,
+            m4 * l.l4_m * l.l4_m / 3.0 + rotor,
+        );
+        let mass = proximal
+            + m2 * jv2.transpose() * jv2
+            + i2 * jt2.transpose() * jt2
+            + m3 * jv3.transpose() * jv3
+            + i3 * jt3.transpose() * jt3
+            + mp * j.transpose() * j;
+        // Exact symmetry (the sum is symmetric up to rounding).
+        let mass = 0.5 * (mass + mass.transpose());
+
+        // Velocity-product accelerations of the distal COMs (the proximal links rotate about fixed
+        // axes and contribute none).
+        let (t2d, t3d) = (rates.theta2_dot, rates.theta3_dot);
+        let a2 =
+            -l.l1_m * e1 * qd[0] * qd[0] + half2 * (ep2 * rates.theta2_ddot_vp - e2 * t2d * t2d);
+        let a3 =
+            -l.l4_m * e4 * qd[1] * qd[1] + half3 * (ep3 * rates.theta3_ddot_vp - e3 * t3d * t3d);
+        let bias = m2 * jv2.transpose() * a2
+            + i2 * jt2.transpose() * rates.theta2_ddot_vp
+            + m3 * jv3.transpose() * a3
+            + i3 * jt3.transpose() * rates.theta3_ddot_vp
+            + mp * j.transpose() * rates.position_ddot_vp;
+
+        let gravity = match robot.plane {
+            Plane::Horizontal => Vector2::zeros(),
+            Plane::Vertical => {
+                GRAVITY_M_S2
+                    * (Vector2::new(m1 * 0.5 * l.l1_m * e1[0], m4 * 0.5 * l.l4_m * e4[0])
+                        + m2 * jv2.row(1).transpose()
+                        + m3 * jv3.row(1).transpose()
+                        + mp * j.row(1).transpose())
+            }
+        };
+
+        DynamicsTerms {
+            pose: *pose,
+            jacobian: j,
+            mass,
+            bias,
+            gravity,
+            jdot_qdot: rates.position_ddot_vp,
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn scalar_terms_match_the_matrix_form(
+            q1 in 1.2..2.6f64, q4 in 0.5..1.9f64, w1 in -20.0..20.0f64, w4 in -20.0..20.0f64
+        ) {
+            let mut r = nominal();
+            r.plane = Plane::Vertical;
+            let pose = forward(&r.links, Vector2::new(q1, q4));
+            prop_assume!(pose.as_ref().is_ok_and(|p| p.singularity().worst().1 >= 0.05));
+            let pose = pose.unwrap();
+            let qd = Vector2::new(w1, w4);
+            let fast = evaluate_at(&r, &pose, qd);
+            let reference = reference_terms(&r, &pose, qd);
+            let close = |a: f64, b: f64, scale: f64| (a - b).abs() <= 1e-12 * scale;
+            let (mf, mr) = (fast.mass, reference.mass);
+            for (a, b) in mf.iter().zip(mr.iter()) {
+                prop_assert!(close(*a, *b, mr.norm()), "M {} vs {}", mf, mr);
+            }
+            for (a, b) in fast.jacobian.iter().zip(reference.jacobian.iter()) {
+                prop_assert!(close(*a, *b, reference.jacobian.norm()));
+            }
+            for (f, rf) in [
+                (fast.bias, reference.bias),
+                (fast.gravity, reference.gravity),
+                (fast.jdot_qdot, reference.jdot_qdot),
+            ] {
+                prop_assert!((f - rf).norm() <= 1e-12 * rf.norm().max(1e-30), "{} vs {}", f, rf);
+            }
+        }
     }
 
     #[test]
@@ -267,6 +419,22 @@ mod tests {
             evaluate(&flat, q, Vector2::zeros()).unwrap().gravity,
             Vector2::zeros()
         );
+    }
+
+    #[test]
+    fn tanh_matches_the_standard_library() {
+        for i in -4000..=4000 {
+            let x = f64::from(i) * 6e-3;
+            assert!(
+                (tanh(x) - x.tanh()).abs() < 4.5e-16,
+                "tanh({x}): {}",
+                tanh(x) - x.tanh()
+            );
+        }
+        assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(tanh(1e300), 1.0);
+        assert_eq!(tanh(-f64::INFINITY), -1.0);
+        assert!(tanh(f64::NAN).is_nan());
     }
 
     #[test]

@@ -10,8 +10,25 @@ use nalgebra::{Matrix2, RowVector2, Vector2};
 use crate::params::Links;
 
 /// e(t) = (cos t, sin t).
+#[inline]
 pub fn e(t: f64) -> Vector2<f64> {
     Vector2::new(t.cos(), t.sin())
+}
+
+/// e(t + δ) from e(t): a rotation by δ, by its Taylor series for the small δ of an integration
+/// stage (exact to rounding for |δ| < 0.01 rad) and by `sin_cos` beyond.
+#[inline]
+pub fn rotate_unit(e_t: Vector2<f64>, delta: f64) -> Vector2<f64> {
+    let (s, c) = if delta.abs() < 0.01 {
+        let d2 = delta * delta;
+        (
+            delta * (1.0 + d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0)))),
+            1.0 + d2 * (-0.5 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40320.0)))),
+        )
+    } else {
+        delta.sin_cos()
+    };
+    Vector2::new(e_t[0] * c - e_t[1] * s, e_t[1] * c + e_t[0] * s)
 }
 
 /// Why a kinematic computation has no answer.
@@ -62,11 +79,13 @@ pub struct Pose {
 }
 
 /// a × b = sin(angle of b − angle of a) for unit vectors.
+#[inline]
 fn cross(a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
     a[0] * b[1] - a[1] * b[0]
 }
 
 /// The unit vector a quarter turn counter-clockwise: perp(e(t)) = e⊥(t).
+#[inline]
 fn perp(a: &Vector2<f64>) -> Vector2<f64> {
     Vector2::new(-a[1], a[0])
 }
@@ -115,11 +134,13 @@ pub struct Rates {
 }
 
 /// Forward kinematics on the paper's branch.
+#[inline]
 pub fn forward(links: &Links, q: Vector2<f64>) -> Result<Pose, KinematicsError> {
     forward_branch(links, q, FkBranch::Left)
 }
 
 /// Forward kinematics by circle intersection on the chosen branch.
+#[inline]
 pub fn forward_branch(
     links: &Links,
     q: Vector2<f64>,
@@ -128,8 +149,19 @@ pub fn forward_branch(
     if !(q[0].is_finite() && q[1].is_finite()) {
         return Err(KinematicsError::NonFinite);
     }
-    let e_q1 = e(q[0]);
-    let e_q4 = e(q[1]);
+    close_loop(links, q, e(q[0]), e(q[1]), branch)
+}
+
+/// [`forward_branch`] given e(q1) and e(q4): the loop closure without trigonometry, for an
+/// integrator that carries the unit vectors from one stage to the next.
+#[inline]
+pub fn close_loop(
+    links: &Links,
+    q: Vector2<f64>,
+    e_q1: Vector2<f64>,
+    e_q4: Vector2<f64>,
+    branch: FkBranch,
+) -> Result<Pose, KinematicsError> {
     let b1 = links.l1_m * e_q1;
     let b4 = Vector2::new(links.l0_m, 0.0) + links.l4_m * e_q4;
     let diff = b4 - b1;
@@ -161,12 +193,14 @@ pub fn forward_branch(
 }
 
 /// Inverse kinematics on the paper's branch (elbows out).
+#[inline]
 pub fn inverse(links: &Links, p: Vector2<f64>) -> Result<Vector2<f64>, KinematicsError> {
     inverse_branch(links, p, IkBranch::ElbowsOut)
 }
 
 /// Inverse kinematics, closed form, on the chosen branch. Never returns NaN: an acos argument
 /// outside [−1, 1] is an [`KinematicsError::Unreachable`].
+#[inline]
 pub fn inverse_branch(
     links: &Links,
     p: Vector2<f64>,
@@ -242,6 +276,7 @@ impl Pose {
     }
 
     /// A = [cosθ2 sinθ2; cosθ3 sinθ3] and B = diag(l1 sin(θ2 − q1), l4 sin(θ3 − q4)).
+    #[inline]
     fn a_b(&self, links: &Links) -> (Matrix2<f64>, Vector2<f64>) {
         let (t2, t3) = (&self.e_theta2, &self.e_theta3);
         let a = Matrix2::new(t2[0], t2[1], t3[0], t3[1]);
@@ -253,6 +288,7 @@ impl Pose {
     }
 
     /// J = A⁻¹B with ẋ = J q̇ (m/rad).
+    #[inline]
     pub fn jacobian(&self, links: &Links) -> Matrix2<f64> {
         let (a, b) = self.a_b(links);
         // A⁻¹ in closed form; det A = sin(θ3 − θ2), zero only at the distal singularity.
@@ -262,6 +298,7 @@ impl Pose {
     }
 
     /// J⁻¹ = B⁻¹A, no general inverse needed; an error at a leg singularity.
+    #[inline]
     pub fn jacobian_inverse(&self, links: &Links) -> Result<Matrix2<f64>, KinematicsError> {
         let (a, b) = self.a_b(links);
         let tiny = 1e-9 * links.l1_m.max(links.l4_m);
@@ -286,6 +323,7 @@ impl Pose {
     }
 
     /// Rows Jθ2, Jθ3 with θ̇2 = Jθ2 q̇, θ̇3 = Jθ3 q̇, given J.
+    #[inline]
     pub fn distal_jacobians(
         &self,
         links: &Links,
@@ -301,6 +339,7 @@ impl Pose {
     }
 
     /// Passive rates and the velocity-product accelerations at joint rates `qd`.
+    #[inline]
     pub fn rates(&self, links: &Links, j: &Matrix2<f64>, qd: Vector2<f64>) -> Rates {
         let (l1, l2, l3, l4) = (links.l1_m, links.l2_m, links.l3_m, links.l4_m);
         let (e1, e4) = (&self.e_q1, &self.e_q4);
@@ -419,6 +458,24 @@ mod tests {
         let mut stretched = pose;
         stretched.e_theta2 = stretched.e_q1;
         assert!(stretched.jacobian_inverse(&L).is_err());
+    }
+
+    #[test]
+    fn rotated_unit_vector_matches_the_angle_sum() {
+        for (t, delta) in [
+            (1.9, 2.5e-4),
+            (0.7, -3e-3),
+            (2.4, 0.0099),
+            (1.2, 0.02),
+            (0.3, -0.5),
+        ] {
+            let r = rotate_unit(e(t), delta);
+            let exact = e(t + delta);
+            assert!(
+                (r - exact).amax() < 4e-16,
+                "t = {t}, δ = {delta}: {r} vs {exact}"
+            );
+        }
     }
 
     #[test]

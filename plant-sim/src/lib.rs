@@ -10,7 +10,9 @@ pub mod node;
 
 use nalgebra::Vector2;
 use panto_model::dynamics::{self, friction};
-use panto_model::kinematics::{self, forward, KinematicsError};
+use panto_model::kinematics::{
+    self, close_loop, forward, rotate_unit, FkBranch, KinematicsError, Pose,
+};
 use panto_model::params::PlantParams;
 use panto_model::{Config, RobotParams, SensorParams};
 use panto_protocol::{sensor_flags, Command, Header, Sensors, Truth};
@@ -20,6 +22,10 @@ use rand_distr::{Distribution, Normal};
 
 /// Joint rate below which the mechanism counts as at rest (about 1 µm/s at the end effector).
 pub const REST_RAD_S: f64 = 1.0e-5;
+/// Joint rate beyond which a sub-step counts as a numerical blow-up (next to a singularity), not
+/// motion: refused like a loop that cannot close. About 10⁴ rpm, two orders above anything the
+/// amplifier can drive in this workspace.
+pub const MAX_JOINT_RATE_RAD_S: f64 = 1.0e3;
 /// Why a plant cannot be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlantError {
@@ -50,6 +56,9 @@ pub struct Plant {
     substeps: u32,
     q: Vector2<f64>,
     qd: Vector2<f64>,
+    /// The loop closed at `q` (with `sin_cos`), None if it cannot close there; the sub-steps
+    /// of the next period start from its unit vectors.
+    pose: Option<Pose>,
     k: u64,
     applied_current_a: Vector2<f64>,
     applied_torque_nm: Vector2<f64>,
@@ -71,7 +80,7 @@ impl Plant {
         q0: Vector2<f64>,
         seed: u64,
     ) -> Result<Plant, PlantError> {
-        forward(&robot.links, q0).map_err(PlantError::Initial)?;
+        let pose = forward(&robot.links, q0).map_err(PlantError::Initial)?;
         let noise =
             Normal::new(0.0, sensor.psd_noise_m).map_err(|e| PlantError::Noise(e.to_string()))?;
         let mut plant = Plant {
@@ -81,6 +90,7 @@ impl Plant {
             substeps: plant.integration_substeps.max(1),
             q: q0,
             qd: Vector2::zeros(),
+            pose: Some(pose),
             k: 0,
             applied_current_a: Vector2::zeros(),
             applied_torque_nm: Vector2::zeros(),
@@ -147,9 +157,9 @@ impl Plant {
 
     /// Exact state at the current step (evaluation only).
     pub fn truth(&self) -> Truth {
-        let position = forward(&self.robot.links, self.q)
-            .map(|p| p.position_m)
-            .unwrap_or(Vector2::repeat(f64::NAN));
+        let position = self
+            .pose
+            .map_or(Vector2::repeat(f64::NAN), |p| p.position_m);
         Truth {
             header: self.reading.header,
             q_rad: self.q.into(),
@@ -200,9 +210,27 @@ impl Plant {
         let torque = self.robot.gear_ratio * self.robot.torque_constant_nm_per_a * current_a;
         let h = self.period_s / f64::from(self.substeps);
         let start = (self.q, self.qd);
+        let mut units = self.pose.map(|p| (p.e_q1, p.e_q4));
         for _ in 0..self.substeps {
-            match self.rk4(h, torque) {
-                Ok((q, qd)) if q.iter().chain(qd.iter()).all(|v| v.is_finite()) => {
+            let stepped = match units {
+                Some(u) => self.rk4(h, torque, u),
+                None => Err(KinematicsError::LoopOpen {
+                    q1: self.q[0],
+                    q4: self.q[1],
+                }),
+            };
+            match stepped {
+                Ok((q, qd))
+                    if q.iter().chain(qd.iter()).all(|v| v.is_finite())
+                        && qd.amax() <= MAX_JOINT_RATE_RAD_S
+                        && (q - self.q).amax() <= MAX_JOINT_RATE_RAD_S * h =>
+                {
+                    units = units.map(|(e1, e4)| {
+                        (
+                            rotate_unit(e1, q[0] - self.q[0]),
+                            rotate_unit(e4, q[1] - self.q[1]),
+                        )
+                    });
                     self.q = q;
                     self.qd = qd;
                 }
@@ -223,37 +251,56 @@ impl Plant {
         self.sample();
     }
 
-    /// q̈ of the truth at (q, q̇) under joint torque τ.
+    /// q̈ of the truth at (q, q̇) under joint torque τ; `units` are e(q1), e(q4).
     fn acceleration(
         &self,
         q: Vector2<f64>,
+        units: (Vector2<f64>, Vector2<f64>),
         qd: Vector2<f64>,
         torque: Vector2<f64>,
     ) -> Result<Vector2<f64>, KinematicsError> {
-        let t = dynamics::evaluate(&self.robot, q, qd)?;
+        let pose = close_loop(&self.robot.links, q, units.0, units.1, FkBranch::Left)?;
+        let t = dynamics::evaluate_at(&self.robot, &pose, qd);
         let rhs = torque - t.bias - t.gravity - friction(&self.robot, qd);
-        t.mass
-            .try_inverse()
-            .map(|m_inv| m_inv * rhs)
-            .ok_or(KinematicsError::Singular {
+        // M q̈ = rhs by Cramer's rule: M is 2×2 and positive definite wherever the loop closes.
+        let m = &t.mass;
+        let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
+        if !(det > 0.0 && det.is_finite()) {
+            return Err(KinematicsError::Singular {
                 measure: "det M",
-                value: t.mass.determinant(),
-            })
+                value: det,
+            });
+        }
+        let inv_det = 1.0 / det;
+        Ok(Vector2::new(
+            (m[(1, 1)] * rhs[0] - m[(0, 1)] * rhs[1]) * inv_det,
+            (m[(0, 0)] * rhs[1] - m[(1, 0)] * rhs[0]) * inv_det,
+        ))
     }
 
+    /// One RK4 sub-step from the current state, whose e(q1), e(q4) are `units`. The stages'
+    /// unit vectors are those rotated by the stage's angle increment (exact by Sterbenz's
+    /// lemma for nearby angles): no trigonometry inside the sub-step.
     fn rk4(
         &self,
         h: f64,
         torque: Vector2<f64>,
+        units: (Vector2<f64>, Vector2<f64>),
     ) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError> {
         let (q, v) = (self.q, self.qd);
-        let a1 = self.acceleration(q, v, torque)?;
+        let at = |qs: Vector2<f64>| {
+            (
+                rotate_unit(units.0, qs[0] - q[0]),
+                rotate_unit(units.1, qs[1] - q[1]),
+            )
+        };
+        let a1 = self.acceleration(q, units, v, torque)?;
         let (q2, v2) = (q + 0.5 * h * v, v + 0.5 * h * a1);
-        let a2 = self.acceleration(q2, v2, torque)?;
+        let a2 = self.acceleration(q2, at(q2), v2, torque)?;
         let (q3, v3) = (q + 0.5 * h * v2, v + 0.5 * h * a2);
-        let a3 = self.acceleration(q3, v3, torque)?;
+        let a3 = self.acceleration(q3, at(q3), v3, torque)?;
         let (q4, v4) = (q + h * v3, v + h * a3);
-        let a4 = self.acceleration(q4, v4, torque)?;
+        let a4 = self.acceleration(q4, at(q4), v4, torque)?;
         let q_next = q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4);
         let v_next = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
         Ok((q_next, v_next))
@@ -265,9 +312,8 @@ impl Plant {
         let n = self.robot.gear_ratio;
         let offset = self.sensor.encoder_homing_offset_counts;
         let encoder = [0, 1].map(|i| (n * self.q[i] / per_count).floor() as i64 + offset[i]);
-        let position = forward(&self.robot.links, self.q)
-            .map(|p| p.position_m)
-            .unwrap_or(Vector2::zeros());
+        self.pose = forward(&self.robot.links, self.q).ok();
+        let position = self.pose.map_or(Vector2::zeros(), |p| p.position_m);
         let res = self.sensor.psd_resolution_m;
         let psd = [0, 1].map(|i| {
             let noise = if self.sensor.psd_noise_m > 0.0 {
@@ -347,6 +393,43 @@ mod tests {
             "{}",
             plant.state().0 - q0
         );
+    }
+
+    /// The sub-steps without trigonometry against the textbook RK4 (sin_cos and a matrix
+    /// inverse at every stage), driven hard enough to swing the joints, in a vertical plane.
+    #[test]
+    fn stepping_matches_rk4_with_trigonometry_at_every_stage() {
+        let mut c = config();
+        c.robot.plane = Plane::Vertical;
+        let mut plant = Plant::from_config(&c, [0.015, 0.065], 1).unwrap();
+        let robot = plant.robot;
+        let accel = |q: Vector2<f64>, qd: Vector2<f64>, tau: Vector2<f64>| {
+            let t = dynamics::evaluate(&robot, q, qd).unwrap();
+            t.mass.try_inverse().unwrap() * (tau - t.bias - t.gravity - friction(&robot, qd))
+        };
+        let (mut q, mut v) = plant.state();
+        let h = plant.period_s / f64::from(plant.substeps);
+        for k in 0..400 {
+            let current = [0.2 * (f64::from(k) * 0.05).sin(), -0.15];
+            let tau = robot.gear_ratio * robot.torque_constant_nm_per_a * Vector2::from(current);
+            plant.step(&command(current));
+            for _ in 0..plant.substeps {
+                let a1 = accel(q, v, tau);
+                let a2 = accel(q + 0.5 * h * v, v + 0.5 * h * a1, tau);
+                let v2 = v + 0.5 * h * a1;
+                let v3 = v + 0.5 * h * a2;
+                let a3 = accel(q + 0.5 * h * v2, v3, tau);
+                let v4 = v + h * a3;
+                let a4 = accel(q + h * v3, v4, tau);
+                q += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4);
+                v += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+            }
+            let (pq, pv) = plant.state();
+            assert!((pq - q).amax() < 1e-12, "step {k}: q {pq} vs {q}");
+            assert!((pv - v).amax() < 1e-9 * v.amax().max(1.0), "step {k}: q̇ {pv} vs {v}");
+        }
+        assert!(v.amax() > 1.0, "the joints barely moved: {v}");
+        assert_eq!(plant.stats().refused_steps, 0);
     }
 
     #[test]
