@@ -426,7 +426,10 @@ mod tests {
             }
             let (pq, pv) = plant.state();
             assert!((pq - q).amax() < 1e-12, "step {k}: q {pq} vs {q}");
-            assert!((pv - v).amax() < 1e-9 * v.amax().max(1.0), "step {k}: q̇ {pv} vs {v}");
+            assert!(
+                (pv - v).amax() < 1e-9 * v.amax().max(1.0),
+                "step {k}: q̇ {pv} vs {v}"
+            );
         }
         assert!(v.amax() > 1.0, "the joints barely moved: {v}");
         assert_eq!(plant.stats().refused_steps, 0);
