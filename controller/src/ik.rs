@@ -7,7 +7,7 @@
 //! equivalent joint position q_x, in which the kinematic error cancels (eq. 18).
 
 use nalgebra::Vector2;
-use panto_model::kinematics::{forward, inverse, KinematicsError};
+use panto_model::kinematics::{forward, inverse, KinematicsError, Pose};
 use panto_model::Links;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -16,6 +16,9 @@ pub struct IkIntegrator {
     gain_per_step: f64,
     q: Vector2<f64>,
     x_prev: Vector2<f64>,
+    /// The loop closed at `q`, once asked for: the controller's pose this step is the next
+    /// update's starting point.
+    pose: Option<Pose>,
 }
 
 impl IkIntegrator {
@@ -31,6 +34,7 @@ impl IkIntegrator {
             gain_per_step,
             q,
             x_prev: x0,
+            pose: None,
         })
     }
 
@@ -39,7 +43,7 @@ impl IkIntegrator {
         if !(x[0].is_finite() && x[1].is_finite()) {
             return Err(KinematicsError::NonFinite);
         }
-        let pose = forward(&self.links, self.q)?;
+        let pose = self.pose()?;
         let error = self.x_prev - pose.position_m;
         let j_inv = pose.jacobian_inverse(&self.links)?;
         let q = self.q + j_inv * ((x - self.x_prev) + self.gain_per_step * error);
@@ -48,7 +52,18 @@ impl IkIntegrator {
         }
         self.q = q;
         self.x_prev = x;
+        self.pose = None;
         Ok(q)
+    }
+
+    /// The loop closed at [`Self::joints`] (nominal links), computed once per update.
+    pub fn pose(&mut self) -> Result<Pose, KinematicsError> {
+        if let Some(pose) = self.pose {
+            return Ok(pose);
+        }
+        let pose = forward(&self.links, self.q)?;
+        self.pose = Some(pose);
+        Ok(pose)
     }
 
     pub fn joints(&self) -> Vector2<f64> {
@@ -85,6 +100,20 @@ mod tests {
             }
         }
         assert!(worst_late < 1e-10, "{worst_late:e}");
+    }
+
+    #[test]
+    fn pose_is_the_loop_closed_at_the_current_joints() {
+        let links = Links::PAPER;
+        let mut ik = IkIntegrator::new(links, 0.3, Vector2::new(0.015, 0.065)).unwrap();
+        for k in 0..5 {
+            let x = Vector2::new(0.015 + 1e-6 * f64::from(k), 0.065);
+            let q = ik.update(x).unwrap();
+            let expect = forward(&links, q).unwrap();
+            assert_eq!(ik.pose().unwrap(), expect);
+            // Asked twice, the same (cached) pose.
+            assert_eq!(ik.pose().unwrap(), expect);
+        }
     }
 
     #[test]

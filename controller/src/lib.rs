@@ -25,9 +25,9 @@ pub mod stability;
 pub mod trajectory;
 
 use nalgebra::{Matrix2, Vector2};
-use panto_model::dynamics::evaluate_at;
+use panto_model::dynamics::Dynamics;
 use panto_model::filter::PseudoDerivative;
-use panto_model::kinematics::{forward, KinematicsError};
+use panto_model::kinematics::{forward, KinematicsError, Pose};
 use panto_model::{Config, ControlParams, RobotParams, SensorParams};
 use panto_observer::{encoder_angles, psd_position};
 pub use panto_protocol::Measurement;
@@ -125,6 +125,8 @@ struct Active {
 #[derive(Debug, Clone)]
 pub struct Controller {
     nominal: RobotParams,
+    /// The nominal model, constants computed once.
+    dynamics: Dynamics,
     sensor: SensorParams,
     control: ControlParams,
     mode: Mode,
@@ -142,6 +144,8 @@ pub struct Controller {
 /// Everything the laws need at one step.
 struct Measured {
     q: Vector2<f64>,
+    /// The loop closed at `q`, when the IK integrator already holds it.
+    pose: Option<Pose>,
     qd: Vector2<f64>,
     x: Vector2<f64>,
     xd: Vector2<f64>,
@@ -163,6 +167,7 @@ impl Controller {
         let velocity = || PseudoDerivative::new(control.velocity_filter_rad_s, ts);
         Ok(Controller {
             nominal,
+            dynamics: Dynamics::new(&nominal),
             sensor,
             control,
             mode,
@@ -375,12 +380,15 @@ impl Controller {
         Ok(match self.mode.measurement {
             Measurement::Joint => Measured {
                 q: q_enc,
+                pose: None,
                 qd: qd_enc,
                 x,
                 xd,
             },
             Measurement::Task => Measured {
                 q: q_x,
+                // In task mode q_x always comes from the integrator (an error returned above).
+                pose: self.measured_ik.as_mut().and_then(|ik| ik.pose().ok()),
                 qd: qd_x,
                 x,
                 xd,
@@ -406,7 +414,10 @@ impl Controller {
             }
         };
         // Reference joint rates and accelerations through the nominal kinematics at q_d.
-        let pose_d = forward(&links, q_d)?;
+        let pose_d = match active.reference_ik.as_mut() {
+            Some(ik) => ik.pose()?,
+            None => forward(&links, q_d)?,
+        };
         let j_inv_d = pose_d.jacobian_inverse(&links)?;
         let qd_d = j_inv_d * r.velocity_m_s;
         let jdot_qdot_d = pose_d
@@ -415,23 +426,27 @@ impl Controller {
         let qdd_d = j_inv_d * (r.acceleration_m_s2 - jdot_qdot_d);
 
         let (kp, kv) = (self.control.kp_per_s2, self.control.kv_per_s);
-        let pose = forward(&links, m.q)?;
-        let terms = evaluate_at(&self.nominal, &pose, m.qd);
+        let pose = match m.pose {
+            Some(pose) => pose,
+            None => forward(&links, m.q)?,
+        };
         let w = self.dob_weight;
         let torque = match (self.mode.measurement, self.mode.dob) {
             (_, false) => {
+                let terms = self.dynamics.evaluate_at(&pose, m.qd);
                 let qdd_ref = qdd_d + kp * (q_d - m.q) + kv * (qd_d - m.qd);
                 diagonal(&terms.mass).component_mul(&qdd_ref)
             }
             (Measurement::Joint, true) => {
+                let terms = self.dynamics.evaluate_at(&pose, m.qd);
                 let qdd_ref = qdd_d + kp * (q_d - m.q) + kv * (qd_d - m.qd);
                 terms.bias + terms.gravity + w * self.joint_disturbance + terms.mass * qdd_ref
             }
             (Measurement::Task, true) => {
                 // Task-space law on the PSD reading; J at the equivalent joint position q_x.
                 let j_inv = pose.jacobian_inverse(&links)?;
-                let terms = evaluate_at(&self.nominal, &pose, j_inv * m.xd);
-                let task = terms.task_space(&self.nominal)?;
+                let terms = self.dynamics.evaluate_at(&pose, j_inv * m.xd);
+                let task = terms.task_space_with(j_inv);
                 let xdd_ref =
                     r.acceleration_m_s2 + kp * (r.position_m - m.x) + kv * (r.velocity_m_s - m.xd);
                 let force =

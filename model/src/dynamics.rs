@@ -52,102 +52,170 @@ pub fn evaluate(
     Ok(evaluate_at(robot, &pose, qd))
 }
 
-/// As [`evaluate`], for a pose already closed.
-///
-/// Written out in scalars from the unit vectors of the pose: the matrix form (J, Jθ2, Jθ3 and the
-/// COM Jacobians as matrices, M = Σ m Jvᵀ Jv + I Jθᵀ Jθ, b = Σ m Jvᵀ a_vp + I Jθᵀ θ̈_vp) is the
-/// test module's reference, which this matches to rounding. The truth evaluates it four times
-/// per sub-step and the observer and controller once or twice per step.
+/// As [`evaluate`], for a pose already closed. A loop that evaluates the same robot many times
+/// holds a [`Dynamics`] instead, which computes the constant terms once.
 #[inline]
 pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
-    let l = &robot.links;
-    let (l1, l2, l3, l4) = (l.l1_m, l.l2_m, l.l3_m, l.l4_m);
-    let [m1, m2, m3, m4] = robot.link_mass_kg;
-    let mp = robot.payload_kg;
-    let (e1, e4) = (pose.e_q1, pose.e_q4);
-    let (e2, e3) = (pose.e_theta2, pose.e_theta3);
-    let perp = |v: Vector2<f64>| Vector2::new(-v[1], v[0]);
-    let cross = |a: Vector2<f64>, b: Vector2<f64>| a[0] * b[1] - a[1] * b[0];
-    let (ep1, ep2, ep3, ep4) = (perp(e1), perp(e2), perp(e3), perp(e4));
-    let (w1, w4) = (qd[0], qd[1]);
+    Dynamics::new(robot).evaluate_at(pose, qd)
+}
 
-    // sin and cos of θ2 − q1, θ3 − q4 and θ3 − θ2.
-    let (s21, c21) = (cross(e1, e2), e1.dot(&e2));
-    let (s34, c34) = (cross(e4, e3), e4.dot(&e3));
-    let (s32, c32) = (cross(e2, e3), e2.dot(&e3));
-    let (inv_l2, inv_l3, inv_s32) = (1.0 / l2, 1.0 / l3, 1.0 / s32);
+/// One robot's model with its constant terms computed once: inertias, half lengths, inverse
+/// lengths. Evaluates exactly as the free functions do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dynamics {
+    robot: RobotParams,
+    inv_l2: f64,
+    inv_l3: f64,
+    /// Rod inertias about their COMs, I = m l²/12, of the distal links.
+    i2: f64,
+    i3: f64,
+    /// Inertia of each proximal link about its axis plus the reflected rotor, N² Jm.
+    proximal: [f64; 2],
+    inv_friction_smoothing: f64,
+}
 
-    // J = A⁻¹B (Pose::jacobian): columns −k1 e⊥(θ3) and k4 e⊥(θ2).
-    let k1 = l1 * s21 * inv_s32;
-    let k4 = l4 * s34 * inv_s32;
-    let (j1, j4) = (-k1 * ep3, k4 * ep2);
-    // Rows Jθ2, Jθ3 (Pose::distal_jacobians).
-    let jt2 = [-(k1 * c32 + l1 * c21) * inv_l2, k4 * inv_l2];
-    let jt3 = [-k1 * inv_l3, (k4 * c32 - l4 * c34) * inv_l3];
-
-    // Rates and velocity-product accelerations (Pose::rates).
-    let t2d = jt2[0] * w1 + jt2[1] * w4;
-    let t3d = jt3[0] * w1 + jt3[1] * w4;
-    let (w1s, w4s, t2s, t3s) = (w1 * w1, w4 * w4, t2d * t2d, t3d * t3d);
-    let r = l1 * w1s * e1 + l2 * t2s * e2 - l4 * w4s * e4 - l3 * t3s * e3;
-    let t2dd = r.dot(&e3) * inv_l2 * inv_s32;
-    let t3dd = r.dot(&e2) * inv_l3 * inv_s32;
-    let pdd = -l1 * w1s * e1 + l2 * (t2dd * ep2 - t2s * e2);
-
-    // Columns of the distal links' COM Jacobians, and their velocity-product accelerations
-    // (the proximal links rotate about fixed axes and contribute none).
-    let (half2, half3) = (0.5 * l2, 0.5 * l3);
-    let v2 = [l1 * ep1 + half2 * jt2[0] * ep2, half2 * jt2[1] * ep2];
-    let v3 = [half3 * jt3[0] * ep3, l4 * ep4 + half3 * jt3[1] * ep3];
-    let a2 = -l1 * w1s * e1 + half2 * (t2dd * ep2 - t2s * e2);
-    let a3 = -l4 * w4s * e4 + half3 * (t3dd * ep3 - t3s * e3);
-
-    let i2 = m2 * l2 * l2 / 12.0;
-    let i3 = m3 * l3 * l3 / 12.0;
-    let rotor = robot.gear_ratio * robot.gear_ratio * robot.rotor_inertia_kgm2;
-    let jp = [j1, j4];
-    let mass_entry = |a: usize, b: usize| {
-        m2 * v2[a].dot(&v2[b])
-            + i2 * jt2[a] * jt2[b]
-            + m3 * v3[a].dot(&v3[b])
-            + i3 * jt3[a] * jt3[b]
-            + mp * jp[a].dot(&jp[b])
-    };
-    let m01 = mass_entry(0, 1);
-    let mass = Matrix2::new(
-        m1 * l1 * l1 / 3.0 + rotor + mass_entry(0, 0),
-        m01,
-        m01,
-        m4 * l4 * l4 / 3.0 + rotor + mass_entry(1, 1),
-    );
-    let bias_entry = |a: usize| {
-        m2 * v2[a].dot(&a2)
-            + i2 * jt2[a] * t2dd
-            + m3 * v3[a].dot(&a3)
-            + i3 * jt3[a] * t3dd
-            + mp * jp[a].dot(&pdd)
-    };
-    let bias = Vector2::new(bias_entry(0), bias_entry(1));
-
-    let gravity = match robot.plane {
-        Plane::Horizontal => Vector2::zeros(),
-        Plane::Vertical => {
-            let lift = |a: usize| m2 * v2[a][1] + m3 * v3[a][1] + mp * jp[a][1];
-            GRAVITY_M_S2
-                * Vector2::new(
-                    m1 * 0.5 * l1 * e1[0] + lift(0),
-                    m4 * 0.5 * l4 * e4[0] + lift(1),
-                )
+impl Dynamics {
+    pub fn new(robot: &RobotParams) -> Dynamics {
+        let l = &robot.links;
+        let [m1, m2, m3, m4] = robot.link_mass_kg;
+        let rotor = robot.gear_ratio * robot.gear_ratio * robot.rotor_inertia_kgm2;
+        Dynamics {
+            robot: *robot,
+            inv_l2: 1.0 / l.l2_m,
+            inv_l3: 1.0 / l.l3_m,
+            i2: m2 * l.l2_m * l.l2_m / 12.0,
+            i3: m3 * l.l3_m * l.l3_m / 12.0,
+            proximal: [
+                m1 * l.l1_m * l.l1_m / 3.0 + rotor,
+                m4 * l.l4_m * l.l4_m / 3.0 + rotor,
+            ],
+            inv_friction_smoothing: 1.0 / robot.friction_smoothing_rad_s,
         }
-    };
+    }
 
-    DynamicsTerms {
-        pose: *pose,
-        jacobian: Matrix2::from_columns(&[j1, j4]),
-        mass,
-        bias,
-        gravity,
-        jdot_qdot: pdd,
+    pub fn robot(&self) -> &RobotParams {
+        &self.robot
+    }
+
+    /// As [`evaluate`].
+    #[inline]
+    pub fn evaluate(
+        &self,
+        q: Vector2<f64>,
+        qd: Vector2<f64>,
+    ) -> Result<DynamicsTerms, KinematicsError> {
+        let pose = forward(&self.robot.links, q)?;
+        Ok(self.evaluate_at(&pose, qd))
+    }
+
+    /// Friction as [`friction`] (by the inverse of the smoothing rate: equal to rounding).
+    #[inline]
+    pub fn friction(&self, qd: Vector2<f64>) -> Vector2<f64> {
+        let r = &self.robot;
+        let n = r.gear_ratio;
+        qd.map(|w| {
+            let motor = n * w;
+            n * (r.coulomb_friction_nm * tanh(motor * self.inv_friction_smoothing)
+                + r.viscous_friction_nm_s_per_rad * motor)
+        })
+    }
+
+    /// As [`evaluate_at`].
+    ///
+    /// Written out in scalars from the unit vectors of the pose: the matrix form (J, Jθ2, Jθ3
+    /// and the COM Jacobians as matrices, M = Σ m Jvᵀ Jv + I Jθᵀ Jθ, b = Σ m Jvᵀ a_vp +
+    /// I Jθᵀ θ̈_vp) is the test module's reference, which this matches to rounding. The truth
+    /// evaluates it four times per sub-step, the observer and controller once or twice a step.
+    #[inline]
+    pub fn evaluate_at(&self, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
+        let robot = &self.robot;
+        let l = &robot.links;
+        let (l1, l2, l3, l4) = (l.l1_m, l.l2_m, l.l3_m, l.l4_m);
+        let [m1, m2, m3, m4] = robot.link_mass_kg;
+        let mp = robot.payload_kg;
+        let (e1, e4) = (pose.e_q1, pose.e_q4);
+        let (e2, e3) = (pose.e_theta2, pose.e_theta3);
+        let perp = |v: Vector2<f64>| Vector2::new(-v[1], v[0]);
+        let cross = |a: Vector2<f64>, b: Vector2<f64>| a[0] * b[1] - a[1] * b[0];
+        let (ep1, ep2, ep3, ep4) = (perp(e1), perp(e2), perp(e3), perp(e4));
+        let (w1, w4) = (qd[0], qd[1]);
+
+        // sin and cos of θ2 − q1, θ3 − q4 and θ3 − θ2.
+        let (s21, c21) = (cross(e1, e2), e1.dot(&e2));
+        let (s34, c34) = (cross(e4, e3), e4.dot(&e3));
+        let (s32, c32) = (cross(e2, e3), e2.dot(&e3));
+        let (inv_l2, inv_l3, inv_s32) = (self.inv_l2, self.inv_l3, 1.0 / s32);
+
+        // J = A⁻¹B (Pose::jacobian): columns −k1 e⊥(θ3) and k4 e⊥(θ2).
+        let k1 = l1 * s21 * inv_s32;
+        let k4 = l4 * s34 * inv_s32;
+        let (j1, j4) = (-k1 * ep3, k4 * ep2);
+        // Rows Jθ2, Jθ3 (Pose::distal_jacobians).
+        let jt2 = [-(k1 * c32 + l1 * c21) * inv_l2, k4 * inv_l2];
+        let jt3 = [-k1 * inv_l3, (k4 * c32 - l4 * c34) * inv_l3];
+
+        // Rates and velocity-product accelerations (Pose::rates).
+        let t2d = jt2[0] * w1 + jt2[1] * w4;
+        let t3d = jt3[0] * w1 + jt3[1] * w4;
+        let (w1s, w4s, t2s, t3s) = (w1 * w1, w4 * w4, t2d * t2d, t3d * t3d);
+        let r = l1 * w1s * e1 + l2 * t2s * e2 - l4 * w4s * e4 - l3 * t3s * e3;
+        let t2dd = r.dot(&e3) * inv_l2 * inv_s32;
+        let t3dd = r.dot(&e2) * inv_l3 * inv_s32;
+        let pdd = -l1 * w1s * e1 + l2 * (t2dd * ep2 - t2s * e2);
+
+        // Columns of the distal links' COM Jacobians, and their velocity-product accelerations
+        // (the proximal links rotate about fixed axes and contribute none).
+        let (half2, half3) = (0.5 * l2, 0.5 * l3);
+        let v2 = [l1 * ep1 + half2 * jt2[0] * ep2, half2 * jt2[1] * ep2];
+        let v3 = [half3 * jt3[0] * ep3, l4 * ep4 + half3 * jt3[1] * ep3];
+        let a2 = -l1 * w1s * e1 + half2 * (t2dd * ep2 - t2s * e2);
+        let a3 = -l4 * w4s * e4 + half3 * (t3dd * ep3 - t3s * e3);
+
+        let (i2, i3) = (self.i2, self.i3);
+        let jp = [j1, j4];
+        let mass_entry = |a: usize, b: usize| {
+            m2 * v2[a].dot(&v2[b])
+                + i2 * jt2[a] * jt2[b]
+                + m3 * v3[a].dot(&v3[b])
+                + i3 * jt3[a] * jt3[b]
+                + mp * jp[a].dot(&jp[b])
+        };
+        let m01 = mass_entry(0, 1);
+        let mass = Matrix2::new(
+            self.proximal[0] + mass_entry(0, 0),
+            m01,
+            m01,
+            self.proximal[1] + mass_entry(1, 1),
+        );
+        let bias_entry = |a: usize| {
+            m2 * v2[a].dot(&a2)
+                + i2 * jt2[a] * t2dd
+                + m3 * v3[a].dot(&a3)
+                + i3 * jt3[a] * t3dd
+                + mp * jp[a].dot(&pdd)
+        };
+        let bias = Vector2::new(bias_entry(0), bias_entry(1));
+
+        let gravity = match robot.plane {
+            Plane::Horizontal => Vector2::zeros(),
+            Plane::Vertical => {
+                let lift = |a: usize| m2 * v2[a][1] + m3 * v3[a][1] + mp * jp[a][1];
+                GRAVITY_M_S2
+                    * Vector2::new(
+                        m1 * 0.5 * l1 * e1[0] + lift(0),
+                        m4 * 0.5 * l4 * e4[0] + lift(1),
+                    )
+            }
+        };
+
+        DynamicsTerms {
+            pose: *pose,
+            jacobian: Matrix2::from_columns(&[j1, j4]),
+            mass,
+            bias,
+            gravity,
+            jdot_qdot: pdd,
+        }
     }
 }
 
@@ -155,16 +223,21 @@ impl DynamicsTerms {
     /// Maps the terms to task space; an error at a leg singularity.
     #[inline]
     pub fn task_space(&self, robot: &RobotParams) -> Result<TaskSpaceTerms, KinematicsError> {
-        let j_inv = self.pose.jacobian_inverse(&robot.links)?;
+        Ok(self.task_space_with(self.pose.jacobian_inverse(&robot.links)?))
+    }
+
+    /// As [`Self::task_space`] with J⁻¹ at this pose already at hand.
+    #[inline]
+    pub fn task_space_with(&self, j_inv: Matrix2<f64>) -> TaskSpaceTerms {
         let j_inv_t = j_inv.transpose();
         let mass = j_inv_t * self.mass * j_inv;
         let mass = 0.5 * (mass + mass.transpose());
-        Ok(TaskSpaceTerms {
+        TaskSpaceTerms {
             jacobian_inverse: j_inv,
             mass,
             bias: j_inv_t * self.bias - mass * self.jdot_qdot,
             gravity: j_inv_t * self.gravity,
-        })
+        }
     }
 }
 

@@ -165,30 +165,35 @@ pub fn close_loop(
     let b1 = links.l1_m * e_q1;
     let b4 = Vector2::new(links.l0_m, 0.0) + links.l4_m * e_q4;
     let diff = b4 - b1;
-    let d = diff.norm();
+    let d2 = diff.norm_squared();
     let open = KinematicsError::LoopOpen { q1: q[0], q4: q[1] };
-    if d < 1e-12 {
+    if d2.is_nan() || d2 < 1e-24 {
         return Err(open);
     }
-    let u = diff / d;
+    // P = B1 + a·u + h·u⊥ with u = diff/d, a = (l2² − l3² + d²)/(2d), h² = l2² − a²: written
+    // in diff itself, P = B1 + α·diff + β·diff⊥ with α = a/d, β = h/d, so that the chain
+    // from q to P holds one division and one square root, not two of each.
     let (l2, l3) = (links.l2_m, links.l3_m);
-    let a = (l2 * l2 - l3 * l3 + d * d) / (2.0 * d);
-    let h2 = l2 * l2 - a * a;
-    if h2.is_nan() || h2 < 0.0 {
+    let inv_d2 = 1.0 / d2;
+    let alpha = 0.5 * (l2 * l2 - l3 * l3 + d2) * inv_d2;
+    let beta2 = l2 * l2 * inv_d2 - alpha * alpha;
+    if beta2.is_nan() || beta2 < 0.0 {
         return Err(open);
     }
-    let h = match branch {
-        FkBranch::Left => h2.sqrt(),
-        FkBranch::Right => -h2.sqrt(),
+    let beta = match branch {
+        FkBranch::Left => beta2.sqrt(),
+        FkBranch::Right => -beta2.sqrt(),
     };
-    let p = b1 + a * u + h * Vector2::new(-u[1], u[0]);
+    let p = b1 + alpha * diff + beta * Vector2::new(-diff[1], diff[0]);
+    // The reciprocals do not wait on P.
+    let (inv_l2, inv_l3) = (1.0 / l2, 1.0 / l3);
     Ok(Pose {
         q,
         position_m: p,
         e_q1,
         e_q4,
-        e_theta2: (p - b1) / l2,
-        e_theta3: (p - b4) / l3,
+        e_theta2: (p - b1) * inv_l2,
+        e_theta3: (p - b4) * inv_l3,
     })
 }
 

@@ -13,7 +13,7 @@
 pub mod node;
 
 use nalgebra::{Matrix2, Vector2};
-use panto_model::dynamics::{self, evaluate_at};
+use panto_model::dynamics::{self, Dynamics};
 use panto_model::filter::PseudoDerivative;
 use panto_model::kinematics::{forward, inverse};
 use panto_model::{Config, ControlParams, RobotParams, SensorParams};
@@ -85,6 +85,8 @@ pub struct ObserverStats {
 #[derive(Debug, Clone)]
 pub struct Observer {
     nominal: RobotParams,
+    /// The nominal model, constants computed once.
+    dynamics: Dynamics,
     sensor: SensorParams,
     joint_velocity: PseudoDerivative,
     task_velocity: PseudoDerivative,
@@ -100,6 +102,7 @@ impl Observer {
         let ts = control.period_s();
         Observer {
             nominal,
+            dynamics: Dynamics::new(&nominal),
             sensor,
             joint_velocity: PseudoDerivative::new(control.velocity_filter_rad_s, ts),
             task_velocity: PseudoDerivative::new(control.velocity_filter_rad_s, ts),
@@ -192,7 +195,7 @@ impl Observer {
         let q = encoder_angles(&self.sensor, robot.gear_ratio, sensors.encoder_counts);
         let qd = self.joint_velocity.update(q);
         let pose = forward(&robot.links, q).ok()?;
-        let terms = evaluate_at(robot, &pose, qd);
+        let terms = self.dynamics.evaluate_at(&pose, qd);
         self.joint
             .update(torque - terms.bias - terms.gravity, &terms.mass, qd);
 
@@ -202,8 +205,8 @@ impl Observer {
         let qx = inverse(&robot.links, x).ok()?;
         let pose_x = forward(&robot.links, qx).ok()?;
         let j_inv = pose_x.jacobian_inverse(&robot.links).ok()?;
-        let terms_x = evaluate_at(robot, &pose_x, j_inv * xd);
-        let task = terms_x.task_space(robot).ok()?;
+        let terms_x = self.dynamics.evaluate_at(&pose_x, j_inv * xd);
+        let task = terms_x.task_space_with(j_inv);
         let force = task.jacobian_inverse.transpose() * torque;
         self.task
             .update(force - task.bias - task.gravity, &task.mass, xd);

@@ -9,7 +9,7 @@
 pub mod node;
 
 use nalgebra::Vector2;
-use panto_model::dynamics::{self, friction};
+use panto_model::dynamics::Dynamics;
 use panto_model::kinematics::{
     self, close_loop, forward, rotate_unit, FkBranch, KinematicsError, Pose,
 };
@@ -51,6 +51,8 @@ pub struct PlantStats {
 #[derive(Debug, Clone)]
 pub struct Plant {
     robot: RobotParams,
+    /// The truth's model, constants computed once.
+    dynamics: Dynamics,
     sensor: SensorParams,
     period_s: f64,
     substeps: u32,
@@ -85,6 +87,7 @@ impl Plant {
             Normal::new(0.0, sensor.psd_noise_m).map_err(|e| PlantError::Noise(e.to_string()))?;
         let mut plant = Plant {
             robot,
+            dynamics: Dynamics::new(&robot),
             sensor,
             period_s,
             substeps: plant.integration_substeps.max(1),
@@ -260,8 +263,8 @@ impl Plant {
         torque: Vector2<f64>,
     ) -> Result<Vector2<f64>, KinematicsError> {
         let pose = close_loop(&self.robot.links, q, units.0, units.1, FkBranch::Left)?;
-        let t = dynamics::evaluate_at(&self.robot, &pose, qd);
-        let rhs = torque - t.bias - t.gravity - friction(&self.robot, qd);
+        let t = self.dynamics.evaluate_at(&pose, qd);
+        let rhs = torque - t.bias - t.gravity - self.dynamics.friction(qd);
         // M q̈ = rhs by Cramer's rule: M is 2×2 and positive definite wherever the loop closes.
         let m = &t.mass;
         let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
@@ -337,7 +340,7 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use panto_model::dynamics::{kinetic_energy, potential_energy};
+    use panto_model::dynamics::{self, friction, kinetic_energy, potential_energy};
     use panto_model::params::Plane;
 
     fn config() -> Config {
