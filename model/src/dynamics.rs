@@ -59,8 +59,9 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
     Dynamics::new(robot).evaluate_at(pose, qd)
 }
 
-/// One robot's model with its constant terms computed once: inertias, half lengths, inverse
-/// lengths. Evaluates exactly as the free functions do.
+/// One robot's model with its constant terms computed once: inertias, inverse lengths, 1/ε.
+/// `evaluate` and `evaluate_at` give exactly what the free functions give; `friction` equals
+/// the free one to rounding.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dynamics {
     robot: RobotParams,
