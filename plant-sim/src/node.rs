@@ -48,7 +48,9 @@ pub struct PlantNodeOptions {
     pub start_position_m: [f64; 2],
 }
 
-const REPUBLISH: Duration = Duration::from_millis(200);
+/// A waiting lockstep plant republishes its last sample this often, so that a subscriber that
+/// joins while it waits (a recorder, a viewer) has the sample the next step answers.
+pub const REPUBLISH: Duration = Duration::from_millis(200);
 /// Longest the plant brakes on its own in lockstep, in simulated seconds.
 const BRAKE_LIMIT_S: f64 = 5.0;
 const POLL: Duration = Duration::from_millis(20);

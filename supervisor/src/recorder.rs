@@ -37,6 +37,8 @@ pub struct Recorder {
     received: Arc<AtomicU64>,
     dropped: Arc<AtomicU64>,
     stopping: Arc<AtomicBool>,
+    /// A Sensors sample of the robot has come in.
+    sensors_seen: Arc<AtomicBool>,
 }
 
 fn now_ns() -> u64 {
@@ -62,8 +64,13 @@ impl Recorder {
                 source,
             })?;
         let (r, d) = (Arc::clone(&received), Arc::clone(&dropped));
+        let sensors_seen = Arc::new(AtomicBool::new(false));
+        let (seen, sensors_key) = (Arc::clone(&sensors_seen), keys::sensors(robot));
         let subscriber = bus.subscribe_raw(&keys::all(robot), move |sample| {
             r.fetch_add(1, Ordering::Relaxed);
+            if sample.key == sensors_key {
+                seen.store(true, Ordering::Relaxed);
+            }
             match tx.try_send((sample, now_ns())) {
                 Ok(()) => {}
                 Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
@@ -77,12 +84,18 @@ impl Recorder {
             received,
             dropped,
             stopping,
+            sensors_seen,
         })
     }
 
     /// Samples received so far.
     pub fn received(&self) -> u64 {
         self.received.load(Ordering::Relaxed)
+    }
+
+    /// True once a Sensors sample of the robot has been received (and queued for the file).
+    pub fn has_sensors(&self) -> bool {
+        self.sensors_seen.load(Ordering::Relaxed)
     }
 
     /// Stops receiving, writes what is queued and the file's summary.

@@ -409,6 +409,22 @@ pub fn record(args: RecordArgs) -> Result<()> {
     let client = args.bus.client()?;
     let shutdown = shutdown_flag()?;
     let recorder = Recorder::start(&client.bus, &client.robot, &args.file)?;
+    // Ready, and saying so, only once the subscription is in place where the nodes publish:
+    // a query to each alive node follows the declaration over the same links, so its reply
+    // means that node routes its samples here. With a plant alive, also once its current
+    // sample is in (it publishes every step, and a waiting lockstep plant republishes every
+    // 200 ms): the sample the next step answers is then in the file. A script may start a
+    // run right after the line.
+    let alive = client.alive().unwrap_or_default();
+    for node in &alive {
+        let _ = client.stats(node);
+    }
+    if alive.iter().any(|n| n == "plant") {
+        let deadline = std::time::Instant::now() + 5 * panto_plant_sim::node::REPUBLISH;
+        while !recorder.has_sensors() && std::time::Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
     eprintln!(
         "recording {} into {}{}",
         keys::all(&client.robot),

@@ -23,12 +23,33 @@ pub fn bin_dir() -> PathBuf {
         .unwrap_or_default()
 }
 
+static MACHINE: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+/// For a test that may share the machine with others (lockstep: deterministic whatever the
+/// load). Under cargo-nextest every test is a process of its own and this guard is free; under
+/// a plain `cargo test`, whose tests are threads of one process, it keeps them off the machine
+/// while an [`alone`] test runs.
+pub fn side_by_side() -> std::sync::RwLockReadGuard<'static, ()> {
+    MACHINE
+        .read()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// For a test that needs a quiet machine (realtime stepping, the deployment tests, the bench).
+/// cargo-nextest runs such a test alone (`.config/nextest.toml`: its name says `realtime`, or
+/// it is in `deploy::` or `bench::`); under a plain `cargo test` this guard does the same.
+pub fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
+    MACHINE
+        .write()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 /// Path of a workspace binary, checked to exist.
 pub fn binary(name: &str) -> PathBuf {
     let path = bin_dir().join(name);
     assert!(
         path.is_file(),
-        "{} missing: run `cargo build --workspace --bins` first (.ci/run does)",
+        "{} missing: build the binaries with the test command of the README first",
         path.display()
     );
     path
@@ -76,6 +97,23 @@ pub fn wait_output(mut child: Child, timeout: Duration) -> Output {
     child.wait_with_output().unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// Waits until `done` holds, checking every 20 ms, and panics naming `what` after `within`:
+/// the one bounded wait of the suite (no fixed sleeps).
+pub fn wait_for(what: &str, within: Duration, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + within;
+    while !done() {
+        assert!(Instant::now() < deadline, "{what}: not within {within:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The time given to something that must *not* happen (a refused request moving the plant, a
+/// braked plant stepping): a check of absence has no condition to end it early, so it watches
+/// for a fixed window. Every wait *for* something is [`wait_for`].
+pub fn observation_window(window: Duration) {
+    std::thread::sleep(window);
+}
+
 /// A child process that is stopped and reaped when dropped (a failing test leaves nothing):
 /// SIGTERM first so that a `pantograph up` stops its nodes, SIGKILL after 5 s.
 pub struct Reaped(pub Child);
@@ -106,14 +144,17 @@ pub fn process_exists(pid: u32) -> bool {
     }
 }
 
-/// The zenoh project's router: $PANTOGRAPH_ZENOHD, else `zenohd` on the PATH or in ~/.cargo/bin.
+/// The zenoh project's router: $PANTOGRAPH_ZENOHD, else the `zenohd` the test command builds
+/// beside the node binaries (`-p zenohd`, the version this workspace's lock file pins), else
+/// `zenohd` on the PATH or in ~/.cargo/bin.
 pub fn zenohd() -> Option<PathBuf> {
     if let Some(p) = std::env::var_os("PANTOGRAPH_ZENOHD") {
         return Some(PathBuf::from(p));
     }
-    let mut dirs: Vec<PathBuf> = std::env::var_os("PATH")
-        .map(|p| std::env::split_paths(&p).collect())
-        .unwrap_or_default();
+    let mut dirs = vec![bin_dir()];
+    if let Some(path) = std::env::var_os("PATH") {
+        dirs.extend(std::env::split_paths(&path));
+    }
     if let Some(home) = std::env::var_os("HOME") {
         dirs.push(PathBuf::from(home).join(".cargo/bin"));
     }
@@ -121,6 +162,10 @@ pub fn zenohd() -> Option<PathBuf> {
         .map(|d| d.join("zenohd"))
         .find(|p| p.is_file())
 }
+
+/// What to do when [`zenohd`] finds none.
+pub const ZENOHD_MISSING: &str =
+    "zenohd not found: the README's test command builds it (`-p zenohd`), or set PANTOGRAPH_ZENOHD";
 
 /// Skips a test that needs something this machine lacks, with a message saying what; fails it
 /// instead when PANTOGRAPH_REQUIRE_DEPLOY=1 (set by .ci/run, which installs what is needed).

@@ -196,6 +196,23 @@ pub fn newest<M: panto_protocol::Message>(truth: &mut panto_bus::Subscriber<M>) 
     }
 }
 
+/// Watches a stream for `window` (draining it all along, so that it never pushes back on the
+/// publisher) and returns the newest sample seen: for checks that something does *not* happen
+/// over a time, which no condition can end early.
+pub fn observe_for<M: panto_protocol::Message>(
+    stream: &mut panto_bus::Subscriber<M>,
+    window: Duration,
+) -> Option<M> {
+    let end = Instant::now() + window;
+    let mut last = None;
+    while let Some(left) = end.checked_duration_since(Instant::now()) {
+        if let Some(m) = stream.recv_timeout(left.min(Duration::from_millis(50))) {
+            last = Some(m);
+        }
+    }
+    last
+}
+
 pub fn circle(stack: &Stack, turns: &str) {
     let out = stack
         .cli(&["circle", "--diameter", "100um", "--turns", turns])

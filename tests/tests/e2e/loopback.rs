@@ -1,13 +1,11 @@
 //! End-to-end tests: plant-sim, observer, controller and pantograph as separate processes on
 //! loopback (free ports chosen at run time), lockstep for every closed-loop assertion.
-//! The tests take a global lock: each starts its own set of nodes, and two sets at once
-//! would only share two cores.
+//! Each test starts its own set of nodes, so lockstep tests run side by side.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
@@ -18,14 +16,6 @@ use panto_supervisor::client::Client;
 use panto_supervisor::distributed::run_case;
 use panto_supervisor::experiment::{run_case_with, CircleSpec};
 use panto_supervisor::launcher::{free_endpoint, LaunchOptions, NodeSet};
-
-static SERIAL: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
-}
 
 /// Nodes started through the library launcher, with a client listening on the hub.
 fn start_nodes(config: &std::path::Path) -> (Client, NodeSet) {
@@ -82,7 +72,7 @@ fn bits(p: &[[f64; 2]]) -> Vec<u64> {
 
 #[test]
 fn lockstep_across_processes_is_bit_identical_to_in_process() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     for delay in [1u32, 0] {
         let (mut config, path) = config_file(&format!("bits-d{delay}"), 1.0);
         config.control.estimate_delay_steps = delay;
@@ -118,7 +108,7 @@ fn lockstep_across_processes_is_bit_identical_to_in_process() {
 
 #[test]
 fn sigterm_stops_every_node_and_leaves_no_process() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let (_, path) = config_file("sigterm", 1.0);
     let (_client, mut nodes) = start_nodes(&path);
     let pids = nodes.pids();
@@ -191,7 +181,7 @@ fn json_of(out: &std::process::Output) -> serde_json::Value {
 
 #[test]
 fn cli_drives_the_nodes_and_sigterm_to_up_leaves_nothing() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let (_, path) = config_file("cli", 1.5);
     let (mut up, ep, pids) = start_up(&path);
     let t = Duration::from_secs(60);
@@ -327,7 +317,7 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
         eprintln!("SKIPPED: python3 has no `zenoh` module (pip install eclipse-zenoh==1.10.2)");
         return;
     }
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let (_, path) = config_file("python", 1.0);
     let (_up, ep, _) = start_up(&path);
     // The observer publishes once the plant has published Sensors(0).
@@ -375,7 +365,7 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
 
 #[test]
 fn realtime_mode_ticks_on_deadlines_and_tracks() {
-    let _guard = serial();
+    let _guard = panto_e2e::alone();
     // 1 kHz: allowed for the PD cases (the DOB loop at 1 kHz with d = 1 is refused). Timing is
     // not asserted here (speed belongs in benchmarks): only that the modes work and report.
     let (mut config, path) = config_file("realtime", 1.5);

@@ -20,6 +20,7 @@ fn number(v: &Value, path: &str) -> f64 {
 
 #[test]
 fn quick_bench_reports_every_part_in_the_documented_shape() {
+    let _guard = panto_e2e::alone();
     let out = pantograph(
         &["bench", "--quick", "--json", "--scale", "1,2"],
         Duration::from_secs(600),

@@ -11,74 +11,146 @@ use panto_e2e::stack::{
     words, Flags,
 };
 use panto_model::Config;
-use panto_protocol::{keys, sensor_flags, Sensors};
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
+use panto_protocol::{keys, sensor_flags, Command, Sensors, Truth};
 
 #[test]
 fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stops() {
-    let _guard = serial();
+    let _guard = panto_e2e::alone();
     let mut config = Config::default_config().unwrap();
     config.control.rate_hz = 1000.0;
     config.trajectory.turns = 10.0;
+    let watchdog = u64::from(config.plant.watchdog_periods);
     let stack = start("fault-rt", &config, "realtime", "task-pd");
+    // Every period of the plant and every command, drained all along (an undrained queue
+    // would push back on the plant).
+    let mut sensors = stack
+        .client
+        .bus
+        .subscriber::<Sensors>(&keys::sensors("r0"), 1 << 16)
+        .unwrap();
+    let mut truth = stack
+        .client
+        .bus
+        .subscriber::<Truth>(&keys::truth("r0"), 1 << 16)
+        .unwrap();
+    let mut commands = stack
+        .client
+        .bus
+        .subscriber::<Command>(&keys::command("r0"), 1 << 16)
+        .unwrap();
+    let mut last_command = None;
+    fn drain_commands(
+        commands: &mut panto_bus::Subscriber<Command>,
+        last: &mut Option<(u32, u64)>,
+    ) {
+        while let Some(c) = commands.try_recv() {
+            *last = Some((c.header.epoch, c.header.seq));
+        }
+    }
     circle(&stack, "10");
     // Moving within 15 s (the circle lasts 20 s); on a loaded machine the start can lag.
-    let started = Instant::now();
+    let deadline = Instant::now() + Duration::from_secs(15);
     loop {
-        std::thread::sleep(Duration::from_millis(500));
-        // Subscribed only while read: an undrained queue would push back on the plant.
-        let truth = newest(&mut stack.truth());
-        if truth.qd_rad_s.iter().any(|w| w.abs() > 1e-4) {
+        drain_commands(&mut commands, &mut last_command);
+        while sensors.try_recv().is_some() {}
+        let t = truth.recv_timeout(Duration::from_millis(100));
+        if t.is_some_and(|t| t.qd_rad_s.iter().any(|w| w.abs() > 1e-4)) {
             break;
         }
         assert!(
-            started.elapsed() < Duration::from_secs(15),
-            "not moving 15 s after the circle: {truth:?}\nplant: {:?}\ncontroller: {:?}",
+            Instant::now() < deadline,
+            "not moving 15 s after the circle\nplant: {:?}\ncontroller: {:?}",
             stack.client.stats("plant"),
             stack.client.stats("controller")
         );
     }
-    // On a loaded machine a command can come more than 3 periods late: the watchdog trips,
-    // briefly, while the controller lives. Count from here.
-    let trips = stack.counter("plant", "watchdog_trips");
+    while sensors.try_recv().is_some() {}
+    while truth.try_recv().is_some() {}
 
     stack.sigkill("controller");
-    // Watchdog: 3 periods (3 ms); the mechanism then coasts to rest on friction.
-    std::thread::sleep(Duration::from_secs(2));
+    // What the plant did from here on: 500 periods past the last command, and until the
+    // mechanism has coasted to rest on friction (bounded: 10 s).
+    let (mut flags, mut torques, mut newest_truth) = (Vec::new(), Vec::new(), None);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        drain_commands(&mut commands, &mut last_command);
+        while let Some(s) = sensors.try_recv() {
+            flags.push((s.header.epoch, s.header.seq, s.flags));
+        }
+        if let Some(t) = truth.recv_timeout(Duration::from_millis(50)) {
+            torques.push((t.header.epoch, t.header.seq, t.torque_nm));
+            newest_truth = Some(t);
+        }
+        let past = match (last_command, &newest_truth) {
+            (Some((_, last)), Some(t)) => t.header.seq > last + 500,
+            _ => false,
+        };
+        let resting = newest_truth.as_ref().is_some_and(|t| {
+            t.torque_nm == [0.0, 0.0]
+                && t.qd_rad_s
+                    .iter()
+                    .all(|w| w.abs() <= panto_plant_sim::REST_RAD_S)
+        });
+        if past && resting {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "not at rest 500 periods after the last command {last_command:?} within 10 s; \
+             newest truth {newest_truth:?}"
+        );
+    }
+    drop(commands);
+    while let Some(s) = sensors.try_recv() {
+        flags.push((s.header.epoch, s.header.seq, s.flags));
+    }
+    let rest = newest_truth.expect("truth samples after the kill");
+    // Under load commands can come late and trip the watchdog while the controller lives,
+    // so the assertion is not a count of trips: it is that no period after the last command
+    // has been driven past the watchdog, each one seen (the streams are lossless), with zero
+    // torque and the brake flag. The last command answers Sensors(last); the plant drives at
+    // most the steps k < last + watchdog, and a sample carries the index after its step, so
+    // from Sensors(last + watchdog + 1) on every period is braked. One period of slack: a
+    // command killed halfway through its put may have reached the plant and not this session.
+    let (epoch, last) = last_command.expect("the controller commanded the circle");
+    let cut = last + watchdog + 2;
+    let after: Vec<_> = flags
+        .iter()
+        .filter(|(e, k, _)| *e == epoch && *k >= cut)
+        .collect();
     assert!(
-        stack.counter("plant", "watchdog_trips") > trips,
-        "the kill trips the watchdog"
+        after.len() > 100,
+        "{} periods seen after step {cut} (last command {last})",
+        after.len()
     );
-    let braked = stack.counter("plant", "braked_steps");
-    std::thread::sleep(Duration::from_millis(500));
-    let braking = stack.counter("plant", "braked_steps") - braked;
     assert!(
-        braking > 250,
-        "braking every period since the kill: {braking} in 0.5 s"
+        after.windows(2).all(|w| w[1].1 == w[0].1 + 1),
+        "every period after the cut is seen once"
     );
-    let s = newest(
-        &mut stack
-            .client
-            .bus
-            .subscriber::<Sensors>(&keys::sensors("r0"), 4096)
-            .unwrap(),
+    let unbraked: Vec<_> = after
+        .iter()
+        .filter(|(_, _, f)| f & sensor_flags::WATCHDOG_BRAKE == 0)
+        .collect();
+    assert!(
+        unbraked.is_empty(),
+        "Sensors flag the brake in every period from step {cut} (last command {last}): \
+         not in {unbraked:?}"
     );
-    assert_ne!(
-        s.flags & sensor_flags::WATCHDOG_BRAKE,
-        0,
-        "Sensors flag the brake: {s:?}"
+    let driven: Vec<_> = torques
+        .iter()
+        .filter(|(e, k, tau)| *e == epoch && *k >= cut && *tau != [0.0, 0.0])
+        .collect();
+    assert!(
+        driven.is_empty(),
+        "zero torque in every period from step {cut}: {driven:?}"
     );
-    let first = newest(&mut stack.truth());
-    assert_at_rest(&first);
-    std::thread::sleep(Duration::from_millis(300));
-    let later = newest(&mut stack.truth());
+    assert_at_rest(&rest);
+    // And it stays there.
+    let later = panto_e2e::stack::observe_for(&mut truth, Duration::from_millis(300))
+        .expect("the plant publishes while braked");
     assert_at_rest(&later);
-    let moved = ((later.position_m[0] - first.position_m[0]).powi(2)
-        + (later.position_m[1] - first.position_m[1]).powi(2))
+    let moved = ((later.position_m[0] - rest.position_m[0]).powi(2)
+        + (later.position_m[1] - rest.position_m[1]).powi(2))
     .sqrt();
     assert!(
         moved < 1e-7,
@@ -88,7 +160,7 @@ fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stop
 
 #[test]
 fn controller_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
     config.plant.step_timeout_s = 0.5;
     let stack = start("fault-ls", &config, "lockstep", "task-dob");
@@ -110,7 +182,7 @@ fn controller_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout
     let braked = stack.counter("plant", "braked_steps");
     assert!(braked > 0, "braked {braked} steps on its own");
     let steps = stack.stats("plant").steps;
-    std::thread::sleep(Duration::from_millis(700));
+    panto_e2e::observation_window(Duration::from_millis(500));
     assert_eq!(
         stack.stats("plant").steps,
         steps,
@@ -127,7 +199,7 @@ fn controller_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout
 
 #[test]
 fn observer_killed_the_dob_fades_out_and_comes_back_with_a_new_observer() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
     let stack = start("fault-obs", &config, "lockstep", "task-dob");
     let run = circle_wait(&stack, "2.5");
@@ -136,13 +208,17 @@ fn observer_killed_the_dob_fades_out_and_comes_back_with_a_new_observer() {
         s.steps > 25_000
     });
     stack.sigkill("observer");
-    std::thread::sleep(Duration::from_secs(2));
-    let status = stack.status();
-    let degraded = status["degraded"].to_string();
-    assert!(degraded.contains("observer not alive"), "{status}");
-    assert!(
-        degraded.contains("DOB compensation at weight 0.00"),
-        "{status}"
+    // Its liveliness goes, and the controller fades the DOB out.
+    let mut status = serde_json::Value::Null;
+    panto_e2e::wait_for(
+        "the observer's loss and the DOB fade in status",
+        Duration::from_secs(20),
+        || {
+            status = stack.status();
+            let degraded = status["degraded"].to_string();
+            degraded.contains("observer not alive")
+                && degraded.contains("DOB compensation at weight 0.00")
+        },
     );
     let without = max_error(run);
     // The non-DOB (task-pd) error is 42 µm rms / 45 µm max here: the DOB is gone, the loop is
@@ -166,7 +242,7 @@ fn observer_killed_the_dob_fades_out_and_comes_back_with_a_new_observer() {
 
 #[test]
 fn supervisor_killed_mid_circle_leaves_control_unaffected() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
     config.trajectory.turns = 1.25;
     let stack = start("fault-sup", &config, "lockstep", "task-dob");
@@ -211,7 +287,7 @@ fn lossy_realtime_config() -> Config {
 
 #[test]
 fn sample_loss_and_reordering_in_realtime_are_counted_and_late_samples_never_used() {
-    let _guard = serial();
+    let _guard = panto_e2e::alone();
     let inject = |seed: u32| {
         words(&format!(
             "--inject-faults drop=0.03,reorder=0.03,seed={seed}"
@@ -295,7 +371,7 @@ fn sample_loss_and_reordering_in_realtime_are_counted_and_late_samples_never_use
 
 #[test]
 fn lost_estimates_in_lockstep_are_skipped_without_waiting() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
     let flags = Flags {
         controller: words(
@@ -332,7 +408,7 @@ fn lost_estimates_in_lockstep_are_skipped_without_waiting() {
 
 #[test]
 fn a_restarted_plant_or_controller_rejoins_without_restarting_the_others() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
     config.plant.step_timeout_s = 0.5;
     let mut stack = start("fault-restart", &config, "lockstep", "task-dob");
@@ -418,7 +494,7 @@ fn a_restarted_plant_or_controller_rejoins_without_restarting_the_others() {
 
 #[test]
 fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
     let stack = start("fault-second", &config, "lockstep", "task-dob");
     // Started like the first: it sees the first one's liveliness and refuses.
@@ -457,9 +533,17 @@ fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
             .any(|(n, v)| n == "controller_conflicts" && *v == 1)
     });
     // Braked to rest, then no step while two are alive.
-    std::thread::sleep(Duration::from_millis(500));
+    let mut truth = stack.truth();
+    panto_e2e::wait_for("braked to rest", Duration::from_secs(20), || {
+        let t = newest(&mut truth);
+        t.torque_nm == [0.0, 0.0]
+            && t.qd_rad_s
+                .iter()
+                .all(|w| w.abs() <= panto_plant_sim::REST_RAD_S)
+    });
+    drop(truth);
     let steps = stack.stats("plant").steps;
-    std::thread::sleep(Duration::from_millis(700));
+    panto_e2e::observation_window(Duration::from_millis(500));
     assert_eq!(
         stack.stats("plant").steps,
         steps,

@@ -20,11 +20,6 @@ use panto_protocol::{
 use panto_supervisor::distributed::run_case;
 use panto_supervisor::experiment::{run_case_with, CircleSpec};
 
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 /// A seeded byte generator (splitmix64).
 struct Bytes(u64);
 
@@ -121,7 +116,8 @@ struct Sent {
 }
 
 /// Sends junk on every key and every queryable until `stop`; checks each reply on the way.
-fn fuzz(stack: &Stack, stop: &AtomicBool) -> Sent {
+/// Sets `started` once the nodes have answered it and a first round is sent.
+fn fuzz(stack: &Stack, stop: &AtomicBool, started: &AtomicBool) -> Sent {
     let bus = panto_bus::Bus::open(&panto_bus::BusOptions {
         connect: vec![stack.hub.clone()],
         ..Default::default()
@@ -236,6 +232,7 @@ fn fuzz(stack: &Stack, stop: &AtomicBool) -> Sent {
                     .map_or_else(|e| e.contains("no estimate yet"), |_| true),
             "estimate: {replies:?}"
         );
+        started.store(true, Ordering::Relaxed);
         std::thread::sleep(Duration::from_millis(20));
     }
     sent
@@ -243,16 +240,19 @@ fn fuzz(stack: &Stack, stop: &AtomicBool) -> Sent {
 
 #[test]
 fn fuzzed_bytes_on_every_key_and_queryable_are_counted_and_leave_the_loop_bit_identical() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
     let stack = start("fuzz", &config, "lockstep", "task-dob");
     let pids: Vec<u32> = stack.nodes.pids().into_iter().map(|(_, p)| p).collect();
     let stop = Arc::new(AtomicBool::new(false));
+    let started = AtomicBool::new(false);
     let spec: CircleSpec = "d100um".parse().unwrap();
     let (sent, remote, result) = std::thread::scope(|scope| {
-        let fuzzer = scope.spawn(|| fuzz(&stack, &stop));
+        let fuzzer = scope.spawn(|| fuzz(&stack, &stop, &started));
         // Fuzzing from the start of the run to its end.
-        std::thread::sleep(Duration::from_millis(300));
+        panto_e2e::wait_for("the fuzzer under way", Duration::from_secs(30), || {
+            started.load(Ordering::Relaxed) || fuzzer.is_finished()
+        });
         let mut remote = Vec::new();
         let result = run_case(
             &stack.client,
@@ -346,7 +346,7 @@ fn circle(
 
 #[test]
 fn bad_requests_are_refused_naming_the_field_and_nothing_moves() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
     let stack = start("refusals", &config, "lockstep", "task-dob");
     let c = [0.015, 0.065];
@@ -449,7 +449,7 @@ fn bad_requests_are_refused_naming_the_field_and_nothing_moves() {
     );
 
     // Nothing moved: the plant took no step and the end effector is where it was.
-    std::thread::sleep(Duration::from_millis(500));
+    panto_e2e::observation_window(Duration::from_millis(500));
     assert_eq!(
         stack.stats("plant").steps,
         steps,

@@ -14,27 +14,25 @@ use panto_e2e::{pantograph, wait_output};
 use panto_model::Config;
 use panto_protocol::{decode_json, Command as Cmd, Estimate, Header, ResetRequest, Sensors, Truth};
 
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 fn scratch(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("panto-record-{}-{tag}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
 
-/// `pantograph record` as a child, once it has subscribed.
+/// `pantograph record` as a child, once it says it is recording (it prints that line only
+/// when every node routes its samples to it); its stderr goes to `<file>.log`.
 fn recorder(stack: &Stack, file: &Path) -> Child {
+    let log = file.with_extension("log");
     let child = stack
         .cli(&["record", file.to_str().unwrap()])
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
         .unwrap();
-    // The subscription reaches the nodes through the hub: give it a moment.
-    std::thread::sleep(Duration::from_millis(1500));
+    panto_e2e::wait_for("the recorder's ready line", Duration::from_secs(30), || {
+        std::fs::read_to_string(&log).is_ok_and(|t| t.contains("recording panto/r0/**"))
+    });
     child
 }
 
@@ -199,7 +197,7 @@ fn replay_ok(file: &Path) -> String {
 
 #[test]
 fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_bit() {
-    let _guard = serial();
+    let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
     config.trajectory.turns = 0.5;
     let dir = scratch("ls");
@@ -282,7 +280,7 @@ fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_
 
 #[test]
 fn a_realtime_run_records_every_plant_step_and_replays_with_the_estimates_it_used() {
-    let _guard = serial();
+    let _guard = panto_e2e::alone();
     let mut config = realtime_dob_config();
     config.trajectory.turns = 1.0;
     let dir = scratch("rt");

@@ -14,11 +14,6 @@ use panto_e2e::netns::{self, DelayRelay, Hosts, A_TO_B, A_TO_C};
 use panto_e2e::{binary, deploy_dir, pantograph, skip_or_fail, zenohd, Reaped};
 use panto_model::Config;
 
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 fn scratch(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("panto-deploy-{}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -72,7 +67,7 @@ fn router_from_c() -> String {
 impl Site {
     fn new(tag: &str) -> Option<Site> {
         let Some(zenohd) = zenohd() else {
-            skip_or_fail("zenohd not found: cargo install zenohd --version 1.10.2 --locked");
+            skip_or_fail(panto_e2e::ZENOHD_MISSING);
             return None;
         };
         let hosts = match Hosts::create(tag) {
@@ -226,7 +221,7 @@ fn config(turns: f64) -> Config {
 
 #[test]
 fn three_hosts_track_a_circle_and_survive_a_router_restart() {
-    let _guard = serial();
+    let _guard = panto_e2e::alone();
     let Some(mut site) = Site::new("ls") else {
         return;
     };
@@ -246,7 +241,6 @@ fn three_hosts_track_a_circle_and_survive_a_router_restart() {
 
     // Kill the router and start it again: every node reconnects by itself.
     site.hosts.kill(site.router);
-    std::thread::sleep(Duration::from_secs(1));
     site.start_router();
     site.wait_all_alive(Duration::from_secs(60));
     for up in ups {
@@ -263,13 +257,13 @@ fn three_hosts_track_a_circle_and_survive_a_router_restart() {
 
 #[test]
 fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
-    let _guard = serial();
+    let _guard = panto_e2e::alone();
     let Some(mut site) = Site::new("rt") else {
         return;
     };
     // Realtime at 1 kHz: the DOB loop with g = 200 rad/s passes the stability check for an
     // estimate 2 steps late; an estimate older than 6 ms is stale and fades out.
-    let mut config = config(8.0);
+    let mut config = config(6.0);
     config.control.rate_hz = 1000.0;
     config.control.dob_gain_rad_s = 200.0;
     config.control.estimate_delay_steps = 2;
@@ -297,13 +291,14 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
     let circle = site.hosts.spawn(
         &c,
         &pg,
-        // 8 turns of 2 s: the delay is added 5 s in and the status read 6 s later, mid-circle.
+        // 6 turns of 2 s: the delay is added once the remote estimates are in use, and the
+        // status read once it shows, mid-circle.
         &[
             "circle",
             "--diameter",
             "100um",
             "--turns",
-            "8",
+            "6",
             "--wait",
             "--json",
             "--connect",
@@ -313,8 +308,16 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
         &[],
         &circle_log,
     );
-    std::thread::sleep(Duration::from_secs(5));
-    let before = site.supervisor(&["status"], Duration::from_secs(20));
+    let mut before = serde_json::Value::Null;
+    panto_e2e::wait_for(
+        "the remote observer's estimates in use",
+        Duration::from_secs(30),
+        || {
+            before = site.supervisor(&["status"], Duration::from_secs(20));
+            before["controller"]["motion"] == "moving"
+                && counter(&before, "controller", "estimates_fresh") > 1000
+        },
+    );
     let age_before = counter(&before, "controller", "estimate_age_p50_us");
     let fresh_before = counter(&before, "controller", "estimates_fresh");
 
@@ -322,9 +325,21 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
         Some(r) => r.set_delay(delay),
         None => assert!(site.hosts.netem_delay(delay), "tc netem failed"),
     }
-    // The age window holds the last 4096 steps (4 s at 1 kHz): wait until it is all delayed.
-    std::thread::sleep(Duration::from_secs(6));
-    let after = site.supervisor(&["status"], Duration::from_secs(20));
+    // Sensors to B and the estimate back: two crossings of the delayed link. The age is
+    // counted in plant periods, and a loaded machine stretches periods (overruns): at least
+    // half the wall-clock delay must show. The age window holds the last 4096 steps (4 s at
+    // 1 kHz): wait until most of it is delayed.
+    let added = 2 * delay.as_micros() as u64;
+    let mut after = serde_json::Value::Null;
+    panto_e2e::wait_for(
+        "the added delay in the estimate age",
+        Duration::from_secs(30),
+        || {
+            after = site.supervisor(&["status"], Duration::from_secs(20));
+            counter(&after, "controller", "estimate_age_p50_us") >= age_before + added / 2
+                && counter(&after, "controller", "estimates_stale") > 0
+        },
+    );
     let age_after = counter(&after, "controller", "estimate_age_p50_us");
     let stale_after = counter(&after, "controller", "estimates_stale");
     let weight_after = after["controller"]["dob_weight"].as_f64().unwrap();
@@ -358,10 +373,6 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
         age_before <= 4000,
         "estimate age without delay {age_before} µs"
     );
-    // Sensors to B and the estimate back: two crossings of the delayed link. The age is
-    // counted in plant periods, and a loaded machine stretches periods (overruns): at least
-    // half the wall-clock delay must show.
-    let added = 2 * delay.as_micros() as u64;
     assert!(
         age_after >= age_before + added / 2 && age_after <= age_before + added + 10_000,
         "estimate age {age_before} → {age_after} µs for {added} µs added"
@@ -476,8 +487,9 @@ fn rogue_commands(session: &Path, endpoint: &str, count: u64) {
         }
         assert!(Instant::now() < deadline, "the rogue sees no sensor sample");
     };
+    // That sample came through the router after the publisher's declaration: the route for
+    // the rogue's puts is in place.
     drop(sensors);
-    std::thread::sleep(Duration::from_millis(500));
     for seq in k..k + count {
         let command = panto_protocol::Command {
             header: panto_protocol::Header::new(seq, 0).in_epoch(epoch),
@@ -485,9 +497,9 @@ fn rogue_commands(session: &Path, endpoint: &str, count: u64) {
             estimate_seq: None,
         };
         publisher.put(&command).unwrap();
+        // Paced like a controller, one command per sample.
         std::thread::sleep(Duration::from_millis(10));
     }
-    std::thread::sleep(Duration::from_millis(500));
 }
 
 fn plant_steps(session: &Path, endpoint: &str) -> u64 {
@@ -513,9 +525,9 @@ fn plant_steps(session: &Path, endpoint: &str) -> u64 {
 
 #[test]
 fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
-    let _guard = serial();
+    let _guard = panto_e2e::alone();
     let Some(zenohd) = zenohd() else {
-        skip_or_fail("zenohd not found: cargo install zenohd --version 1.10.2 --locked");
+        skip_or_fail(panto_e2e::ZENOHD_MISSING);
         return;
     };
     let dir = tls_folder("acl");
@@ -537,7 +549,6 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
         &trace,
         "router-tls.log",
     );
-    std::thread::sleep(Duration::from_millis(500));
     let mut nodes = Vec::new();
     for node in ["plant-sim", "observer", "controller"] {
         let config = format!("zenoh/tls/{node}.json5");
@@ -588,10 +599,10 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     status(&dir);
     assert_eq!(plant_steps(&supervisor, &ep), 0);
     rogue_commands(&supervisor, &ep, 20);
-    let moved = plant_steps(&supervisor, &ep);
-    assert!(
-        moved >= 10,
-        "without ACL the rogue's commands step the plant ({moved} steps)"
+    panto_e2e::wait_for(
+        "without ACL the rogue's commands step the plant (10 steps)",
+        Duration::from_secs(20),
+        || plant_steps(&supervisor, &ep) >= 10,
     );
     drop(router);
 
@@ -610,6 +621,8 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     );
     let before = plant_steps(&supervisor, &ep);
     rogue_commands(&supervisor, &ep, 20);
+    // Without the ACL the same commands stepped the plant within this window.
+    panto_e2e::observation_window(Duration::from_millis(500));
     let after = plant_steps(&supervisor, &ep);
     assert_eq!(
         before, after,
@@ -674,7 +687,15 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
             &format!("observer-{tag}.log"),
         ));
     }
-    std::thread::sleep(Duration::from_secs(5));
+    // Both intruders have tried and been turned away once the router logged the handshakes.
+    panto_e2e::wait_for(
+        "the router refuses the intruders' handshakes",
+        Duration::from_secs(30),
+        || {
+            std::fs::read_to_string(dir.join("router-acl.log"))
+                .is_ok_and(|log| log.contains("invalid peer certificate"))
+        },
+    );
     let out = std::process::Command::new(binary("pantograph"))
         .args([
             "status",
