@@ -68,15 +68,17 @@ impl Windows {
     fn of(quick: bool) -> Windows {
         let s = Duration::from_secs_f64;
         if quick {
+            // A smoke run: every part runs and reports, in windows long enough for a rate
+            // (hundreds of steps) and short enough for the test suite.
             Windows {
                 rounds: 2,
-                warmup: s(0.3),
-                floor: s(1.0),
-                lockstep: s(1.0),
-                realtime_1khz: s(3.0),
-                realtime_ladder: s(1.5),
-                in_process: s(0.5),
-                scale: s(2.0),
+                warmup: s(0.2),
+                floor: s(0.5),
+                lockstep: s(0.5),
+                realtime_1khz: s(1.0),
+                realtime_ladder: s(0.5),
+                in_process: s(0.25),
+                scale: s(1.0),
             }
         } else {
             Windows {

@@ -1,6 +1,6 @@
 //! `pantograph bench --quick --json`: every part runs on the real processes and reports the
-//! shape the README documents. Speed targets are not asserted here (a debug build on a shared
-//! machine); they are the bench's own output, in the README from a release run.
+//! shape the README documents. Speed targets are not asserted here (a test build on a shared
+//! machine, short windows); they are the bench's own output, in the README from a release run.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
