@@ -372,8 +372,18 @@ fn replay(file: &Path, config: Option<&Config>, json: bool) -> Result<()> {
         for r in &reports {
             match &r.mismatch {
                 None => println!(
-                    "run {}: {} commands, steps {}..={}: identical bit for bit",
-                    r.epoch, r.commands, r.first_step, r.last_step
+                    "run {}: {} commands, steps {}..={}: identical bit for bit{}",
+                    r.epoch,
+                    r.commands,
+                    r.first_step,
+                    r.last_step,
+                    match r.cut_at_end {
+                        0 => String::new(),
+                        n => format!(
+                            " ({n} at the end left out: their inputs were still on the way \
+                             when the recording stopped)"
+                        ),
+                    }
                 ),
                 Some(m) => println!(
                     "run {}: first difference at step {}: recorded {:?} A (estimate {:?}), replayed {:?} A (estimate {:?})",

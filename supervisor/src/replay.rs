@@ -56,6 +56,11 @@ pub struct RunReplay {
     pub commands: u64,
     pub first_step: u64,
     pub last_step: u64,
+    /// Commands at the very end of the file, past its last Sensors (or past its last estimate,
+    /// for one that used an estimate): the recording stopped while their inputs, which come by
+    /// another route, were still on the way. Not compared; a hole earlier in the run is an
+    /// error instead.
+    pub cut_at_end: u64,
     pub mismatch: Option<Mismatch>,
 }
 
@@ -112,13 +117,28 @@ pub fn replay_run(
         Some(c) => *c,
         None => recorded_config(run)?,
     };
-    let commands: Vec<&Command> = run.commands.range(from..).map(|(_, c)| c).collect();
+    let mut commands: Vec<&Command> = run.commands.range(from..).map(|(_, c)| c).collect();
+    // A recorder stopped mid-run can hold Command(k) without Sensors(k): the command came from
+    // the controller, the sensors from the plant, and the one was written before the other
+    // arrived. Only the end of a file is cut so; the same hole earlier is an error below.
+    let sensors_end = run.sensors.keys().next_back().copied();
+    let estimates_end = run.estimates.keys().next_back().copied();
+    let complete = commands
+        .iter()
+        .rposition(|c| {
+            Some(c.header.seq) <= sensors_end
+                && c.estimate_seq.is_none_or(|e| Some(e) <= estimates_end)
+        })
+        .map_or(0, |i| i + 1);
+    let cut_at_end = (commands.len() - complete) as u64;
+    commands.truncate(complete);
     if commands.is_empty() {
         return Ok(RunReplay {
             epoch,
             commands: 0,
             first_step: from,
             last_step: from,
+            cut_at_end,
             mismatch: None,
         });
     }
@@ -169,6 +189,7 @@ pub fn replay_run(
                 commands: done as u64 + 1,
                 first_step: first,
                 last_step: seq,
+                cut_at_end,
                 mismatch: Some(Mismatch {
                     seq,
                     recorded_current_a: recorded.current_a,
@@ -188,6 +209,7 @@ pub fn replay_run(
         commands: total,
         first_step: first,
         last_step: last,
+        cut_at_end,
         mismatch: None,
     })
 }
@@ -292,6 +314,33 @@ mod tests {
         let run = recorded_run(3000);
         let r = replay_run(&run, Some(&other), &mut |_, _| {}).unwrap();
         assert!(r.mismatch.is_some());
+    }
+
+    #[test]
+    fn commands_past_the_last_recorded_inputs_are_cut_holes_before_them_are_not() {
+        // Stopped while the last two Sensors and one estimate were on the way.
+        let mut run = recorded_run(500);
+        run.sensors.remove(&499);
+        run.sensors.remove(&498);
+        let r = replay_run(&run, None, &mut |_, _| {}).unwrap();
+        assert!(r.identical(), "{r:?}");
+        assert_eq!((r.commands, r.last_step, r.cut_at_end), (498, 497, 2));
+        // The observer's last two estimates on the way: Command(499) used Estimate(498).
+        let mut run = recorded_run(500);
+        assert_eq!(run.commands[&499].estimate_seq, Some(498));
+        run.estimates.remove(&499);
+        run.estimates.remove(&498);
+        let r = replay_run(&run, None, &mut |_, _| {}).unwrap();
+        assert!(r.identical(), "{r:?}");
+        assert_eq!((r.commands, r.cut_at_end), (499, 1));
+        // The same hole before the end is an error.
+        let mut run = recorded_run(500);
+        run.sensors.remove(&300);
+        let err = replay_run(&run, None, &mut |_, _| {}).unwrap_err();
+        assert!(
+            matches!(err, ReplayError::MissingSensors { seq: 300, .. }),
+            "{err}"
+        );
     }
 
     #[test]

@@ -241,7 +241,10 @@ fn fuzz(stack: &Stack, stop: &AtomicBool, started: &AtomicBool) -> Sent {
 #[test]
 fn fuzzed_bytes_on_every_key_and_queryable_are_counted_and_leave_the_loop_bit_identical() {
     let _guard = panto_e2e::side_by_side();
-    let config = Config::default_config().unwrap();
+    let mut config = Config::default_config().unwrap();
+    // One turn (30 000 steps) of fuzzing: enough for hundreds of rounds of junk on every key;
+    // bit identity and the counts do not need the shipped three.
+    config.trajectory.turns = 1.0;
     let stack = start("fuzz", &config, "lockstep", "task-dob");
     let pids: Vec<u32> = stack.nodes.pids().into_iter().map(|(_, p)| p).collect();
     let stop = Arc::new(AtomicBool::new(false));

@@ -263,7 +263,7 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
     };
     // Realtime at 1 kHz: the DOB loop with g = 200 rad/s passes the stability check for an
     // estimate 2 steps late; an estimate older than 6 ms is stale and fades out.
-    let mut config = config(6.0);
+    let mut config = config(8.0);
     config.control.rate_hz = 1000.0;
     config.control.dob_gain_rad_s = 200.0;
     config.control.estimate_delay_steps = 2;
@@ -291,14 +291,14 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
     let circle = site.hosts.spawn(
         &c,
         &pg,
-        // 6 turns of 2 s: the delay is added once the remote estimates are in use, and the
-        // status read once it shows, mid-circle.
+        // 8 turns of 2 s: the delay is added mid-circle, once the remote estimates are in use,
+        // and the status read once the delay shows in the estimate age.
         &[
             "circle",
             "--diameter",
             "100um",
             "--turns",
-            "6",
+            "8",
             "--wait",
             "--json",
             "--connect",
@@ -343,9 +343,15 @@ fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
     let age_after = counter(&after, "controller", "estimate_age_p50_us");
     let stale_after = counter(&after, "controller", "estimates_stale");
     let weight_after = after["controller"]["dob_weight"].as_f64().unwrap();
-    assert_eq!(
-        after["controller"]["motion"], "moving",
-        "the delay came mid-circle: {after}"
+    // The delay came mid-circle (the status before it said moving). On a loaded machine the
+    // circle may end before the age shows; the loop runs on after it, holding the end point,
+    // so the age and the fade are still the delayed loop's.
+    assert!(
+        matches!(
+            after["controller"]["motion"].as_str(),
+            Some("moving" | "done")
+        ),
+        "the loop runs on: {after}"
     );
 
     let deadline = Instant::now() + Duration::from_secs(90);

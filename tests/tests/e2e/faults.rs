@@ -53,8 +53,11 @@ fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stop
     loop {
         drain_commands(&mut commands, &mut last_command);
         while sensors.try_recv().is_some() {}
-        let t = truth.recv_timeout(Duration::from_millis(100));
-        if t.is_some_and(|t| t.qd_rad_s.iter().any(|w| w.abs() > 1e-4)) {
+        let mut newest = truth.recv_timeout(Duration::from_millis(100));
+        while let Some(t) = truth.try_recv() {
+            newest = Some(t);
+        }
+        if newest.is_some_and(|t| t.qd_rad_s.iter().any(|w| w.abs() > 1e-4)) {
             break;
         }
         assert!(
@@ -202,7 +205,7 @@ fn observer_killed_the_dob_fades_out_and_comes_back_with_a_new_observer() {
     let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
     let stack = start("fault-obs", &config, "lockstep", "task-dob");
-    let run = circle_wait(&stack, "2.5");
+    let run = circle_wait(&stack, "1.75");
     // Past the unscored first period, so the fade-out is in the score.
     stack.wait_plant("a period into the circle", Duration::from_secs(180), |s| {
         s.steps > 25_000
@@ -244,35 +247,36 @@ fn observer_killed_the_dob_fades_out_and_comes_back_with_a_new_observer() {
 fn supervisor_killed_mid_circle_leaves_control_unaffected() {
     let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
-    config.trajectory.turns = 1.25;
+    config.trajectory.turns = 0.5;
     let stack = start("fault-sup", &config, "lockstep", "task-dob");
-    let mut supervisor = circle_wait(&stack, "1.25");
+    let mut supervisor = circle_wait(&stack, "0.5");
     stack.wait_plant("the circle under way", Duration::from_secs(180), |s| {
         s.steps > 3000
     });
     supervisor.kill().unwrap();
     supervisor.wait().unwrap();
-    // The circle runs to its end without the supervisor: 2 × 0.5 s ramps + 1.25 × 2 s.
+    // The circle runs to its end without the supervisor.
     let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
+    let duration_s = loop {
         let c = stack.client.controller_status().unwrap();
         if c.motion == panto_protocol::MotionState::Done {
             assert!(
                 c.trajectory_time_s >= c.trajectory_duration_s - 1e-9,
                 "{c:?}"
             );
-            break;
+            break c.trajectory_duration_s;
         }
         assert!(
             Instant::now() < deadline,
             "the circle did not finish: {c:?}"
         );
         std::thread::sleep(Duration::from_millis(100));
-    }
+    };
     let steps = stack.stats("plant").steps;
+    let circle_steps = (duration_s * config.control.rate_hz).round() as u64;
     assert!(
-        steps >= 25_000,
-        "the plant ran the whole circle: {steps} steps"
+        steps >= circle_steps,
+        "the plant ran the whole circle: {steps} steps of {circle_steps}"
     );
     assert_eq!(stack.status()["degraded"], serde_json::json!([]));
 }

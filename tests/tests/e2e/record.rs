@@ -192,6 +192,16 @@ fn replay_ok(file: &Path) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(text.contains("identical bit for bit"), "{text}");
+    // Only what was on the way when the recording stopped is left out: a few periods.
+    for line in text.lines() {
+        if let Some((n, _)) = line
+            .split_once(" (")
+            .and_then(|(_, rest)| rest.split_once(" at the end left out"))
+        {
+            let n: u64 = n.parse().unwrap();
+            assert!(n <= 500, "{n} commands left out at the end: {line}");
+        }
+    }
     text
 }
 
