@@ -35,9 +35,9 @@ pub fn side_by_side() -> std::sync::RwLockReadGuard<'static, ()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-/// For a test that needs a quiet machine (realtime stepping, the deployment tests, the bench).
-/// cargo-nextest runs such a test alone (`.config/nextest.toml`: its name says `realtime`, or
-/// it is in `deploy::` or `bench::`); under a plain `cargo test` this guard does the same.
+/// For a test that needs a quiet machine (realtime stepping, the bench). cargo-nextest runs
+/// such a test alone (`.config/nextest.toml`: its name says `realtime`, or it is in `bench::`);
+/// under a plain `cargo test` this guard does the same.
 pub fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
     MACHINE
         .write()

@@ -221,7 +221,7 @@ fn config(turns: f64) -> Config {
 
 #[test]
 fn three_hosts_track_a_circle_and_survive_a_router_restart() {
-    let _guard = panto_e2e::alone();
+    let _guard = panto_e2e::side_by_side();
     let Some(mut site) = Site::new("ls") else {
         return;
     };
@@ -256,7 +256,7 @@ fn three_hosts_track_a_circle_and_survive_a_router_restart() {
 }
 
 #[test]
-fn a_slow_link_to_the_observer_ages_the_estimate_and_the_loop_still_tracks() {
+fn a_slow_link_to_the_observer_in_realtime_ages_the_estimate_and_the_loop_still_tracks() {
     let _guard = panto_e2e::alone();
     let Some(mut site) = Site::new("rt") else {
         return;
@@ -531,7 +531,7 @@ fn plant_steps(session: &Path, endpoint: &str) -> u64 {
 
 #[test]
 fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
-    let _guard = panto_e2e::alone();
+    let _guard = panto_e2e::side_by_side();
     let Some(zenohd) = zenohd() else {
         skip_or_fail(panto_e2e::ZENOHD_MISSING);
         return;
@@ -627,6 +627,23 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     );
     let before = plant_steps(&supervisor, &ep);
     rogue_commands(&supervisor, &ep, 20);
+    // The rogue's puts reached the router, which refused them (it logs the decision once per
+    // session and key); the rest followed on the same link.
+    panto_e2e::wait_for(
+        "the router's log shows the denied put",
+        Duration::from_secs(20),
+        || {
+            std::fs::read_to_string(dir.join("router-acl.log"))
+                .unwrap_or_default()
+                .lines()
+                .any(|l| {
+                    l.contains("CertCommonName(supervisor)")
+                        && l.contains(
+                            "unauthorized to Put (ingress) on panto/r0/controller/command",
+                        )
+                })
+        },
+    );
     // Without the ACL the same commands stepped the plant within this window.
     panto_e2e::observation_window(Duration::from_millis(500));
     let after = plant_steps(&supervisor, &ep);
@@ -634,12 +651,6 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
         before, after,
         "a rogue supervisor session stepped the plant"
     );
-    let log = std::fs::read_to_string(dir.join("router-acl.log")).unwrap();
-    let denied = log.lines().any(|l| {
-        l.contains("CertCommonName(supervisor)")
-            && l.contains("unauthorized to Put (ingress) on panto/r0/controller/command")
-    });
-    assert!(denied, "the router's log shows the denied put");
     // The legitimate path still works under the ACL: a hold makes the real controller step it.
     let out = std::process::Command::new(binary("pantograph"))
         .args([

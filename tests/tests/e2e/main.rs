@@ -1,7 +1,7 @@
 //! The end-to-end suites in one test executable (one link of zenoh, not six): the real
 //! binaries on loopback and on hosts made of network namespaces. Each test starts its own
 //! nodes on free ports with its own scratch folder, so tests run side by side; the ones that
-//! need a quiet machine (realtime stepping, the deployment tests, the bench) run alone, as
+//! need a quiet machine (realtime stepping, whose names say so, and the bench) run alone, as
 //! `.config/nextest.toml` says.
 
 mod bad_input;
