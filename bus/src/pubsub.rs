@@ -1,0 +1,281 @@
+//! Typed streams: publishers with per-stream QoS, bounded FIFO subscribers that count and drop
+//! what does not decode, and raw callback subscribers for recorders.
+
+use std::marker::PhantomData;
+use std::time::{Duration, Instant};
+
+use panto_protocol::{decode, encode, Message};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::Sample;
+use zenoh::Wait;
+
+use crate::{inject, zenoh_err, Bus, BusError, RateLimit};
+
+/// Quality of service of one stream.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamQos {
+    /// Control samples (sensors, commands, estimates): real-time priority, express (no
+    /// batching delay), blocking congestion control so that lockstep never loses a step.
+    Control,
+    /// Evaluation and recording (truth): lower priority, still lossless.
+    Telemetry,
+}
+
+impl Bus {
+    pub fn publisher<M: Message>(
+        &self,
+        key: &str,
+        qos: StreamQos,
+    ) -> Result<Publisher<M>, BusError> {
+        Ok(Publisher {
+            inner: self.declare_publisher(key, qos)?,
+            _m: PhantomData,
+        })
+    }
+
+    /// The one place a stream's QoS becomes zenoh settings (typed publishers and the bench's
+    /// ping-pong, so that the floor is measured with exactly the nodes' settings).
+    pub(crate) fn declare_publisher(
+        &self,
+        key: &str,
+        qos: StreamQos,
+    ) -> Result<zenoh::pubsub::Publisher<'static>, BusError> {
+        let builder = self.session.declare_publisher(key.to_string());
+        let builder = match qos {
+            StreamQos::Control => builder
+                .priority(Priority::RealTime)
+                .express(true)
+                .congestion_control(CongestionControl::Block),
+            StreamQos::Telemetry => builder
+                .priority(Priority::Data)
+                .congestion_control(CongestionControl::Block),
+        };
+        builder
+            .wait()
+            .map_err(zenoh_err(format!("declare publisher {key}")))
+    }
+
+    /// The FIFO subscriber behind [`Self::subscriber`] (and the bench's ping-pong).
+    pub(crate) fn declare_fifo(
+        &self,
+        key: &str,
+        depth: usize,
+    ) -> Result<zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>, BusError> {
+        self.session
+            .declare_subscriber(key.to_string())
+            .with(zenoh::handlers::FifoChannel::new(depth.max(1)))
+            .wait()
+            .map_err(zenoh_err(format!("declare subscriber {key}")))
+    }
+
+    /// A subscriber with a bounded FIFO of `depth` samples (the oldest are never dropped:
+    /// when full, zenoh applies back-pressure).
+    pub fn subscriber<M: Message>(
+        &self,
+        key: &str,
+        depth: usize,
+    ) -> Result<Subscriber<M>, BusError> {
+        let inner = self.declare_fifo(key, depth)?;
+        let inject = self
+            .faults
+            .as_ref()
+            .filter(|f| f.applies_to(key))
+            .map(|f| inject::Injector::new(f, key));
+        Ok(Subscriber {
+            inner,
+            key: key.to_string(),
+            decode_errors: 0,
+            warn: RateLimit::new(),
+            inject,
+            _m: PhantomData,
+        })
+    }
+
+    /// A subscriber that hands every sample, undecoded, to `on_sample` on zenoh's receive
+    /// thread, so nothing queues in zenoh: `on_sample` must return at once (push into a queue
+    /// of its own), or it pushes back on every publisher of `key_expr`. For recorders.
+    pub fn subscribe_raw(
+        &self,
+        key_expr: &str,
+        on_sample: impl Fn(RawSample) + Send + Sync + 'static,
+    ) -> Result<RawSubscriber, BusError> {
+        let inner = self
+            .session
+            .declare_subscriber(key_expr.to_string())
+            .callback(move |sample| {
+                on_sample(RawSample {
+                    key: sample.key_expr().as_str().to_string(),
+                    payload: sample.payload().to_bytes().into_owned(),
+                })
+            })
+            .wait()
+            .map_err(zenoh_err(format!("declare subscriber {key_expr}")))?;
+        Ok(RawSubscriber { _inner: inner })
+    }
+    /// Puts raw bytes on `key`, bypassing the codec (tools and fault tests: a node must
+    /// survive whatever arrives).
+    pub fn put_raw(&self, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
+        self.session
+            .put(key.to_string(), payload)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_err(format!("put {key}")))
+    }
+}
+
+/// Typed publisher.
+pub struct Publisher<M> {
+    inner: zenoh::pubsub::Publisher<'static>,
+    _m: PhantomData<fn(M)>,
+}
+
+impl<M: Message> Publisher<M> {
+    pub fn put(&self, message: &M) -> Result<(), BusError> {
+        self.inner
+            .put(encode(message))
+            .wait()
+            .map_err(zenoh_err(format!("put {}", self.inner.key_expr())))
+    }
+}
+
+/// One sample as received: its key and undecoded payload.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RawSample {
+    pub key: String,
+    pub payload: Vec<u8>,
+}
+
+/// Undeclares its callback subscriber when dropped.
+pub struct RawSubscriber {
+    _inner: zenoh::pubsub::Subscriber<()>,
+}
+
+/// Typed subscriber with a bounded queue.
+pub struct Subscriber<M> {
+    inner: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    key: String,
+    decode_errors: u64,
+    warn: RateLimit,
+    inject: Option<inject::Injector<M>>,
+    _m: PhantomData<fn() -> M>,
+}
+
+/// What [`Subscriber::wait_for`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Waited<M> {
+    /// The message with the awaited step index.
+    Found(M),
+    /// A message from a later step: the awaited one was lost or the sender restarted.
+    Ahead(M),
+    TimedOut,
+}
+
+impl<M: Message> Subscriber<M> {
+    pub fn decode_errors(&self) -> u64 {
+        self.decode_errors
+    }
+
+    /// Samples (dropped, held back and delivered late) by the fault injector, if any.
+    pub fn injected(&self) -> Option<(u64, u64)> {
+        self.inject.as_ref().map(|i| (i.dropped, i.reordered))
+    }
+
+    /// A message the fault injector held back, due now.
+    fn held_back(&mut self) -> Option<M> {
+        self.inject.as_mut().and_then(inject::Injector::take_ready)
+    }
+
+    fn decode_sample(&mut self, sample: &Sample) -> Option<M> {
+        match decode::<M>(&sample.payload().to_bytes()) {
+            Ok(m) => match self.inject.as_mut() {
+                Some(inject) => inject.pass(m),
+                None => Some(m),
+            },
+            Err(e) => {
+                self.decode_errors += 1;
+                if let Some(suppressed) = self.warn.allow() {
+                    tracing::warn!(key = %self.key, errors = self.decode_errors, suppressed, "dropped a malformed sample: {e}");
+                }
+                None
+            }
+        }
+    }
+
+    /// The next well-formed message, if one is queued.
+    pub fn try_recv(&mut self) -> Option<M> {
+        if let Some(m) = self.held_back() {
+            return Some(m);
+        }
+        while let Ok(Some(sample)) = self.inner.try_recv() {
+            if let Some(m) = self.decode_sample(&sample) {
+                return Some(m);
+            }
+        }
+        None
+    }
+
+    /// The newest well-formed message queued, discarding older ones; with the number discarded.
+    pub fn latest(&mut self) -> (Option<M>, u64) {
+        let mut newest = None;
+        let mut skipped = 0;
+        while let Some(m) = self.try_recv() {
+            if newest.replace(m).is_some() {
+                skipped += 1;
+            }
+        }
+        (newest, skipped)
+    }
+
+    /// The next well-formed message within `timeout`.
+    pub fn recv_timeout(&mut self, timeout: Duration) -> Option<M> {
+        if let Some(m) = self.held_back() {
+            return Some(m);
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.inner.recv_timeout(left) {
+                Ok(Some(sample)) => {
+                    if let Some(m) = self.decode_sample(&sample) {
+                        return Some(m);
+                    }
+                }
+                _ => return None,
+            }
+            if Instant::now() >= deadline {
+                return self.try_recv();
+            }
+        }
+    }
+
+    /// Lockstep helper: waits up to `timeout` for the message of step `seq` of run `epoch`,
+    /// dropping older steps and other runs (`stale` counts them).
+    pub fn wait_for(
+        &mut self,
+        epoch: u32,
+        seq: u64,
+        timeout: Duration,
+        stale: &mut u64,
+    ) -> Waited<M> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Some(m) = self.recv_timeout(left) else {
+                return Waited::TimedOut;
+            };
+            if m.header().epoch != epoch {
+                *stale += 1;
+                continue;
+            }
+            let got = m.header().seq;
+            if got == seq {
+                return Waited::Found(m);
+            }
+            if got > seq {
+                return Waited::Ahead(m);
+            }
+            *stale += 1;
+        }
+    }
+}

@@ -1,0 +1,175 @@
+//! Queryables polled from the node loop, their requests and replies (postcard, or JSON with
+//! `format=json`), and the client side's queries.
+
+use std::time::Duration;
+
+use panto_protocol::{decode, decode_json, encode, encode_json, DecodeError, Message};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::query::Query;
+use zenoh::Wait;
+
+use crate::{zenoh_err, Bus, BusError, RateLimit};
+
+impl Bus {
+    pub fn queryable(&self, key: &str) -> Result<Queryable, BusError> {
+        let inner = self
+            .session
+            .declare_queryable(key.to_string())
+            .with(zenoh::handlers::FifoChannel::new(64))
+            .wait()
+            .map_err(zenoh_err(format!("declare queryable {key}")))?;
+        Ok(Queryable {
+            inner,
+            key: key.to_string(),
+            bad_requests: 0,
+            warn: RateLimit::new(),
+        })
+    }
+    /// Queries `key` with an optional postcard request and decodes every postcard reply.
+    /// Replies that fail to decode are returned as errors, one per reply.
+    pub fn get<Req: Message, Rep: Message>(
+        &self,
+        key: &str,
+        request: Option<&Req>,
+        timeout: Duration,
+    ) -> Result<Vec<Result<Rep, String>>, BusError> {
+        let mut builder = self.session.get(key.to_string()).timeout(timeout);
+        if let Some(req) = request {
+            builder = builder.payload(encode(req));
+        }
+        let replies = builder.wait().map_err(zenoh_err(format!("get {key}")))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            out.push(match reply.result() {
+                Ok(sample) => {
+                    decode::<Rep>(&sample.payload().to_bytes()).map_err(|e| e.to_string())
+                }
+                Err(e) => Err(format!(
+                    "error reply: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                )),
+            });
+        }
+        Ok(out)
+    }
+
+    /// Queries `selector` (which may carry `?format=json`) and returns the raw reply payloads.
+    pub fn get_raw(
+        &self,
+        selector: &str,
+        payload: Option<Vec<u8>>,
+        timeout: Duration,
+    ) -> Result<Vec<Result<Vec<u8>, String>>, BusError> {
+        let mut builder = self.session.get(selector.to_string()).timeout(timeout);
+        if let Some(p) = payload {
+            builder = builder.payload(p);
+        }
+        let replies = builder
+            .wait()
+            .map_err(zenoh_err(format!("get {selector}")))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            out.push(match reply.result() {
+                Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
+                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// A queryable polled from the node loop; it counts the requests that do not decode.
+pub struct Queryable {
+    inner: zenoh::query::Queryable<FifoChannelHandler<Query>>,
+    key: String,
+    bad_requests: u64,
+    warn: RateLimit,
+}
+
+impl Queryable {
+    /// Requests whose payload did not decode.
+    pub fn bad_requests(&self) -> u64 {
+        self.bad_requests
+    }
+
+    /// The request's payload (see [`Request::decode`]); one that does not decode is counted,
+    /// with a rate-limited warning.
+    pub fn decode<M: Message>(&mut self, request: &Request) -> Option<Result<M, DecodeError>> {
+        let decoded = request.decode::<M>();
+        if let Some(Err(e)) = &decoded {
+            self.bad_requests += 1;
+            if let Some(suppressed) = self.warn.allow() {
+                tracing::warn!(key = %self.key, bad_requests = self.bad_requests, suppressed, "refused a malformed request: {e}");
+            }
+        }
+        decoded
+    }
+
+    /// The next pending request, if any.
+    pub fn try_next(&self) -> Option<Request> {
+        self.inner
+            .try_recv()
+            .ok()
+            .flatten()
+            .map(|query| Request { query })
+    }
+}
+
+/// Reply format chosen by the selector parameter `format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Postcard,
+    Json,
+}
+
+/// One request to a queryable.
+pub struct Request {
+    query: Query,
+}
+
+impl Request {
+    pub fn format(&self) -> Format {
+        match self.query.parameters().get("format") {
+            Some("json") => Format::Json,
+            _ => Format::Postcard,
+        }
+    }
+
+    /// The selector as received (for logs).
+    pub fn selector(&self) -> String {
+        self.query.selector().to_string()
+    }
+
+    /// The request payload in the request's format; None when the query carries no payload.
+    pub fn decode<M: Message>(&self) -> Option<Result<M, DecodeError>> {
+        let bytes = self.query.payload()?.to_bytes();
+        if bytes.is_empty() {
+            return None;
+        }
+        Some(match self.format() {
+            Format::Postcard => decode(&bytes),
+            Format::Json => decode_json(&bytes),
+        })
+    }
+
+    /// Replies with `message` in the request's format.
+    pub fn reply<M: Message>(&self, message: &M) -> Result<(), BusError> {
+        let payload = match self.format() {
+            Format::Postcard => encode(message),
+            Format::Json => encode_json(message),
+        };
+        let key = self.query.key_expr().clone();
+        self.query
+            .reply(key, payload)
+            .wait()
+            .map_err(zenoh_err("reply"))
+    }
+
+    /// Replies with an error text (e.g. a request that did not decode).
+    pub fn reply_error(&self, reason: &str) -> Result<(), BusError> {
+        self.query
+            .reply_err(reason.to_string())
+            .wait()
+            .map_err(zenoh_err("reply error"))
+    }
+}
