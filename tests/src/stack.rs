@@ -225,6 +225,15 @@ pub fn circle(stack: &Stack, turns: &str) {
     );
 }
 
+/// Zero torque and every joint slower than the plant's rest threshold.
+pub fn is_at_rest(truth: &Truth) -> bool {
+    truth.torque_nm == [0.0, 0.0]
+        && truth
+            .qd_rad_s
+            .iter()
+            .all(|w| w.abs() <= panto_plant_sim::REST_RAD_S)
+}
+
 pub fn assert_at_rest(truth: &Truth) {
     let finite = truth
         .q_rad

@@ -7,8 +7,8 @@
 use std::time::{Duration, Instant};
 
 use panto_e2e::stack::{
-    assert_at_rest, circle, circle_wait, max_error, newest, realtime_dob_config, start, start_with,
-    words, Flags,
+    assert_at_rest, circle, circle_wait, is_at_rest, max_error, newest, realtime_dob_config, start,
+    start_with, words, Flags,
 };
 use panto_model::Config;
 use panto_protocol::{keys, sensor_flags, Command, Sensors, Truth};
@@ -88,12 +88,7 @@ fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stop
             (Some((_, last)), Some(t)) => t.header.seq > last + 500,
             _ => false,
         };
-        let resting = newest_truth.as_ref().is_some_and(|t| {
-            t.torque_nm == [0.0, 0.0]
-                && t.qd_rad_s
-                    .iter()
-                    .all(|w| w.abs() <= panto_plant_sim::REST_RAD_S)
-        });
+        let resting = newest_truth.as_ref().is_some_and(is_at_rest);
         if past && resting {
             break;
         }
@@ -539,11 +534,7 @@ fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
     // Braked to rest, then no step while two are alive.
     let mut truth = stack.truth();
     panto_e2e::wait_for("braked to rest", Duration::from_secs(20), || {
-        let t = newest(&mut truth);
-        t.torque_nm == [0.0, 0.0]
-            && t.qd_rad_s
-                .iter()
-                .all(|w| w.abs() <= panto_plant_sim::REST_RAD_S)
+        is_at_rest(&newest(&mut truth))
     });
     drop(truth);
     let steps = stack.stats("plant").steps;
