@@ -20,6 +20,7 @@ pub mod inject;
 pub mod liveliness;
 pub mod node;
 pub mod pingpong;
+pub mod process;
 pub mod pubsub;
 pub mod query;
 pub mod session;

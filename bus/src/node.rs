@@ -8,23 +8,7 @@ use std::time::{Duration, Instant};
 
 use crate::BusOptions;
 
-/// How the loop advances time (DESIGN.md "Time").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Stepping {
-    /// The plant owns simulated time: Sensors(k) → Command(k) → step. Deterministic.
-    Lockstep,
-    /// Wall-clock deadlines, zero-order hold of the latest command.
-    Realtime,
-}
-
-impl Stepping {
-    pub fn name(self) -> &'static str {
-        match self {
-            Stepping::Lockstep => "lockstep",
-            Stepping::Realtime => "realtime",
-        }
-    }
-}
+pub use panto_protocol::Stepping;
 
 /// Flags common to plant-sim, controller and observer.
 #[derive(Debug, Clone, clap::Args)]
@@ -44,8 +28,8 @@ pub struct NodeArgs {
     /// Robot id: keys are panto/<robot>/...
     #[arg(long, default_value = "r0")]
     pub robot: String,
-    /// Stepping mode.
-    #[arg(long, value_enum, default_value_t = Stepping::Lockstep)]
+    /// Stepping mode: lockstep or realtime.
+    #[arg(long, default_value_t = Stepping::Lockstep)]
     pub stepping: Stepping,
     /// Receive SIGTERM when the parent process dies (set by `pantograph up`/`demo`).
     #[arg(long, hide = true)]
@@ -133,19 +117,16 @@ pub fn open_session(args: &NodeArgs) -> Result<(crate::Bus, Arc<AtomicBool>), St
     Ok((bus, shutdown))
 }
 
-/// The fault injector's counts (`injected_dropped`, `injected_late`), when one runs.
-pub fn injected_counters(streams: &[Option<(u64, u64)>]) -> Vec<(String, u64)> {
+/// The fault injector's counts over a node's received streams, when one runs.
+pub fn injected_counters(streams: &[Option<(u64, u64)>]) -> Option<panto_protocol::Injected> {
     if streams.iter().all(Option::is_none) {
-        return Vec::new();
+        return None;
     }
     let (dropped, late) = streams
         .iter()
         .flatten()
         .fold((0, 0), |(d, l), (dd, ll)| (d + dd, l + ll));
-    vec![
-        ("injected_dropped".into(), dropped),
-        ("injected_late".into(), late),
-    ]
+    Some(panto_protocol::Injected { dropped, late })
 }
 
 /// A run number (epoch) drawn from the clock, never 0: a restarted plant or a new reset is

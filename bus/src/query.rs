@@ -40,15 +40,27 @@ impl Bus {
         let replies = builder.wait().map_err(zenoh_err(format!("get {key}")))?;
         let mut out = Vec::new();
         while let Ok(reply) = replies.recv() {
-            out.push(match reply.result() {
-                Ok(sample) => {
-                    decode::<Rep>(&sample.payload().to_bytes()).map_err(|e| e.to_string())
-                }
-                Err(e) => Err(format!(
-                    "error reply: {}",
-                    String::from_utf8_lossy(&e.payload().to_bytes())
-                )),
-            });
+            out.push(decode_reply(&reply));
+        }
+        Ok(out)
+    }
+
+    /// [`Bus::get`] without blocking a thread: many queries wait together on one task (the
+    /// supervisor's `status` asks every node at once).
+    pub async fn get_async<Req: Message, Rep: Message>(
+        &self,
+        key: &str,
+        request: Option<&Req>,
+        timeout: Duration,
+    ) -> Result<Vec<Result<Rep, String>>, BusError> {
+        let mut builder = self.session.get(key.to_string()).timeout(timeout);
+        if let Some(req) = request {
+            builder = builder.payload(encode(req));
+        }
+        let replies = builder.await.map_err(zenoh_err(format!("get {key}")))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            out.push(decode_reply(&reply));
         }
         Ok(out)
     }
@@ -171,5 +183,16 @@ impl Request {
             .reply_err(reason.to_string())
             .wait()
             .map_err(zenoh_err("reply error"))
+    }
+}
+
+/// One reply of a typed query: the decoded message, or why there is none.
+fn decode_reply<Rep: Message>(reply: &zenoh::query::Reply) -> Result<Rep, String> {
+    match reply.result() {
+        Ok(sample) => decode::<Rep>(&sample.payload().to_bytes()).map_err(|e| e.to_string()),
+        Err(e) => Err(format!(
+            "error reply: {}",
+            String::from_utf8_lossy(&e.payload().to_bytes())
+        )),
     }
 }

@@ -19,6 +19,8 @@
 //! between 0 and 1 over `dob_fade_s` as estimates are fresh or stale, so it never jumps.
 
 pub mod ik;
+pub mod inbox;
+#[cfg(feature = "node")]
 pub mod node;
 pub mod requests;
 pub mod stability;

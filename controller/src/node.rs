@@ -4,17 +4,16 @@
 //! (circle, hold, stop), `config` (measurement, DOB, gains), `status`, `stats` and `reset`.
 //! Requests are validated before anything changes; a refusal names the field at fault.
 //!
-//! Received streams go through a [`StreamOrder`]: a late (reordered) sample is never used, and
-//! losses and late arrivals are counted in the stats. A sample of another run that no reset
-//! announced means the plant restarted: the controller starts afresh, its trajectory stopped.
-//! At start it refuses to run when another controller of the robot is alive.
+//! What is received goes through the [`Inbox`], which decides (without the bus or the clock)
+//! which samples are answered and which estimate each step uses; a plant restart it reports
+//! starts the controller afresh, its trajectory stopped. At start the node refuses to run when
+//! another controller of the robot is alive.
 //!
 //! Lockstep: the controller answers only while a trajectory is moving or holding, so the
 //! plant's simulated time stands still when the robot is stopped or a circle has ended; it
 //! waits (bounded) for Estimate(k − d) in DOB mode. Realtime: it answers every sample, with the
 //! newest estimate (the controller's own freshness check fades stale ones out).
 
-use std::collections::VecDeque;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
@@ -22,20 +21,18 @@ use panto_bus::node::{injected_counters, is_set, LatencyHistogram, RateMeter, St
 use panto_bus::{Bus, BusError, Publisher, Queryable, RateLimit, Request, StreamQos, Subscriber};
 use panto_model::Config;
 use panto_protocol::{
-    keys, Ack, Arrival, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerEvent,
-    ControllerStatus, Estimate, Header, MotionState, NodeStats, ResetRequest, Run, Runs, Sensors,
-    StreamOrder, TrajectoryCommand, TrajectoryRequest,
+    keys, Ack, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerCounters,
+    ControllerEvent, ControllerStatus, Estimate, Header, MotionState, Node, NodeCounters,
+    NodeStats, RequestError, ResetRequest, Sensors, TrajectoryCommand, TrajectoryRequest,
 };
 
+use crate::inbox::{Admit, Inbox, Notice, Selection, ESTIMATE_WAIT};
 use crate::requests::{apply_config, apply_trajectory, fresh_change};
 use crate::{Controller, Mode, StabilityError};
 
 const POLL: Duration = Duration::from_millis(20);
 /// Changes queued for announcement between two steps, at most.
 const MAX_UNANNOUNCED: usize = 256;
-/// Longest wait for Estimate(k − d) in lockstep before stepping without it (shorter than the
-/// plant's default step timeout, so that a dead observer never trips the plant).
-const ESTIMATE_WAIT: Duration = Duration::from_secs(1);
 /// How long to look for another controller of the robot at start.
 const PEER_CHECK: Duration = Duration::from_secs(1);
 
@@ -51,15 +48,6 @@ pub enum NodeError {
          controller per plant; stop the other first"
     )]
     AnotherController { robot: String, others: String },
-}
-
-/// What to do with a received sensor sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Admit {
-    Use,
-    /// The plant republished the step it waits at.
-    Repeat,
-    Drop,
 }
 
 struct ControllerNode<'a> {
@@ -78,23 +66,12 @@ struct ControllerNode<'a> {
     sensors: Subscriber<Sensors>,
     estimates: Subscriber<Estimate>,
     queries: [Queryable; 5],
-    recent: VecDeque<Estimate>,
+    inbox: Inbox,
     last_command: Option<Command>,
     /// The newest sample not answered (lockstep, while stopped): answered as soon as a
     /// trajectory starts.
     pending: Option<Sensors>,
     last_seq: u64,
-    /// The run being controlled (samples of other runs are stale).
-    runs: Runs,
-    stale: u64,
-    sensor_order: StreamOrder,
-    estimate_order: StreamOrder,
-    plant_restarts: u64,
-    missing_estimates: u64,
-    /// Lockstep: the Estimate(k − d) that did not come within `ESTIMATE_WAIT`. Until a newer
-    /// estimate arrives the controller steps without waiting (the DOB fades out), so a dead
-    /// observer never slows the loop.
-    observer_lost: Option<u64>,
     compute: LatencyHistogram,
     /// Age of the estimate each step saw, Sensors(k) seq minus Estimate seq, in µs: the
     /// observer's round trip, wherever it runs.
@@ -148,27 +125,20 @@ pub fn run(
             bus.queryable(&keys::trajectory(robot))?,
             bus.queryable(&keys::config(robot))?,
             bus.queryable(&keys::status(robot))?,
-            bus.queryable(&keys::stats(robot, "controller"))?,
-            bus.queryable(&keys::reset(robot, "controller"))?,
+            bus.queryable(&keys::stats(robot, Node::Controller))?,
+            bus.queryable(&keys::reset(robot, Node::Controller))?,
         ],
-        recent: VecDeque::with_capacity(64),
+        inbox: Inbox::new(config.control.estimate_delay_steps),
         last_command: None,
         pending: None,
         last_seq: 0,
-        runs: Runs::new(),
-        stale: 0,
-        sensor_order: StreamOrder::new(),
-        estimate_order: StreamOrder::new(),
-        plant_restarts: 0,
-        missing_estimates: 0,
-        observer_lost: None,
         compute: LatencyHistogram::new(),
         estimate_age: LatencyHistogram::new(),
         rate: RateMeter::new(),
     };
     node.fresh();
     // Alive once every queryable is declared: a client that saw the token gets answers.
-    let _token = bus.liveliness_token(&keys::alive(robot, "controller"))?;
+    let _token = bus.liveliness_token(&keys::alive(robot, Node::Controller))?;
     let _instance = bus.liveliness_token(&keys::controller_instance(robot, &bus.id()))?;
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "controller up");
     while !is_set(shutdown) {
@@ -191,57 +161,53 @@ pub fn run(
 impl ControllerNode<'_> {
     /// Realtime: answers the newest sample queued (by step index, so a late one never wins).
     fn on_newest_sensors(&mut self) -> Result<(), BusError> {
-        let mut newest = None;
-        while let Some(s) = self.sensors.try_recv() {
-            if self.admit(&s) == Admit::Use && newest.replace(s).is_some() {
-                self.stale += 1;
-            }
-        }
-        if newest.is_none() {
-            if let Some(s) = self.sensors.recv_timeout(POLL) {
-                if self.admit(&s) == Admit::Use {
-                    newest = Some(s);
-                }
-            }
-        }
+        let queued: Vec<Sensors> = std::iter::from_fn(|| self.sensors.try_recv()).collect();
+        let newest = match self.inbox.newest(queued) {
+            Some(newest) => Some(newest),
+            None => self
+                .sensors
+                .recv_timeout(POLL)
+                .map(|s| (s, self.inbox.admit(&s))),
+        };
         match newest {
-            Some(s) => self.answer(s),
-            None => Ok(()),
+            Some((s, Admit::Use { restarted })) => {
+                self.on_run(restarted);
+                self.answer(s)
+            }
+            _ => Ok(()),
         }
     }
 
-    /// Files a sample by run and order. A run no reset announced means the plant restarted.
-    fn admit(&mut self, s: &Sensors) -> Admit {
-        let epoch = s.header.epoch;
-        match self.runs.follow(epoch) {
-            Run::NotFollowed => {
-                self.stale += 1;
-                return Admit::Drop;
-            }
-            Run::Same => {}
-            Run::Started { previous } => {
-                if let Some(old) = previous {
-                    self.plant_restarts += 1;
-                    tracing::warn!(
-                        old_run = old,
-                        new_run = epoch,
-                        step = s.header.seq,
-                        "the plant restarted: controller state reset, trajectory stopped"
-                    );
-                    self.restart_controller();
-                }
-                // Nothing cached from another run may answer this one (estimates of this run
-                // that came before its first sample stay).
-                self.recent.retain(|e| e.header.epoch == epoch);
-                self.last_command = None;
-                self.pending = None;
-                self.sensor_order.forget();
-            }
+    /// After a sample was admitted: a plant restart starts the controller afresh, and nothing
+    /// answered in another run is repeated.
+    fn on_run(&mut self, restarted: Option<u32>) {
+        self.log_notices();
+        if restarted.is_some() {
+            self.restart_controller();
+            self.last_command = None;
+            self.pending = None;
         }
-        match self.sensor_order.arrive(&s.header) {
-            Arrival::Late => Admit::Drop,
-            Arrival::Repeat => Admit::Repeat,
-            Arrival::NewRun | Arrival::Next { .. } => Admit::Use,
+    }
+
+    fn log_notices(&mut self) {
+        for notice in self.inbox.notices() {
+            match notice {
+                Notice::PlantRestarted { old, new, seq } => tracing::warn!(
+                    old_run = old,
+                    new_run = new,
+                    step = seq,
+                    "the plant restarted: controller state reset, trajectory stopped"
+                ),
+                Notice::ObserverLost { want, step } => tracing::warn!(
+                    step,
+                    "no Estimate({want}) within {:?}: stepping without the observer (the DOB fades out)",
+                    ESTIMATE_WAIT
+                ),
+                Notice::ObserverBack { step } => tracing::warn!(
+                    step,
+                    "estimates are back: waiting for Estimate(k − d) again"
+                ),
+            }
         }
     }
 
@@ -263,19 +229,20 @@ impl ControllerNode<'_> {
             }
         }
         self.estimate_age.clear();
-        self.observer_lost = None;
-        self.estimate_order.forget();
     }
 
     fn on_sensors(&mut self, s: Sensors) -> Result<(), BusError> {
-        match self.admit(&s) {
+        match self.inbox.admit(&s) {
             Admit::Drop => Ok(()),
             // Answered already: the same command again, no second step.
             Admit::Repeat => match self.last_command.filter(|c| c.header.seq == s.header.seq) {
                 Some(last) => self.commands.put(&last),
                 None => self.answer(s),
             },
-            Admit::Use => self.answer(s),
+            Admit::Use { restarted } => {
+                self.on_run(restarted);
+                self.answer(s)
+            }
         }
     }
 
@@ -322,95 +289,32 @@ impl ControllerNode<'_> {
 
     fn drain_estimates(&mut self) {
         while let Some(e) = self.estimates.try_recv() {
-            self.remember(e);
+            self.inbox.remember(e);
         }
     }
 
-    /// Lockstep: Estimate(seq − d), waited for; realtime: the newest one.
+    /// Lockstep: Estimate(seq − d), waited for as the inbox says; realtime: the newest one.
     fn estimate_for(&mut self, seq: u64) -> Option<Estimate> {
         self.drain_estimates();
-        match self.stepping {
-            Stepping::Realtime => self
-                .recent
-                .back()
-                .copied()
-                .filter(|e| Some(e.header.epoch) == self.runs.current()),
-            Stepping::Lockstep => {
-                let d = u64::from(self.config.control.estimate_delay_steps);
-                if !self.controller.mode().dob || seq < d {
-                    return None;
+        if self.stepping == Stepping::Realtime {
+            return self.inbox.newest_estimate();
+        }
+        let dob = self.controller.mode().dob;
+        let since = Instant::now();
+        loop {
+            match self.inbox.estimate_for(seq, dob, since, Instant::now()) {
+                Selection::Ready(estimate) => {
+                    self.log_notices();
+                    return estimate;
                 }
-                let want = seq - d;
-                let epoch = self.runs.current().unwrap_or(0);
-                if let Some(lost) = self.observer_lost {
-                    // Back as soon as an estimate newer than the one that never came arrives
-                    // (only a live observer sends it); never wait meanwhile.
-                    if self
-                        .recent
-                        .iter()
-                        .any(|e| e.header.epoch == epoch && e.header.seq >= lost)
-                    {
-                        self.observer_lost = None;
-                        tracing::warn!(
-                            step = seq,
-                            "estimates are back: waiting for Estimate(k − d) again"
-                        );
-                    } else {
-                        self.missing_estimates += 1;
-                        return None;
-                    }
-                }
-                let deadline = Instant::now() + ESTIMATE_WAIT;
-                loop {
-                    if let Some(e) = self
-                        .recent
-                        .iter()
-                        .rev()
-                        .find(|e| e.header.seq == want && e.header.epoch == epoch)
-                    {
-                        return Some(*e);
-                    }
-                    // The observer publishes in step order: a newer estimate here means this
-                    // one was lost (if it comes after all, it is late and dropped).
-                    if self
-                        .recent
-                        .iter()
-                        .any(|e| e.header.epoch == epoch && e.header.seq > want)
-                    {
-                        self.missing_estimates += 1;
-                        return None;
-                    }
-                    let left = deadline.saturating_duration_since(Instant::now());
-                    if left.is_zero() {
-                        self.missing_estimates += 1;
-                        self.observer_lost = Some(want);
-                        tracing::warn!(
-                            step = seq,
-                            "no Estimate({want}) within {:?}: stepping without the observer (the DOB fades out)",
-                            ESTIMATE_WAIT
-                        );
-                        return None;
-                    }
+                Selection::Wait { until } => {
+                    let left = until.saturating_duration_since(Instant::now());
                     if let Some(e) = self.estimates.recv_timeout(left.min(POLL)) {
-                        self.remember(e);
+                        self.inbox.remember(e);
                     }
                 }
             }
         }
-    }
-
-    /// Keeps an estimate that is next in its stream; a late or repeated one is dropped.
-    fn remember(&mut self, e: Estimate) {
-        if !matches!(
-            self.estimate_order.arrive(&e.header),
-            Arrival::NewRun | Arrival::Next { .. }
-        ) {
-            return;
-        }
-        if self.recent.len() == self.recent.capacity() {
-            self.recent.pop_front();
-        }
-        self.recent.push_back(e);
     }
 
     fn serve(&mut self) -> Result<(), BusError> {
@@ -429,21 +333,17 @@ impl ControllerNode<'_> {
     }
 
     fn on_trajectory(&mut self, request: &Request) -> Result<(), BusError> {
-        let reply = match self.queries[0].decode::<TrajectoryRequest>(request) {
-            None => ack(
-                false,
-                "request: a TrajectoryRequest payload is required".into(),
-            ),
-            Some(Err(e)) => ack(false, format!("request: {e}")),
-            Some(Ok(r)) => match apply_trajectory(&mut self.controller, &r) {
-                Ok(()) => {
-                    self.announce(ControllerChange::Trajectory(r.command));
-                    self.last_command = None;
-                    ack(true, String::new())
-                }
-                Err(reason) => ack(false, reason),
-            },
+        let outcome = match self.queries[0].decode::<TrajectoryRequest>(request) {
+            None => Err(RequestError::request(
+                "a TrajectoryRequest payload is required",
+            )),
+            Some(Err(e)) => Err(RequestError::request(e.to_string())),
+            Some(Ok(r)) => apply_trajectory(&mut self.controller, &r).map(|()| {
+                self.announce(ControllerChange::Trajectory(r.command));
+                self.last_command = None;
+            }),
         };
+        let reply = Ack::of(Header::new(0, 0), outcome);
         request.reply(&reply)?;
         // Lockstep: a plant waiting at step k starts moving at once.
         if reply.accepted && self.stepping == Stepping::Lockstep {
@@ -457,7 +357,7 @@ impl ControllerNode<'_> {
     fn on_config(&mut self, request: &Request) -> Result<(), BusError> {
         let outcome = match self.queries[1].decode::<ConfigRequest>(request) {
             None => Ok(()),
-            Some(Err(e)) => Err(format!("request: {e}")),
+            Some(Err(e)) => Err(RequestError::request(e.to_string())),
             Some(Ok(r)) => apply_config(&mut self.controller, &r).map(|()| {
                 let reads_only = r.measurement.is_none()
                     && r.dob.is_none()
@@ -472,7 +372,7 @@ impl ControllerNode<'_> {
         let control = self.controller.control();
         let (accepted, reason) = match outcome {
             Ok(()) => (true, String::new()),
-            Err(reason) => (false, reason),
+            Err(refused) => (false, refused.to_string()),
         };
         request.reply(&ConfigReply {
             header: Header::new(self.last_seq, 0),
@@ -488,8 +388,8 @@ impl ControllerNode<'_> {
     }
 
     fn on_reset(&mut self, request: &Request) -> Result<(), BusError> {
-        let reply = match self.queries[4].decode::<ResetRequest>(request) {
-            Some(Err(e)) => ack(false, format!("request: {e}")),
+        let outcome = match self.queries[4].decode::<ResetRequest>(request) {
+            Some(Err(e)) => Err(RequestError::request(e.to_string())),
             decoded => {
                 let current = self.controller.mode();
                 let r = decoded.and_then(Result::ok);
@@ -501,22 +401,18 @@ impl ControllerNode<'_> {
                     Ok(c) => {
                         self.controller = c;
                         self.fresh();
-                        self.recent.clear();
                         self.estimate_age.clear();
-                        self.observer_lost = None;
                         self.last_command = None;
                         self.pending = None;
                         self.last_seq = 0;
-                        self.runs.reset(r.map(|r| r.header.epoch));
-                        self.sensor_order.forget();
-                        self.estimate_order.forget();
-                        ack(true, String::new())
+                        self.inbox.reset(r.map(|r| r.header.epoch));
+                        Ok(())
                     }
-                    Err(e) => ack(false, e.to_string()),
+                    Err(e) => Err(RequestError::new("dob", e.to_string())),
                 }
             }
         };
-        request.reply(&reply)
+        request.reply(&Ack::of(Header::new(0, 0), outcome))
     }
 
     /// Queues a change for the next step's announcement. A trajectory right after another
@@ -559,7 +455,7 @@ impl ControllerNode<'_> {
         let mode = self.controller.mode();
         let seq = self.pending.map_or(self.last_seq, |s| s.header.seq);
         ControllerStatus {
-            header: Header::new(seq, 0).in_epoch(self.runs.current().unwrap_or(0)),
+            header: Header::new(seq, 0).in_epoch(self.inbox.run().unwrap_or(0)),
             measurement: mode.measurement,
             dob: mode.dob,
             dob_weight: self.controller.dob_weight(),
@@ -574,53 +470,38 @@ impl ControllerNode<'_> {
         let (p50, p99, max) = self.compute.percentiles();
         let (age_p50, age_p99, age_max) = self.estimate_age.percentiles();
         let s = self.controller.stats();
+        let inbox = &self.inbox;
         NodeStats {
             header: Header::new(self.last_seq, 0),
-            node: "controller".into(),
-            stepping: self.stepping.name().into(),
+            node: Node::Controller,
+            stepping: self.stepping,
             uptime_s: self.rate.uptime_s(),
             steps: s.steps,
             step_rate_hz: self.rate.rate_hz(),
             decode_errors: self.sensors.decode_errors() + self.estimates.decode_errors(),
-            stale_samples: self.stale,
+            stale_samples: inbox.stale,
             overruns: 0,
             latency_p50_us: p50,
             latency_p99_us: p99,
             latency_max_us: max,
-            counters: vec![
-                ("saturated".into(), s.saturated),
-                ("faults".into(), s.faults),
-                ("estimates_fresh".into(), s.estimates_fresh),
-                ("estimates_stale".into(), s.estimates_stale),
-                ("estimates_missing".into(), self.missing_estimates),
-                ("estimate_age_p50_us".into(), age_p50.round() as u64),
-                ("estimate_age_p99_us".into(), age_p99.round() as u64),
-                ("estimate_age_max_us".into(), age_max.round() as u64),
-                ("sensors_lost".into(), self.sensor_order.lost),
-                ("sensors_late".into(), self.sensor_order.late),
-                ("estimates_lost".into(), self.estimate_order.lost),
-                ("estimates_late".into(), self.estimate_order.late),
-                ("plant_restarts".into(), self.plant_restarts),
-                ("events_not_announced".into(), self.events_dropped),
-                (
-                    "bad_requests".into(),
-                    self.queries.iter().map(Queryable::bad_requests).sum(),
-                ),
-            ]
-            .into_iter()
-            .chain(injected_counters(&[
-                self.sensors.injected(),
-                self.estimates.injected(),
-            ]))
-            .collect(),
+            bad_requests: self.queries.iter().map(Queryable::bad_requests).sum(),
+            injected: injected_counters(&[self.sensors.injected(), self.estimates.injected()]),
+            counters: NodeCounters::Controller(ControllerCounters {
+                saturated: s.saturated,
+                faults: s.faults,
+                estimates_fresh: s.estimates_fresh,
+                estimates_stale: s.estimates_stale,
+                estimates_missing: inbox.missing_estimates,
+                estimate_age_p50_us: age_p50.round() as u64,
+                estimate_age_p99_us: age_p99.round() as u64,
+                estimate_age_max_us: age_max.round() as u64,
+                sensors_lost: inbox.sensor_order.lost,
+                sensors_late: inbox.sensor_order.late,
+                estimates_lost: inbox.estimate_order.lost,
+                estimates_late: inbox.estimate_order.late,
+                plant_restarts: inbox.plant_restarts,
+                events_not_announced: self.events_dropped,
+            }),
         }
-    }
-}
-
-fn ack(accepted: bool, reason: String) -> Ack {
-    Ack {
-        header: Header::new(0, 0),
-        accepted,
-        reason,
     }
 }

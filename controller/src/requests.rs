@@ -2,7 +2,9 @@
 //! request before it changes anything, and a refusal names the field at fault. The node
 //! decodes the request and replies; the property tests drive these with any input.
 
-use panto_protocol::{ConfigRequest, ControllerChange, TrajectoryCommand, TrajectoryRequest};
+use panto_protocol::{
+    ConfigRequest, ControllerChange, RequestError, TrajectoryCommand, TrajectoryRequest,
+};
 
 use crate::{Controller, GainError, Mode, Trajectory};
 
@@ -28,14 +30,18 @@ pub fn fresh_change(
 }
 
 /// Starts, holds or stops; a refused trajectory changes nothing.
-pub fn apply_trajectory(controller: &mut Controller, r: &TrajectoryRequest) -> Result<(), String> {
+pub fn apply_trajectory(
+    controller: &mut Controller,
+    r: &TrajectoryRequest,
+) -> Result<(), RequestError> {
+    let refused = |e: crate::TrajectoryError| RequestError::new(e.field, e.reason);
     match r.command {
         TrajectoryCommand::Circle(c) => controller
             .set_trajectory(Trajectory::Circle(c.into()))
-            .map_err(|e| e.to_string()),
+            .map_err(refused),
         TrajectoryCommand::Hold { position_m } => controller
             .set_trajectory(Trajectory::Hold { position_m })
-            .map_err(|e| e.to_string()),
+            .map_err(refused),
         TrajectoryCommand::Stop => {
             controller.stop();
             Ok(())
@@ -44,7 +50,7 @@ pub fn apply_trajectory(controller: &mut Controller, r: &TrajectoryRequest) -> R
 }
 
 /// Measurement, DOB and gains, all or nothing: a trial copy takes every change first.
-pub fn apply_config(controller: &mut Controller, r: &ConfigRequest) -> Result<(), String> {
+pub fn apply_config(controller: &mut Controller, r: &ConfigRequest) -> Result<(), RequestError> {
     let current = controller.mode();
     let mode = Mode {
         measurement: r.measurement.unwrap_or(current.measurement),
@@ -53,10 +59,18 @@ pub fn apply_config(controller: &mut Controller, r: &ConfigRequest) -> Result<()
     let kp = r.kp_per_s2.unwrap_or(controller.control().kp_per_s2);
     let kv = r.kv_per_s.unwrap_or(controller.control().kv_per_s);
     let mut trial = controller.clone();
-    trial.set_mode(mode).map_err(|e| format!("dob: {e}"))?;
+    trial
+        .set_mode(mode)
+        .map_err(|e| RequestError::new("dob", e.to_string()))?;
     trial.set_gains(kp, kv).map_err(|e| match e {
-        GainError::Invalid { .. } => e.to_string(),
-        GainError::Unstable(s) => format!("kp_per_s2, kv_per_s: {s}"),
+        GainError::Invalid { field, value } => RequestError::new(
+            field,
+            format!(
+                "must be finite and {}, got {value}",
+                if field == "kp_per_s2" { "> 0" } else { ">= 0" }
+            ),
+        ),
+        GainError::Unstable(s) => RequestError::new("kp_per_s2, kv_per_s", s.to_string()),
     })?;
     *controller = trial;
     Ok(())
@@ -131,8 +145,12 @@ mod tests {
                 kp_per_s2: Some(kp),
                 kv_per_s: None,
             };
-            let reason = apply_config(&mut ctl, &r).unwrap_err();
-            assert!(reason.starts_with("kp_per_s2, kv_per_s:"), "{reason}");
+            let refused = apply_config(&mut ctl, &r).unwrap_err();
+            assert_eq!(refused.field, "kp_per_s2, kv_per_s", "{refused}");
+            assert!(
+                refused.to_string().starts_with("kp_per_s2, kv_per_s: "),
+                "{refused}"
+            );
         }
     }
 
@@ -163,10 +181,9 @@ mod tests {
                     let limit = Config::default_config().unwrap().robot.current_limit_a;
                     prop_assert!(command.current_a.iter().all(|i| i.is_finite() && i.abs() <= limit));
                 }
-                Err(reason) => {
-                    prop_assert!(ctl.trajectory() == before, "{reason}");
-                    let field = reason.split(':').next().unwrap_or_default();
-                    prop_assert!(["center_m", "radius_m", "period_s", "turns", "ramp_s"].contains(&field), "{reason}");
+                Err(refused) => {
+                    prop_assert!(ctl.trajectory() == before, "{refused}");
+                    prop_assert!(["center_m", "radius_m", "period_s", "turns", "ramp_s"].contains(&refused.field), "{refused}");
                 }
             }
         }
@@ -196,11 +213,10 @@ mod tests {
                         prop_assert!(crate::stability::check(c).is_ok());
                     }
                 }
-                Err(reason) => {
+                Err(refused) => {
                     prop_assert_eq!(ctl.mode(), mode);
                     prop_assert_eq!(ctl.control(), &control);
-                    let field = reason.split(':').next().unwrap_or_default();
-                    prop_assert!(["kp_per_s2", "kv_per_s", "kp_per_s2, kv_per_s", "dob"].contains(&field), "{reason}");
+                    prop_assert!(["kp_per_s2", "kv_per_s", "kp_per_s2, kv_per_s", "dob"].contains(&refused.field), "{refused}");
                 }
             }
         }

@@ -6,7 +6,13 @@
 //! new step are sampled at the end of `step` and served by [`Plant::sensors`], so reading them
 //! twice gives the same values and the noise sequence depends only on the seed and step count.
 
+/// A waiting lockstep plant republishes its last sample this often, so that a subscriber that
+/// joins while it waits (a recorder, a viewer) has the sample the next step answers.
+pub const REPUBLISH: std::time::Duration = std::time::Duration::from_millis(200);
+
+#[cfg(feature = "node")]
 pub mod node;
+pub mod safety;
 
 use nalgebra::Vector2;
 use panto_model::dynamics::Dynamics;

@@ -9,7 +9,8 @@
 //! Each start is a new run (an epoch drawn from the clock), so the other nodes tell a restarted
 //! plant from a late sample. The plant watches the controllers' liveliness: while more than one
 //! controller of its robot is alive it follows neither, brakes and flags
-//! `CONTROLLER_CONFLICT` in Sensors.
+//! `CONTROLLER_CONFLICT` in Sensors. Every one of these rules is decided by [`Safety`]; this
+//! loop reads the clock, moves bytes and acts.
 
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
@@ -22,10 +23,11 @@ use panto_bus::{
 };
 use panto_model::Config;
 use panto_protocol::{
-    keys, sensor_flags, Ack, Arrival, Command, Header, NodeStats, ResetRequest, Sensors,
-    StreamOrder, Truth,
+    keys, sensor_flags, Ack, Command, Header, Node, NodeCounters, NodeStats, PlantCounters,
+    RequestError, ResetRequest, Sensors, Truth,
 };
 
+use crate::safety::{Action, Conflict, Deadlines, Safety};
 use crate::{Plant, PlantError};
 
 /// Why the node stopped.
@@ -48,11 +50,7 @@ pub struct PlantNodeOptions {
     pub start_position_m: [f64; 2],
 }
 
-/// A waiting lockstep plant republishes its last sample this often, so that a subscriber that
-/// joins while it waits (a recorder, a viewer) has the sample the next step answers.
-pub const REPUBLISH: Duration = Duration::from_millis(200);
-/// Longest the plant brakes on its own in lockstep, in simulated seconds.
-const BRAKE_LIMIT_S: f64 = 5.0;
+pub use crate::REPUBLISH;
 const POLL: Duration = Duration::from_millis(20);
 /// Publish instants remembered for latency, by step index modulo this.
 const HISTORY: usize = 1024;
@@ -68,21 +66,13 @@ struct PlantNode<'a> {
     published_at: Vec<Option<(u64, Instant)>>,
     latency: LatencyHistogram,
     rate: RateMeter,
+    /// Commands dropped in lockstep (of another run, ahead, or ignored during a conflict).
     stale: u64,
     overruns: u64,
     last_publish: Instant,
-    /// When the plant last stepped on a command (lockstep step timeout).
-    last_step: Instant,
-    /// Times the watchdog (realtime) or the step timeout (lockstep) cut the torque.
-    watchdog_trips: u64,
+    safety: Safety,
     trip_warning: RateLimit,
-    braking: bool,
-    /// Realtime: the order of the commands of this run (a late one never replaces the held).
-    command_order: StreamOrder,
     controllers: LivelinessWatch,
-    /// More than one controller alive: follow neither.
-    conflict: bool,
-    controller_conflicts: u64,
 }
 
 /// Runs until `shutdown` is raised.
@@ -96,25 +86,20 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
         sensors: bus.publisher(&keys::sensors(robot), StreamQos::Control)?,
         truth: bus.publisher(&keys::truth(robot), StreamQos::Telemetry)?,
         commands: bus.subscriber(&keys::command(robot), 64)?,
-        stats_q: bus.queryable(&keys::stats(robot, "plant"))?,
-        reset_q: bus.queryable(&keys::reset(robot, "plant"))?,
+        stats_q: bus.queryable(&keys::stats(robot, Node::Plant))?,
+        reset_q: bus.queryable(&keys::reset(robot, Node::Plant))?,
         published_at: vec![None; HISTORY],
         latency: LatencyHistogram::new(),
         rate: RateMeter::new(),
         stale: 0,
         overruns: 0,
         last_publish: Instant::now(),
-        last_step: Instant::now(),
-        watchdog_trips: 0,
+        safety: Safety::new(&options.config, Instant::now()),
         trip_warning: RateLimit::new(),
-        braking: false,
-        command_order: StreamOrder::new(),
         controllers: bus.liveliness_watch(&keys::controller_instances(robot))?,
-        conflict: false,
-        controller_conflicts: 0,
     };
     // Alive once every queryable is declared: a client that saw the token gets answers.
-    let _token = bus.liveliness_token(&keys::alive(robot, "plant"))?;
+    let _token = bus.liveliness_token(&keys::alive(robot, Node::Plant))?;
     tracing::info!(
         robot,
         stepping = options.stepping.name(),
@@ -134,7 +119,7 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
 impl PlantNode<'_> {
     fn publish(&mut self) -> Result<(), BusError> {
         let mut sensors = self.plant.sensors();
-        if self.conflict {
+        if self.safety.conflict() {
             sensors.flags |= sensor_flags::CONTROLLER_CONFLICT;
         }
         let mut truth = self.plant.truth();
@@ -160,7 +145,6 @@ impl PlantNode<'_> {
     }
 
     fn lockstep(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
-        let timeout = Duration::from_secs_f64(self.options.config.plant.step_timeout_s);
         while !is_set(shutdown) {
             self.serve()?;
             if self.check_controllers() {
@@ -184,7 +168,7 @@ impl PlantNode<'_> {
                 Waited::Found(command) => {
                     self.note_command(&command);
                     self.plant.step(&command);
-                    self.last_step = Instant::now();
+                    self.safety.stepped(Instant::now());
                     self.rate.tick();
                     self.publish()?;
                 }
@@ -192,13 +176,14 @@ impl PlantNode<'_> {
                 Waited::TimedOut => {
                     // A live controller that stops answering has ended its motion (simulated
                     // time stands still meanwhile); with none alive, the robot is left moving.
-                    if self.last_step.elapsed() >= timeout
-                        && self.plant.is_moving()
-                        && self.controllers.alive().is_empty()
+                    let alive = self.controllers.alive().len();
+                    if self
+                        .safety
+                        .step_timed_out(Instant::now(), self.plant.is_moving(), alive)
                     {
                         let why = format!(
                             "no Command({k}) for {:.1} s while moving, and no controller alive",
-                            timeout.as_secs_f64()
+                            self.options.config.plant.step_timeout_s
                         );
                         self.brake_to_rest(&why, shutdown)?;
                     }
@@ -217,8 +202,8 @@ impl PlantNode<'_> {
     fn brake_to_rest(&mut self, why: &str, shutdown: &AtomicBool) -> Result<(), NodeError> {
         let k = self.plant.step_index();
         tracing::warn!(step = k, "{why}: braking to rest (zero torque)");
-        self.watchdog_trips += 1;
-        let limit = (BRAKE_LIMIT_S / self.options.config.control.period_s()).ceil() as u64;
+        self.safety.braking_to_rest();
+        let limit = self.safety.brake_limit_steps();
         let mut steps = 0;
         while self.plant.is_moving() && steps < limit && !is_set(shutdown) {
             self.plant.brake();
@@ -235,90 +220,60 @@ impl PlantNode<'_> {
             at_rest = !self.plant.is_moving(),
             "braked; waiting for a controller"
         );
-        self.last_step = Instant::now();
+        self.safety.braked_to_rest(Instant::now());
         Ok(())
     }
 
     fn realtime(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
         let period = Duration::from_secs_f64(self.options.config.control.period_s());
-        let watchdog = u64::from(self.options.config.plant.watchdog_periods);
-        let mut held: Option<Command> = None;
-        let mut next = Instant::now() + period;
+        let watchdog = self.options.config.plant.watchdog_periods;
+        let mut deadlines = Deadlines::new(period, Instant::now());
         while !is_set(shutdown) {
             self.serve()?;
-            if self.check_controllers() {
-                held = None;
-            }
+            self.check_controllers();
             while let Some(command) = self.commands.try_recv() {
-                self.take_command(command, &mut held);
+                self.take_command(command);
             }
             let k = self.plant.step_index();
-            // A command answers Sensors(seq); it is fresh while k − seq < watchdog.
-            match held {
-                Some(c)
-                    if c.header.epoch == self.plant.epoch()
-                        && c.header.seq <= k
-                        && k - c.header.seq < watchdog =>
-                {
-                    self.plant.step(&c);
-                    self.braking = false;
-                }
-                _ => {
-                    if !self.braking && held.is_some() {
-                        self.watchdog_trips += 1;
+            match self.safety.realtime_step(self.plant.epoch(), k) {
+                Action::Step(c) => self.plant.step(&c),
+                Action::Brake { tripped } => {
+                    if tripped {
                         if let Some(suppressed) = self.trip_warning.allow() {
                             tracing::warn!(
                                 step = k,
-                                trips = self.watchdog_trips,
+                                trips = self.safety.watchdog_trips,
                                 suppressed,
                                 "no fresh command for {watchdog} periods: zero torque (watchdog)"
                             );
                         }
                     }
-                    self.braking = true;
                     self.plant.brake();
                 }
             }
             self.rate.tick();
             self.publish()?;
-            let now = Instant::now();
-            if now > next + period {
-                // A whole period late: that tick is lost.
-                self.overruns += 1;
-                next = now + period;
-            } else {
-                // Until the next tick, commands are taken as they arrive (not at the tick),
-                // so that the latency measured is the loop's, not the tick's.
+            // Until the next tick, commands are taken as they arrive (not at the tick), so
+            // that the latency measured is the loop's, not the tick's.
+            if let Some(next) = deadlines.after_step(Instant::now()) {
                 while let Some(left) = next.checked_duration_since(Instant::now()) {
                     if left.is_zero() {
                         break;
                     }
                     if let Some(command) = self.commands.recv_timeout(left) {
-                        self.take_command(command, &mut held);
+                        self.take_command(command);
                     }
                 }
-                next += period;
             }
+            self.overruns = deadlines.overruns;
         }
         Ok(())
     }
 
-    /// Realtime: files a received command; only a newer one of this run replaces the held.
-    fn take_command(&mut self, command: Command, held: &mut Option<Command>) {
-        if command.header.epoch != self.plant.epoch() {
-            self.stale += 1;
-            return;
-        }
-        match self.command_order.arrive(&command.header) {
-            Arrival::NewRun | Arrival::Next { .. } => {
-                self.note_command(&command);
-                // Two controllers: nothing is held; else the newest replaces it.
-                if self.conflict || held.replace(command).is_some() {
-                    self.stale += 1;
-                }
-            }
-            // Late: never replaces a newer command.
-            Arrival::Late | Arrival::Repeat => {}
+    /// Realtime: files a received command with the safety core.
+    fn take_command(&mut self, command: Command) {
+        if self.safety.take_command(self.plant.epoch(), command) {
+            self.note_command(&command);
         }
     }
 
@@ -326,20 +281,19 @@ impl PlantNode<'_> {
     fn check_controllers(&mut self) -> bool {
         if self.controllers.poll() {
             let alive = self.controllers.alive();
-            let conflict = alive.len() > 1;
-            if conflict && !self.conflict {
-                self.controller_conflicts += 1;
-                tracing::warn!(
+            match self.safety.controllers_alive(alive.len()) {
+                Some(Conflict::Began) => tracing::warn!(
                     controllers = ?alive,
                     "{} controllers alive for this robot: following neither, braking",
                     alive.len()
-                );
-            } else if !conflict && self.conflict {
-                tracing::warn!("one controller again: following its commands");
+                ),
+                Some(Conflict::Ended) => {
+                    tracing::warn!("one controller again: following its commands")
+                }
+                None => {}
             }
-            self.conflict = conflict;
         }
-        self.conflict
+        self.safety.conflict()
     }
 
     fn serve(&mut self) -> Result<(), NodeError> {
@@ -347,28 +301,26 @@ impl PlantNode<'_> {
             request.reply(&self.stats())?;
         }
         while let Some(request) = self.reset_q.try_next() {
-            let ack = match self.reset_q.decode::<ResetRequest>(&request) {
+            let outcome = match self.reset_q.decode::<ResetRequest>(&request) {
                 Some(Ok(r)) => {
                     let position = r.position_m.unwrap_or(self.options.start_position_m);
                     match Plant::from_config(&self.options.config, position, r.seed) {
                         Ok(mut plant) => {
                             plant.set_epoch(r.header.epoch);
                             self.plant = plant;
-                            self.last_step = Instant::now();
-                            self.braking = false;
-                            self.command_order.forget();
+                            self.safety.reset(Instant::now());
                             self.latency.clear();
                             self.published_at.iter_mut().for_each(|p| *p = None);
                             self.publish()?;
-                            ack(true, String::new())
+                            Ok(())
                         }
-                        Err(e) => ack(false, format!("position_m: {e}")),
+                        Err(e) => Err(RequestError::new("position_m", e.to_string())),
                     }
                 }
-                Some(Err(e)) => ack(false, format!("request: {e}")),
-                None => ack(false, "request: a ResetRequest payload is required".into()),
+                Some(Err(e)) => Err(RequestError::request(e.to_string())),
+                None => Err(RequestError::request("a ResetRequest payload is required")),
             };
-            request.reply(&ack)?;
+            request.reply(&Ack::of(Header::new(0, wall_clock_ns()), outcome))?;
         }
         Ok(())
     }
@@ -378,42 +330,29 @@ impl PlantNode<'_> {
         let s = self.plant.stats();
         NodeStats {
             header: Header::new(self.plant.step_index(), wall_clock_ns()),
-            node: "plant".into(),
-            stepping: self.options.stepping.name().into(),
+            node: Node::Plant,
+            stepping: self.options.stepping,
             uptime_s: self.rate.uptime_s(),
             steps: s.steps,
             step_rate_hz: self.rate.rate_hz(),
             decode_errors: self.commands.decode_errors(),
-            stale_samples: self.stale,
+            stale_samples: self.stale + self.safety.stale,
             overruns: self.overruns,
             latency_p50_us: p50,
             latency_p99_us: p99,
             latency_max_us: max,
-            counters: vec![
-                ("saturated_steps".into(), s.saturated_steps),
-                ("refused_steps".into(), s.refused_steps),
-                ("braked_steps".into(), s.braked_steps),
-                ("watchdog_trips".into(), self.watchdog_trips),
-                ("commands_late".into(), self.command_order.late),
-                (
-                    "controllers_alive".into(),
-                    self.controllers.alive().len() as u64,
-                ),
-                ("controller_conflicts".into(), self.controller_conflicts),
-                ("bad_requests".into(), self.reset_q.bad_requests()),
-            ]
-            .into_iter()
-            .chain(injected_counters(&[self.commands.injected()]))
-            .collect(),
+            bad_requests: self.reset_q.bad_requests(),
+            injected: injected_counters(&[self.commands.injected()]),
+            counters: NodeCounters::Plant(PlantCounters {
+                saturated_steps: s.saturated_steps,
+                refused_steps: s.refused_steps,
+                braked_steps: s.braked_steps,
+                watchdog_trips: self.safety.watchdog_trips,
+                commands_late: self.safety.commands_late(),
+                controllers_alive: self.controllers.alive().len() as u64,
+                controller_conflicts: self.safety.controller_conflicts,
+            }),
         }
-    }
-}
-
-fn ack(accepted: bool, reason: String) -> Ack {
-    Ack {
-        header: Header::new(0, wall_clock_ns()),
-        accepted,
-        reason,
     }
 }
 

@@ -1,5 +1,7 @@
 //! Key expressions of the stack, as functions of the robot id: call sites never type a key.
 
+use crate::Node;
+
 /// Why a robot id cannot be used in a key expression.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("robot id {0:?} must be 1-64 characters of [A-Za-z0-9_-]")]
@@ -65,21 +67,18 @@ pub fn status(robot: &str) -> String {
     format!("panto/{robot}/controller/status")
 }
 
-/// The three nodes of one robot, as they name themselves in keys.
-pub const NODES: [&str; 3] = ["plant", "controller", "observer"];
-
 /// Queryable of one node's stats.
-pub fn stats(robot: &str, node: &str) -> String {
+pub fn stats(robot: &str, node: Node) -> String {
     format!("panto/{robot}/{node}/stats")
 }
 
 /// Queryable that resets one node to step 0.
-pub fn reset(robot: &str, node: &str) -> String {
+pub fn reset(robot: &str, node: Node) -> String {
     format!("panto/{robot}/{node}/reset")
 }
 
 /// Liveliness token of one node.
-pub fn alive(robot: &str, node: &str) -> String {
+pub fn alive(robot: &str, node: Node) -> String {
     format!("panto/{robot}/alive/{node}")
 }
 
@@ -112,8 +111,8 @@ mod tests {
         assert_eq!(all("r0"), "panto/r0/**");
         assert_eq!(trajectory("r0"), "panto/r0/controller/trajectory");
         assert_eq!(config("r0"), "panto/r0/controller/config");
-        assert_eq!(stats("r0", "plant"), "panto/r0/plant/stats");
-        assert_eq!(alive("r0", "observer"), "panto/r0/alive/observer");
+        assert_eq!(stats("r0", Node::Plant), "panto/r0/plant/stats");
+        assert_eq!(alive("r0", Node::Observer), "panto/r0/alive/observer");
         assert_eq!(alive_all("r0"), "panto/r0/alive/*");
     }
 

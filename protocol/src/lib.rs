@@ -15,14 +15,16 @@ use schemars::JsonSchema;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 pub mod keys;
+pub mod node;
 pub mod order;
 pub mod requests;
 
+pub use node::{Node, Stepping};
 pub use order::{Arrival, Run, Runs, StreamOrder};
 pub use requests::*;
 
 /// Version stamped on every message; decode refuses any other.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Carried first by every message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -214,7 +216,7 @@ mod tests {
         assert_eq!(
             hex,
             concat!(
-                "02",
+                "03",
                 "00",
                 "07",
                 "e0dc2a", // version, epoch, // version, seq, stamp_ns (varints)
@@ -237,7 +239,59 @@ mod tests {
             estimate_seq: Some(0),
         };
         let hex: String = encode(&c).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(hex, "02000102000000000000f03f000000000000f0bf0100");
+        assert_eq!(hex, "03000102000000000000f03f000000000000f0bf0100");
+    }
+
+    /// The typed stats (version 3): node and stepping as enum indices, the counters as the
+    /// node's variant with its fields in order.
+    #[test]
+    fn golden_bytes_stats() {
+        let stats = NodeStats {
+            header: Header::new(5, 6),
+            node: Node::Plant,
+            stepping: Stepping::Realtime,
+            uptime_s: 0.5,
+            steps: 300,
+            step_rate_hz: 1000.0,
+            decode_errors: 1,
+            stale_samples: 2,
+            overruns: 3,
+            latency_p50_us: 0.0,
+            latency_p99_us: 0.0,
+            latency_max_us: 0.0,
+            bad_requests: 4,
+            injected: None,
+            counters: NodeCounters::Plant(PlantCounters {
+                watchdog_trips: 7,
+                controllers_alive: 1,
+                ..Default::default()
+            }),
+        };
+        let hex: String = encode(&stats).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(
+            hex,
+            concat!(
+                "03000506",         // header
+                "00",               // node: plant
+                "01",               // stepping: realtime
+                "000000000000e03f", // uptime 0.5 s
+                "ac02",             // steps 300
+                "0000000000408f40", // 1000 Hz
+                "010203",           // decode errors, stale, overruns
+                "0000000000000000",
+                "0000000000000000",
+                "0000000000000000", // latencies
+                "04",               // bad requests
+                "00",               // injected: none
+                "00",               // counters: plant
+                "000000",           // saturated, refused, braked
+                "07",               // watchdog trips
+                "00",               // commands late
+                "01",               // controllers alive
+                "00",               // controller conflicts
+            )
+        );
+        assert_eq!(decode::<NodeStats>(&encode(&stats)), Ok(stats));
     }
 
     #[test]
@@ -252,7 +306,7 @@ mod tests {
                 expected: PROTOCOL_VERSION
             }
         );
-        assert!(err.to_string().contains('9') && err.to_string().contains('2'));
+        assert!(err.to_string().contains('9') && err.to_string().contains('3'));
     }
 
     #[test]
@@ -284,7 +338,7 @@ mod tests {
         };
         let text = String::from_utf8(encode_json(&e)).unwrap();
         assert!(
-            text.starts_with("{\"header\":{\"version\":2,\"epoch\":0,\"seq\":4"),
+            text.starts_with("{\"header\":{\"version\":3,\"epoch\":0,\"seq\":4"),
             "{text}"
         );
         assert!(
@@ -292,15 +346,15 @@ mod tests {
             "{text}"
         );
         assert_eq!(decode_json::<Estimate>(text.as_bytes()).unwrap(), e);
-        let wrong = text.replace("\"version\":2", "\"version\":1");
+        let wrong = text.replace("\"version\":3", "\"version\":1");
         assert!(matches!(
             decode_json::<Estimate>(wrong.as_bytes()),
             Err(DecodeError::Version { found: 1, .. })
         ));
-        let req = r#"{"header":{"version":2,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
+        let req = r#"{"header":{"version":3,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
         let parsed: TrajectoryRequest = decode_json(req.as_bytes()).unwrap();
         assert!(matches!(parsed.command, TrajectoryCommand::Circle(c) if c.radius_m == 5e-5));
-        let stop = r#"{"header":{"version":2,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
+        let stop = r#"{"header":{"version":3,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
         assert_eq!(
             decode_json::<TrajectoryRequest>(stop.as_bytes())
                 .unwrap()
@@ -381,8 +435,8 @@ mod tests {
             }),
             encode(&NodeStats {
                 header: h,
-                node: "plant".into(),
-                stepping: "lockstep".into(),
+                node: Node::Controller,
+                stepping: Stepping::Lockstep,
                 uptime_s: 1.0,
                 steps: 2,
                 step_rate_hz: 3.0,
@@ -392,7 +446,15 @@ mod tests {
                 latency_p50_us: 0.0,
                 latency_p99_us: 0.0,
                 latency_max_us: 0.0,
-                counters: vec![("a".into(), 1)],
+                bad_requests: 4,
+                injected: Some(Injected {
+                    dropped: 5,
+                    late: 6,
+                }),
+                counters: NodeCounters::Controller(ControllerCounters {
+                    estimates_missing: 1,
+                    ..Default::default()
+                }),
             }),
         ]
     }

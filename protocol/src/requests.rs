@@ -7,7 +7,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::Header;
+use crate::{Header, Node, Stepping};
 
 /// Where the controller measures the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -123,13 +123,54 @@ pub struct ResetRequest {
     pub dob: Option<bool>,
 }
 
+/// Why a request was refused: the field at fault (`request` when the payload itself is
+/// missing or does not decode) and what is wrong with it. Replies carry it as the text
+/// `"<field>: <reason>"` in [`Ack::reason`] and [`ConfigReply::reason`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field}: {reason}")]
+pub struct RequestError {
+    pub field: &'static str,
+    pub reason: String,
+}
+
+impl RequestError {
+    pub fn new(field: &'static str, reason: impl Into<String>) -> RequestError {
+        RequestError {
+            field,
+            reason: reason.into(),
+        }
+    }
+
+    /// The payload is missing or does not decode.
+    pub fn request(reason: impl Into<String>) -> RequestError {
+        RequestError::new("request", reason)
+    }
+}
+
+impl Ack {
+    /// The reply to a request handled with `outcome`.
+    pub fn of(header: Header, outcome: Result<(), RequestError>) -> Ack {
+        match outcome {
+            Ok(()) => Ack {
+                header,
+                accepted: true,
+                reason: String::new(),
+            },
+            Err(e) => Ack {
+                header,
+                accepted: false,
+                reason: e.to_string(),
+            },
+        }
+    }
+}
+
 /// Reply of `panto/<robot>/<node>/stats`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NodeStats {
     pub header: Header,
-    pub node: String,
-    /// `lockstep` or `realtime`.
-    pub stepping: String,
+    pub node: Node,
+    pub stepping: Stepping,
     pub uptime_s: f64,
     pub steps: u64,
     /// Steps per second over the last second.
@@ -144,18 +185,107 @@ pub struct NodeStats {
     pub latency_p50_us: f64,
     pub latency_p99_us: f64,
     pub latency_max_us: f64,
-    /// Other counters, by name.
-    pub counters: Vec<(String, u64)>,
+    /// Requests refused as malformed, over every queryable of the node.
+    pub bad_requests: u64,
+    /// The fault injector's counts, when one runs (fault tests only).
+    pub injected: Option<Injected>,
+    /// The node's own counters.
+    pub counters: NodeCounters,
 }
 
 impl NodeStats {
-    /// The counter called `name`, if the node reports it.
-    pub fn counter(&self, name: &str) -> Option<u64> {
-        self.counters
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| *v)
+    /// The plant's counters, when these are a plant's stats.
+    pub fn plant(&self) -> Option<&PlantCounters> {
+        match &self.counters {
+            NodeCounters::Plant(c) => Some(c),
+            _ => None,
+        }
     }
+
+    /// The observer's counters, when these are an observer's stats.
+    pub fn observer(&self) -> Option<&ObserverCounters> {
+        match &self.counters {
+            NodeCounters::Observer(c) => Some(c),
+            _ => None,
+        }
+    }
+
+    /// The controller's counters, when these are a controller's stats.
+    pub fn controller(&self) -> Option<&ControllerCounters> {
+        match &self.counters {
+            NodeCounters::Controller(c) => Some(c),
+            _ => None,
+        }
+    }
+}
+
+/// Samples the fault injector dropped or delayed on the streams a node receives.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Injected {
+    pub dropped: u64,
+    pub late: u64,
+}
+
+/// Each node's own counters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NodeCounters {
+    Plant(PlantCounters),
+    Observer(ObserverCounters),
+    Controller(ControllerCounters),
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlantCounters {
+    /// Steps whose command the amplifier clipped.
+    pub saturated_steps: u64,
+    /// Commands refused (non-finite, wrong run).
+    pub refused_steps: u64,
+    /// Steps with zero current: watchdog, step timeout, controller conflict.
+    pub braked_steps: u64,
+    /// Times the watchdog (or the lockstep step timeout) tripped.
+    pub watchdog_trips: u64,
+    /// Commands that came after a later one.
+    pub commands_late: u64,
+    /// Controller processes alive for this robot now.
+    pub controllers_alive: u64,
+    /// Times a second controller appeared.
+    pub controller_conflicts: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ObserverCounters {
+    /// Sensor samples not stepped (a later one was newer).
+    pub skipped: u64,
+    /// Sensor samples refused (non-finite, out of range).
+    pub rejected: u64,
+    pub resets: u64,
+    pub sensors_lost: u64,
+    pub sensors_late: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ControllerCounters {
+    /// Steps whose command hit the current limit.
+    pub saturated: u64,
+    /// Steps that gave a zero command on a fault (non-finite state).
+    pub faults: u64,
+    /// Steps with an estimate of the wanted age, with an older one, without one.
+    pub estimates_fresh: u64,
+    pub estimates_stale: u64,
+    pub estimates_missing: u64,
+    /// Age of the estimate a command used, µs.
+    pub estimate_age_p50_us: u64,
+    pub estimate_age_p99_us: u64,
+    pub estimate_age_max_us: u64,
+    pub sensors_lost: u64,
+    pub sensors_late: u64,
+    pub estimates_lost: u64,
+    pub estimates_late: u64,
+    /// Times the plant restarted under the controller (a new run it had not reset).
+    pub plant_restarts: u64,
+    /// Controller events the bus did not take.
+    pub events_not_announced: u64,
 }
 
 /// What changed in the controller, as [`ControllerEvent::change`].
@@ -194,11 +324,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn counters_are_found_by_name() {
+    fn counters_are_read_by_node() {
         let stats = NodeStats {
             header: Header::new(0, 0),
-            node: "plant".into(),
-            stepping: "lockstep".into(),
+            node: Node::Plant,
+            stepping: Stepping::Lockstep,
             uptime_s: 1.0,
             steps: 10,
             step_rate_hz: 10.0,
@@ -208,10 +338,17 @@ mod tests {
             latency_p50_us: 0.0,
             latency_p99_us: 0.0,
             latency_max_us: 0.0,
-            counters: vec![("watchdog_trips".into(), 3), ("braked_steps".into(), 7)],
+            bad_requests: 0,
+            injected: None,
+            counters: NodeCounters::Plant(PlantCounters {
+                watchdog_trips: 3,
+                braked_steps: 7,
+                ..Default::default()
+            }),
         };
-        assert_eq!(stats.counter("braked_steps"), Some(7));
-        assert_eq!(stats.counter("watchdog_trips"), Some(3));
-        assert_eq!(stats.counter("nonexistent"), None);
+        assert_eq!(stats.plant().map(|c| c.braked_steps), Some(7));
+        assert_eq!(stats.plant().map(|c| c.watchdog_trips), Some(3));
+        assert_eq!(stats.controller(), None);
+        assert_eq!(stats.observer(), None);
     }
 }

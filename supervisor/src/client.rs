@@ -6,8 +6,8 @@ use std::time::Duration;
 pub use panto_bus::BusOptions;
 use panto_bus::{Bus, BusError};
 use panto_protocol::{
-    keys, Ack, ConfigReply, ConfigRequest, ControllerStatus, Estimate, Header, Message, NodeStats,
-    ResetRequest, TrajectoryCommand, TrajectoryRequest,
+    keys, Ack, ConfigReply, ConfigRequest, ControllerStatus, Estimate, Header, Message, Node,
+    NodeStats, ResetRequest, TrajectoryCommand, TrajectoryRequest,
 };
 
 /// Why a request got no usable answer.
@@ -23,6 +23,17 @@ pub enum ClientError {
     },
     #[error("{key}: {reason}")]
     BadReply { key: String, reason: String },
+}
+
+/// A robot as `status` sees it.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    /// Nodes alive, in start order.
+    pub alive: Vec<Node>,
+    /// The stats of each alive node, in the same order.
+    pub stats: Vec<NodeStats>,
+    /// The controller's state, when it is alive.
+    pub controller: Option<ControllerStatus>,
 }
 
 /// A session on the bus, speaking for one robot.
@@ -73,6 +84,91 @@ impl Client {
         }
     }
 
+    /// [`Client::ask`] on the caller's task: several wait together.
+    async fn ask_async<Req: Message, Rep: Message>(
+        &self,
+        key: &str,
+        node: &str,
+        request: Option<&Req>,
+    ) -> Result<Rep, ClientError> {
+        let replies = self
+            .bus
+            .get_async::<Req, Rep>(key, request, self.timeout)
+            .await?;
+        match replies.into_iter().next() {
+            Some(Ok(reply)) => Ok(reply),
+            Some(Err(reason)) => Err(ClientError::BadReply {
+                key: key.to_string(),
+                reason,
+            }),
+            None => Err(ClientError::NoReply {
+                key: key.to_string(),
+                node: node.to_string(),
+                timeout: self.timeout,
+            }),
+        }
+    }
+
+    /// What `status` shows: the alive nodes, each one's stats and the controller's state,
+    /// asked of every node at once (a node that does not answer costs one timeout, not one
+    /// per node).
+    pub fn snapshot(&self) -> Result<Snapshot, ClientError> {
+        let alive = self.alive()?;
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| ClientError::BadReply {
+                key: keys::alive_all(&self.robot),
+                reason: format!("no runtime for the queries: {e}"),
+            })?;
+        let stats_of = |node: Node| {
+            let asked = alive.contains(&node);
+            async move {
+                match asked {
+                    true => Some(
+                        self.ask_async::<Ack, NodeStats>(
+                            &keys::stats(&self.robot, node),
+                            node.name(),
+                            None,
+                        )
+                        .await,
+                    ),
+                    false => None,
+                }
+            }
+        };
+        let status = async {
+            match alive.contains(&Node::Controller) {
+                true => Some(
+                    self.ask_async::<Ack, ControllerStatus>(
+                        &keys::status(&self.robot),
+                        "controller",
+                        None,
+                    )
+                    .await,
+                ),
+                false => None,
+            }
+        };
+        let (plant, observer, controller, status) = runtime.block_on(async {
+            tokio::join!(
+                stats_of(Node::Plant),
+                stats_of(Node::Observer),
+                stats_of(Node::Controller),
+                status
+            )
+        });
+        let stats = [plant, observer, controller]
+            .into_iter()
+            .flatten()
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Snapshot {
+            alive,
+            stats,
+            controller: status.transpose()?,
+        })
+    }
+
     pub fn trajectory(&self, command: TrajectoryCommand) -> Result<Ack, ClientError> {
         let request = TrajectoryRequest {
             header: Header::new(0, 0),
@@ -89,52 +185,62 @@ impl Client {
         self.ask::<Ack, _>(&keys::status(&self.robot), "controller", None)
     }
 
-    pub fn stats(&self, node: &str) -> Result<NodeStats, ClientError> {
-        self.ask::<Ack, _>(&keys::stats(&self.robot, node), node, None)
+    pub fn stats(&self, node: Node) -> Result<NodeStats, ClientError> {
+        self.ask::<Ack, _>(&keys::stats(&self.robot, node), node.name(), None)
     }
 
     pub fn estimate(&self) -> Result<Estimate, ClientError> {
         self.ask::<Ack, _>(&keys::estimate(&self.robot), "observer", None)
     }
 
-    pub fn reset(&self, node: &str, request: &ResetRequest) -> Result<Ack, ClientError> {
-        self.ask(&keys::reset(&self.robot, node), node, Some(request))
+    pub fn reset(&self, node: Node, request: &ResetRequest) -> Result<Ack, ClientError> {
+        self.ask(&keys::reset(&self.robot, node), node.name(), Some(request))
     }
 
-    /// Names of the nodes whose liveliness tokens are up.
-    pub fn alive(&self) -> Result<Vec<String>, ClientError> {
+    /// The nodes whose liveliness tokens are up, in start order.
+    pub fn alive(&self) -> Result<Vec<Node>, ClientError> {
         let prefix = format!("panto/{}/alive/", self.robot);
         let keys = self.bus.alive(
             &keys::alive_all(&self.robot),
             self.timeout.min(Duration::from_secs(1)),
         )?;
-        Ok(keys
-            .into_iter()
-            .filter_map(|k| k.strip_prefix(&prefix).map(str::to_string))
-            .collect())
+        let mut nodes: Vec<Node> = keys
+            .iter()
+            .filter_map(|k| k.strip_prefix(&prefix)?.parse().ok())
+            .collect();
+        nodes.sort();
+        nodes.dedup();
+        Ok(nodes)
     }
 
     /// Waits until every node in `nodes` is alive, up to `timeout`.
-    pub fn wait_alive(&self, nodes: &[&str], timeout: Duration) -> Result<(), ClientError> {
-        let deadline = std::time::Instant::now() + timeout;
-        loop {
-            let alive = self.alive()?;
-            let missing: Vec<&str> = nodes
-                .iter()
-                .copied()
-                .filter(|n| !alive.iter().any(|a| a == n))
-                .collect();
-            if missing.is_empty() {
-                return Ok(());
+    pub fn wait_alive(&self, nodes: &[Node], timeout: Duration) -> Result<(), ClientError> {
+        let mut missing: Vec<&str> = Vec::new();
+        let mut failed = None;
+        let done = panto_bus::process::wait_until(timeout, || match self.alive() {
+            Ok(alive) => {
+                missing = nodes
+                    .iter()
+                    .filter(|n| !alive.contains(n))
+                    .map(|n| n.name())
+                    .collect();
+                missing.is_empty().then_some(())
             }
-            if std::time::Instant::now() >= deadline {
-                return Err(ClientError::NoReply {
-                    key: keys::alive_all(&self.robot),
-                    node: missing.join(", "),
-                    timeout,
-                });
+            Err(e) => {
+                failed = Some(e);
+                Some(())
             }
-            std::thread::sleep(Duration::from_millis(100));
+        });
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        match done {
+            Some(()) => Ok(()),
+            None => Err(ClientError::NoReply {
+                key: keys::alive_all(&self.robot),
+                node: missing.join(", "),
+                timeout,
+            }),
         }
     }
 }

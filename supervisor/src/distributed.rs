@@ -2,17 +2,17 @@
 //!
 //! Each lockstep case resets the three nodes ([`start_circle`]), commands the circle and
 //! scores the Truth stream. With the same configuration, seed and
-//! estimate delay the trajectory is bit-identical to the in-process [`crate::experiment`].
+//! estimate delay the trajectory is bit-identical to the in-process [`panto_sim::experiment`].
 
 use std::time::{Duration, Instant};
 
 use panto_bus::Subscriber;
-use panto_controller::{Case, Circle};
+use panto_controller::{Case, Circle, Mode};
 use panto_model::Config;
-use panto_protocol::{keys, Header, ResetRequest, TrajectoryCommand, Truth};
+use panto_protocol::{keys, Header, Node, ResetRequest, TrajectoryCommand, Truth};
 
 use crate::client::Client;
-use crate::experiment::{circle, CaseResult, CircleSpec, Scorer};
+use panto_sim::experiment::{circle, CaseResult, CircleSpec, Scorer};
 
 /// Longest silence on the Truth stream before a run is declared stalled.
 const STALL: Duration = Duration::from_secs(10);
@@ -99,7 +99,7 @@ pub fn start_circle(
         measurement: Some(mode.measurement),
         dob: Some(mode.dob),
     };
-    for node in ["controller", "observer"] {
+    for node in [Node::Controller, Node::Observer] {
         let ack = client.reset(node, &reset).map_err(err)?;
         if !ack.accepted {
             return Err(format!("{node} refused the reset: {}", ack.reason));
@@ -114,7 +114,7 @@ pub fn start_circle(
         ),
         false => None,
     };
-    let ack = client.reset("plant", &reset).map_err(err)?;
+    let ack = client.reset(Node::Plant, &reset).map_err(err)?;
     if !ack.accepted {
         return Err(format!("plant refused the reset: {}", ack.reason));
     }
@@ -146,8 +146,8 @@ pub fn run_case(
     if missing > 0 {
         return Err(format!("{missing} truth samples lost in lockstep"));
     }
-    let stats = client.stats("controller").map_err(err)?;
-    let counter = |name: &str| stats.counter(name).unwrap_or(0);
+    let stats = client.stats(Node::Controller).map_err(err)?;
+    let counters = stats.controller().copied().unwrap_or_default();
     Ok(CaseResult {
         case: case.name(),
         circle: spec.name.clone(),
@@ -155,7 +155,70 @@ pub fn run_case(
         rate_hz: config.control.rate_hz,
         seed,
         steps: scorer.steps,
-        saturated_steps: counter("saturated"),
-        faults: counter("faults"),
+        saturated_steps: counters.saturated,
+        faults: counters.faults,
     })
+}
+
+/// What [`follow_circle`] measured on a circle someone else commanded.
+#[derive(Debug, Clone)]
+pub struct Followed {
+    pub result: CaseResult,
+    /// Truth samples that did not arrive here (scored without them).
+    pub missing: u64,
+}
+
+/// Follows the circle the controller was just given, from its first step to its end, scoring
+/// the plant's truth: the `circle --wait` of a running stack, in any stepping mode. `truth`
+/// must be subscribed before the circle was commanded.
+pub fn follow_circle(
+    client: &Client,
+    truth: &mut Subscriber<Truth>,
+    circle: Circle,
+    progress: Progress<'_>,
+) -> Result<Followed, String> {
+    let err = |e: crate::client::ClientError| e.to_string();
+    let config = client
+        .config(panto_protocol::ConfigRequest {
+            header: Header::new(0, 0),
+            measurement: None,
+            dob: None,
+            kp_per_s2: None,
+            kv_per_s: None,
+        })
+        .map_err(err)?;
+    let mode = Mode {
+        measurement: config.measurement,
+        dob: config.dob,
+    };
+    let case = Case::ALL
+        .into_iter()
+        .find(|c| c.mode() == mode)
+        .unwrap_or(Case::TaskDob);
+    // The circle starts at the controller's next step: read it back.
+    let start_seq = panto_bus::process::wait_until(Duration::from_secs(5), || {
+        client.controller_status().ok().and_then(|s| s.start_seq)
+    })
+    .ok_or("the controller did not start the circle within 5 s (is the plant running?)")?;
+    let mut scorer = Scorer::new(circle, 1.0 / config.rate_hz);
+    let epoch = client.controller_status().map_err(err)?.header.epoch;
+    let before = client.stats(Node::Controller).map_err(err)?;
+    let missing = collect(truth, epoch, start_seq, &mut scorer, None, progress)?;
+    let after = client.stats(Node::Controller).map_err(err)?;
+    let grew = |count: fn(&panto_protocol::ControllerCounters) -> u64| {
+        let of = |s: &panto_protocol::NodeStats| s.controller().map_or(0, count);
+        of(&after).saturating_sub(of(&before))
+    };
+    let result = CaseResult {
+        case: case.name(),
+        circle: format!("r{:.0}um", circle.radius_m * 1e6),
+        error: scorer.summary(),
+        rate_hz: config.rate_hz,
+        // The seed the running plant was started or last reset with is not reported; 0 = unknown.
+        seed: 0,
+        steps: scorer.steps,
+        saturated_steps: grew(|c| c.saturated),
+        faults: grew(|c| c.faults),
+    };
+    Ok(Followed { result, missing })
 }

@@ -1,34 +1,25 @@
-//! Supervisor of the pantograph stack: the in-process closed loop, the paper's experiment, the
-//! Monte Carlo over manufacturing tolerances, and their reports. The `pantograph` binary
-//! (src/main.rs) is a thin command-line layer over this library.
+//! Supervisor of the pantograph stack, the component `pantograph` is named by: it reaches the
+//! nodes over the bus, starts them (on this machine or as one host of a manifest), keeps them
+//! running, records them, and judges their health. The `pantograph` binary (src/main.rs, one
+//! module per subcommand under src/cli/) is a thin command-line layer over this library, the
+//! in-process simulation ([`panto_sim`]), the files and figures ([`panto_recording`]) and the
+//! benchmark ([`panto_bench`]).
 //!
 //! # Layout
-//! - [`closed_loop`]: plant + observer + controller stepped in lockstep in one process;
-//! - [`experiment`]: the four cases on the paper's circles, scored against ground truth;
-//! - [`tolerance`]: Monte Carlo over random link-length errors, on every core;
-//! - [`metrics`]: absolute and offset-removed error statistics;
-//! - [`report`]: tables for people, JSON for scripts;
-//! - [`recording`]: MCAP recordings (JSON with schemas, and the postcard bytes), written and
-//!   read; [`recorder`]: the live recorder on the bus;
-//! - [`replay`]: a recording fed to a controller in-process, compared bit for bit;
-//! - [`output`]: the recordings and figures `experiment` and `demo` write;
-//! - [`plot`]: figures of a run (path, error, torques, disturbance estimate);
-//! - [`bench`]: `pantograph bench`, the loop's speed against Zenoh's own round trip;
+//! - [`client`]: one robot's requests and replies on the bus;
+//! - [`distributed`]: a case run across processes from a reset, and a running circle
+//!   followed and scored (`demo`, `circle --wait`);
+//! - [`health`]: why a running robot is degraded (`status`);
 //! - [`launcher`] and [`manifest`]: starting nodes on this machine, or this host's share of a
-//!   multi-host deployment.
+//!   multi-host deployment; [`supervise`]: keeping them running (tokio);
+//! - [`recorder`]: the live recorder on the bus;
+//! - [`bench_stack`]: the deployments `pantograph bench` measures.
 
-pub mod bench;
+pub mod bench_stack;
 pub mod client;
-pub mod closed_loop;
 pub mod distributed;
-pub mod experiment;
+pub mod health;
 pub mod launcher;
 pub mod manifest;
-pub mod metrics;
-pub mod output;
-pub mod plot;
 pub mod recorder;
-pub mod recording;
-pub mod replay;
-pub mod report;
-pub mod tolerance;
+pub mod supervise;

@@ -9,6 +9,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use panto_protocol::Stepping;
 use serde::Deserialize;
 
 /// The nodes a manifest may start: the stack's three and the zenoh project's router.
@@ -22,9 +23,9 @@ const ROBOT_NODES: [&str; 3] = ["plant-sim", "observer", "controller"];
 pub struct Manifest {
     /// Robot id: keys are panto/<robot>/...
     pub robot: String,
-    /// `lockstep` or `realtime`.
+    /// `lockstep` or `realtime` (default).
     #[serde(default = "default_stepping")]
-    pub stepping: String,
+    pub stepping: Stepping,
     /// Robot and control configuration (TOML) of every node; default: the embedded one.
     pub robot_config: Option<PathBuf>,
     /// The controller's initial case.
@@ -56,8 +57,8 @@ pub struct Host {
     pub robot_config: Option<PathBuf>,
 }
 
-fn default_stepping() -> String {
-    "realtime".into()
+fn default_stepping() -> Stepping {
+    Stepping::Realtime
 }
 
 fn default_case() -> String {
@@ -110,12 +111,6 @@ impl Loaded {
         let mut problems = Vec::new();
         if let Err(e) = panto_protocol::keys::validate_robot_id(&m.robot) {
             problems.push(format!("robot: {e}"));
-        }
-        if !matches!(m.stepping.as_str(), "lockstep" | "realtime") {
-            problems.push(format!(
-                "stepping: {:?} is not lockstep or realtime",
-                m.stepping
-            ));
         }
         if panto_controller::Case::from_name(&m.case).is_none() {
             problems.push(format!(
@@ -248,7 +243,7 @@ impl Loaded {
                 }
             } else {
                 args.extend(["--robot".into(), m.robot.clone()]);
-                args.extend(["--stepping".into(), m.stepping.clone()]);
+                args.extend(["--stepping".into(), m.stepping.name().into()]);
                 if let Some(config) = robot_config {
                     args.extend(["--config".into(), path_arg(&self.resolve(config))]);
                 }

@@ -15,7 +15,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use panto_bus::{Bus, BusError, RateLimit, RawSample, RawSubscriber};
 use panto_protocol::keys;
 
-use crate::recording::{RecordSummary, RecordingError, RecordingWriter};
+use panto_recording::recording::{RecordSummary, RecordingError, RecordingWriter};
 
 /// Samples the queue holds: two seconds of every stream at 10 kHz.
 pub const QUEUE_DEPTH: usize = 100_000;

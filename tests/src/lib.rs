@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Output};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use panto_model::Config;
 
@@ -81,18 +81,15 @@ pub fn pantograph(args: &[&str], timeout: Duration) -> Output {
 /// Waits (bounded) for a child with piped output to exit; kills it and panics after
 /// `timeout`, with what it printed on stderr.
 pub fn wait_output(mut child: Child, timeout: Duration) -> Output {
-    let deadline = Instant::now() + timeout;
-    while child.try_wait().ok().flatten().is_none() {
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
-            panic!(
-                "process {} timed out after {timeout:?}; stderr: {}",
-                out.status,
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        std::thread::sleep(Duration::from_millis(20));
+    let exited = panto_bus::process::wait_until(timeout, || child.try_wait().ok().flatten());
+    if exited.is_none() {
+        let _ = child.kill();
+        let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
+        panic!(
+            "process {} timed out after {timeout:?}; stderr: {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     child.wait_with_output().unwrap_or_else(|e| panic!("{e}"))
 }
@@ -100,11 +97,8 @@ pub fn wait_output(mut child: Child, timeout: Duration) -> Output {
 /// Waits until `done` holds, checking every 20 ms, and panics naming `what` after `within`:
 /// the one bounded wait of the suite (no fixed sleeps).
 pub fn wait_for(what: &str, within: Duration, mut done: impl FnMut() -> bool) {
-    let deadline = Instant::now() + within;
-    while !done() {
-        assert!(Instant::now() < deadline, "{what}: not within {within:?}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let met = panto_bus::process::wait_until(within, || done().then_some(()));
+    assert!(met.is_some(), "{what}: not within {within:?}");
 }
 
 /// The time given to something that must *not* happen (a refused request moving the plant, a
@@ -115,23 +109,9 @@ pub fn observation_window(window: Duration) {
 }
 
 /// A child process that is stopped and reaped when dropped (a failing test leaves nothing):
-/// SIGTERM first so that a `pantograph up` stops its nodes, SIGKILL after 5 s.
-pub struct Reaped(pub Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(self.0.id() as i32),
-            nix::sys::signal::Signal::SIGTERM,
-        );
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while self.0.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+/// SIGTERM first so that a `pantograph up` stops its nodes, SIGKILL after 5 s. The bench and
+/// the launcher use the same guard.
+pub use panto_bus::process::ChildGuard as Reaped;
 
 /// True while a process with this pid exists (and is not a zombie).
 pub fn process_exists(pid: u32) -> bool {

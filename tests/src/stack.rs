@@ -9,7 +9,10 @@ use std::time::{Duration, Instant};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use panto_model::Config;
-use panto_protocol::{keys, NodeStats, Truth};
+use panto_protocol::{
+    keys, ControllerCounters, Injected, Node, NodeStats, ObserverCounters, PlantCounters, Stepping,
+    Truth,
+};
 use panto_supervisor::client::{BusOptions, Client};
 use panto_supervisor::launcher::{free_endpoint, LaunchOptions, NodeSet};
 
@@ -21,7 +24,7 @@ pub struct Stack {
     pub nodes: NodeSet,
     pub hub: String,
     pub config_path: std::path::PathBuf,
-    pub stepping: &'static str,
+    pub stepping: Stepping,
 }
 
 /// Extra flags per node.
@@ -40,11 +43,11 @@ pub fn words(s: &str) -> Vec<String> {
 /// Realtime at 1 kHz with a DOB that is stable there (the bench's realtime configuration): 2
 /// steps of estimate delay, a slower DOB and an estimate age limit to match.
 pub fn realtime_dob_config() -> Config {
-    panto_supervisor::bench::realtime_config(1000.0).unwrap()
+    panto_bench::realtime_config(1000.0).unwrap()
 }
 
 /// The three nodes with the controller in `case`.
-pub fn start(tag: &str, config: &Config, stepping: &'static str, case: &str) -> Stack {
+pub fn start(tag: &str, config: &Config, stepping: Stepping, case: &str) -> Stack {
     start_with(
         tag,
         config,
@@ -57,7 +60,7 @@ pub fn start(tag: &str, config: &Config, stepping: &'static str, case: &str) -> 
 }
 
 /// The three nodes with extra flags.
-pub fn start_with(tag: &str, config: &Config, stepping: &'static str, flags: &Flags) -> Stack {
+pub fn start_with(tag: &str, config: &Config, stepping: Stepping, flags: &Flags) -> Stack {
     let (_, path) = config_file(tag, config.trajectory.turns);
     std::fs::write(&path, toml::to_string(config).unwrap()).unwrap();
     let hub = free_endpoint().unwrap();
@@ -73,7 +76,7 @@ pub fn start_with(tag: &str, config: &Config, stepping: &'static str, flags: &Fl
     let nodes = NodeSet::launch(&LaunchOptions {
         bin_dir: bin_dir(),
         robot: "r0".into(),
-        stepping: stepping.into(),
+        stepping,
         config: Some(path.clone()),
         zenoh: None,
         hub: hub.clone(),
@@ -83,10 +86,7 @@ pub fn start_with(tag: &str, config: &Config, stepping: &'static str, flags: &Fl
     })
     .unwrap();
     client
-        .wait_alive(
-            &["plant", "observer", "controller"],
-            Duration::from_secs(20),
-        )
+        .wait_alive(&Node::ALL, Duration::from_secs(20))
         .unwrap();
     Stack {
         client,
@@ -98,27 +98,49 @@ pub fn start_with(tag: &str, config: &Config, stepping: &'static str, flags: &Fl
 }
 
 impl Stack {
-    pub fn pid(&self, node: &str) -> u32 {
+    pub fn pid(&self, node: Node) -> u32 {
         self.nodes
             .pids()
             .into_iter()
-            .find(|(n, _)| n == node)
+            .find(|(n, _)| n == node.name())
             .map(|(_, p)| p)
             .unwrap()
     }
 
-    pub fn sigkill(&self, node: &str) {
+    pub fn sigkill(&self, node: Node) {
         kill(Pid::from_raw(self.pid(node) as i32), Signal::SIGKILL).unwrap();
     }
 
-    pub fn stats(&self, node: &str) -> NodeStats {
+    pub fn stats(&self, node: Node) -> NodeStats {
         self.client.stats(node).unwrap()
     }
 
-    pub fn counter(&self, node: &str, name: &str) -> u64 {
+    /// The plant's counters now.
+    pub fn plant(&self) -> PlantCounters {
+        let s = self.stats(Node::Plant);
+        *s.plant()
+            .unwrap_or_else(|| panic!("not a plant's stats: {s:?}"))
+    }
+
+    /// The controller's counters now.
+    pub fn controller(&self) -> ControllerCounters {
+        let s = self.stats(Node::Controller);
+        *s.controller()
+            .unwrap_or_else(|| panic!("not a controller's stats: {s:?}"))
+    }
+
+    /// The observer's counters now.
+    pub fn observer(&self) -> ObserverCounters {
+        let s = self.stats(Node::Observer);
+        *s.observer()
+            .unwrap_or_else(|| panic!("not an observer's stats: {s:?}"))
+    }
+
+    /// What the fault injector of `node` did (panics when none runs there).
+    pub fn injected(&self, node: Node) -> Injected {
         let s = self.stats(node);
-        s.counter(name)
-            .unwrap_or_else(|| panic!("{node} has no counter {name}: {s:?}"))
+        s.injected
+            .unwrap_or_else(|| panic!("no fault injector in {node}: {s:?}"))
     }
 
     pub fn truth(&self) -> panto_bus::Subscriber<Truth> {
@@ -148,20 +170,19 @@ impl Stack {
     /// Waits (bounded) until `done` holds for the plant's stats (a plant that does not answer
     /// yet, e.g. one starting, is waited for too).
     pub fn wait_plant(&self, what: &str, within: Duration, done: impl Fn(&NodeStats) -> bool) {
-        let deadline = Instant::now() + within;
-        loop {
-            let s = self.client.stats("plant");
-            if s.as_ref().is_ok_and(&done) {
-                return;
-            }
-            assert!(Instant::now() < deadline, "{what} within {within:?}: {s:?}");
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        let mut last = None;
+        let met = panto_bus::process::wait_until(within, || {
+            let s = self.client.stats(Node::Plant);
+            let met = s.as_ref().is_ok_and(&done);
+            last = Some(s);
+            met.then_some(())
+        });
+        assert!(met.is_some(), "{what} within {within:?}: {last:?}");
     }
 
     /// Starts another observer process, connected to the hub.
     pub fn restart_observer(&self) -> Reaped {
-        Reaped(self.spawn("observer", &[]).spawn().unwrap())
+        Reaped::new(self.spawn("observer", &[]).spawn().unwrap())
     }
 
     /// Another process of `binary` (plant-sim, controller, observer) for robot r0, connected
@@ -169,11 +190,17 @@ impl Stack {
     pub fn spawn(&self, binary_name: &str, extra: &[&str]) -> Command {
         let listen = free_endpoint().unwrap();
         let mut cmd = Command::new(binary(binary_name));
-        cmd.args(["--robot", "r0", "--stepping", self.stepping, "--config"])
-            .arg(&self.config_path)
-            .args(["--connect", &self.hub, "--listen", &listen])
-            .args(extra)
-            .stdin(Stdio::null());
+        cmd.args([
+            "--robot",
+            "r0",
+            "--stepping",
+            self.stepping.name(),
+            "--config",
+        ])
+        .arg(&self.config_path)
+        .args(["--connect", &self.hub, "--listen", &listen])
+        .args(extra)
+        .stdin(Stdio::null());
         cmd
     }
 }

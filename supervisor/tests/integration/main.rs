@@ -1,7 +1,4 @@
-//! The supervisor's integration suites in one test executable: the paper's result on the
-//! in-process loop, the Monte Carlo's reproducibility, and the `pantograph` binary as a user
-//! runs it.
+//! The supervisor's integration suite: the `pantograph` binary as a user runs it. (The paper's
+//! result on the in-process loop and the Monte Carlo are in sim/tests.)
 
 mod cli;
-mod paper_result;
-mod tolerance;

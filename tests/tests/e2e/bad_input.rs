@@ -4,6 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use panto_protocol::{Node, Stepping};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -17,8 +18,8 @@ use panto_protocol::{
     Estimate, Header, Measurement, Message, ResetRequest, Sensors, TrajectoryCommand,
     TrajectoryRequest, Truth,
 };
+use panto_sim::experiment::{run_case_with, CircleSpec};
 use panto_supervisor::distributed::run_case;
-use panto_supervisor::experiment::{run_case_with, CircleSpec};
 
 /// A seeded byte generator (splitmix64).
 struct Bytes(u64);
@@ -152,9 +153,9 @@ fn fuzz(stack: &Stack, stop: &AtomicBool, started: &AtomicBool) -> Sent {
     let ready = Instant::now() + Duration::from_secs(20);
     let probes = [
         keys::status("r0"),
-        keys::stats("r0", "plant"),
-        keys::stats("r0", "controller"),
-        keys::stats("r0", "observer"),
+        keys::stats("r0", Node::Plant),
+        keys::stats("r0", Node::Controller),
+        keys::stats("r0", Node::Observer),
     ];
     while probes
         .iter()
@@ -197,14 +198,14 @@ fn fuzz(stack: &Stack, stop: &AtomicBool, started: &AtomicBool) -> Sent {
             "config",
         );
         sent.controller_requests += 2;
-        for node in ["plant", "controller", "observer"] {
+        for node in Node::ALL {
             refused(
                 ask(
                     keys::reset("r0", node),
                     junk::<ResetRequest>(&mut rng, json),
                 ),
                 json,
-                node,
+                node.name(),
             );
         }
         sent.controller_requests += 1;
@@ -213,9 +214,9 @@ fn fuzz(stack: &Stack, stop: &AtomicBool, started: &AtomicBool) -> Sent {
         // Queryables that take no payload answer as usual whatever comes with the query.
         for key in [
             keys::status("r0"),
-            keys::stats("r0", "plant"),
-            keys::stats("r0", "controller"),
-            keys::stats("r0", "observer"),
+            keys::stats("r0", Node::Plant),
+            keys::stats("r0", Node::Controller),
+            keys::stats("r0", Node::Observer),
         ] {
             let replies = ask(key.clone(), rng.vec(32));
             assert!(
@@ -245,7 +246,7 @@ fn fuzzed_bytes_on_every_key_and_queryable_are_counted_and_leave_the_loop_bit_id
     // One turn (30 000 steps) of fuzzing: enough for hundreds of rounds of junk on every key;
     // bit identity and the counts do not need the shipped three.
     config.trajectory.turns = 1.0;
-    let stack = start("fuzz", &config, "lockstep", "task-dob");
+    let stack = start("fuzz", &config, Stepping::Lockstep, "task-dob");
     let pids: Vec<u32> = stack.nodes.pids().into_iter().map(|(_, p)| p).collect();
     let stop = Arc::new(AtomicBool::new(false));
     let started = AtomicBool::new(false);
@@ -301,16 +302,11 @@ fn fuzzed_bytes_on_every_key_and_queryable_are_counted_and_leave_the_loop_bit_id
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
         let (p, c, o) = (
-            stack.stats("plant"),
-            stack.stats("controller"),
-            stack.stats("observer"),
+            stack.stats(Node::Plant),
+            stack.stats(Node::Controller),
+            stack.stats(Node::Observer),
         );
-        let bad = |s: &panto_protocol::NodeStats| {
-            s.counters
-                .iter()
-                .find(|(n, _)| n == "bad_requests")
-                .map_or(0, |(_, v)| *v)
-        };
+        let bad = |s: &panto_protocol::NodeStats| s.bad_requests;
         let seen = [
             (p.decode_errors, sent.commands),
             (c.decode_errors, sent.sensors + sent.estimates),
@@ -351,7 +347,7 @@ fn circle(
 fn bad_requests_are_refused_naming_the_field_and_nothing_moves() {
     let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
-    let stack = start("refusals", &config, "lockstep", "task-dob");
+    let stack = start("refusals", &config, Stepping::Lockstep, "task-dob");
     let c = [0.015, 0.065];
     let nan = f64::NAN;
     let inf = f64::INFINITY;
@@ -387,7 +383,7 @@ fn bad_requests_are_refused_naming_the_field_and_nothing_moves() {
             "position_m",
         ),
     ];
-    let steps = stack.stats("plant").steps;
+    let steps = stack.stats(Node::Plant).steps;
     let before = panto_e2e::stack::newest(&mut stack.truth());
     for (command, field) in trajectories {
         let ack = stack.client.trajectory(command).unwrap();
@@ -435,7 +431,7 @@ fn bad_requests_are_refused_naming_the_field_and_nothing_moves() {
     let ack = stack
         .client
         .reset(
-            "plant",
+            Node::Plant,
             &ResetRequest {
                 header: Header::new(0, 0),
                 seed: 1,
@@ -454,7 +450,7 @@ fn bad_requests_are_refused_naming_the_field_and_nothing_moves() {
     // Nothing moved: the plant took no step and the end effector is where it was.
     panto_e2e::observation_window(Duration::from_millis(500));
     assert_eq!(
-        stack.stats("plant").steps,
+        stack.stats(Node::Plant).steps,
         steps,
         "a refused request moved the plant"
     );
@@ -499,7 +495,7 @@ fn bad_requests_are_refused_naming_the_field_and_nothing_moves() {
         assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: {stderr}");
         assert!(stderr.contains(field), "{args:?}: {stderr}");
     }
-    assert_eq!(stack.stats("plant").steps, steps);
+    assert_eq!(stack.stats(Node::Plant).steps, steps);
 }
 
 fn config_request(kp_per_s2: Option<f64>, kv_per_s: Option<f64>) -> ConfigRequest {

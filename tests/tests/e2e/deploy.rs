@@ -7,6 +7,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use panto_protocol::Node;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -41,12 +42,9 @@ fn json(out: &std::process::Output) -> serde_json::Value {
 fn counter(status: &serde_json::Value, node: &str, name: &str) -> u64 {
     let stats = status["stats"].as_array().unwrap();
     let s = stats.iter().find(|s| s["node"] == node).unwrap();
-    s["counters"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c[0] == name)
-        .and_then(|c| c[1].as_u64())
+    // The JSON of the typed stats: {"counters": {"<node>": {"<name>": n, ...}}}.
+    s["counters"][node][name]
+        .as_u64()
         .unwrap_or_else(|| panic!("no counter {name} in {s}"))
 }
 
@@ -460,7 +458,7 @@ fn spawn_logged(
     for (k, v) in envs {
         cmd.env(k, v);
     }
-    Reaped(
+    Reaped::new(
         cmd.spawn()
             .unwrap_or_else(|e| panic!("{}: {e}", program.display())),
     )
@@ -520,12 +518,8 @@ fn plant_steps(session: &Path, endpoint: &str) -> u64 {
     .unwrap();
     // Steps taken on a command: the plant's own braking steps (a robot left moving with no
     // controller alive is braked to rest) are not commands.
-    let s = client.stats("plant").unwrap();
-    let braked = s
-        .counters
-        .iter()
-        .find(|(n, _)| n == "braked_steps")
-        .map_or(0, |(_, v)| *v);
+    let s = client.stats(Node::Plant).unwrap();
+    let braked = s.plant().map_or(0, |c| c.braked_steps);
     s.steps - braked
 }
 

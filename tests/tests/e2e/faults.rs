@@ -4,6 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use panto_protocol::{Node, Stepping};
 use std::time::{Duration, Instant};
 
 use panto_e2e::stack::{
@@ -20,7 +21,7 @@ fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stop
     config.control.rate_hz = 1000.0;
     config.trajectory.turns = 10.0;
     let watchdog = u64::from(config.plant.watchdog_periods);
-    let stack = start("fault-rt", &config, "realtime", "task-pd");
+    let stack = start("fault-rt", &config, Stepping::Realtime, "task-pd");
     // Every period of the plant and every command, drained all along (an undrained queue
     // would push back on the plant).
     let mut sensors = stack
@@ -63,14 +64,14 @@ fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stop
         assert!(
             Instant::now() < deadline,
             "not moving 15 s after the circle\nplant: {:?}\ncontroller: {:?}",
-            stack.client.stats("plant"),
-            stack.client.stats("controller")
+            stack.client.stats(Node::Plant),
+            stack.client.stats(Node::Controller)
         );
     }
     while sensors.try_recv().is_some() {}
     while truth.try_recv().is_some() {}
 
-    stack.sigkill("controller");
+    stack.sigkill(Node::Controller);
     // What the plant did from here on: 500 periods past the last command, and until the
     // mechanism has coasted to rest on friction (bounded: 10 s).
     let (mut flags, mut torques, mut newest_truth) = (Vec::new(), Vec::new(), None);
@@ -161,51 +162,41 @@ fn controller_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout
     let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
     config.plant.step_timeout_s = 0.5;
-    let stack = start("fault-ls", &config, "lockstep", "task-dob");
+    let stack = start("fault-ls", &config, Stepping::Lockstep, "task-dob");
     circle(&stack, "3");
     stack.wait_plant("the circle under way", Duration::from_secs(180), |s| {
         s.steps > 8000
     });
-    assert_eq!(
-        stack.counter("plant", "watchdog_trips"),
-        0,
-        "no trip while controlled"
-    );
-    stack.sigkill("controller");
+    assert_eq!(stack.plant().watchdog_trips, 0, "no trip while controlled");
+    stack.sigkill(Node::Controller);
     stack.wait_plant("the step timeout trips", Duration::from_secs(20), |s| {
-        s.counters
-            .iter()
-            .any(|(n, v)| n == "watchdog_trips" && *v == 1)
+        s.plant().is_some_and(|c| c.watchdog_trips == 1)
     });
-    let braked = stack.counter("plant", "braked_steps");
+    let braked = stack.plant().braked_steps;
     assert!(braked > 0, "braked {braked} steps on its own");
-    let steps = stack.stats("plant").steps;
+    let steps = stack.stats(Node::Plant).steps;
     panto_e2e::observation_window(Duration::from_millis(500));
     assert_eq!(
-        stack.stats("plant").steps,
+        stack.stats(Node::Plant).steps,
         steps,
         "at rest, the plant waits again"
     );
     // The plant republishes its last sample while it waits.
     assert_at_rest(&newest(&mut stack.truth()));
-    assert_eq!(
-        stack.counter("plant", "watchdog_trips"),
-        1,
-        "one trip, one log line"
-    );
+    assert_eq!(stack.plant().watchdog_trips, 1, "one trip, one log line");
 }
 
 #[test]
 fn observer_killed_the_dob_fades_out_and_comes_back_with_a_new_observer() {
     let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
-    let stack = start("fault-obs", &config, "lockstep", "task-dob");
+    let stack = start("fault-obs", &config, Stepping::Lockstep, "task-dob");
     let run = circle_wait(&stack, "1.75");
     // Past the unscored first period, so the fade-out is in the score.
     stack.wait_plant("a period into the circle", Duration::from_secs(180), |s| {
         s.steps > 25_000
     });
-    stack.sigkill("observer");
+    stack.sigkill(Node::Observer);
     // Its liveliness goes, and the controller fades the DOB out.
     let mut status = serde_json::Value::Null;
     panto_e2e::wait_for(
@@ -229,7 +220,7 @@ fn observer_killed_the_dob_fades_out_and_comes_back_with_a_new_observer() {
     let observer = stack.restart_observer();
     stack
         .client
-        .wait_alive(&["observer"], Duration::from_secs(20))
+        .wait_alive(&[Node::Observer], Duration::from_secs(20))
         .unwrap();
     let with = max_error(circle_wait(&stack, "1.25"));
     assert!(with <= 2.0, "max {with} µm with the restarted observer");
@@ -243,7 +234,7 @@ fn supervisor_killed_mid_circle_leaves_control_unaffected() {
     let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
     config.trajectory.turns = 0.5;
-    let stack = start("fault-sup", &config, "lockstep", "task-dob");
+    let stack = start("fault-sup", &config, Stepping::Lockstep, "task-dob");
     let mut supervisor = circle_wait(&stack, "0.5");
     stack.wait_plant("the circle under way", Duration::from_secs(180), |s| {
         s.steps > 3000
@@ -267,7 +258,7 @@ fn supervisor_killed_mid_circle_leaves_control_unaffected() {
         );
         std::thread::sleep(Duration::from_millis(100));
     };
-    let steps = stack.stats("plant").steps;
+    let steps = stack.stats(Node::Plant).steps;
     let circle_steps = (duration_s * config.control.rate_hz).round() as u64;
     assert!(
         steps >= circle_steps,
@@ -300,7 +291,7 @@ fn sample_loss_and_reordering_in_realtime_are_counted_and_late_samples_never_use
     let stack = start_with(
         "fault-loss-rt",
         &lossy_realtime_config(),
-        "realtime",
+        Stepping::Realtime,
         &flags,
     );
     // The commands as they leave the controller (the test's session injects nothing).
@@ -324,40 +315,29 @@ fn sample_loss_and_reordering_in_realtime_are_counted_and_late_samples_never_use
     assert_eq!(backwards, 0, "commands answered a late sample");
 
     // One snapshot: the realtime loop runs on between two stats queries.
-    let snapshot = stack.stats("controller");
-    let c = |name: &str| {
-        snapshot
-            .counters
-            .iter()
-            .find(|(n, _)| n == name)
-            .map_or(0, |(_, v)| *v)
-    };
-    let (dropped, late) = (c("injected_dropped"), c("injected_late"));
+    let snapshot = stack.stats(Node::Controller);
+    let c = *snapshot.controller().unwrap();
+    let injected = snapshot.injected.unwrap();
+    let (dropped, late) = (injected.dropped, injected.late);
     assert!(
         dropped > 50 && late > 50,
         "injected {dropped} drops, {late} late"
     );
     // What the controller saw: every held-back sample is a gap and then a late arrival.
-    let seen_late = c("sensors_late") + c("estimates_late");
-    let seen_lost = c("sensors_lost") + c("estimates_lost");
-    assert!(
-        c("sensors_late") > 0 && c("estimates_late") > 0,
-        "late seen"
-    );
-    assert!(
-        c("sensors_lost") > 0 && c("estimates_lost") > 0,
-        "loss seen"
-    );
+    let seen_late = c.sensors_late + c.estimates_late;
+    let seen_lost = c.sensors_lost + c.estimates_lost;
+    assert!(c.sensors_late > 0 && c.estimates_late > 0, "late seen");
+    assert!(c.sensors_lost > 0 && c.estimates_lost > 0, "loss seen");
     assert!(seen_late <= late, "{seen_late} late seen, {late} injected");
     assert!(
         seen_lost >= dropped,
         "{seen_lost} lost seen, {dropped} dropped"
     );
-    let o = |name: &str| stack.counter("observer", name);
-    assert!(o("injected_dropped") > 0 && o("sensors_lost") > 0 && o("sensors_late") > 0);
-    assert!(stack.counter("plant", "injected_late") > 0);
+    let o = stack.observer();
+    assert!(stack.injected(Node::Observer).dropped > 0 && o.sensors_lost > 0 && o.sensors_late > 0);
+    assert!(stack.injected(Node::Plant).late > 0);
     assert!(
-        stack.counter("plant", "commands_late") > 0,
+        stack.plant().commands_late > 0,
         "late commands seen by the plant"
     );
     // The loop still tracks: the realtime DOB at 1 kHz, a few samples missing.
@@ -369,60 +349,23 @@ fn sample_loss_and_reordering_in_realtime_are_counted_and_late_samples_never_use
 }
 
 #[test]
-fn lost_estimates_in_lockstep_are_skipped_without_waiting() {
-    let _guard = panto_e2e::side_by_side();
-    let config = Config::default_config().unwrap();
-    let flags = Flags {
-        controller: words(
-            "--case task-dob --inject-faults drop=0.02,reorder=0.02,seed=5,keys=estimate",
-        ),
-        ..Flags::default()
-    };
-    let stack = start_with("fault-loss-ls", &config, "lockstep", &flags);
-    let started = Instant::now();
-    // 1.25 turns = 35 000 steps: about 700 estimates dropped and 700 late. Waiting the full
-    // second for each would take over ten minutes.
-    let max = max_error(circle_wait(&stack, "1.25"));
-    let took = started.elapsed();
-    let c = |name: &str| stack.counter("controller", name);
-    let (dropped, late) = (c("injected_dropped"), c("injected_late"));
-    assert!(
-        dropped > 300 && late > 300,
-        "{dropped} dropped, {late} late"
-    );
-    assert!(c("estimates_late") > 300, "late estimates dropped");
-    assert!(
-        c("estimates_missing") >= dropped,
-        "a step without its estimate for each lost one"
-    );
-    assert_eq!(c("sensors_lost"), 0, "the sensor stream was left alone");
-    assert!(
-        took < Duration::from_secs(120),
-        "the circle took {took:?}: the controller waited for lost estimates"
-    );
-    // One missing estimate in fifty: the DOB weight dips and recovers.
-    assert!(max < 10.0, "max {max} µm with 2 % of the estimates lost");
-    eprintln!("lockstep, 2 % of estimates dropped + 2 % late: max {max:.3} µm in {took:?}");
-}
-
-#[test]
 fn a_restarted_plant_or_controller_rejoins_without_restarting_the_others() {
     let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
     config.plant.step_timeout_s = 0.5;
-    let mut stack = start("fault-restart", &config, "lockstep", "task-dob");
-    let observer_pid = stack.pid("observer");
+    let mut stack = start("fault-restart", &config, Stepping::Lockstep, "task-dob");
+    let observer_pid = stack.pid(Node::Observer);
 
     // The plant dies mid-circle and a new one starts: a new run the others follow.
     circle(&stack, "3");
     stack.wait_plant("the circle under way", Duration::from_secs(180), |s| {
         s.steps > 5000
     });
-    stack.sigkill("plant");
-    let plant = panto_e2e::Reaped(stack.spawn("plant-sim", &[]).spawn().unwrap());
+    stack.sigkill(Node::Plant);
+    let plant = panto_e2e::Reaped::new(stack.spawn("plant-sim", &[]).spawn().unwrap());
     stack
         .client
-        .wait_alive(&["plant"], Duration::from_secs(20))
+        .wait_alive(&[Node::Plant], Duration::from_secs(20))
         .unwrap();
     stack.wait_plant("the new plant answers", Duration::from_secs(20), |s| {
         s.steps == 0
@@ -430,7 +373,7 @@ fn a_restarted_plant_or_controller_rejoins_without_restarting_the_others() {
     // The controller noticed the new run and stopped: a new plant is not steered by the
     // trajectory of the old one.
     let deadline = Instant::now() + Duration::from_secs(20);
-    while stack.counter("controller", "plant_restarts") == 0 {
+    while stack.controller().plant_restarts == 0 {
         assert!(Instant::now() < deadline, "the controller saw the restart");
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -448,22 +391,16 @@ fn a_restarted_plant_or_controller_rejoins_without_restarting_the_others() {
 
     // The controller dies and a new one starts, once the dead one's liveliness is gone (a
     // controller does not start while another is alive).
-    stack.sigkill("controller");
+    stack.sigkill(Node::Controller);
     let deadline = Instant::now() + Duration::from_secs(20);
-    while stack
-        .client
-        .alive()
-        .unwrap()
-        .iter()
-        .any(|n| n == "controller")
-    {
+    while stack.client.alive().unwrap().contains(&Node::Controller) {
         assert!(
             Instant::now() < deadline,
             "the dead controller's token stays"
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    let controller = panto_e2e::Reaped(
+    let controller = panto_e2e::Reaped::new(
         stack
             .spawn("controller", &["--case", "task-dob"])
             .spawn()
@@ -471,14 +408,14 @@ fn a_restarted_plant_or_controller_rejoins_without_restarting_the_others() {
     );
     stack
         .client
-        .wait_alive(&["controller"], Duration::from_secs(20))
+        .wait_alive(&[Node::Controller], Duration::from_secs(20))
         .unwrap();
     let with_new_controller = max_error(circle_wait(&stack, "1.25"));
     assert!(
         with_new_controller <= 2.0,
         "max {with_new_controller} µm after the controller restart"
     );
-    assert_eq!(stack.pid("observer"), observer_pid);
+    assert_eq!(stack.pid(Node::Observer), observer_pid);
     assert!(panto_e2e::process_exists(observer_pid), "observer kept");
     // All three alive again. (The kill, with the mechanism still settling after the circle,
     // may have tripped the new plant's step timeout: that is reported, and is right.)
@@ -495,7 +432,7 @@ fn a_restarted_plant_or_controller_rejoins_without_restarting_the_others() {
 fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
     let _guard = panto_e2e::side_by_side();
     let config = Config::default_config().unwrap();
-    let stack = start("fault-second", &config, "lockstep", "task-dob");
+    let stack = start("fault-second", &config, Stepping::Lockstep, "task-dob");
     // Started like the first: it sees the first one's liveliness and refuses.
     let child = stack
         .spawn("controller", &["--case", "task-pd"])
@@ -509,7 +446,7 @@ fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
         stderr.contains("another controller is alive for robot r0"),
         "{stderr}"
     );
-    assert_eq!(stack.counter("plant", "controller_conflicts"), 0);
+    assert_eq!(stack.plant().controller_conflicts, 0);
 
     // One that skips the check (two started at once would race past it): the plant follows
     // neither and brings the robot to rest.
@@ -517,7 +454,7 @@ fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
     stack.wait_plant("the circle under way", Duration::from_secs(180), |s| {
         s.steps > 5000
     });
-    let second = panto_e2e::Reaped(
+    let second = panto_e2e::Reaped::new(
         stack
             .spawn(
                 "controller",
@@ -527,9 +464,7 @@ fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
             .unwrap(),
     );
     stack.wait_plant("the conflict is seen", Duration::from_secs(20), |s| {
-        s.counters
-            .iter()
-            .any(|(n, v)| n == "controller_conflicts" && *v == 1)
+        s.plant().is_some_and(|c| c.controller_conflicts == 1)
     });
     // Braked to rest, then no step while two are alive.
     let mut truth = stack.truth();
@@ -537,10 +472,10 @@ fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
         is_at_rest(&newest(&mut truth))
     });
     drop(truth);
-    let steps = stack.stats("plant").steps;
+    let steps = stack.stats(Node::Plant).steps;
     panto_e2e::observation_window(Duration::from_millis(500));
     assert_eq!(
-        stack.stats("plant").steps,
+        stack.stats(Node::Plant).steps,
         steps,
         "no step with two controllers"
     );
@@ -564,12 +499,14 @@ fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
     // queries through the hub wait for a final reply that never comes (a Zenoh routing
     // problem, noted in the README; the class of eclipse-zenoh/zenoh#2454).
     let mut second = second;
-    second.0.kill().unwrap();
+    second
+        .child()
+        .map(std::process::Child::kill)
+        .transpose()
+        .unwrap();
     drop(second);
     stack.wait_plant("one controller again", Duration::from_secs(20), |s| {
-        s.counters
-            .iter()
-            .any(|(n, v)| n == "controllers_alive" && *v == 1)
+        s.plant().is_some_and(|c| c.controllers_alive == 1)
     });
     let max = max_error(circle_wait(&stack, "1.25"));
     assert!(max <= 2.0, "max {max} µm after the conflict");

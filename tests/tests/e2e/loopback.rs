@@ -4,6 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use panto_protocol::{Node, Stepping};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -12,9 +13,9 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use panto_controller::Case;
 use panto_e2e::{bin_dir, binary, config_file, pantograph, process_exists, Reaped};
+use panto_sim::experiment::{run_case_with, CircleSpec};
 use panto_supervisor::client::Client;
 use panto_supervisor::distributed::run_case;
-use panto_supervisor::experiment::{run_case_with, CircleSpec};
 use panto_supervisor::launcher::{free_endpoint, LaunchOptions, NodeSet};
 
 /// Nodes started through the library launcher, with a client listening on the hub.
@@ -25,7 +26,7 @@ fn start_nodes(config: &std::path::Path) -> (Client, NodeSet) {
     let nodes = NodeSet::launch(&LaunchOptions {
         bin_dir: bin_dir(),
         robot: "r0".into(),
-        stepping: "lockstep".into(),
+        stepping: Stepping::Lockstep,
         config: Some(config.to_path_buf()),
         zenoh: None,
         hub,
@@ -35,10 +36,7 @@ fn start_nodes(config: &std::path::Path) -> (Client, NodeSet) {
     })
     .unwrap();
     client
-        .wait_alive(
-            &["plant", "observer", "controller"],
-            Duration::from_secs(20),
-        )
+        .wait_alive(&Node::ALL, Duration::from_secs(20))
         .unwrap();
     (client, nodes)
 }
@@ -142,7 +140,7 @@ fn start_up_with(config: &std::path::Path, extra: &[&str]) -> (Reaped, String, V
         .spawn()
         .unwrap();
     let stdout = child.stdout.take().unwrap();
-    let up = Reaped(child);
+    let up = Reaped::new(child);
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
@@ -193,7 +191,8 @@ fn cli_drives_the_nodes_and_sigterm_to_up_leaves_nothing() {
         .iter()
         .filter_map(|v| v.as_str())
         .collect();
-    assert_eq!(alive, ["controller", "observer", "plant"], "{status}");
+    // In start order, as the status table lists them.
+    assert_eq!(alive, ["plant", "observer", "controller"], "{status}");
     assert_eq!(status["stats"].as_array().unwrap().len(), 3);
 
     // An invalid circle is refused with the field and the reason, and nothing moves.
@@ -272,15 +271,12 @@ fn cli_drives_the_nodes_and_sigterm_to_up_leaves_nothing() {
     }
 
     // SIGTERM to `up` stops every node.
-    kill(Pid::from_raw(up.0.id() as i32), Signal::SIGTERM).unwrap();
-    let deadline = Instant::now() + Duration::from_secs(15);
-    while up.0.try_wait().unwrap().is_none() {
-        assert!(
-            Instant::now() < deadline,
-            "pantograph up did not stop on SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    kill(Pid::from_raw(up.id() as i32), Signal::SIGTERM).unwrap();
+    let status = up.wait_exit(Duration::from_secs(15));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "pantograph up did not stop cleanly on SIGTERM: {status:?}"
+    );
     for pid in pids {
         assert!(!process_exists(pid), "node pid {pid} left behind");
     }

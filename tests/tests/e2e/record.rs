@@ -4,6 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use panto_protocol::{Node, Stepping};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -212,7 +213,7 @@ fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_
     config.trajectory.turns = 0.5;
     let dir = scratch("ls");
     let file = dir.join("run.mcap");
-    let stack = start("record-ls", &config, "lockstep", "task-dob");
+    let stack = start("record-ls", &config, Stepping::Lockstep, "task-dob");
     let rec = recorder(&stack, &file);
     let max_um = max_error(circle_wait(&stack, "0.5"));
     assert!(max_um < 2.0, "{max_um} µm");
@@ -295,7 +296,7 @@ fn a_realtime_run_records_every_plant_step_and_replays_with_the_estimates_it_use
     config.trajectory.turns = 1.0;
     let dir = scratch("rt");
     let file = dir.join("run.mcap");
-    let stack = start("record-rt", &config, "realtime", "task-dob");
+    let stack = start("record-rt", &config, Stepping::Realtime, "task-dob");
     let rec = recorder(&stack, &file);
     // A fresh run while recording: the controller's start is in the file.
     let epoch = 4242;
@@ -306,7 +307,7 @@ fn a_realtime_run_records_every_plant_step_and_replays_with_the_estimates_it_use
         measurement: None,
         dob: None,
     };
-    for node in ["controller", "observer", "plant"] {
+    for node in [Node::Controller, Node::Observer, Node::Plant] {
         assert!(stack.client.reset(node, &reset).unwrap().accepted, "{node}");
     }
     let max_um = max_error(circle_wait(&stack, "1"));

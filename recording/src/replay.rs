@@ -259,11 +259,11 @@ fn apply(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::closed_loop::ClosedLoop;
-    use crate::experiment::circle;
     use panto_controller::requests::fresh_change;
     use panto_controller::{Case, Trajectory};
     use panto_protocol::{ControllerEvent, TrajectoryCommand};
+    use panto_sim::closed_loop::ClosedLoop;
+    use panto_sim::experiment::circle;
 
     /// A short in-process task-dob circle as a recording would hold it.
     fn recorded_run(steps: u64) -> RunRecord {

@@ -6,7 +6,7 @@ use std::hint::black_box;
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use panto_controller::{Case, Circle, Trajectory};
 use panto_model::Config;
-use panto_supervisor::closed_loop::ClosedLoop;
+use panto_sim::closed_loop::ClosedLoop;
 
 fn closed_loop(c: &mut Criterion) {
     let Ok(config) = Config::default_config() else {

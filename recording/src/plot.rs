@@ -15,10 +15,10 @@ use panto_protocol::{ControllerChange, Estimate, Sensors, TrajectoryCommand, Tru
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::experiment::Scorer;
-use crate::metrics::ErrorSummary;
 use crate::recording::RunRecord;
 use crate::replay::recorded_config;
+use panto_sim::experiment::Scorer;
+use panto_sim::metrics::ErrorSummary;
 
 /// Why a figure cannot be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -5,7 +5,7 @@
 
 use panto_controller::Case;
 use panto_model::Config;
-use panto_supervisor::tolerance::{run, ToleranceOptions};
+use panto_sim::tolerance::{run, ToleranceOptions};
 
 #[test]
 fn report_is_independent_of_threads() {

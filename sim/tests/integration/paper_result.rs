@@ -9,7 +9,7 @@
 
 use panto_controller::Case;
 use panto_model::{Config, Uncertainty};
-use panto_supervisor::experiment::{run_case, run_case_with, CaseResult, CircleSpec};
+use panto_sim::experiment::{run_case, run_case_with, CaseResult, CircleSpec};
 
 fn config() -> Config {
     let mut c = Config::default_config().expect("shipped config");

@@ -10,9 +10,9 @@ use panto_controller::{Case, Controller};
 use panto_model::Config;
 use panto_protocol::{ControllerChange, ControllerEvent, Header, TrajectoryCommand};
 
-use crate::experiment::{circle, run_case_with, CaseResult, CircleSpec};
 use crate::plot::{draw, trace_of_run, Trace, TraceBuilder};
 use crate::recording::{Recording, RecordingWriter, Stream};
+use panto_sim::experiment::{circle, run_case_with, CaseResult, CircleSpec};
 
 /// Pixels of a one-case figure, and of the two-column comparison.
 pub const CASE_FIGURE: (u32, u32) = (900, 1200);

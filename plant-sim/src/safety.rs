@@ -1,0 +1,362 @@
+//! The plant node's safety, without the bus or the wall clock: the realtime watchdog and the
+//! command it holds, the lockstep step timeout, the controller-conflict brake, and the realtime
+//! deadlines with their overruns. Time comes in as an argument (`now`), so every rule is
+//! unit-tested with a mock clock in microseconds of real time; the node loop only reads the
+//! clock, moves bytes and acts on what this decides.
+//!
+//! - **Watchdog** (realtime): the held command answers Sensors(seq); it is applied at step k
+//!   while `k − seq < plant.watchdog_periods`, else zero torque. A trip is counted once per
+//!   braking spell (and only after a command was held: a plant that never had one is not
+//!   tripped).
+//! - **Held command** (realtime): only a newer command of the current run replaces it; a late
+//!   one never does, and while two controllers are alive none is held.
+//! - **Step timeout** (lockstep): no command for `plant.step_timeout_s` of wall time while the
+//!   mechanism moves and no controller is alive: brake to rest, for at most
+//!   [`BRAKE_LIMIT_S`] of simulated time.
+//! - **Conflict**: more than one controller alive: follow neither, brake to rest.
+
+use std::time::{Duration, Instant};
+
+use panto_model::Config;
+use panto_protocol::{Arrival, Command, StreamOrder};
+
+/// Longest the plant brakes on its own in lockstep, in simulated seconds.
+pub const BRAKE_LIMIT_S: f64 = 5.0;
+
+/// What the plant does at a realtime step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    /// Apply this command.
+    Step(Command),
+    /// Zero torque; `tripped` when this step starts a watchdog trip (to be reported).
+    Brake { tripped: bool },
+}
+
+/// A change in how many controllers are alive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Conflict {
+    /// A second controller appeared: following neither.
+    Began,
+    /// One controller again: following its commands.
+    Ended,
+}
+
+/// The safety state of one plant node.
+#[derive(Debug, Clone)]
+pub struct Safety {
+    watchdog_periods: u64,
+    step_timeout: Duration,
+    period_s: f64,
+    held: Option<Command>,
+    order: StreamOrder,
+    braking: bool,
+    conflict: bool,
+    last_step: Instant,
+    /// Times the watchdog (realtime) or the step timeout (lockstep) cut the torque.
+    pub watchdog_trips: u64,
+    /// Times a second controller appeared.
+    pub controller_conflicts: u64,
+    /// Commands dropped: of another run, replaced before use, or sent during a conflict.
+    pub stale: u64,
+}
+
+impl Safety {
+    pub fn new(config: &Config, now: Instant) -> Safety {
+        Safety {
+            watchdog_periods: u64::from(config.plant.watchdog_periods),
+            step_timeout: Duration::from_secs_f64(config.plant.step_timeout_s),
+            period_s: config.control.period_s(),
+            held: None,
+            order: StreamOrder::new(),
+            braking: false,
+            conflict: false,
+            last_step: now,
+            watchdog_trips: 0,
+            controller_conflicts: 0,
+            stale: 0,
+        }
+    }
+
+    /// A reset into a new run: nothing held, nothing braking, the step timeout from now.
+    pub fn reset(&mut self, now: Instant) {
+        self.held = None;
+        self.braking = false;
+        self.last_step = now;
+        self.order.forget();
+    }
+
+    /// Realtime: files a received command of run `epoch` (the plant's). True when it is the
+    /// newest of its run (its latency counts), whether or not it is held.
+    pub fn take_command(&mut self, epoch: u32, command: Command) -> bool {
+        if command.header.epoch != epoch {
+            self.stale += 1;
+            return false;
+        }
+        match self.order.arrive(&command.header) {
+            Arrival::NewRun | Arrival::Next { .. } => {
+                // Two controllers: nothing is held; else the newest replaces it.
+                if self.conflict || self.held.replace(command).is_some() {
+                    self.stale += 1;
+                }
+                true
+            }
+            // Late: never replaces a newer command.
+            Arrival::Late | Arrival::Repeat => false,
+        }
+    }
+
+    /// Realtime: what to do at step `k` of run `epoch`.
+    pub fn realtime_step(&mut self, epoch: u32, k: u64) -> Action {
+        // A command answers Sensors(seq); it is fresh while k − seq < watchdog.
+        match self.held {
+            Some(c)
+                if c.header.epoch == epoch
+                    && c.header.seq <= k
+                    && k - c.header.seq < self.watchdog_periods =>
+            {
+                self.braking = false;
+                Action::Step(c)
+            }
+            _ => {
+                let tripped = !self.braking && self.held.is_some();
+                if tripped {
+                    self.watchdog_trips += 1;
+                }
+                self.braking = true;
+                Action::Brake { tripped }
+            }
+        }
+    }
+
+    /// Lockstep: the plant stepped on a command at `now`.
+    pub fn stepped(&mut self, now: Instant) {
+        self.last_step = now;
+    }
+
+    /// Lockstep, no command yet: true when the plant must brake to rest (no command for the
+    /// step timeout while moving, and no controller alive). A live controller that stops
+    /// answering has ended its motion: simulated time stands still meanwhile.
+    pub fn step_timed_out(&self, now: Instant, moving: bool, controllers_alive: usize) -> bool {
+        now.saturating_duration_since(self.last_step) >= self.step_timeout
+            && moving
+            && controllers_alive == 0
+    }
+
+    /// Lockstep: a brake to rest begins (a trip is counted).
+    pub fn braking_to_rest(&mut self) {
+        self.watchdog_trips += 1;
+    }
+
+    /// Lockstep: the brake to rest ended at `now`; the step timeout counts from here.
+    pub fn braked_to_rest(&mut self, now: Instant) {
+        self.last_step = now;
+    }
+
+    /// Most steps of one brake to rest.
+    pub fn brake_limit_steps(&self) -> u64 {
+        (BRAKE_LIMIT_S / self.period_s).ceil() as u64
+    }
+
+    /// The number of controllers alive changed: a conflict begins or ends.
+    pub fn controllers_alive(&mut self, alive: usize) -> Option<Conflict> {
+        let conflict = alive > 1;
+        let change = match (self.conflict, conflict) {
+            (false, true) => {
+                self.controller_conflicts += 1;
+                Some(Conflict::Began)
+            }
+            (true, false) => Some(Conflict::Ended),
+            _ => None,
+        };
+        self.conflict = conflict;
+        if conflict {
+            self.held = None;
+        }
+        change
+    }
+
+    /// More than one controller alive: no command is followed.
+    pub fn conflict(&self) -> bool {
+        self.conflict
+    }
+
+    /// Commands that came after a later one.
+    pub fn commands_late(&self) -> u64 {
+        self.order.late
+    }
+}
+
+/// Absolute deadlines every period. A tick more than a whole period late is lost (an overrun)
+/// and the schedule restarts from then, instead of stepping in a burst to catch up.
+#[derive(Debug, Clone, Copy)]
+pub struct Deadlines {
+    period: Duration,
+    next: Instant,
+    /// Ticks lost.
+    pub overruns: u64,
+}
+
+impl Deadlines {
+    pub fn new(period: Duration, now: Instant) -> Deadlines {
+        Deadlines {
+            period,
+            next: now + period,
+            overruns: 0,
+        }
+    }
+
+    /// After a step done at `now`: the instant to wait until before the next, or None when
+    /// this tick was lost (the next step is due at once).
+    pub fn after_step(&mut self, now: Instant) -> Option<Instant> {
+        if now > self.next + self.period {
+            self.overruns += 1;
+            self.next = now + self.period;
+            None
+        } else {
+            let until = self.next;
+            self.next += self.period;
+            Some(until)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use panto_protocol::Header;
+
+    const EPOCH: u32 = 9;
+
+    fn config() -> Config {
+        let mut c = Config::default_config().unwrap();
+        c.plant.watchdog_periods = 3;
+        c.plant.step_timeout_s = 0.5;
+        c
+    }
+
+    fn command(epoch: u32, seq: u64) -> Command {
+        Command {
+            header: Header::new(seq, 0).in_epoch(epoch),
+            current_a: [0.1, -0.1],
+            estimate_seq: None,
+        }
+    }
+
+    fn ms(n: u64) -> Duration {
+        Duration::from_millis(n)
+    }
+
+    #[test]
+    fn the_watchdog_holds_a_command_for_its_periods_then_brakes_and_trips_once() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(&config(), t0);
+        assert_eq!(s.realtime_step(EPOCH, 0), Action::Brake { tripped: false });
+        assert!(s.take_command(EPOCH, command(EPOCH, 0)));
+        for k in 0..3 {
+            assert_eq!(
+                s.realtime_step(EPOCH, k),
+                Action::Step(command(EPOCH, 0)),
+                "k {k}"
+            );
+        }
+        assert_eq!(s.realtime_step(EPOCH, 3), Action::Brake { tripped: true });
+        assert_eq!(s.realtime_step(EPOCH, 4), Action::Brake { tripped: false });
+        assert_eq!(s.watchdog_trips, 1);
+        // A fresh command ends the braking spell; the next loss is a second trip.
+        s.take_command(EPOCH, command(EPOCH, 5));
+        assert!(matches!(s.realtime_step(EPOCH, 5), Action::Step(_)));
+        assert_eq!(s.realtime_step(EPOCH, 8), Action::Brake { tripped: true });
+        assert_eq!(s.watchdog_trips, 2);
+    }
+
+    #[test]
+    fn a_late_command_never_replaces_a_newer_one_and_another_runs_is_stale() {
+        let mut s = Safety::new(&config(), Instant::now());
+        assert!(s.take_command(EPOCH, command(EPOCH, 4)));
+        assert!(!s.take_command(EPOCH, command(EPOCH, 2)));
+        assert_eq!(s.commands_late(), 1);
+        assert_eq!(s.realtime_step(EPOCH, 4), Action::Step(command(EPOCH, 4)));
+        assert!(!s.take_command(EPOCH, command(EPOCH + 1, 5)));
+        assert_eq!(s.stale, 1);
+        // A command from the future (a seq the plant has not reached) is not applied.
+        s.take_command(EPOCH, command(EPOCH, 10));
+        assert!(matches!(s.realtime_step(EPOCH, 6), Action::Brake { .. }));
+    }
+
+    #[test]
+    fn two_controllers_hold_nothing_until_one_is_left() {
+        let mut s = Safety::new(&config(), Instant::now());
+        s.take_command(EPOCH, command(EPOCH, 0));
+        assert_eq!(s.controllers_alive(1), None);
+        assert_eq!(s.controllers_alive(2), Some(Conflict::Began));
+        assert!(s.conflict());
+        assert!(matches!(s.realtime_step(EPOCH, 0), Action::Brake { .. }));
+        s.take_command(EPOCH, command(EPOCH, 1));
+        assert!(matches!(s.realtime_step(EPOCH, 1), Action::Brake { .. }));
+        assert_eq!(
+            s.controllers_alive(2),
+            None,
+            "no second count while it lasts"
+        );
+        assert_eq!(s.controllers_alive(1), Some(Conflict::Ended));
+        s.take_command(EPOCH, command(EPOCH, 2));
+        assert!(matches!(s.realtime_step(EPOCH, 2), Action::Step(_)));
+        assert_eq!(s.controller_conflicts, 1);
+    }
+
+    #[test]
+    fn the_lockstep_step_timeout_brakes_only_a_moving_plant_with_no_controller() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(&config(), t0);
+        s.stepped(t0 + ms(100));
+        assert!(!s.step_timed_out(t0 + ms(599), true, 0), "not yet 0.5 s");
+        assert!(s.step_timed_out(t0 + ms(600), true, 0));
+        assert!(
+            !s.step_timed_out(t0 + ms(600), false, 0),
+            "at rest: nothing to brake"
+        );
+        assert!(
+            !s.step_timed_out(t0 + ms(600), true, 1),
+            "a live controller ended its motion"
+        );
+        s.braking_to_rest();
+        s.braked_to_rest(t0 + ms(700));
+        assert_eq!(s.watchdog_trips, 1);
+        assert!(
+            !s.step_timed_out(t0 + ms(1100), true, 0),
+            "counts from the brake's end"
+        );
+        assert!(s.step_timed_out(t0 + ms(1200), true, 0));
+        // A reset restarts the timeout.
+        s.reset(t0 + ms(1200));
+        assert!(!s.step_timed_out(t0 + ms(1300), true, 0));
+    }
+
+    #[test]
+    fn the_brake_to_rest_is_bounded_in_simulated_time() {
+        let s = Safety::new(&config(), Instant::now());
+        let rate = config().control.rate_hz;
+        assert_eq!(s.brake_limit_steps(), (BRAKE_LIMIT_S * rate).ceil() as u64);
+    }
+
+    #[test]
+    fn a_tick_a_whole_period_late_is_an_overrun_and_the_schedule_restarts() {
+        let t0 = Instant::now();
+        let mut d = Deadlines::new(ms(1), t0);
+        assert_eq!(
+            d.after_step(t0 + Duration::from_micros(300)),
+            Some(t0 + ms(1))
+        );
+        assert_eq!(
+            d.after_step(t0 + Duration::from_micros(1500)),
+            Some(t0 + ms(2))
+        );
+        // Next due at 3 ms: done at 4.5 ms is more than a period late.
+        assert_eq!(d.after_step(t0 + Duration::from_micros(4500)), None);
+        assert_eq!(d.overruns, 1);
+        assert_eq!(
+            d.after_step(t0 + Duration::from_micros(4600)),
+            Some(t0 + Duration::from_micros(5500))
+        );
+    }
+}

@@ -1,0 +1,14 @@
+//! Files and figures of a pantograph run, with no bus in sight: the MCAP recordings that
+//! `experiment`, `demo` and `record` write (JSON with schemas, and the postcard bytes), read back;
+//! a recording replayed against a controller in-process and compared bit for bit; the figures.
+//!
+//! # Layout
+//! - [`recording`]: the MCAP writer and reader;
+//! - [`replay`]: a recording fed to a controller in-process, compared bit for bit;
+//! - [`plot`]: figures of a run (path, error, torques, disturbance estimate);
+//! - [`output`]: the recordings and figures `experiment` and `demo` write.
+
+pub mod output;
+pub mod plot;
+pub mod recording;
+pub mod replay;

@@ -1,0 +1,16 @@
+//! The pantograph's whole loop in one process, and what is measured with it: the paper's four
+//! cases on its circles, the Monte Carlo over manufacturing tolerances, and their scores and
+//! tables. No zenoh, no files: the step code of the nodes, called in lockstep.
+//!
+//! # Layout
+//! - [`closed_loop`]: plant + observer + controller stepped exactly as the distributed nodes are;
+//! - [`experiment`]: the four cases on the paper's circles, scored against ground truth;
+//! - [`tolerance`]: Monte Carlo over random link-length errors, on every core;
+//! - [`metrics`]: absolute and offset-removed error statistics;
+//! - [`report`]: tables for people, JSON for scripts.
+
+pub mod closed_loop;
+pub mod experiment;
+pub mod metrics;
+pub mod report;
+pub mod tolerance;

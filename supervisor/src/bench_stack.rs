@@ -1,0 +1,133 @@
+//! The bench's deployments, started with this crate's launcher: robots on one bus, the
+//! supervisor's session the hub (a router, as `pantograph up`).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use panto_bench::{Deployment, Launch};
+use panto_controller::{Case, Circle};
+use panto_model::Config;
+use panto_protocol::{Node, NodeStats, Stepping, TrajectoryCommand};
+
+use crate::client::{BusOptions, Client};
+use crate::distributed::start_circle;
+use crate::launcher::{free_endpoint, LaunchOptions, NodeSet};
+
+/// Starts the nodes from `bin_dir` with the Zenoh configuration `zenoh`.
+pub struct Launcher {
+    pub bin_dir: PathBuf,
+    pub zenoh: PathBuf,
+}
+
+struct Robots {
+    robots: Vec<Client>,
+    nodes: Vec<NodeSet>,
+    dir: PathBuf,
+}
+
+impl Drop for Robots {
+    fn drop(&mut self) {
+        // Nodes first (NodeSet's drop), then their configuration file.
+        self.nodes.clear();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+impl Launch for Launcher {
+    fn launch(
+        &self,
+        config: &Config,
+        stepping: Stepping,
+        robots: usize,
+    ) -> Result<Box<dyn Deployment>, String> {
+        NodeSet::check_binaries(&self.bin_dir)?;
+        let dir = std::env::temp_dir().join(format!(
+            "pantograph-bench-{}-{}",
+            std::process::id(),
+            next_id()
+        ));
+        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let mut deployment = Robots {
+            robots: Vec::new(),
+            nodes: Vec::new(),
+            dir,
+        };
+        let config_path = deployment.dir.join("robot.toml");
+        let text = toml::to_string(config).map_err(|e| e.to_string())?;
+        std::fs::write(&config_path, text)
+            .map_err(|e| format!("{}: {e}", config_path.display()))?;
+        let hub = free_endpoint().map_err(|e| format!("no free loopback port: {e}"))?;
+        let client = Client::connect(
+            &BusOptions {
+                config_file: Some(self.zenoh.clone()),
+                mode: Some("router".into()),
+                listen: vec![hub.clone()],
+                ..Default::default()
+            },
+            "r0",
+        )
+        .map_err(|e| e.to_string())?;
+        for i in 0..robots {
+            let name = format!("r{i}");
+            let nodes = NodeSet::launch(&LaunchOptions {
+                bin_dir: self.bin_dir.clone(),
+                robot: name.clone(),
+                stepping,
+                config: Some(config_path.clone()),
+                zenoh: Some(self.zenoh.clone()),
+                hub: hub.clone(),
+                plant_args: vec![],
+                controller_args: vec!["--case".into(), Case::TaskDob.name().into()],
+                observer_args: vec![],
+            })?;
+            deployment.nodes.push(nodes);
+            let mut robot = client.for_robot(&name);
+            // Eight robots stepping flat out on two cores answer requests late, not never.
+            robot.timeout = Duration::from_secs(10);
+            deployment.robots.push(robot);
+        }
+        for robot in &deployment.robots {
+            robot
+                .wait_alive(&Node::ALL, Duration::from_secs(30))
+                .map_err(|e| format!("robot {}: {e}", robot.robot))?;
+        }
+        Ok(Box::new(deployment))
+    }
+}
+
+impl Deployment for Robots {
+    fn robots(&self) -> usize {
+        self.robots.len()
+    }
+
+    fn start(&self, circle: Circle) -> Result<(), String> {
+        for (i, robot) in self.robots.iter().enumerate() {
+            start_circle(robot, circle, Case::TaskDob, 1 + i as u64, false)
+                .map_err(|e| format!("robot {}: {e}", robot.robot))?;
+        }
+        Ok(())
+    }
+
+    fn stop(&self) -> Result<(), String> {
+        for robot in &self.robots {
+            robot
+                .trajectory(TrajectoryCommand::Stop)
+                .map_err(|e| format!("robot {}: {e}", robot.robot))?;
+        }
+        Ok(())
+    }
+
+    fn stats(&self, robot: usize, node: Node) -> Result<NodeStats, String> {
+        let client = self
+            .robots
+            .get(robot)
+            .ok_or_else(|| format!("no robot r{robot}"))?;
+        client.stats(node).map_err(|e| e.to_string())
+    }
+}
+
+fn next_id() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    NEXT.fetch_add(1, Ordering::Relaxed)
+}

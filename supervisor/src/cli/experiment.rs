@@ -1,0 +1,127 @@
+//! `pantograph experiment`: the paper's four cases in-process on its circles, the error table,
+//! and (unless `--no-out`) a recording and a figure per case.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use panto_controller::Case;
+use panto_model::Config;
+use panto_recording::output;
+use panto_sim::experiment::{run_case_with, CaseResult, CircleSpec, DEFAULT_CIRCLES};
+use panto_sim::report;
+
+use super::{parse_case, parse_circle, CaseArg, Common};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    common: Common,
+    /// Cases to run, comma-separated: joint-pd, joint-dob, task-pd, task-dob.
+    #[arg(long, value_delimiter = ',', value_parser = parse_case, default_values_t = Case::ALL.map(CaseArg))]
+    cases: Vec<CaseArg>,
+    /// Circles, comma-separated: d<diameter> or r<radius>, e.g. d100um,r50um.
+    #[arg(long, value_delimiter = ',', value_parser = parse_circle, default_values = DEFAULT_CIRCLES)]
+    circles: Vec<CircleSpec>,
+    /// Turns per circle (overrides trajectory.turns; scored after the first period).
+    #[arg(long)]
+    turns: Option<f64>,
+    /// Folder for one recording and one figure per case, and the joint-vs-task figure.
+    #[arg(long, default_value = "out", value_name = "DIR")]
+    out: PathBuf,
+    /// Only the table: no recordings or figures.
+    #[arg(long)]
+    no_out: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let Args {
+        common,
+        cases,
+        circles,
+        turns,
+        out,
+        no_out,
+    } = args;
+    let mut config = common.config()?;
+    if let Some(turns) = turns {
+        config.trajectory.turns = turns;
+        config.validate().context("--turns")?;
+    }
+    let cases: Vec<Case> = cases.into_iter().map(|c| c.0).collect();
+    let (results, written) = if no_out {
+        (
+            experiment_table_only(&config, &cases, &circles, common.seed)?,
+            vec![],
+        )
+    } else {
+        experiment_with_outputs(&config, &cases, &circles, common.seed, &out)?
+    };
+    if common.json {
+        println!("{}", serde_json::json!({ "cases": results }));
+        return Ok(());
+    }
+    println!(
+        "Pantograph experiment (in-process): {}",
+        report::describe_conditions(&config, common.seed)
+    );
+    println!("Errors vs ground truth after the first period; shape = offset removed.\n");
+    print!("{}", report::experiment_table(&results));
+    print!("\n{}", report::case_legend(&cases));
+    if !written.is_empty() {
+        println!("\nWritten to {}:", out.display());
+        for path in &written {
+            println!("  {}", path.display());
+        }
+    }
+    Ok(())
+}
+
+/// The experiment without outputs, with a progress bar per case.
+fn experiment_table_only(
+    config: &Config,
+    cases: &[Case],
+    circles: &[CircleSpec],
+    seed: u64,
+) -> Result<Vec<CaseResult>> {
+    let mut results = Vec::new();
+    for spec in circles {
+        for &case in cases {
+            let steps = panto_sim::experiment::circle(config, spec.radius_m).duration_s()
+                * config.control.rate_hz;
+            let bar = output::progress_bar(steps.round() as u64, case.name());
+            let result = run_case_with(config, case, spec, seed, |r| {
+                let k = r.sensors.header.seq;
+                if k % 4096 == 0 {
+                    bar.set_position(k);
+                }
+            })?;
+            bar.finish_and_clear();
+            results.push(result);
+        }
+    }
+    Ok(results)
+}
+
+/// The experiment, each case recorded, and the figures.
+fn experiment_with_outputs(
+    config: &Config,
+    cases: &[Case],
+    circles: &[CircleSpec],
+    seed: u64,
+    out: &Path,
+) -> Result<(Vec<CaseResult>, Vec<PathBuf>)> {
+    output::create_dir(out)?;
+    let mut results = Vec::new();
+    let mut written = Vec::new();
+    for spec in circles {
+        let mut traces = Vec::new();
+        for &case in cases {
+            let (result, trace, recording) = output::record_case(config, case, spec, seed, out)?;
+            results.push(result);
+            written.push(recording);
+            traces.push((case, trace));
+        }
+        written.extend(output::write_figures(out, &spec.name, &traces)?);
+    }
+    Ok((results, written))
+}

@@ -1,0 +1,183 @@
+//! One module per subcommand of `pantograph`, each an `Args` struct with its own `run`; here
+//! what several share: how a client reaches the nodes, how the nodes are started, the common
+//! options of the in-process runs, and the value parsers.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+use panto_bus::BusOptions;
+use panto_controller::Case;
+use panto_model::units::parse_frequency_hz;
+use panto_model::Config;
+use panto_protocol::{Node, Stepping};
+use panto_sim::experiment::CircleSpec;
+use panto_supervisor::client::Client;
+use panto_supervisor::launcher::{default_bin_dir, LaunchOptions, NodeSet};
+
+pub mod bench;
+pub mod circle;
+pub mod demo;
+pub mod dob;
+pub mod estimate;
+pub mod experiment;
+pub mod hold;
+pub mod mode;
+pub mod plot;
+pub mod record;
+pub mod replay;
+pub mod status;
+pub mod stop;
+pub mod tolerance;
+pub mod up;
+
+/// deploy/zenoh/loopback-lowlatency.json5, the transport `demo` and `bench` use by default.
+pub const LOOPBACK_LOWLATENCY: &str =
+    include_str!("../../../deploy/zenoh/loopback-lowlatency.json5");
+
+pub fn load_config_file(path: Option<&Path>) -> Result<Config> {
+    Ok(Config::load_or_default(path)?)
+}
+
+/// The effective configuration as the nodes read it.
+pub fn toml_of(config: &Config) -> Result<String> {
+    toml::to_string(config).context("writing the effective configuration")
+}
+
+/// How a client subcommand reaches the nodes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusArgs {
+    /// Endpoint of a running `pantograph up` (or any node), e.g. tcp/127.0.0.1:7447.
+    #[arg(long, env = "PANTOGRAPH_CONNECT", value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Zenoh configuration (JSON5) instead of/in addition to --connect.
+    #[arg(long, value_name = "FILE")]
+    zenoh: Option<PathBuf>,
+    /// Robot id.
+    #[arg(long, default_value = "r0")]
+    robot: String,
+}
+
+impl BusArgs {
+    pub fn client(&self) -> Result<Client> {
+        panto_protocol::keys::validate_robot_id(&self.robot)?;
+        if self.connect.is_empty() && self.zenoh.is_none() {
+            bail!("--connect: give the endpoint that `pantograph up` printed (or set PANTOGRAPH_CONNECT)");
+        }
+        // Client mode: everything is routed by the `up` router it connects to.
+        let mode = if self.zenoh.is_none() {
+            Some("client".to_string())
+        } else {
+            None
+        };
+        let options = BusOptions {
+            config_file: self.zenoh.clone(),
+            mode,
+            connect: self.connect.clone(),
+            ..Default::default()
+        };
+        Ok(Client::connect(&options, &self.robot)?)
+    }
+}
+
+/// How `up` and `demo` start the nodes on this machine.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LaunchArgs {
+    /// Robot and control configuration (TOML) for every node.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Robot id.
+    #[arg(long, default_value = "r0")]
+    pub robot: String,
+    /// Where the node binaries are (default: next to this executable).
+    #[arg(long, value_name = "DIR")]
+    pub bin_dir: Option<PathBuf>,
+    /// Zenoh configuration (JSON5) for the supervisor and every node; endpoints are chosen here.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh: Option<PathBuf>,
+}
+
+/// Starts the three nodes wired to a hub that the supervisor's own session (a router) listens
+/// on, and waits until each is alive.
+pub fn launch(
+    args: &LaunchArgs,
+    hub: &str,
+    stepping: Stepping,
+    plant_args: Vec<String>,
+    controller_args: Vec<String>,
+) -> Result<(Client, NodeSet)> {
+    panto_protocol::keys::validate_robot_id(&args.robot)?;
+    // A router, so that clients connecting here reach every node through it.
+    let options = BusOptions {
+        config_file: args.zenoh.clone(),
+        mode: Some("router".into()),
+        listen: vec![hub.to_string()],
+        ..Default::default()
+    };
+    let client =
+        Client::connect(&options, &args.robot).with_context(|| format!("listening on {hub}"))?;
+    let nodes = NodeSet::launch(&LaunchOptions {
+        bin_dir: args.bin_dir.clone().unwrap_or_else(default_bin_dir),
+        robot: args.robot.clone(),
+        stepping,
+        config: args.config.clone(),
+        zenoh: args.zenoh.clone(),
+        hub: hub.to_string(),
+        plant_args,
+        controller_args,
+        observer_args: vec![],
+    })
+    .map_err(|e| anyhow!(e))?;
+    client.wait_alive(&Node::ALL, Duration::from_secs(20))?;
+    Ok((client, nodes))
+}
+
+/// Options of the in-process runs (`experiment`, `tolerance`).
+#[derive(clap::Args)]
+pub struct Common {
+    /// Robot and control configuration (TOML); default: the embedded deploy/robot.toml.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Control rate, e.g. 10kHz or 1000Hz (overrides control.rate_hz).
+    #[arg(long, value_parser = parse_frequency_hz)]
+    rate: Option<f64>,
+    /// Seed of the sensor noise (and of the Monte Carlo draws).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl Common {
+    /// The configuration file (or the embedded one) with `--rate` applied.
+    pub fn config(&self) -> Result<Config> {
+        let mut config = load_config_file(self.config.as_deref())?;
+        if let Some(rate) = self.rate {
+            config.control.rate_hz = rate;
+            config.validate().context("--rate")?;
+        }
+        Ok(config)
+    }
+}
+
+/// A case as a command-line value.
+#[derive(Debug, Clone, Copy)]
+pub struct CaseArg(pub Case);
+
+impl std::fmt::Display for CaseArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.0.name())
+    }
+}
+
+pub fn parse_case(s: &str) -> Result<CaseArg, String> {
+    Case::from_name(s).map(CaseArg).ok_or_else(|| {
+        let names: Vec<_> = Case::ALL.iter().map(|c| c.name()).collect();
+        format!("unknown case {s:?}; one of {}", names.join(", "))
+    })
+}
+
+pub fn parse_circle(s: &str) -> Result<CircleSpec, String> {
+    s.parse()
+}

@@ -1,0 +1,144 @@
+//! `pantograph up`: start plant-sim, observer and controller here and keep them running, or
+//! this host's nodes of a launch manifest.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+use panto_protocol::Stepping;
+use panto_supervisor::launcher::{default_bin_dir, free_endpoint, NodeSet};
+use panto_supervisor::manifest::Loaded;
+use panto_supervisor::supervise::{Ended, Supervisor};
+
+use super::{launch, load_config_file, parse_case, CaseArg, LaunchArgs};
+
+/// How long a node gets to stop after SIGTERM before it is killed.
+const GRACE: Duration = Duration::from_secs(3);
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    launch: LaunchArgs,
+    /// Endpoint where outside Zenoh clients (and the other subcommands) connect; default a
+    /// free loopback port, printed at start.
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Option<String>,
+    /// lockstep (deterministic, simulated time) or realtime (wall-clock deadlines).
+    #[arg(long, default_value_t = Stepping::Lockstep)]
+    stepping: Stepping,
+    /// Initial case of the controller.
+    #[arg(long, default_value = "task-dob", value_parser = parse_case)]
+    case: CaseArg,
+    /// Seed of the plant's PSD noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Launch manifest (deploy/*.toml): start the nodes it assigns to --host instead.
+    #[arg(long, value_name = "FILE")]
+    manifest: Option<PathBuf>,
+    /// Which host of the manifest this machine is.
+    #[arg(long, requires = "manifest")]
+    host: Option<String>,
+    /// Validate the manifest (one line per problem) and start nothing.
+    #[arg(long, requires = "manifest")]
+    check: bool,
+    /// The zenoh router's program, for manifests whose host runs zenohd.
+    #[arg(long, value_name = "PROGRAM", default_value = "zenohd")]
+    zenohd: PathBuf,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if let Some(path) = &args.manifest {
+        return up_manifest(&args, path);
+    }
+    load_config_file(args.launch.config.as_deref())?;
+    let hub = match args.listen {
+        Some(ep) => ep,
+        None => free_endpoint().context("--listen: no free loopback port")?,
+    };
+    let mut supervisor = Supervisor::new().context("waiting on signals")?;
+    let (client, mut nodes) = launch(
+        &args.launch,
+        &hub,
+        args.stepping,
+        vec!["--seed".into(), args.seed.to_string()],
+        vec!["--case".into(), args.case.0.name().into()],
+    )?;
+    println!(
+        "pantograph up: robot {} ({}), listening on {hub}",
+        client.robot, args.stepping
+    );
+    for (name, pid) in nodes.pids() {
+        println!("  {name:<10} pid {pid}");
+    }
+    println!("connect with: pantograph status --connect {hub}   (Ctrl-C stops everything)");
+    let _ = std::io::stdout().flush();
+    keep_running(&mut supervisor, &mut nodes, "")
+}
+
+/// Supervises until Ctrl-C/SIGTERM or until a node exits (an error naming it).
+fn keep_running(supervisor: &mut Supervisor, nodes: &mut NodeSet, which: &str) -> Result<()> {
+    let outcome = supervisor.run(nodes, GRACE);
+    if !outcome.killed.is_empty() {
+        eprintln!("pantograph up: had to kill {}", outcome.killed.join(", "));
+    }
+    match outcome.ended {
+        Ended::Stopped => Ok(()),
+        Ended::Exited(exited) => bail!("{exited}; stopped the other nodes{which}"),
+    }
+}
+
+/// `up --manifest`: checks the manifest, or starts the nodes it assigns to `--host` and keeps
+/// them running until SIGINT/SIGTERM (or until one exits).
+fn up_manifest(args: &Args, path: &Path) -> Result<()> {
+    let loaded = Loaded::read(path).map_err(|e| anyhow!(e))?;
+    if args.check {
+        let problems = loaded.problems();
+        if !problems.is_empty() {
+            for p in &problems {
+                eprintln!("{}: {p}", path.display());
+            }
+            bail!(
+                "{}: {} problem(s); nothing started",
+                path.display(),
+                problems.len()
+            );
+        }
+        println!("{}: ok", path.display());
+        for (name, host) in &loaded.manifest.hosts {
+            let nodes = if host.nodes.is_empty() {
+                "no nodes (supervisor)".to_string()
+            } else {
+                host.nodes.join(", ")
+            };
+            println!("  {name:<12} {nodes}");
+        }
+        return Ok(());
+    }
+    let Some(host) = &args.host else {
+        bail!("--host: which host of {} is this machine?", path.display());
+    };
+    let mut supervisor = Supervisor::new().context("waiting on signals")?;
+    let bin_dir = args.launch.bin_dir.clone().unwrap_or_else(default_bin_dir);
+    let mut nodes =
+        NodeSet::launch_manifest(&loaded, host, &bin_dir, &args.zenohd).map_err(|e| anyhow!(e))?;
+    let m = &loaded.manifest;
+    if nodes.pids().is_empty() {
+        println!(
+            "pantograph up: host {host} of {} runs no nodes",
+            path.display()
+        );
+        return Ok(());
+    }
+    println!(
+        "pantograph up: robot {} ({}), host {host} of {}",
+        m.robot,
+        m.stepping,
+        path.display()
+    );
+    for (name, pid) in nodes.pids() {
+        println!("  {name:<10} pid {pid}");
+    }
+    let _ = std::io::stdout().flush();
+    keep_running(&mut supervisor, &mut nodes, &format!(" of host {host}"))
+}
