@@ -66,7 +66,7 @@ impl Client {
     fn ask<Req: Message, Rep: Message>(
         &self,
         key: &str,
-        node: &str,
+        node: Node,
         request: Option<&Req>,
     ) -> Result<Rep, ClientError> {
         let replies = self.bus.get::<Req, Rep>(key, request, self.timeout)?;
@@ -78,7 +78,7 @@ impl Client {
             }),
             None => Err(ClientError::NoReply {
                 key: key.to_string(),
-                node: node.to_string(),
+                node: node.name().to_string(),
                 timeout: self.timeout,
             }),
         }
@@ -88,7 +88,7 @@ impl Client {
     async fn ask_async<Req: Message, Rep: Message>(
         &self,
         key: &str,
-        node: &str,
+        node: Node,
         request: Option<&Req>,
     ) -> Result<Rep, ClientError> {
         let replies = self
@@ -103,7 +103,7 @@ impl Client {
             }),
             None => Err(ClientError::NoReply {
                 key: key.to_string(),
-                node: node.to_string(),
+                node: node.name().to_string(),
                 timeout: self.timeout,
             }),
         }
@@ -128,7 +128,7 @@ impl Client {
                     true => Some(
                         self.ask_async::<Ack, NodeStats>(
                             &keys::stats(&self.robot, node),
-                            node.name(),
+                            node,
                             None,
                         )
                         .await,
@@ -142,7 +142,7 @@ impl Client {
                 true => Some(
                     self.ask_async::<Ack, ControllerStatus>(
                         &keys::status(&self.robot),
-                        "controller",
+                        Node::Controller,
                         None,
                     )
                     .await,
@@ -174,27 +174,31 @@ impl Client {
             header: Header::new(0, 0),
             command,
         };
-        self.ask(&keys::trajectory(&self.robot), "controller", Some(&request))
+        self.ask(
+            &keys::trajectory(&self.robot),
+            Node::Controller,
+            Some(&request),
+        )
     }
 
     pub fn config(&self, request: ConfigRequest) -> Result<ConfigReply, ClientError> {
-        self.ask(&keys::config(&self.robot), "controller", Some(&request))
+        self.ask(&keys::config(&self.robot), Node::Controller, Some(&request))
     }
 
     pub fn controller_status(&self) -> Result<ControllerStatus, ClientError> {
-        self.ask::<Ack, _>(&keys::status(&self.robot), "controller", None)
+        self.ask::<Ack, _>(&keys::status(&self.robot), Node::Controller, None)
     }
 
     pub fn stats(&self, node: Node) -> Result<NodeStats, ClientError> {
-        self.ask::<Ack, _>(&keys::stats(&self.robot, node), node.name(), None)
+        self.ask::<Ack, _>(&keys::stats(&self.robot, node), node, None)
     }
 
     pub fn estimate(&self) -> Result<Estimate, ClientError> {
-        self.ask::<Ack, _>(&keys::estimate(&self.robot), "observer", None)
+        self.ask::<Ack, _>(&keys::estimate(&self.robot), Node::Observer, None)
     }
 
     pub fn reset(&self, node: Node, request: &ResetRequest) -> Result<Ack, ClientError> {
-        self.ask(&keys::reset(&self.robot, node), node.name(), Some(request))
+        self.ask(&keys::reset(&self.robot, node), node, Some(request))
     }
 
     /// The nodes whose liveliness tokens are up, in start order.

@@ -9,14 +9,21 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use panto_protocol::Stepping;
+use panto_protocol::{Node, Stepping};
 use serde::Deserialize;
 
-/// The nodes a manifest may start: the stack's three and the zenoh project's router.
-pub const NODE_NAMES: [&str; 4] = ["zenohd", "plant-sim", "observer", "controller"];
+/// The zenoh project's router, which a manifest may start beside the stack's three programs.
+pub const ROUTER: &str = "zenohd";
 
-/// The nodes of one robot: each must run exactly once across the manifest.
-const ROBOT_NODES: [&str; 3] = ["plant-sim", "observer", "controller"];
+/// The programs a manifest may start, by name: the router, then each node's binary.
+pub fn node_names() -> [&'static str; 4] {
+    [
+        ROUTER,
+        Node::Plant.binary(),
+        Node::Observer.binary(),
+        Node::Controller.binary(),
+    ]
+}
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -127,11 +134,11 @@ impl Loaded {
             let field = |f: &str| format!("hosts.{name}.{f}");
             let mut here: Vec<&str> = Vec::new();
             for node in &host.nodes {
-                if !NODE_NAMES.contains(&node.as_str()) {
+                if !node_names().contains(&node.as_str()) {
                     problems.push(format!(
                         "{}: unknown node {node:?}; one of {}",
                         field("nodes"),
-                        NODE_NAMES.join(", ")
+                        node_names().join(", ")
                     ));
                     continue;
                 }
@@ -190,7 +197,8 @@ impl Loaded {
                 &mut problems,
             );
         }
-        for node in ROBOT_NODES {
+        // The nodes of one robot: each must run exactly once across the manifest.
+        for node in Node::ALL.map(Node::binary) {
             if !m.hosts.is_empty() && !placed.contains_key(node) {
                 problems.push(format!("hosts: no host runs {node}"));
             }
@@ -257,9 +265,9 @@ impl Loaded {
                 for ep in &h.listen {
                     args.extend(["--listen".into(), ep.clone()]);
                 }
-                match node.as_str() {
-                    "plant-sim" => args.extend(["--seed".into(), m.seed.to_string()]),
-                    "controller" => args.extend(["--case".into(), m.case.clone()]),
+                match Node::from_binary(node) {
+                    Some(Node::Plant) => args.extend(["--seed".into(), m.seed.to_string()]),
+                    Some(Node::Controller) => args.extend(["--case".into(), m.case.clone()]),
                     _ => {}
                 }
             }

@@ -89,6 +89,27 @@ impl Supervisor {
         self.runtime
             .block_on(supervise(nodes, &mut self.signals, grace))
     }
+
+    /// Waits for SIGINT or SIGTERM, for at most `limit` (None: no limit). True when a stop
+    /// was asked (also one that came before this call).
+    pub fn wait_stop(&mut self, limit: Option<Duration>) -> bool {
+        let Signals { term, int, .. } = &mut self.signals;
+        self.runtime.block_on(async {
+            let stop = async {
+                tokio::select! {
+                    _ = term.recv() => {}
+                    _ = int.recv() => {}
+                }
+            };
+            match limit {
+                Some(limit) => tokio::time::timeout(limit, stop).await.is_ok(),
+                None => {
+                    stop.await;
+                    true
+                }
+            }
+        })
+    }
 }
 
 #[cfg(test)]
@@ -128,6 +149,10 @@ mod tests {
             "sleep stops on SIGTERM: {outcome:?}"
         );
         assert!(nodes.pids().is_empty());
+        assert!(
+            !supervisor.wait_stop(Some(Duration::from_millis(10))),
+            "no stop asked yet"
+        );
 
         let mut nodes = NodeSet::from_children(vec![("plant".into(), sleeper())]);
         let Supervisor {

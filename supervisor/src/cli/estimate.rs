@@ -2,9 +2,10 @@
 
 use std::time::Duration;
 
-use anyhow::Result;
-use panto_bus::node::{is_set, shutdown_flag};
+use anyhow::{Context, Result};
 use panto_protocol::{keys, Estimate};
+
+use panto_supervisor::supervise::Supervisor;
 
 use super::BusArgs;
 
@@ -41,19 +42,15 @@ pub fn run(args: Args) -> Result<()> {
         print_estimate(&client.estimate()?, args.json);
         return Ok(());
     }
-    let shutdown = shutdown_flag()?;
+    let mut supervisor = Supervisor::new().context("waiting on signals")?;
     let mut sub = client
         .bus
         .subscriber::<Estimate>(&keys::estimate(&client.robot), 1024)?;
-    let mut last_print = std::time::Instant::now() - Duration::from_secs(1);
-    while !is_set(&shutdown) {
+    // About ten a second, the newest each time, until Ctrl-C.
+    while !supervisor.wait_stop(Some(Duration::from_millis(100))) {
         if let (Some(e), _) = sub.latest() {
-            if last_print.elapsed() >= Duration::from_millis(100) {
-                print_estimate(&e, args.json);
-                last_print = std::time::Instant::now();
-            }
+            print_estimate(&e, args.json);
         }
-        std::thread::sleep(Duration::from_millis(10));
     }
     Ok(())
 }

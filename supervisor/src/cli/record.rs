@@ -3,12 +3,12 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::Result;
-use panto_bus::node::{is_set, shutdown_flag};
+use anyhow::{Context, Result};
 use panto_bus::process::wait_until;
 use panto_model::units::parse_time_s;
 use panto_protocol::{keys, Node};
 use panto_supervisor::recorder::Recorder;
+use panto_supervisor::supervise::Supervisor;
 
 use super::BusArgs;
 
@@ -28,7 +28,8 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let client = args.bus.client()?;
-    let shutdown = shutdown_flag()?;
+    // Signals from now on: a Ctrl-C while the recorder starts is not lost.
+    let mut supervisor = Supervisor::new().context("waiting on signals")?;
     let recorder = Recorder::start(&client.bus, &client.robot, &args.file)?;
     // Ready, and saying so, only once the subscription is in place where the nodes publish:
     // a query to each alive node follows the declaration over the same links, so its reply
@@ -55,14 +56,7 @@ pub fn run(args: Args) -> Result<()> {
             None => ", Ctrl-C to stop".into(),
         }
     );
-    let started = std::time::Instant::now();
-    while !is_set(&shutdown)
-        && args
-            .duration
-            .is_none_or(|d| started.elapsed().as_secs_f64() < d)
-    {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    supervisor.wait_stop(args.duration.map(Duration::from_secs_f64));
     let summary = recorder.stop()?;
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
