@@ -18,6 +18,8 @@
 //! Only nominal parameters are used. The DOB compensation is weighted by a factor that ramps
 //! between 0 and 1 over `dob_fade_s` as estimates are fresh or stale, so it never jumps.
 
+#[cfg(feature = "node")]
+pub mod cli;
 pub mod ik;
 pub mod inbox;
 #[cfg(feature = "node")]

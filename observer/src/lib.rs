@@ -10,6 +10,8 @@
 //! On a skipped sample the velocity filters restart while the estimate is held, so the
 //! compensation does not jump; a non-finite result resets the observer and is never published.
 
+#[cfg(feature = "node")]
+pub mod cli;
 pub mod intake;
 #[cfg(feature = "node")]
 pub mod node;

@@ -11,6 +11,8 @@
 pub const REPUBLISH: std::time::Duration = std::time::Duration::from_millis(200);
 
 #[cfg(feature = "node")]
+pub mod cli;
+#[cfg(feature = "node")]
 pub mod node;
 pub mod safety;
 

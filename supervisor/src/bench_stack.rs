@@ -11,11 +11,11 @@ use panto_protocol::{Node, NodeStats, Stepping, TrajectoryCommand};
 
 use crate::client::{BusOptions, Client};
 use crate::distributed::start_circle;
-use crate::launcher::{free_endpoint, LaunchOptions, NodeSet};
+use crate::launcher::{free_endpoint, LaunchOptions, NodeSet, Programs};
 
-/// Starts the nodes from `bin_dir` with the Zenoh configuration `zenoh`.
+/// Starts the nodes with `programs` and the Zenoh configuration `zenoh`.
 pub struct Launcher {
-    pub bin_dir: PathBuf,
+    pub programs: Programs,
     pub zenoh: PathBuf,
 }
 
@@ -40,7 +40,7 @@ impl Launch for Launcher {
         stepping: Stepping,
         robots: usize,
     ) -> Result<Box<dyn Deployment>, String> {
-        NodeSet::check_binaries(&self.bin_dir)?;
+        self.programs.check()?;
         let dir = std::env::temp_dir().join(format!(
             "pantograph-bench-{}-{}",
             std::process::id(),
@@ -70,7 +70,7 @@ impl Launch for Launcher {
         for i in 0..robots {
             let name = format!("r{i}");
             let nodes = NodeSet::launch(&LaunchOptions {
-                bin_dir: self.bin_dir.clone(),
+                programs: self.programs.clone(),
                 robot: name.clone(),
                 stepping,
                 config: Some(config_path.clone()),

@@ -15,8 +15,8 @@ use crate::manifest::Loaded;
 /// How to start the nodes.
 #[derive(Debug, Clone)]
 pub struct LaunchOptions {
-    /// Directory holding plant-sim, observer and controller.
-    pub bin_dir: PathBuf,
+    /// What runs plant-sim, observer and controller.
+    pub programs: Programs,
     pub robot: String,
     pub stepping: Stepping,
     pub config: Option<PathBuf>,
@@ -36,16 +36,58 @@ pub struct NodeSet {
     children: Vec<(String, Child)>,
 }
 
-/// Where the node binaries are: next to the running executable (cargo puts every workspace
-/// binary in one directory), unless `PANTOGRAPH_BIN_DIR` says otherwise.
-pub fn default_bin_dir() -> PathBuf {
-    if let Some(dir) = std::env::var_os("PANTOGRAPH_BIN_DIR") {
-        return PathBuf::from(dir);
+/// Which executables run the nodes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Programs {
+    /// The standalone binaries (plant-sim, observer, controller) in this folder, as a
+    /// deployment installs them.
+    Binaries(PathBuf),
+    /// This very executable, as `pantograph node <program> ...`: the nodes are always the
+    /// build the user ran (`cargo run --bin pantograph -- demo` builds nothing else).
+    Myself(PathBuf),
+}
+
+impl Programs {
+    /// `--bin-dir` when given, else `PANTOGRAPH_BIN_DIR`, else this executable.
+    pub fn resolve(bin_dir: Option<PathBuf>) -> Result<Programs, String> {
+        if let Some(dir) =
+            bin_dir.or_else(|| std::env::var_os("PANTOGRAPH_BIN_DIR").map(PathBuf::from))
+        {
+            return Ok(Programs::Binaries(dir));
+        }
+        std::env::current_exe()
+            .map(Programs::Myself)
+            .map_err(|e| format!("locating this program to start the nodes: {e}"))
     }
-    std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_else(|| PathBuf::from("."))
+
+    /// The node programs are there.
+    pub fn check(&self) -> Result<(), String> {
+        for node in Node::ALL {
+            let path = match self {
+                Programs::Binaries(dir) => dir.join(node.binary()),
+                Programs::Myself(exe) => exe.clone(),
+            };
+            if !path.is_file() {
+                return Err(format!(
+                    "{} not found: build it with `cargo build --release --workspace`, or leave out --bin-dir and PANTOGRAPH_BIN_DIR to run the nodes from `pantograph` itself",
+                    path.display()
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The command that starts `node` (its flags still to add).
+    pub fn command(&self, node: Node) -> Command {
+        match self {
+            Programs::Binaries(dir) => Command::new(dir.join(node.binary())),
+            Programs::Myself(exe) => {
+                let mut cmd = Command::new(exe);
+                cmd.args(["node", node.binary()]);
+                cmd
+            }
+        }
+    }
 }
 
 impl NodeSet {
@@ -56,16 +98,10 @@ impl NodeSet {
             children: Vec::new(),
         };
         let mut endpoints = vec![options.hub.clone()];
+        options.programs.check()?;
         for node in Node::ALL {
-            let path = options.bin_dir.join(node.binary());
-            if !path.is_file() {
-                return Err(format!(
-                    "{} not found: build it with `cargo build --release --workspace` or set PANTOGRAPH_BIN_DIR",
-                    path.display()
-                ));
-            }
             let listen = free_endpoint().map_err(|e| format!("no free loopback port: {e}"))?;
-            let mut cmd = Command::new(&path);
+            let mut cmd = options.programs.command(node);
             cmd.arg("--robot")
                 .arg(&options.robot)
                 .arg("--stepping")
@@ -95,7 +131,7 @@ impl NodeSet {
             cmd.stdin(Stdio::null());
             let child = cmd
                 .spawn()
-                .map_err(|e| format!("starting {}: {e}", path.display()))?;
+                .map_err(|e| format!("starting {}: {e}", node.binary()))?;
             set.children.push((node.name().to_string(), child));
             endpoints.push(listen);
         }
@@ -108,7 +144,7 @@ impl NodeSet {
     pub fn launch_manifest(
         loaded: &Loaded,
         host: &str,
-        bin_dir: &Path,
+        programs: &Programs,
         zenohd: &Path,
     ) -> Result<NodeSet, String> {
         let launches = loaded.launches(host)?;
@@ -116,22 +152,16 @@ impl NodeSet {
             children: Vec::new(),
         };
         for launch in launches {
-            let mut cmd = if launch.node == "zenohd" {
-                Command::new(zenohd)
-            } else {
-                let path = bin_dir.join(&launch.node);
-                if !path.is_file() {
-                    return Err(format!(
-                        "{} not found: build it with `cargo build --release --workspace` or set PANTOGRAPH_BIN_DIR",
-                        path.display()
-                    ));
-                }
-                let mut cmd = Command::new(path);
+            let mut cmd = if let Some(node) = Node::from_binary(&launch.node) {
+                programs.check()?;
+                let mut cmd = programs.command(node);
                 cmd.arg("--exit-with-parent");
                 if std::env::var_os("ZENOH_RUNTIME").is_none() {
                     cmd.env("ZENOH_RUNTIME", SMALL_RUNTIME);
                 }
                 cmd
+            } else {
+                Command::new(zenohd)
             };
             cmd.args(&launch.args)
                 .current_dir(&loaded.dir)
@@ -175,20 +205,6 @@ impl NodeSet {
             }
         }
         None
-    }
-
-    /// Checks that the node binaries are in `bin_dir`.
-    pub fn check_binaries(bin_dir: &Path) -> Result<(), String> {
-        for node in Node::ALL {
-            let path = bin_dir.join(node.binary());
-            if !path.is_file() {
-                return Err(format!(
-                    "{} not found: build it with `cargo build --release --workspace` or set PANTOGRAPH_BIN_DIR",
-                    path.display()
-                ));
-            }
-        }
-        Ok(())
     }
 
     /// SIGTERM to every node, then waits up to `grace` for each before SIGKILL.

@@ -56,11 +56,16 @@ enum Command {
     Experiment(cli::experiment::Args),
     /// Monte Carlo over random link-length errors: joint vs task measurement.
     Tolerance(cli::tolerance::Args),
+    /// One node from this executable, with that program's flags (how `up`, `demo` and
+    /// `bench` start the nodes unless --bin-dir names the standalone binaries).
+    #[command(subcommand, hide = true)]
+    Node(cli::node::Program),
 }
 
 fn main() -> ExitCode {
     panto_bus::node::init_tracing();
     let result = match Cli::parse().command {
+        Command::Node(program) => return cli::node::run(program),
         Command::Demo(args) => cli::demo::run(args),
         Command::Up(args) => cli::up::run(args),
         Command::Circle(args) => cli::circle::run(args),

@@ -14,7 +14,7 @@ use panto_protocol::{
     Truth,
 };
 use panto_supervisor::client::{BusOptions, Client};
-use panto_supervisor::launcher::{free_endpoint, LaunchOptions, NodeSet};
+use panto_supervisor::launcher::{free_endpoint, LaunchOptions, NodeSet, Programs};
 
 use crate::{bin_dir, binary, config_file, Reaped};
 
@@ -74,7 +74,7 @@ pub fn start_with(tag: &str, config: &Config, stepping: Stepping, flags: &Flags)
     )
     .unwrap();
     let nodes = NodeSet::launch(&LaunchOptions {
-        bin_dir: bin_dir(),
+        programs: Programs::Binaries(bin_dir()),
         robot: "r0".into(),
         stepping,
         config: Some(path.clone()),

@@ -9,7 +9,7 @@ use panto_bench as bench;
 use panto_bus::node::shutdown_flag;
 use panto_model::units::parse_time_s;
 use panto_supervisor::bench_stack::Launcher;
-use panto_supervisor::launcher::{default_bin_dir, NodeSet};
+use panto_supervisor::launcher::Programs;
 
 use super::LOOPBACK_LOWLATENCY;
 
@@ -58,10 +58,10 @@ pub fn run(args: Args) -> Result<()> {
     };
     bench::check(&options).map_err(|e| anyhow!(e))?;
     let launcher = Launcher {
-        bin_dir: args.bin_dir.clone().unwrap_or_else(default_bin_dir),
+        programs: Programs::resolve(args.bin_dir.clone()).map_err(|e| anyhow!(e))?,
         zenoh: zenoh.clone(),
     };
-    NodeSet::check_binaries(&launcher.bin_dir).map_err(|e| anyhow!(e))?;
+    launcher.programs.check().map_err(|e| anyhow!(e))?;
     let result = bench::run(&options, &launcher, &|part| eprintln!("bench: {part}"));
     if written {
         if let Some(dir) = zenoh.parent() {

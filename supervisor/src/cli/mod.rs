@@ -13,7 +13,7 @@ use panto_model::Config;
 use panto_protocol::{Node, Stepping};
 use panto_sim::experiment::CircleSpec;
 use panto_supervisor::client::Client;
-use panto_supervisor::launcher::{default_bin_dir, LaunchOptions, NodeSet};
+use panto_supervisor::launcher::{LaunchOptions, NodeSet, Programs};
 
 pub mod bench;
 pub mod circle;
@@ -23,6 +23,7 @@ pub mod estimate;
 pub mod experiment;
 pub mod hold;
 pub mod mode;
+pub mod node;
 pub mod plot;
 pub mod record;
 pub mod replay;
@@ -89,7 +90,8 @@ pub struct LaunchArgs {
     /// Robot id.
     #[arg(long, default_value = "r0")]
     pub robot: String,
-    /// Where the node binaries are (default: next to this executable).
+    /// Run the standalone node binaries in this folder (default: this executable runs them,
+    /// as `pantograph node ...`; PANTOGRAPH_BIN_DIR sets a folder too).
     #[arg(long, value_name = "DIR")]
     pub bin_dir: Option<PathBuf>,
     /// Zenoh configuration (JSON5) for the supervisor and every node; endpoints are chosen here.
@@ -117,7 +119,7 @@ pub fn launch(
     let client =
         Client::connect(&options, &args.robot).with_context(|| format!("listening on {hub}"))?;
     let nodes = NodeSet::launch(&LaunchOptions {
-        bin_dir: args.bin_dir.clone().unwrap_or_else(default_bin_dir),
+        programs: Programs::resolve(args.bin_dir.clone()).map_err(|e| anyhow!(e))?,
         robot: args.robot.clone(),
         stepping,
         config: args.config.clone(),

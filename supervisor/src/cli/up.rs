@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context, Result};
 use panto_protocol::Stepping;
-use panto_supervisor::launcher::{default_bin_dir, free_endpoint, NodeSet};
+use panto_supervisor::launcher::{free_endpoint, NodeSet, Programs};
 use panto_supervisor::manifest::Loaded;
 use panto_supervisor::supervise::{Ended, Supervisor};
 
@@ -119,9 +119,9 @@ fn up_manifest(args: &Args, path: &Path) -> Result<()> {
         bail!("--host: which host of {} is this machine?", path.display());
     };
     let mut supervisor = Supervisor::new().context("waiting on signals")?;
-    let bin_dir = args.launch.bin_dir.clone().unwrap_or_else(default_bin_dir);
+    let programs = Programs::resolve(args.launch.bin_dir.clone()).map_err(|e| anyhow!(e))?;
     let mut nodes =
-        NodeSet::launch_manifest(&loaded, host, &bin_dir, &args.zenohd).map_err(|e| anyhow!(e))?;
+        NodeSet::launch_manifest(&loaded, host, &programs, &args.zenohd).map_err(|e| anyhow!(e))?;
     let m = &loaded.manifest;
     if nodes.pids().is_empty() {
         println!(

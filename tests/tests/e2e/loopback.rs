@@ -24,7 +24,7 @@ fn start_nodes(config: &std::path::Path) -> (Client, NodeSet) {
     let options = panto_bus_options(&hub);
     let client = Client::connect(&options, "r0").unwrap();
     let nodes = NodeSet::launch(&LaunchOptions {
-        bin_dir: bin_dir(),
+        programs: panto_supervisor::launcher::Programs::Binaries(bin_dir()),
         robot: "r0".into(),
         stepping: Stepping::Lockstep,
         config: Some(config.to_path_buf()),

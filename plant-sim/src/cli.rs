@@ -1,0 +1,53 @@
+//! The `plant-sim` program: its flags and what it does with them, shared by the `plant-sim` binary
+//! and `pantograph node plant-sim` (how `pantograph up` and `demo` start the node from one
+//! executable).
+
+use std::process::ExitCode;
+
+use crate::node::{run, PlantNodeOptions};
+use anyhow::Result;
+use clap::Parser;
+use panto_bus::node::NodeArgs;
+use panto_model::units::parse_point_m;
+use panto_model::Config;
+
+/// Simulated five-bar pantograph with encoder and PSD emulation.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "plant-sim", version, about)]
+pub struct Args {
+    #[command(flatten)]
+    pub node: NodeArgs,
+    /// Seed of the PSD noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Start position of the end effector, e.g. 15mm,65mm (default: trajectory.center_m).
+    #[arg(long, value_parser = parse_point_m)]
+    pub start: Option<[f64; 2]>,
+}
+
+/// Runs the node with `args` until SIGINT/SIGTERM; an error is one line on stderr.
+pub fn main(args: Args) -> ExitCode {
+    match try_main(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("plant-sim: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn try_main(args: Args) -> Result<()> {
+    panto_protocol::keys::validate_robot_id(&args.node.robot)?;
+    let config = Config::load_or_default(args.node.config.as_deref())?;
+    let (bus, shutdown) = panto_bus::node::open_session(&args.node)?;
+    let options = PlantNodeOptions {
+        start_position_m: args.start.unwrap_or(config.trajectory.center_m),
+        config,
+        robot: args.node.robot.clone(),
+        stepping: args.node.stepping,
+        seed: args.seed,
+    };
+    run(&bus, &options, &shutdown)?;
+    bus.close()?;
+    Ok(())
+}
