@@ -70,6 +70,16 @@ impl Client {
         request: Option<&Req>,
     ) -> Result<Rep, ClientError> {
         let replies = self.bus.get::<Req, Rep>(key, request, self.timeout)?;
+        self.first(key, node, replies)
+    }
+
+    /// The one reply expected, or why there is none.
+    fn first<Rep>(
+        &self,
+        key: &str,
+        node: Node,
+        replies: Vec<Result<Rep, String>>,
+    ) -> Result<Rep, ClientError> {
         match replies.into_iter().next() {
             Some(Ok(reply)) => Ok(reply),
             Some(Err(reason)) => Err(ClientError::BadReply {
@@ -95,18 +105,7 @@ impl Client {
             .bus
             .get_async::<Req, Rep>(key, request, self.timeout)
             .await?;
-        match replies.into_iter().next() {
-            Some(Ok(reply)) => Ok(reply),
-            Some(Err(reason)) => Err(ClientError::BadReply {
-                key: key.to_string(),
-                reason,
-            }),
-            None => Err(ClientError::NoReply {
-                key: key.to_string(),
-                node: node.name().to_string(),
-                timeout: self.timeout,
-            }),
-        }
+        self.first(key, node, replies)
     }
 
     /// What `status` shows: the alive nodes, each one's stats and the controller's state,
