@@ -6,8 +6,10 @@
 //! - [`recording`]: the MCAP writer and reader;
 //! - [`replay`]: a recording fed to a controller in-process, compared bit for bit;
 //! - [`plot`]: figures of a run (path, error, torques, disturbance estimate);
+//! - [`delay_figure`]: the delay study's figure;
 //! - [`output`]: the recordings and figures `experiment` and `demo` write.
 
+pub mod delay_figure;
 pub mod output;
 pub mod plot;
 pub mod recording;

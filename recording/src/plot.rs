@@ -194,7 +194,7 @@ pub fn trace_of_run(run: &RunRecord, config: Option<&Config>) -> Result<Trace, P
     Ok(builder.finish())
 }
 
-fn register_fonts() {
+pub(crate) fn register_fonts() {
     static FONTS: Once = Once::new();
     FONTS.call_once(|| {
         // The embedded DejaVu Sans: figures render the same on a machine without fonts.

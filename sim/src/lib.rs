@@ -7,10 +7,15 @@
 //! - [`experiment`]: the four cases on the paper's circles, scored against ground truth;
 //! - [`tolerance`]: Monte Carlo over random link-length errors, on every core;
 //! - [`metrics`]: absolute and offset-removed error statistics;
+//! - [`tune`]: control gains searched for the configured robot over a Monte Carlo, with
+//!   stability margins and a robustness check;
+//! - [`delay_study`]: the best task-dob error for each estimate delay, gains retuned for each;
 //! - [`report`]: tables for people, JSON for scripts.
 
 pub mod closed_loop;
+pub mod delay_study;
 pub mod experiment;
 pub mod metrics;
 pub mod report;
 pub mod tolerance;
+pub mod tune;

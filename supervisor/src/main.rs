@@ -56,6 +56,9 @@ enum Command {
     Experiment(cli::experiment::Args),
     /// Monte Carlo over random link-length errors: joint vs task measurement.
     Tolerance(cli::tolerance::Args),
+    /// Search the control gains for the configured robot (or, with --delays, what each
+    /// estimate delay costs).
+    Tune(cli::tune::Args),
     /// One node from this executable, with that program's flags (how `up`, `demo` and
     /// `bench` start the nodes unless --bin-dir names the standalone binaries).
     #[command(subcommand, hide = true)]
@@ -82,6 +85,7 @@ fn main() -> ExitCode {
         Command::BenchPeer(args) => cli::bench::run_peer(args),
         Command::Experiment(args) => cli::experiment::run(args),
         Command::Tolerance(args) => cli::tolerance::run(args),
+        Command::Tune(args) => cli::tune::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

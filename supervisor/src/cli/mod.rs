@@ -30,6 +30,7 @@ pub mod replay;
 pub mod status;
 pub mod stop;
 pub mod tolerance;
+pub mod tune;
 pub mod up;
 
 /// deploy/zenoh/loopback-lowlatency.json5, the transport `demo` and `bench` use by default.

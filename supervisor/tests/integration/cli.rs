@@ -236,3 +236,81 @@ connect = ["tcp/10.0.0.1:7447"]
         assert!(err.lines().all(|l| l.len() < 300), "{err}");
     }
 }
+
+/// A tiny tune writes a configuration that `experiment` accepts and that tracks better than
+/// the shipped gains on the same circle; the JSON names what was tried.
+#[test]
+fn tune_writes_a_configuration_experiment_accepts() {
+    let dir = std::env::temp_dir().join(format!("pantograph-tune-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let tuned = dir.join("tuned.toml");
+    let out = pantograph(&[
+        "tune",
+        "--budget",
+        "4",
+        "--robots",
+        "2",
+        "--circles",
+        "d100um",
+        "--turns",
+        "1.2",
+        "--json",
+        "--out",
+        tuned.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(report["tried"].as_array().map(Vec::len), Some(4));
+    assert!(
+        report["chosen"]["margin"].as_f64().unwrap() >= 1.2,
+        "{report}"
+    );
+    let max = |config: Option<&str>| {
+        let mut args = vec![
+            "experiment",
+            "--no-out",
+            "--json",
+            "--cases",
+            "task-dob",
+            "--circles",
+            "d100um",
+            "--turns",
+            "1.2",
+        ];
+        if let Some(c) = config {
+            args.extend(["--config", c]);
+        }
+        let out = pantograph(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["cases"][0]["max_um"].as_f64().unwrap()
+    };
+    let (shipped, with_tuned) = (max(None), max(tuned.to_str()));
+    assert!(
+        with_tuned < shipped,
+        "tuned {with_tuned} µm, shipped {shipped} µm"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tune_refuses_bad_options_in_one_line() {
+    for (args, field) in [
+        (vec!["tune", "--margin", "0.5"], "--margin"),
+        (vec!["tune", "--turns", "1"], "--turns"),
+        (vec!["tune", "--delays", "5..2"], "5..2"),
+    ] {
+        let out = pantograph(&args);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(field), "{args:?}: {err}");
+    }
+}
