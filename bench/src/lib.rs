@@ -433,7 +433,9 @@ fn plant_steps(deployment: &dyn Deployment) -> Result<Vec<(u64, Instant)>, Strin
 /// The realtime configuration at `rate_hz`: the DOB slowed to 200 rad/s, two steps of
 /// estimate delay and a 6 ms estimate age limit, stable from 1 kHz up.
 pub fn realtime_config(rate_hz: f64) -> Result<Config, String> {
-    let mut config = Config::default_config().map_err(|e| e.to_string())?;
+    // From the paper's gains (ωn = 100 rad/s, velocity filter 314 rad/s): the shipped ones
+    // are tuned for 10 kHz.
+    let mut config = Config::paper_gains().map_err(|e| e.to_string())?;
     config.control.rate_hz = rate_hz;
     config.control.dob_gain_rad_s = 200.0;
     config.control.estimate_delay_steps = 2;

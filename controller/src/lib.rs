@@ -550,7 +550,7 @@ mod tests {
 
     #[test]
     fn unstable_dob_settings_are_refused() {
-        let mut cfg = Config::default_config().unwrap();
+        let mut cfg = Config::paper_gains().unwrap();
         let mut ctl = Controller::from_config(&cfg, Case::TaskPd.mode()).unwrap();
         assert!(matches!(
             ctl.set_gains(f64::NAN, 200.0),

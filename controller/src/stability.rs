@@ -226,9 +226,9 @@ mod tests {
 
     #[test]
     fn check_reports_the_failing_ratio() {
-        let mut control = panto_model::Config::default_config().unwrap().control;
+        let mut control = panto_model::Config::paper_gains().unwrap().control;
         assert!(check(&control).is_ok());
-        // The default 1 kHz variant: one sample of estimate delay leaves no margin.
+        // The paper's gains at 1 kHz: one sample of estimate delay leaves no margin.
         control.rate_hz = 1000.0;
         let err = check(&control).unwrap_err();
         assert!(err.to_string().starts_with("control.rate_hz"), "{err}");

@@ -12,6 +12,9 @@ use serde::{Deserialize, Serialize};
 /// The shipped default configuration, embedded so the binaries run without any file.
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../deploy/robot.toml");
 
+/// deploy/paper-gains.toml: the shipped configuration with the paper's control gains.
+pub const PAPER_GAINS_TOML: &str = include_str!("../../deploy/paper-gains.toml");
+
 /// Link lengths of the five-bar: l0 is the base (A1 to A4), l1 and l4 the proximal links driven
 /// by the motors, l2 and l3 the distal links meeting at the end effector.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -391,6 +394,12 @@ impl Config {
     /// The shipped default (`deploy/robot.toml`).
     pub fn default_config() -> Result<Config, ConfigError> {
         Config::from_toml_str(DEFAULT_CONFIG_TOML, "deploy/robot.toml (embedded)")
+    }
+
+    /// The shipped configuration with the paper's gains (deploy/paper-gains.toml): what the
+    /// paper's figures are reproduced with.
+    pub fn paper_gains() -> Result<Config, ConfigError> {
+        Config::from_toml_str(PAPER_GAINS_TOML, "deploy/paper-gains.toml (embedded)")
     }
 
     /// Reads and validates a configuration file.

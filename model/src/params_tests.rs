@@ -16,9 +16,28 @@ fn default_config_is_valid_and_paper_values() {
     assert_eq!(c.robot.rotor_inertia_kgm2, 4.0e-8);
     assert_eq!(c.robot.torque_constant_nm_per_a, 8.26e-3);
     assert_eq!(c.sensors.counts_per_rev(), 2048);
-    assert_eq!(c.control.dob_gain_rad_s, 628.0);
-    assert_eq!(c.control.velocity_filter_rad_s, 314.0);
     assert_eq!(c.control.rate_hz, 10_000.0);
+    // The paper's gains file is the shipped one but for the control gains.
+    let paper = Config::paper_gains().unwrap();
+    assert_eq!(paper.control.dob_gain_rad_s, 628.0);
+    assert_eq!(paper.control.velocity_filter_rad_s, 314.0);
+    assert_eq!(paper.control.kp_per_s2, 1.0e4);
+    assert_eq!((paper.robot, paper.uncertainty), (c.robot, c.uncertainty));
+    assert_eq!(
+        (paper.sensors, paper.plant, paper.trajectory),
+        (c.sensors, c.plant, c.trajectory)
+    );
+    assert_eq!(
+        ControlParams {
+            kp_per_s2: c.control.kp_per_s2,
+            kv_per_s: c.control.kv_per_s,
+            ik_gain_per_step: c.control.ik_gain_per_step,
+            dob_gain_rad_s: c.control.dob_gain_rad_s,
+            velocity_filter_rad_s: c.control.velocity_filter_rad_s,
+            ..paper.control
+        },
+        c.control
+    );
 }
 
 #[test]
@@ -31,7 +50,7 @@ fn negative_length_names_the_field() {
 
 #[test]
 fn nan_names_the_field() {
-    let text = with_line_replaced("kp_per_s2 = 1.0e4", "kp_per_s2 = nan");
+    let text = with_line_replaced("kp_per_s2 = 6.05e4", "kp_per_s2 = nan");
     let err = Config::from_toml_str(&text, "t.toml").unwrap_err();
     assert!(err.to_string().contains("control.kp_per_s2"), "{err}");
     assert!(err.to_string().contains("finite"), "{err}");

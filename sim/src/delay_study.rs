@@ -18,7 +18,8 @@ use crate::tune::{self, Gains};
 pub struct DelayOptions {
     pub rates_hz: Vec<f64>,
     pub delays: Vec<u32>,
-    /// Candidates per (rate, delay).
+    /// Candidates per delay at the fastest rate; a slower rate gets proportionally more (each
+    /// of its runs has fewer steps), at most ten times as many: the same CPU time per rate.
     pub budget: usize,
     pub robots: usize,
     pub circle: CircleSpec,
@@ -82,7 +83,11 @@ pub fn study(
     let total = options.rates_hz.len() * options.delays.len();
     let mut points = Vec::with_capacity(total);
     let mut joint_space = Vec::new();
+    let fastest = options.rates_hz.iter().copied().fold(0.0, f64::max);
     for &rate_hz in &options.rates_hz {
+        let budget = ((options.budget as f64 * (fastest / rate_hz).clamp(1.0, 10.0)).round()
+            as usize)
+            .max(1);
         let mut at_rate = *config;
         at_rate.control.rate_hz = rate_hz;
         let robots = tune::robots(
@@ -117,10 +122,10 @@ pub fn study(
             let control = here[0].config.control;
             let mut rng = ChaCha8Rng::seed_from_u64(options.seed ^ u64::from(d) ^ rate_hz as u64);
             let mut found: Option<(Gains, f64, f64, f64)> = None;
-            for i in 0..options.budget {
+            for i in 0..budget {
                 let gains = match i {
                     0 => best,
-                    i => tune::candidate(&mut rng, i, options.budget, &best, rate_hz),
+                    i => tune::candidate(&mut rng, i, budget, &best, rate_hz),
                 };
                 let margin = tune::margin(&gains.applied(&control), 4.0);
                 if margin < options.min_margin {

@@ -510,6 +510,51 @@ pub fn tune(
     })
 }
 
+/// How gains do on robots the tuner did not see.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Validation {
+    pub robots: usize,
+    pub seed: u64,
+    /// 95th percentile over the runs of (RMS + max)/2, µm: on the tuning robots, on the new ones.
+    pub tuned_p95_um: f64,
+    pub unseen_p95_um: f64,
+    /// Unseen over tuned.
+    pub ratio: f64,
+}
+
+/// `gains` on `n` fresh robots (drawn with `seed`, unlike the tuning ones) against the tuning
+/// robots of `options`.
+pub fn validate(
+    config: &Config,
+    gains: &Gains,
+    options: &TuneOptions,
+    n: usize,
+    seed: u64,
+) -> Result<Validation, String> {
+    let p95 = |errors: Vec<ErrorSummary>| {
+        crate::tolerance::Spread::of(errors.iter().map(figure).collect()).p95_um
+    };
+    let tuned = robots(
+        config,
+        options.robots.max(1),
+        options.seed,
+        options.tolerance_m,
+    );
+    let unseen = robots(config, n.max(1), seed, options.tolerance_m);
+    let tuned = evaluate(gains, &tuned, &options.circles, options.threads)
+        .ok_or("the gains do not run on the tuning robots")?;
+    let unseen = evaluate(gains, &unseen, &options.circles, options.threads)
+        .ok_or("the gains do not run on a robot they were not tuned on")?;
+    let (tuned_p95_um, unseen_p95_um) = (p95(tuned), p95(unseen));
+    Ok(Validation {
+        robots: n.max(1),
+        seed,
+        tuned_p95_um,
+        unseen_p95_um,
+        ratio: unseen_p95_um / tuned_p95_um.max(1e-9),
+    })
+}
+
 /// The configuration with the chosen gains, checked again before it is written: a candidate
 /// the stability check refuses never reaches a file.
 pub fn tuned_config(config: &Config, gains: &Gains) -> Result<Config, String> {
@@ -523,8 +568,10 @@ pub fn tuned_config(config: &Config, gains: &Gains) -> Result<Config, String> {
 mod tests {
     use super::*;
 
+    /// The paper's gains as the base: a tiny budget beats them (the shipped gains are already
+    /// tuned).
     fn config() -> Config {
-        let mut c = Config::default_config().unwrap();
+        let mut c = Config::paper_gains().unwrap();
         c.trajectory.turns = 1.2;
         c
     }

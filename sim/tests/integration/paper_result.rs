@@ -1,8 +1,9 @@
 //! The paper's result, asserted with margins on the in-process closed loop (SCIENCE.md §8).
 //!
-//! Every run uses the shipped configuration (deploy/robot.toml): nominal links of Table I, the
-//! truth off by Δl = [+0.1, +0.2, −0.3, +0.2, −0.1] mm, link masses +30 %, 2 g of unmodelled
-//! payload and 0.1 mNm of unmodelled Coulomb friction; 10 kHz, estimate delay 1.
+//! Every run uses the shipped robot with the paper's gains (deploy/paper-gains.toml): nominal
+//! links of Table I, the truth off by Δl = [+0.1, +0.2, −0.3, +0.2, −0.1] mm, link masses
+//! +30 %, 2 g of unmodelled payload and 0.1 mNm of unmodelled Coulomb friction; 10 kHz,
+//! estimate delay 1. The last test pins what the shipped (tuned) gains do on the same robot.
 
 // Test helpers outside #[test] functions fail loudly too.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -12,7 +13,7 @@ use panto_model::{Config, Uncertainty};
 use panto_sim::experiment::{run_case, run_case_with, CaseResult, CircleSpec};
 
 fn config() -> Config {
-    let mut c = Config::default_config().expect("shipped config");
+    let mut c = Config::paper_gains().expect("the paper's gains");
     // Two turns keep the suite quick; scoring starts after the first period either way.
     c.trajectory.turns = 2.0;
     c
@@ -189,4 +190,34 @@ fn same_configuration_and_seed_give_bit_identical_trajectories() {
     }
     // The seed drives the PSD noise, so task measurement sees it.
     assert_ne!(trace(&c, Case::TaskDob, 7), trace(&c, Case::TaskDob, 8));
+}
+
+/// The shipped gains (tuned by `pantograph tune` for this robot at 10 kHz) on the shipped
+/// robot: task-dob within 0.2 µm RMS and 0.6 µm max on the 100 µm circle, 1.5 µm max on a
+/// 10 mm circle, 1 µm max on the 100 µm circle with twice the unmodelled friction.
+#[test]
+fn the_shipped_tuned_gains_track_the_100um_circle_within_0p2um_rms() {
+    let mut shipped = Config::default_config().expect("shipped config");
+    shipped.trajectory.turns = 2.0;
+    let r = run(&shipped, Case::TaskDob);
+    assert!(
+        r.error.rms_um <= 0.2 && r.error.max_um <= 0.6,
+        "{:?}",
+        r.error
+    );
+    let wide = run_case(
+        &shipped,
+        Case::TaskDob,
+        &"d10mm".parse().expect("circle"),
+        1,
+    )
+    .expect("run");
+    assert!(wide.error.max_um <= 1.5, "{:?}", wide.error);
+    let mut friction = shipped;
+    friction.uncertainty.extra_coulomb_friction_nm *= 2.0;
+    let r = run(&friction, Case::TaskDob);
+    assert!(r.error.max_um <= 1.0, "{:?}", r.error);
+    // And they beat the paper's on the same robot and noise.
+    let paper = run(&config(), Case::TaskDob);
+    assert!(run(&shipped, Case::TaskDob).error.max_um < paper.error.max_um);
 }

@@ -41,12 +41,16 @@ pub struct Args {
     /// Worker threads (0: every core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// After tuning: the chosen gains on this many robots the tuner did not see (another
+    /// seed), their p95 error against the tuning robots'.
+    #[arg(long, default_value_t = 0, value_name = "ROBOTS")]
+    validate: usize,
     /// Write the configuration with the chosen gains here (TOML).
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
     /// Instead of tuning: the delay study over these estimate delays, e.g. 0..20.
     #[arg(long, value_parser = parse_delays, value_name = "FROM..TO")]
-    delays: Option<Vec<u32>>,
+    delays: Option<Delays>,
     /// Rates of the delay study, comma-separated.
     #[arg(long, value_delimiter = ',', value_parser = parse_frequency_hz, default_values = ["10kHz", "1kHz"])]
     rates: Vec<f64>,
@@ -55,8 +59,12 @@ pub struct Args {
     figure: Option<PathBuf>,
 }
 
+/// The estimate delays of the study, in steps.
+#[derive(Debug, Clone)]
+pub struct Delays(Vec<u32>);
+
 /// `A..B` (inclusive) or one number.
-fn parse_delays(s: &str) -> Result<Vec<u32>, String> {
+fn parse_delays(s: &str) -> Result<Delays, String> {
     let bad = || format!("{s:?}: expected FROM..TO (steps, inclusive), e.g. 0..20");
     let (from, to) = match s.split_once("..") {
         Some((a, b)) => (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?),
@@ -70,11 +78,12 @@ fn parse_delays(s: &str) -> Result<Vec<u32>, String> {
             "{s:?}: FROM must not exceed TO, and TO at most 200 steps"
         ));
     }
-    Ok((from..=to).collect())
+    Ok(Delays((from..=to).collect()))
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut config = args.common.config()?;
+    let configured = args.common.config()?;
+    let mut config = configured;
     if !(args.turns.is_finite() && args.turns > 1.0) {
         bail!(
             "--turns: must be > 1 (the first period is not scored), got {}",
@@ -89,7 +98,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.robots == 0 || args.budget == 0 {
         bail!("--robots and --budget: must be at least 1");
     }
-    if let Some(delays) = &args.delays {
+    if let Some(Delays(delays)) = &args.delays {
         return study(&args, &config, delays);
     }
     let options = TuneOptions {
@@ -105,14 +114,39 @@ pub fn run(args: Args) -> Result<()> {
     let report = tune::tune(&config, &options, &|done, _| bar.set_position(done as u64))
         .map_err(|e| anyhow!(e))?;
     bar.finish_and_clear();
+    let validation = match args.validate {
+        0 => None,
+        n => Some(
+            tune::validate(
+                &config,
+                &report.chosen.gains,
+                &options,
+                n,
+                args.common.seed.wrapping_add(0x5eed),
+            )
+            .map_err(|e| anyhow!(e))?,
+        ),
+    };
     if let Some(path) = &args.out {
-        let tuned = tune::tuned_config(&config, &report.chosen.gains).map_err(|e| anyhow!(e))?;
+        // The configuration as given (its own turns), with the chosen gains.
+        let tuned =
+            tune::tuned_config(&configured, &report.chosen.gains).map_err(|e| anyhow!(e))?;
         std::fs::write(path, toml_of(&tuned)?).with_context(|| path.display().to_string())?;
     }
     if args.common.json {
-        println!("{}", serde_json::to_string(&report)?);
+        println!(
+            "{}",
+            serde_json::json!({ "tune": report, "validation": validation })
+        );
     } else {
         print!("{}", table(&report, &config));
+        if let Some(v) = &validation {
+            println!(
+                "\non {} robots the tuner did not see (seed {}): p95 of (RMS + max)/2 {:.3} µm, \
+                 against {:.3} µm on the tuning robots: ×{:.2}",
+                v.robots, v.seed, v.unseen_p95_um, v.tuned_p95_um, v.ratio
+            );
+        }
         if let Some(path) = &args.out {
             println!(
                 "\nWritten to {}: the configuration with the chosen gains.",

@@ -139,7 +139,7 @@ fn bad_configuration_is_one_line_naming_the_field() {
         "robot.links.l2_m",
     );
     bad_config(
-        |t| t.replacen("kv_per_s = 200.0", "kv_per_s = nan", 1),
+        |t| t.replacen("kv_per_s = 492.0", "kv_per_s = nan", 1),
         "control.kv_per_s",
     );
     bad_config(|t| t.replacen("payload_kg = 0.003", "", 1), "payload_kg");
@@ -155,7 +155,16 @@ fn missing_file_and_unstable_rate_are_refused() {
     let out = pantograph(&["experiment", "--config", "/nonexistent/robot.toml"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/robot.toml"));
-    let out = pantograph(&["experiment", "--rate", "1kHz", "--cases", "task-dob"]);
+    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/paper-gains.toml");
+    let out = pantograph(&[
+        "experiment",
+        "--config",
+        paper,
+        "--rate",
+        "1kHz",
+        "--cases",
+        "task-dob",
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("control.rate_hz"));
 }
@@ -244,8 +253,12 @@ fn tune_writes_a_configuration_experiment_accepts() {
     let dir = std::env::temp_dir().join(format!("pantograph-tune-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let tuned = dir.join("tuned.toml");
+    // From the paper's gains: a tiny budget beats them (the shipped ones are tuned already).
+    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/paper-gains.toml");
     let out = pantograph(&[
         "tune",
+        "--config",
+        paper,
         "--budget",
         "4",
         "--robots",
@@ -264,6 +277,7 @@ fn tune_writes_a_configuration_experiment_accepts() {
         String::from_utf8_lossy(&out.stderr)
     );
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let report = &report["tune"];
     assert_eq!(report["tried"].as_array().map(Vec::len), Some(4));
     assert!(
         report["chosen"]["margin"].as_f64().unwrap() >= 1.2,
@@ -280,10 +294,9 @@ fn tune_writes_a_configuration_experiment_accepts() {
             "d100um",
             "--turns",
             "1.2",
+            "--config",
         ];
-        if let Some(c) = config {
-            args.extend(["--config", c]);
-        }
+        args.push(config.unwrap_or(paper));
         let out = pantograph(&args);
         assert!(
             out.status.success(),
@@ -296,7 +309,7 @@ fn tune_writes_a_configuration_experiment_accepts() {
     let (shipped, with_tuned) = (max(None), max(tuned.to_str()));
     assert!(
         with_tuned < shipped,
-        "tuned {with_tuned} µm, shipped {shipped} µm"
+        "tuned {with_tuned} µm, paper's gains {shipped} µm"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

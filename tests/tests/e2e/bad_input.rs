@@ -4,7 +4,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use panto_protocol::{Node, Stepping};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -18,6 +17,7 @@ use panto_protocol::{
     Estimate, Header, Measurement, Message, ResetRequest, Sensors, TrajectoryCommand,
     TrajectoryRequest, Truth,
 };
+use panto_protocol::{Node, Stepping};
 use panto_sim::experiment::{run_case_with, CircleSpec};
 use panto_supervisor::distributed::run_case;
 

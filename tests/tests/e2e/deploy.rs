@@ -7,13 +7,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use panto_protocol::Node;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use panto_e2e::netns::{self, DelayRelay, Hosts, A_TO_B, A_TO_C};
 use panto_e2e::{binary, deploy_dir, pantograph, skip_or_fail, zenohd, Reaped};
 use panto_model::Config;
+use panto_protocol::Node;
 
 fn scratch(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("panto-deploy-{}-{tag}", std::process::id()));
@@ -262,6 +262,8 @@ fn a_slow_link_to_the_observer_in_realtime_ages_the_estimate_and_the_loop_still_
     // Realtime at 1 kHz: the DOB loop with g = 200 rad/s passes the stability check for an
     // estimate 2 steps late; an estimate older than 6 ms is stale and fades out.
     let mut config = config(8.0);
+    // The paper's PD and velocity filter (the shipped gains are tuned for 10 kHz).
+    config.control = Config::paper_gains().unwrap().control;
     config.control.rate_hz = 1000.0;
     config.control.dob_gain_rad_s = 200.0;
     config.control.estimate_delay_steps = 2;

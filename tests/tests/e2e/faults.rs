@@ -4,7 +4,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use panto_protocol::{Node, Stepping};
 use std::time::{Duration, Instant};
 
 use panto_e2e::stack::{
@@ -13,11 +12,13 @@ use panto_e2e::stack::{
 };
 use panto_model::Config;
 use panto_protocol::{keys, sensor_flags, Command, Sensors, Truth};
+use panto_protocol::{Node, Stepping};
 
 #[test]
 fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stops() {
     let _guard = panto_e2e::alone();
-    let mut config = Config::default_config().unwrap();
+    // 1 kHz with the paper's gains (the shipped ones are tuned for 10 kHz).
+    let mut config = Config::paper_gains().unwrap();
     config.control.rate_hz = 1000.0;
     config.trajectory.turns = 10.0;
     let watchdog = u64::from(config.plant.watchdog_periods);

@@ -4,7 +4,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use panto_protocol::{Node, Stepping};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -13,6 +12,8 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use panto_controller::Case;
 use panto_e2e::{bin_dir, binary, config_file, pantograph, process_exists, Reaped};
+use panto_model::Config;
+use panto_protocol::{Node, Stepping};
 use panto_sim::experiment::{run_case_with, CircleSpec};
 use panto_supervisor::client::Client;
 use panto_supervisor::distributed::run_case;
@@ -365,6 +366,8 @@ fn realtime_mode_ticks_on_deadlines_and_tracks() {
     // 1 kHz: allowed for the PD cases (the DOB loop at 1 kHz with d = 1 is refused). Timing is
     // not asserted here (speed belongs in benchmarks): only that the modes work and report.
     let (mut config, path) = config_file("realtime", 1.5);
+    // The paper's gains: the shipped ones are tuned for 10 kHz.
+    config.control = Config::paper_gains().unwrap().control;
     config.control.rate_hz = 1000.0;
     std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
     let (_up, ep, _) = start_up_with(&path, &["--stepping", "realtime", "--case", "task-pd"]);

@@ -4,7 +4,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use panto_protocol::{Node, Stepping};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -14,6 +13,7 @@ use panto_e2e::stack::{circle_wait, max_error, realtime_dob_config, start, Stack
 use panto_e2e::{pantograph, wait_output};
 use panto_model::Config;
 use panto_protocol::{decode_json, Command as Cmd, Estimate, Header, ResetRequest, Sensors, Truth};
+use panto_protocol::{Node, Stepping};
 
 fn scratch(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("panto-record-{}-{tag}", std::process::id()));
