@@ -13,8 +13,8 @@
 //!
 //! The best candidates are then stressed (PSD noise σ = 1 µm, 3× the unmodelled friction, the
 //! mass ratio at either end of its range, one step more estimate delay). One that does worse
-//! than the base gains under a stress (by more than 10 %), or that the stability check refuses
-//! there while the base gains pass, is fragile and not chosen.
+//! than the paper's gains or the configured ones under a stress (by more than 10 %), or that
+//! the stability check refuses there while they pass, is fragile and not chosen.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -137,13 +137,14 @@ pub struct CircleErrors {
     pub worst_max_um: f64,
 }
 
-/// One stress condition: the chosen and the base gains under it.
+/// One stress condition: the chosen, the configured and the paper's gains under it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Stress {
     pub condition: String,
     /// Mean (RMS + max)/2 over the stressed robots and circles, µm (None: refused there).
     pub chosen_um: Option<f64>,
     pub base_um: Option<f64>,
+    pub paper_um: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -152,9 +153,12 @@ pub struct TuneReport {
     pub estimate_delay_steps: u32,
     pub robots: usize,
     pub base: Trial,
+    /// The paper's gains (deploy/paper-gains.toml) on the same robots, scored alike.
+    pub paper: Trial,
     pub chosen: Trial,
     pub chosen_errors: Vec<CircleErrors>,
     pub base_errors: Vec<CircleErrors>,
+    pub paper_errors: Vec<CircleErrors>,
     pub robustness: Vec<Stress>,
     pub tried: Vec<Trial>,
 }
@@ -379,6 +383,14 @@ pub fn tune(
         score: Some(1.0),
         refused: None,
     };
+    let paper_gains = Gains::of(&Config::paper_gains().map_err(|e| e.to_string())?.control);
+    let paper_errors = evaluate(&paper_gains, &robots, circles, options.threads);
+    let paper = Trial {
+        gains: paper_gains,
+        margin: margin(&paper_gains.applied(&config.control), 4.0),
+        score: paper_errors.as_ref().map(|e| relative(e, &base_errors)),
+        refused: None,
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed ^ 0x6761_696e);
     let mut tried: Vec<(Trial, Option<Vec<ErrorSummary>>)> = Vec::new();
     let mut best = (base_gains, 1.0);
@@ -433,18 +445,14 @@ pub fn tune(
     // The best few, stressed; the first that is not fragile wins (else the base gains).
     let stress_robots = &robots[..robots.len().min(4)];
     let conditions = stresses(config);
-    let base_stress: Vec<Option<f64>> = conditions
-        .iter()
-        .map(|(_, c)| {
-            stressed(
-                &base_gains,
-                c.as_ref(),
-                stress_robots,
-                circles,
-                options.threads,
-            )
-        })
-        .collect();
+    let under_all = |gains: &Gains| -> Vec<Option<f64>> {
+        conditions
+            .iter()
+            .map(|(_, c)| stressed(gains, c.as_ref(), stress_robots, circles, options.threads))
+            .collect()
+    };
+    let base_stress = under_all(&base_gains);
+    let paper_stress = under_all(&paper_gains);
     let mut order: Vec<usize> = (0..tried.len())
         .filter(|&i| tried[i].0.score.is_some_and(|s| s < 1.0))
         .collect();
@@ -455,23 +463,27 @@ pub fn tune(
     let mut chosen: Option<(usize, Vec<Option<f64>>)> = None;
     for &i in order.iter().take(3) {
         let gains = tried[i].0.gains;
-        let under: Vec<Option<f64>> = conditions
-            .iter()
-            .map(|(_, c)| stressed(&gains, c.as_ref(), stress_robots, circles, options.threads))
-            .collect();
+        let under = under_all(&gains);
+        // Fragile where the paper's gains (or the configured ones) are not.
         let fragile =
-            under
-                .iter()
-                .zip(&base_stress)
-                .find_map(|(mine, theirs)| match (mine, theirs) {
-                    (None, Some(_)) => {
-                        Some("refused under a stress the base gains pass".to_string())
-                    }
-                    (Some(m), Some(t)) if *m > 1.1 * t => Some(format!(
-                        "fragile: {m:.3} µm where the base gains give {t:.3} µm"
-                    )),
-                    _ => None,
-                });
+            [
+                ("the paper's", &paper_stress),
+                ("the configured", &base_stress),
+            ]
+            .into_iter()
+            .find_map(|(whose, reference)| {
+                under.iter().zip(reference).zip(&conditions).find_map(
+                    |((mine, theirs), (name, _))| match (mine, theirs) {
+                        (None, Some(_)) => {
+                            Some(format!("refused under {name}, which {whose} gains pass"))
+                        }
+                        (Some(m), Some(t)) if *m > 1.1 * t => Some(format!(
+                            "fragile under {name}: {m:.3} µm where {whose} gains give {t:.3} µm"
+                        )),
+                        _ => None,
+                    },
+                )
+            });
         match fragile {
             Some(why) => tried[i].0.refused = Some(why),
             None => {
@@ -490,11 +502,12 @@ pub fn tune(
     };
     let robustness = conditions
         .iter()
-        .zip(chosen_stress.iter().zip(&base_stress))
-        .map(|((name, _), (mine, theirs))| Stress {
+        .zip(chosen_stress.iter().zip(&base_stress).zip(&paper_stress))
+        .map(|((name, _), ((mine, base), paper))| Stress {
             condition: name.clone(),
             chosen_um: *mine,
-            base_um: *theirs,
+            base_um: *base,
+            paper_um: *paper,
         })
         .collect();
     Ok(TuneReport {
@@ -503,7 +516,9 @@ pub fn tune(
         robots: robots.len(),
         chosen_errors: per_circle(&chosen_errors, circles),
         base_errors: per_circle(&base_errors, circles),
+        paper_errors: paper_errors.map_or_else(Vec::new, |e| per_circle(&e, circles)),
         base,
+        paper,
         chosen,
         robustness,
         tried: tried.into_iter().map(|(t, _)| t).collect(),

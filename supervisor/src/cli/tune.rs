@@ -200,6 +200,10 @@ pub fn table(r: &TuneReport, config: &Config) -> String {
         r.base.margin,
         r.base.score,
     );
+    if r.paper.gains != r.base.gains {
+        let p = &r.paper;
+        gains_row(&mut out, "paper", &p.gains, p.margin, p.score);
+    }
     gains_row(
         &mut out,
         "chosen",
@@ -226,8 +230,14 @@ pub fn table(r: &TuneReport, config: &Config) -> String {
         "\n{:<8} {:<10} {:>12} {:>12} {:>13}",
         "circle", "gains", "mean rms µm", "mean max µm", "worst max µm"
     );
-    for (c, b) in r.chosen_errors.iter().zip(&r.base_errors) {
-        for (label, e) in [("configured", b), ("chosen", c)] {
+    let paper = r.paper.gains != r.base.gains;
+    for (i, (c, b)) in r.chosen_errors.iter().zip(&r.base_errors).enumerate() {
+        let mut rows = vec![("configured", b)];
+        if let Some(p) = r.paper_errors.get(i).filter(|_| paper) {
+            rows.push(("paper", p));
+        }
+        rows.push(("chosen", c));
+        for (label, e) in rows {
             let _ = writeln!(
                 out,
                 "{:<8} {label:<10} {:>12.3} {:>12.3} {:>13.3}",
@@ -244,10 +254,11 @@ pub fn table(r: &TuneReport, config: &Config) -> String {
     for s in &r.robustness {
         let _ = writeln!(
             out,
-            "  {:<28} chosen {:>9}  configured {:>9}",
+            "  {:<28} chosen {:>9}  configured {:>9}  paper {:>9}",
             s.condition,
             um(s.chosen_um),
-            um(s.base_um)
+            um(s.base_um),
+            um(s.paper_um)
         );
     }
     let k = r.chosen.gains;
