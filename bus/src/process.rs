@@ -134,12 +134,21 @@ pub fn wait_until<T>(within: Duration, mut ready: impl FnMut() -> Option<T>) -> 
 /// the local port of any outgoing connection, and with a dozen nodes dialling each other on
 /// two cores that happens. Falls back to port 0 when no such port is free.
 pub fn free_endpoint() -> std::io::Result<String> {
+    // Ports handed out by this process: a node started a moment ago may not have bound its
+    // port yet, and drawing it again would start two listeners on one port (with fifty
+    // endpoints, as the bench's scale part draws, that happened).
+    static GIVEN: std::sync::Mutex<std::collections::BTreeSet<u16>> =
+        std::sync::Mutex::new(std::collections::BTreeSet::new());
     let (low, high) = (10_000u16, ephemeral_low().max(10_001));
     let mut state = port_seed();
     for _ in 0..64 {
         state = splitmix64(state);
         let port = low + (state % u64::from(high - low)) as u16;
-        if TcpListener::bind(("127.0.0.1", port)).is_ok() {
+        let mut given = GIVEN
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if !given.contains(&port) && TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            given.insert(port);
             return Ok(format!("tcp/127.0.0.1:{port}"));
         }
     }
@@ -192,7 +201,7 @@ mod tests {
             assert!((10_000..ephemeral_low()).contains(&port), "{ep}");
             ports.insert(port);
         }
-        assert!(ports.len() > 15, "drawn at random: {ports:?}");
+        assert_eq!(ports.len(), 20, "never the same port twice: {ports:?}");
     }
 
     #[test]
