@@ -99,6 +99,39 @@ pub enum StartError {
     },
 }
 
+/// What every node program does around its loop: checks the robot id, `prepare`s (loads the
+/// configuration), opens the session from the flags, runs `node` until SIGINT/SIGTERM and closes
+/// the session. Any error is one line `<program>: error: …` on stderr and exit code 1.
+pub fn run_program<C, E: std::fmt::Display>(
+    program: &str,
+    args: &NodeArgs,
+    prepare: impl FnOnce() -> Result<C, E>,
+    node: impl FnOnce(&crate::Bus, C, &AtomicBool) -> Result<(), E>,
+) -> std::process::ExitCode {
+    let fail = |e: &dyn std::fmt::Display| {
+        eprintln!("{program}: error: {e:#}");
+        std::process::ExitCode::FAILURE
+    };
+    if let Err(e) = panto_protocol::keys::validate_robot_id(&args.robot) {
+        return fail(&e);
+    }
+    let prepared = match prepare() {
+        Ok(prepared) => prepared,
+        Err(e) => return fail(&e),
+    };
+    let (bus, shutdown) = match open_session(args) {
+        Ok(opened) => opened,
+        Err(e) => return fail(&e),
+    };
+    if let Err(e) = node(&bus, prepared, &shutdown) {
+        return fail(&e);
+    }
+    match bus.close() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => fail(&e),
+    }
+}
+
 /// Opens the node's session, then installs the shutdown flag (and `--exit-with-parent`).
 /// The handlers come after the session on purpose: a client still waiting for its router
 /// (the deploy configs retry forever) dies of SIGTERM like any program.

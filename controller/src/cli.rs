@@ -33,28 +33,13 @@ fn parse_case(s: &str) -> Result<Mode, String> {
 
 /// Runs the node with `args` until SIGINT/SIGTERM; an error is one line on stderr.
 pub fn main(args: Args) -> ExitCode {
-    match try_main(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("controller: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
-}
-
-fn try_main(args: Args) -> Result<()> {
-    panto_protocol::keys::validate_robot_id(&args.node.robot)?;
-    let config = Config::load_or_default(args.node.config.as_deref())?;
-    let (bus, shutdown) = panto_bus::node::open_session(&args.node)?;
-    crate::node::run(
-        &bus,
-        &config,
-        &args.node.robot,
-        args.node.stepping,
-        args.case,
-        !args.allow_second_controller,
-        &shutdown,
-    )?;
-    bus.close()?;
-    Ok(())
+    let load = || Config::load_or_default(args.node.config.as_deref()).map_err(anyhow::Error::from);
+    panto_bus::node::run_program("controller", &args.node, load, |bus, config, shutdown| {
+        let exclusive = !args.allow_second_controller;
+        let (robot, stepping) = (&args.node.robot, args.node.stepping);
+        crate::node::run(
+            bus, &config, robot, stepping, args.case, exclusive, shutdown,
+        )
+        .map_err(anyhow::Error::from)
+    })
 }

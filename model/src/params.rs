@@ -524,7 +524,3 @@ impl Config {
         Ok(())
     }
 }
-
-#[cfg(test)]
-#[path = "params_tests.rs"]
-mod tests;

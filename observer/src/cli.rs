@@ -4,7 +4,6 @@
 
 use std::process::ExitCode;
 
-use anyhow::Result;
 use clap::Parser;
 use panto_bus::node::NodeArgs;
 use panto_model::Config;
@@ -19,26 +18,9 @@ pub struct Args {
 
 /// Runs the node with `args` until SIGINT/SIGTERM; an error is one line on stderr.
 pub fn main(args: Args) -> ExitCode {
-    match try_main(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("observer: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
-}
-
-fn try_main(args: Args) -> Result<()> {
-    panto_protocol::keys::validate_robot_id(&args.node.robot)?;
-    let config = Config::load_or_default(args.node.config.as_deref())?;
-    let (bus, shutdown) = panto_bus::node::open_session(&args.node)?;
-    crate::node::run(
-        &bus,
-        &config,
-        &args.node.robot,
-        args.node.stepping,
-        &shutdown,
-    )?;
-    bus.close()?;
-    Ok(())
+    let load = || Config::load_or_default(args.node.config.as_deref()).map_err(anyhow::Error::from);
+    panto_bus::node::run_program("observer", &args.node, load, |bus, config, shutdown| {
+        crate::node::run(bus, &config, &args.node.robot, args.node.stepping, shutdown)
+            .map_err(anyhow::Error::from)
+    })
 }

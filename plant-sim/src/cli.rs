@@ -5,7 +5,6 @@
 use std::process::ExitCode;
 
 use crate::node::{run, PlantNodeOptions};
-use anyhow::Result;
 use clap::Parser;
 use panto_bus::node::NodeArgs;
 use panto_model::units::parse_point_m;
@@ -27,27 +26,15 @@ pub struct Args {
 
 /// Runs the node with `args` until SIGINT/SIGTERM; an error is one line on stderr.
 pub fn main(args: Args) -> ExitCode {
-    match try_main(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("plant-sim: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
-}
-
-fn try_main(args: Args) -> Result<()> {
-    panto_protocol::keys::validate_robot_id(&args.node.robot)?;
-    let config = Config::load_or_default(args.node.config.as_deref())?;
-    let (bus, shutdown) = panto_bus::node::open_session(&args.node)?;
-    let options = PlantNodeOptions {
-        start_position_m: args.start.unwrap_or(config.trajectory.center_m),
-        config,
-        robot: args.node.robot.clone(),
-        stepping: args.node.stepping,
-        seed: args.seed,
-    };
-    run(&bus, &options, &shutdown)?;
-    bus.close()?;
-    Ok(())
+    let load = || Config::load_or_default(args.node.config.as_deref()).map_err(anyhow::Error::from);
+    panto_bus::node::run_program("plant-sim", &args.node, load, |bus, config, shutdown| {
+        let options = PlantNodeOptions {
+            start_position_m: args.start.unwrap_or(config.trajectory.center_m),
+            config,
+            robot: args.node.robot.clone(),
+            stepping: args.node.stepping,
+            seed: args.seed,
+        };
+        run(bus, &options, shutdown).map_err(anyhow::Error::from)
+    })
 }

@@ -384,7 +384,11 @@ pub fn tune(
         refused: None,
     };
     let paper_gains = Gains::of(&Config::paper_gains().map_err(|e| e.to_string())?.control);
-    let paper_errors = evaluate(&paper_gains, &robots, circles, options.threads);
+    // Tuning from the paper's gains: they are the base, not run twice.
+    let paper_errors = match paper_gains == base_gains {
+        true => Some(base_errors.clone()),
+        false => evaluate(&paper_gains, &robots, circles, options.threads),
+    };
     let paper = Trial {
         gains: paper_gains,
         margin: margin(&paper_gains.applied(&config.control), 4.0),
@@ -452,7 +456,10 @@ pub fn tune(
             .collect()
     };
     let base_stress = under_all(&base_gains);
-    let paper_stress = under_all(&paper_gains);
+    let paper_stress = match paper_gains == base_gains {
+        true => base_stress.clone(),
+        false => under_all(&paper_gains),
+    };
     let mut order: Vec<usize> = (0..tried.len())
         .filter(|&i| tried[i].0.score.is_some_and(|s| s < 1.0))
         .collect();
@@ -578,7 +585,3 @@ pub fn tuned_config(config: &Config, gains: &Gains) -> Result<Config, String> {
     stability::check(&tuned.control).map_err(|e| e.to_string())?;
     Ok(tuned)
 }
-
-#[cfg(test)]
-#[path = "tune_tests.rs"]
-mod tests;

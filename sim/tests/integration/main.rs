@@ -3,3 +3,4 @@
 
 mod paper_result;
 mod tolerance;
+mod tune;

@@ -1,5 +1,10 @@
 //! Tests of the configuration: loading, validation and its one-line errors.
-use super::*;
+// Test helpers outside #[test] functions fail loudly too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+
+use panto_model::params::*;
 
 fn with_line_replaced(from: &str, to: &str) -> String {
     assert!(

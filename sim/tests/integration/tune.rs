@@ -1,6 +1,11 @@
 //! Tests of the tuner on tiny budgets.
 
-use super::*;
+// Test helpers outside #[test] functions fail loudly too.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use panto_controller::stability;
+use panto_model::{Config, ControlParams};
+use panto_sim::tune::*;
 
 /// The paper's gains as the base: a tiny budget beats them (the shipped gains are already
 /// tuned).
