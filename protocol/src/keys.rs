@@ -77,6 +77,12 @@ pub fn reset(robot: &str, node: Node) -> String {
     format!("panto/{robot}/{node}/reset")
 }
 
+/// A channel of the live view (`pantograph view`) that no node publishes, e.g. `error`:
+/// `panto/<robot>/view/<channel>`. Only the viewer's WebSocket carries it, under this name.
+pub fn view(robot: &str, channel: &str) -> String {
+    format!("panto/{robot}/view/{channel}")
+}
+
 /// Liveliness token of one node.
 pub fn alive(robot: &str, node: Node) -> String {
     format!("panto/{robot}/alive/{node}")

@@ -80,7 +80,7 @@ pub struct ConfigReply {
     pub estimate_delay_steps: u32,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum MotionState {
     /// No trajectory: zero current (in lockstep the plant waits).
@@ -93,7 +93,7 @@ pub enum MotionState {
 }
 
 /// Reply of `panto/<robot>/controller/status`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ControllerStatus {
     pub header: Header,
     pub measurement: Measurement,

@@ -13,7 +13,8 @@
 //! - [`launcher`] and [`manifest`]: starting nodes on this machine, or this host's share of a
 //!   multi-host deployment; [`supervise`]: keeping them running (tokio);
 //! - [`recorder`]: the live recorder on the bus;
-//! - [`bench_stack`]: the deployments `pantograph bench` measures.
+//! - [`bench_stack`]: the deployments `pantograph bench` measures;
+//! - [`view`]: the live view for Foxglove and Lichtblick (`pantograph view`).
 
 pub mod bench_stack;
 pub mod client;
@@ -23,3 +24,4 @@ pub mod launcher;
 pub mod manifest;
 pub mod recorder;
 pub mod supervise;
+pub mod view;

@@ -43,6 +43,10 @@ enum Command {
     /// Feed a recording's Sensors and Estimates to a controller in-process and check that it
     /// gives the recorded Commands bit for bit.
     Replay(cli::replay::Args),
+    /// Serve a running robot live to Foxglove or Lichtblick (Foxglove WebSocket protocol):
+    /// its streams, the error against the reference, the linkage; gains, mode and DOB as
+    /// parameters, circle, hold and stop as services.
+    View(cli::view::Args),
     /// Draw a recording's last circle: reference vs actual path (µm around the centre), error,
     /// torques and disturbance estimate.
     Plot(cli::plot::Args),
@@ -81,6 +85,7 @@ fn main() -> ExitCode {
         Command::Record(args) => cli::record::run(args),
         Command::Replay(args) => cli::replay::run(args),
         Command::Plot(args) => cli::plot::run(args),
+        Command::View(args) => cli::view::run(args),
         Command::Bench(args) => cli::bench::run(args),
         Command::BenchPeer(args) => cli::bench::run_peer(args),
         Command::Experiment(args) => cli::experiment::run(args),

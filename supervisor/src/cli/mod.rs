@@ -32,6 +32,7 @@ pub mod stop;
 pub mod tolerance;
 pub mod tune;
 pub mod up;
+pub mod view;
 
 /// deploy/zenoh/loopback-lowlatency.json5, the transport `demo` and `bench` use by default.
 pub const LOOPBACK_LOWLATENCY: &str =

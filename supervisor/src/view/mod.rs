@@ -1,0 +1,570 @@
+//! The live view (`pantograph view`): a bridge from one robot's streams on the bus to the
+//! Foxglove WebSocket protocol, served by the official `foxglove` crate, so Foxglove or
+//! Lichtblick show a running stack and change it.
+//!
+//! - The streams keep the recordings' channel names and JSON schemas ([`Stream`]), so one
+//!   layout opens a recording and a live run; the view adds `panto/<robot>/view/*`: `error`
+//!   and `reference` ([`core`]), `controller` (the controller's status, DOB weight included,
+//!   polled at 10 Hz), `stats` (the bridge's own, 1 Hz) and `linkage` (a `foxglove.SceneUpdate`).
+//! - Zenoh's receive thread only copies each sample into a bounded queue (full: dropped and
+//!   counted, never waited on); one thread runs the [`core::ViewCore`] and hands frames to the
+//!   server, whose per-viewer queue drops the oldest when a viewer stops reading. Nothing the
+//!   viewer does reaches back to the plant's loop.
+//! - The controller's gains, measurement and DOB switch are parameters, and circle, hold and
+//!   stop are services ([`controls`]); each goes through the controller's queryable and its
+//!   validation, and a refusal comes back to the viewer as an error status.
+
+pub mod controls;
+pub mod core;
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, TrySendError};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use foxglove::messages::{
+    line_primitive, Color, LinePrimitive, Point3, Pose, Quaternion, SceneEntity, SceneUpdate,
+    SpherePrimitive, Vector3,
+};
+use foxglove::websocket::service::{Service, ServiceSchema};
+use foxglove::websocket::{
+    AnyClient, Capability, GetParametersResponder, Parameter, ParameterHandler,
+    SetParametersResponder,
+};
+use foxglove::{
+    Channel, ChannelBuilder, Context, RawChannel, Schema, WebSocketServer, WebSocketServerHandle,
+};
+use panto_bus::{BusError, RateLimit, RawSample, RawSubscriber};
+use panto_model::Links;
+use panto_protocol::{encode_json, keys};
+use panto_recording::recording::Stream;
+
+use self::core::{Frame, Linkage, Rate, ReferencePoint, TrackingError, ViewCore, ViewStats};
+use crate::client::Client;
+
+/// Samples queued between zenoh's receive thread and the view: a second of every stream at
+/// 10 kHz.
+pub const QUEUE_DEPTH: usize = 50_000;
+/// How often the controller's status is asked for (its DOB weight, motion and time).
+const STATUS_PERIOD: Duration = Duration::from_millis(100);
+/// How often the bridge's own stats go out.
+const STATS_PERIOD: Duration = Duration::from_secs(1);
+
+#[derive(Debug, thiserror::Error)]
+pub enum ViewError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("serving the view on {listen}: {what}")]
+    Server { listen: String, what: String },
+}
+
+/// What `pantograph view` serves.
+#[derive(Debug, Clone)]
+pub struct ViewOptions {
+    /// Where the WebSocket server listens (port 0: any free port).
+    pub host: String,
+    pub port: u16,
+    pub rate: Rate,
+    /// The robot's links, for drawing the linkage.
+    pub links: Links,
+    /// The control period, until the controller's start event gives it.
+    pub period_s: f64,
+}
+
+/// A view being served.
+pub struct View {
+    addr: SocketAddr,
+    server: Arc<OnceLock<WebSocketServerHandle>>,
+    subscriber: Option<RawSubscriber>,
+    stopping: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+    stats: Arc<Mutex<ViewStats>>,
+}
+
+/// The channels a viewer is offered, by topic.
+struct Channels {
+    json: BTreeMap<String, Arc<RawChannel>>,
+    linkage: Channel<SceneUpdate>,
+}
+
+fn json_channel(
+    ctx: &Arc<Context>,
+    topic: String,
+    name: &str,
+    schema: Vec<u8>,
+) -> Result<Arc<RawChannel>, String> {
+    ChannelBuilder::new(topic)
+        .context(ctx)
+        .message_encoding("json")
+        .schema(Schema::new(name, "jsonschema", schema))
+        .build_raw()
+        .map_err(|e| e.to_string())
+}
+
+fn schema_of<T: schemars::JsonSchema>() -> Vec<u8> {
+    serde_json::to_vec(&schemars::schema_for!(T)).unwrap_or_default()
+}
+
+impl Channels {
+    fn new(ctx: &Arc<Context>, robot: &str) -> Result<Channels, String> {
+        let mut json = BTreeMap::new();
+        for stream in Stream::ALL {
+            let topic = stream.key(robot);
+            let channel =
+                json_channel(ctx, topic.clone(), stream.type_name(), stream.json_schema())?;
+            json.insert(topic, channel);
+        }
+        for (channel, name, schema) in [
+            (
+                "error",
+                "panto.view.TrackingError",
+                schema_of::<TrackingError>(),
+            ),
+            (
+                "reference",
+                "panto.view.ReferencePoint",
+                schema_of::<ReferencePoint>(),
+            ),
+            (
+                "controller",
+                "panto.ControllerStatus",
+                schema_of::<panto_protocol::ControllerStatus>(),
+            ),
+            ("stats", "panto.view.ViewStats", schema_of::<ViewStats>()),
+        ] {
+            let topic = keys::view(robot, channel);
+            json.insert(topic.clone(), json_channel(ctx, topic, name, schema)?);
+        }
+        let linkage = ChannelBuilder::new(keys::view(robot, "linkage"))
+            .context(ctx)
+            .build::<SceneUpdate>();
+        Ok(Channels { json, linkage })
+    }
+
+    fn log(&self, frame: &Frame) {
+        match frame {
+            Frame::Json { topic, json, .. } => {
+                if let Some(channel) = self.json.get(topic) {
+                    channel.log(json);
+                }
+            }
+            Frame::Linkage(l) => {
+                if self.linkage.has_sinks() {
+                    self.linkage.log(&scene(l));
+                }
+            }
+        }
+    }
+}
+
+fn point(p: [f64; 2]) -> Point3 {
+    Point3 {
+        x: p[0],
+        y: p[1],
+        z: 0.0,
+    }
+}
+
+fn ball(p: [f64; 2], diameter_m: f64, color: Color) -> SpherePrimitive {
+    SpherePrimitive {
+        pose: Some(Pose {
+            position: Some(Vector3 {
+                x: p[0],
+                y: p[1],
+                z: 0.0,
+            }),
+            orientation: Some(Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            }),
+        }),
+        size: Some(Vector3 {
+            x: diameter_m,
+            y: diameter_m,
+            z: diameter_m,
+        }),
+        color: Some(color),
+    }
+}
+
+/// The linkage as a scene in frame `pantograph` (metres): the five links as one line strip
+/// (base 1, elbow 1, end effector, elbow 4, base 4), the joints as spheres, the reference red.
+fn scene(l: &Linkage) -> SceneUpdate {
+    let grey = Color {
+        r: 0.6,
+        g: 0.6,
+        b: 0.65,
+        a: 1.0,
+    };
+    let mut spheres: Vec<SpherePrimitive> = l
+        .bases_m
+        .iter()
+        .chain(&l.elbows_m)
+        .map(|p| ball(*p, 0.003, grey.clone()))
+        .collect();
+    spheres.push(ball(
+        l.end_effector_m,
+        0.002,
+        Color {
+            r: 0.2,
+            g: 0.5,
+            b: 1.0,
+            a: 1.0,
+        },
+    ));
+    if let Some(r) = l.reference_m {
+        spheres.push(ball(
+            r,
+            0.0015,
+            Color {
+                r: 1.0,
+                g: 0.2,
+                b: 0.2,
+                a: 1.0,
+            },
+        ));
+    }
+    let strip = [
+        l.bases_m[0],
+        l.elbows_m[0],
+        l.end_effector_m,
+        l.elbows_m[1],
+        l.bases_m[1],
+    ];
+    SceneUpdate {
+        deletions: vec![],
+        entities: vec![SceneEntity {
+            frame_id: "pantograph".into(),
+            id: "linkage".into(),
+            frame_locked: true,
+            lines: vec![LinePrimitive {
+                r#type: line_primitive::Type::LineStrip as i32,
+                pose: None,
+                thickness: 0.001,
+                scale_invariant: false,
+                points: strip.into_iter().map(point).collect(),
+                color: Some(grey),
+                colors: vec![],
+                indices: vec![],
+            }],
+            spheres,
+            ..Default::default()
+        }],
+    }
+}
+
+/// The controller's configuration as Foxglove parameters, read and set through its config
+/// queryable on a blocking thread (the server's callbacks must not block).
+struct ControllerParameters {
+    client: Arc<Client>,
+    server: Arc<OnceLock<WebSocketServerHandle>>,
+}
+
+impl ParameterHandler for ControllerParameters {
+    fn get(
+        &self,
+        _viewer: AnyClient,
+        names: Vec<String>,
+        _request_id: Option<String>,
+        responder: GetParametersResponder,
+    ) {
+        let client = Arc::clone(&self.client);
+        tokio::task::spawn_blocking(move || match client.config(controls::unchanged()) {
+            Ok(reply) => {
+                responder.respond(controls::named(controls::parameters_of(&reply), &names))
+            }
+            Err(e) => {
+                responder.client().send_error(format!("parameters: {e}"));
+                responder.respond(vec![]);
+            }
+        });
+    }
+
+    fn set(
+        &self,
+        _viewer: AnyClient,
+        parameters: Vec<Parameter>,
+        _request_id: Option<String>,
+        responder: SetParametersResponder,
+    ) {
+        let client = Arc::clone(&self.client);
+        let server = Arc::clone(&self.server);
+        tokio::task::spawn_blocking(move || {
+            let viewer = responder.client();
+            // What to send back when nothing changed: the values as they are.
+            let current = |client: &Client| {
+                client
+                    .config(controls::unchanged())
+                    .map(|r| controls::parameters_of(&r))
+                    .unwrap_or_default()
+            };
+            let request = match controls::request_of(&parameters) {
+                Ok(r) => r,
+                Err(e) => {
+                    tracing::warn!("view: parameters refused: {e}");
+                    viewer.send_error(format!("refused: {e}"));
+                    return responder.respond(current(&client));
+                }
+            };
+            match client.config(request) {
+                Ok(reply) if reply.accepted => {
+                    let values = controls::parameters_of(&reply);
+                    if let Some(server) = server.get() {
+                        server.publish_parameter_values(values.clone());
+                    }
+                    responder.respond(values);
+                }
+                Ok(reply) => {
+                    tracing::warn!(
+                        "view: the controller refused {parameters:?}: {}",
+                        reply.reason
+                    );
+                    viewer.send_error(format!("refused by the controller: {}", reply.reason));
+                    responder.respond(controls::parameters_of(&reply));
+                }
+                Err(e) => {
+                    viewer.send_error(format!("parameters: {e}"));
+                    responder.respond(vec![]);
+                }
+            }
+        });
+    }
+}
+
+/// The circle, hold and stop services, each a trajectory request to the controller.
+fn services(client: &Arc<Client>) -> Vec<Service> {
+    let request_schema = |name: &str, schema: Vec<u8>| {
+        ServiceSchema::new(format!("panto.view.{name}")).with_request(
+            "json",
+            Schema::new(format!("panto.view.{name}Call"), "jsonschema", schema),
+        )
+    };
+    [
+        (
+            "circle",
+            request_schema("Circle", schema_of::<controls::CircleCall>()),
+        ),
+        (
+            "hold",
+            request_schema("Hold", schema_of::<controls::HoldCall>()),
+        ),
+        (
+            "stop",
+            request_schema("Stop", schema_of::<controls::StopCall>()),
+        ),
+    ]
+    .into_iter()
+    .map(|(name, schema)| {
+        let client = Arc::clone(client);
+        Service::builder(name, schema).blocking_handler_fn(move |request| {
+            let command = controls::service_command(request.service_name(), request.payload())
+                .map_err(|e| e.to_string())?;
+            let ack = client.trajectory(command).map_err(|e| e.to_string())?;
+            if !ack.accepted {
+                tracing::warn!("view: {} refused: {}", request.service_name(), ack.reason);
+                return Err(format!("refused by the controller: {}", ack.reason));
+            }
+            Ok::<_, String>(br#"{"accepted":true}"#.to_vec())
+        })
+    })
+    .collect()
+}
+
+impl View {
+    /// Serves `client`'s robot on `options.host:port`, on `runtime`; returns once the server
+    /// listens and the robot's streams are subscribed.
+    pub fn start(
+        client: Client,
+        options: &ViewOptions,
+        runtime: &tokio::runtime::Handle,
+    ) -> Result<View, ViewError> {
+        let listen = format!("{}:{}", options.host, options.port);
+        let server_error = |what: String| ViewError::Server {
+            listen: listen.clone(),
+            what,
+        };
+        let client = Arc::new(client);
+        let robot = client.robot.clone();
+        let ctx = Context::new();
+        let channels = Channels::new(&ctx, &robot).map_err(server_error)?;
+        let server_slot = Arc::new(OnceLock::new());
+        let handle = WebSocketServer::new()
+            .name(format!("pantograph {robot}"))
+            .bind(options.host.clone(), options.port)
+            .context(&ctx)
+            .tokio_runtime(runtime)
+            .capabilities([Capability::Parameters])
+            .supported_encodings(["json"])
+            .parameter_handler(Arc::new(ControllerParameters {
+                client: Arc::clone(&client),
+                server: Arc::clone(&server_slot),
+            }))
+            .services(services(&client))
+            .start_blocking()
+            .map_err(|e| server_error(e.to_string()))?;
+        let addr = SocketAddr::new(
+            options.host.parse().unwrap_or([127, 0, 0, 1].into()),
+            handle.port(),
+        );
+        let _ = server_slot.set(handle);
+
+        let (tx, rx) = sync_channel::<RawSample>(QUEUE_DEPTH);
+        let dropped = Arc::new(AtomicU64::new(0));
+        let drops = Arc::clone(&dropped);
+        let subscriber = client
+            .bus
+            .subscribe_raw(&keys::all(&robot), move |sample| {
+                if let Err(TrySendError::Full(_)) = tx.try_send(sample) {
+                    drops.fetch_add(1, Ordering::Relaxed);
+                }
+            })?;
+        let stopping = Arc::new(AtomicBool::new(false));
+        let stats = Arc::new(Mutex::new(ViewStats::default()));
+        let core = ViewCore::new(&robot, options.links, options.period_s, options.rate);
+        let pump = Pump {
+            core,
+            channels,
+            rx,
+            dropped,
+            stats: Arc::clone(&stats),
+            stopping: Arc::clone(&stopping),
+            server: Arc::clone(&server_slot),
+            stats_topic: keys::view(&robot, "stats"),
+        };
+        let controller_topic = keys::view(&robot, "controller");
+        let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
+            std::thread::Builder::new()
+                .name(name.into())
+                .spawn(f)
+                .map_err(|e| server_error(format!("starting the {name} thread: {e}")))
+        };
+        let status_channel = pump.channels.json.get(&controller_topic).cloned();
+        let poll_stop = Arc::clone(&stopping);
+        let mut status_client = client.for_robot(&robot);
+        status_client.timeout = STATUS_PERIOD * 5;
+        let threads = vec![
+            spawn("view", Box::new(move || pump.run()))?,
+            spawn(
+                "view-status",
+                Box::new(move || poll_status(&status_client, status_channel, &poll_stop)),
+            )?,
+        ];
+        Ok(View {
+            addr,
+            server: server_slot,
+            subscriber: Some(subscriber),
+            stopping,
+            threads,
+            stats,
+        })
+    }
+
+    /// Where viewers connect.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The bridge's stats as of its last second.
+    pub fn stats(&self) -> ViewStats {
+        self.stats.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    /// Stops serving; returns the final stats.
+    pub fn stop(mut self) -> ViewStats {
+        self.subscriber.take();
+        self.stopping.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        if let Some(server) = Arc::into_inner(self.server).and_then(OnceLock::into_inner) {
+            let _ = server.stop();
+        }
+        self.stats.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+}
+
+/// The view's one thread of work: samples from the queue through the core to the server.
+struct Pump {
+    core: ViewCore,
+    channels: Channels,
+    rx: Receiver<RawSample>,
+    dropped: Arc<AtomicU64>,
+    stats: Arc<Mutex<ViewStats>>,
+    stopping: Arc<AtomicBool>,
+    server: Arc<OnceLock<WebSocketServerHandle>>,
+    stats_topic: String,
+}
+
+impl Pump {
+    fn run(mut self) {
+        let mut frames = Vec::new();
+        let mut warn = RateLimit::new();
+        let mut next_stats = Instant::now() + STATS_PERIOD;
+        while !self.stopping.load(Ordering::Relaxed) {
+            match self.rx.recv_timeout(Duration::from_millis(50)) {
+                Ok(sample) => {
+                    if let Err(e) = self.core.push(&sample.key, &sample.payload, &mut frames) {
+                        if let Some(n) = warn.allow() {
+                            tracing::warn!("view: {}: {e} ({n} malformed so far)", sample.key);
+                        }
+                    }
+                    for frame in frames.drain(..) {
+                        self.channels.log(&frame);
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+            if Instant::now() >= next_stats {
+                next_stats += STATS_PERIOD;
+                self.publish_stats();
+            }
+        }
+        self.publish_stats();
+    }
+
+    fn publish_stats(&mut self) {
+        let viewers = self.server.get().map_or(0, |s| s.client_count() as u64);
+        let stats = self.core.stats_mut();
+        stats.queue_dropped = self.dropped.load(Ordering::Relaxed);
+        stats.viewers = viewers;
+        let snapshot = stats.clone();
+        if let Some(channel) = self.channels.json.get(&self.stats_topic) {
+            channel.log(&serde_json::to_vec(&snapshot).unwrap_or_default());
+        }
+        if let Ok(mut shared) = self.stats.lock() {
+            *shared = snapshot;
+        }
+    }
+}
+
+/// The controller's status on `panto/<robot>/view/controller`, while a viewer subscribes.
+fn poll_status(client: &Client, channel: Option<Arc<RawChannel>>, stopping: &AtomicBool) {
+    let Some(channel) = channel else { return };
+    let mut next = Instant::now();
+    let mut warn = RateLimit::new();
+    while !stopping.load(Ordering::Relaxed) {
+        if channel.has_sinks() {
+            match client.controller_status() {
+                Ok(status) => channel.log(&encode_json(&status)),
+                Err(e) => {
+                    if let Some(n) = warn.allow() {
+                        tracing::warn!("view: controller status: {e} ({n} so far)");
+                    }
+                }
+            }
+        }
+        next += STATUS_PERIOD;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+    }
+}
