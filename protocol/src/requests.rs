@@ -66,6 +66,19 @@ pub struct ConfigRequest {
     pub kv_per_s: Option<f64>,
 }
 
+impl ConfigRequest {
+    /// A request that changes nothing (every field None): it only reads the configuration.
+    pub fn unchanged() -> ConfigRequest {
+        ConfigRequest {
+            header: Header::new(0, 0),
+            measurement: None,
+            dob: None,
+            kp_per_s2: None,
+            kv_per_s: None,
+        }
+    }
+}
+
 /// The controller's configuration after a [`ConfigRequest`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ConfigReply {

@@ -34,6 +34,8 @@ pub struct Snapshot {
     pub stats: Vec<NodeStats>,
     /// The controller's state, when it is alive.
     pub controller: Option<ControllerStatus>,
+    /// The controller's configuration (mode and gains), when it is alive.
+    pub config: Option<ConfigReply>,
 }
 
 /// A session on the bus, speaking for one robot.
@@ -136,8 +138,9 @@ impl Client {
                 }
             }
         };
+        let controller_alive = alive.contains(&Node::Controller);
         let status = async {
-            match alive.contains(&Node::Controller) {
+            match controller_alive {
                 true => Some(
                     self.ask_async::<Ack, ControllerStatus>(
                         &keys::status(&self.robot),
@@ -149,12 +152,26 @@ impl Client {
                 false => None,
             }
         };
-        let (plant, observer, controller, status) = runtime.block_on(async {
+        let config = async {
+            match controller_alive {
+                true => Some(
+                    self.ask_async::<ConfigRequest, ConfigReply>(
+                        &keys::config(&self.robot),
+                        Node::Controller,
+                        Some(&ConfigRequest::unchanged()),
+                    )
+                    .await,
+                ),
+                false => None,
+            }
+        };
+        let (plant, observer, controller, status, config) = runtime.block_on(async {
             tokio::join!(
                 stats_of(Node::Plant),
                 stats_of(Node::Observer),
                 stats_of(Node::Controller),
-                status
+                status,
+                config
             )
         });
         let stats = [plant, observer, controller]
@@ -165,6 +182,7 @@ impl Client {
             alive,
             stats,
             controller: status.transpose()?,
+            config: config.transpose()?,
         })
     }
 

@@ -1,9 +1,11 @@
 //! Helpers for the end-to-end tests: where the binaries are, temporary configurations, and
 //! child processes that are always reaped.
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Output};
-use std::time::Duration;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::mpsc::Receiver;
+use std::time::{Duration, Instant};
 
 use panto_model::Config;
 
@@ -159,4 +161,84 @@ pub fn skip_or_fail(what: &str) {
 /// The repository's deploy/ folder.
 pub fn deploy_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy")
+}
+
+/// Starts `command` with its stdout piped into lines (stderr inherited): the guarded process
+/// and the lines as they come.
+pub fn spawn_lines(command: &mut Command) -> (Reaped, Receiver<String>) {
+    let mut child = command
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{command:?}: {e}"));
+    let stdout = child.stdout.take().unwrap_or_else(|| panic!("no stdout"));
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    (Reaped::new(child), rx)
+}
+
+/// Reads `lines` until one satisfies `ready` (returned), for at most `within`.
+pub fn wait_line(
+    lines: &Receiver<String>,
+    what: &str,
+    within: Duration,
+    mut ready: impl FnMut(&str) -> bool,
+) -> String {
+    let deadline = Instant::now() + within;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let line = lines
+            .recv_timeout(left)
+            .unwrap_or_else(|e| panic!("{what}: not printed within {within:?} ({e})"));
+        if ready(&line) {
+            return line;
+        }
+    }
+}
+
+/// `pantograph up` as a user starts it; returns the process, its endpoint and the node pids.
+pub fn start_up(config: &Path) -> (Reaped, String, Vec<u32>) {
+    start_up_with(config, &[])
+}
+
+/// [`start_up`] with more flags of `up`; returns once it printed its `connect with:` line.
+pub fn start_up_with(config: &Path, extra: &[&str]) -> (Reaped, String, Vec<u32>) {
+    let endpoint = panto_bus::process::free_endpoint().unwrap_or_else(|e| panic!("{e}"));
+    let (up, lines) = spawn_lines(
+        Command::new(binary("pantograph"))
+            .args(["up", "--listen", &endpoint, "--config"])
+            .arg(config)
+            .args(extra),
+    );
+    let mut pids = Vec::new();
+    wait_line(
+        &lines,
+        "pantograph up's nodes",
+        Duration::from_secs(30),
+        |line| {
+            if let Some(pid) = line.split("pid ").nth(1) {
+                pids.push(pid.trim().parse().unwrap_or_else(|e| panic!("{line}: {e}")));
+            }
+            line.starts_with("connect with:")
+        },
+    );
+    assert_eq!(pids.len(), 3);
+    (up, endpoint, pids)
+}
+
+/// The JSON a successful command printed on stdout.
+pub fn json_of(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
 }

@@ -3,7 +3,7 @@
 use anyhow::Result;
 use panto_protocol::ConfigRequest;
 
-use super::mode::{configure, unchanged};
+use super::mode::configure;
 use super::BusArgs;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -20,7 +20,7 @@ pub fn run(args: Args) -> Result<()> {
         &args.bus.client()?,
         ConfigRequest {
             dob: Some(args.state == "on"),
-            ..unchanged()
+            ..ConfigRequest::unchanged()
         },
     )
 }

@@ -1,7 +1,7 @@
 //! `pantograph mode`: measure in joint space (encoders) or task space (PSD).
 
 use anyhow::{bail, Result};
-use panto_protocol::{ConfigRequest, Header, Measurement};
+use panto_protocol::{ConfigRequest, Measurement};
 use panto_supervisor::client::Client;
 
 use super::BusArgs;
@@ -24,20 +24,9 @@ pub fn run(args: Args) -> Result<()> {
         &args.bus.client()?,
         ConfigRequest {
             measurement: Some(measurement),
-            ..unchanged()
+            ..ConfigRequest::unchanged()
         },
     )
-}
-
-/// A configuration request that changes nothing (every field None).
-pub fn unchanged() -> ConfigRequest {
-    ConfigRequest {
-        header: Header::new(0, 0),
-        measurement: None,
-        dob: None,
-        kp_per_s2: None,
-        kv_per_s: None,
-    }
 }
 
 /// Sends `request` and prints the controller's configuration after it.

@@ -22,12 +22,13 @@ pub fn run(args: Args) -> Result<()> {
         alive,
         stats,
         controller,
+        config,
     } = client.snapshot()?;
     let degraded = degraded_reasons(&alive, &stats, controller.as_ref());
     if args.json {
         println!(
             "{}",
-            serde_json::json!({ "robot": client.robot, "alive": alive, "stats": stats, "controller": controller, "degraded": degraded })
+            serde_json::json!({ "robot": client.robot, "alive": alive, "stats": stats, "controller": controller, "config": config, "degraded": degraded })
         );
         return Ok(());
     }
@@ -95,6 +96,12 @@ pub fn run(args: Args) -> Result<()> {
             c.motion,
             c.trajectory_time_s,
             c.trajectory_duration_s
+        );
+    }
+    if let Some(c) = config {
+        println!(
+            "gains: Kp {} 1/s², Kv {} 1/s at {} Hz, estimate delay {} step(s)",
+            c.kp_per_s2, c.kv_per_s, c.rate_hz, c.estimate_delay_steps
         );
     }
     Ok(())

@@ -5,9 +5,8 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{anyhow, Context, Result};
-use panto_protocol::Node;
+use panto_protocol::{ConfigRequest, Node};
 use panto_supervisor::supervise::Supervisor;
-use panto_supervisor::view::controls::unchanged;
 use panto_supervisor::view::core::{parse_rate, Rate};
 use panto_supervisor::view::{View, ViewOptions};
 
@@ -50,7 +49,7 @@ pub fn run(args: Args) -> Result<()> {
     let client = args.bus.client()?;
     let mut supervisor = Supervisor::new().context("waiting on signals")?;
     // The running controller's rate, when it answers (the file's otherwise).
-    let period_s = match client.config(unchanged()) {
+    let period_s = match client.config(ConfigRequest::unchanged()) {
         Ok(reply) if reply.rate_hz > 0.0 => 1.0 / reply.rate_hz,
         Ok(_) => config.control.period_s(),
         Err(e) => {

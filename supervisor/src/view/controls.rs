@@ -5,7 +5,7 @@
 
 use foxglove::websocket::{Parameter, ParameterValue};
 use panto_protocol::{
-    CircleParams, ConfigReply, ConfigRequest, Header, Measurement, RequestError, TrajectoryCommand,
+    CircleParams, ConfigReply, ConfigRequest, Measurement, RequestError, TrajectoryCommand,
 };
 use schemars::JsonSchema;
 use serde::Deserialize;
@@ -18,17 +18,6 @@ pub const DOB: &str = "dob";
 /// Shown, not settable (the configuration file's).
 pub const RATE: &str = "rate_hz";
 pub const ESTIMATE_DELAY: &str = "estimate_delay_steps";
-
-/// A configuration request that changes nothing (every field None): it only reads.
-pub fn unchanged() -> ConfigRequest {
-    ConfigRequest {
-        header: Header::new(0, 0),
-        measurement: None,
-        dob: None,
-        kp_per_s2: None,
-        kv_per_s: None,
-    }
-}
 
 /// The controller's configuration as parameters.
 pub fn parameters_of(reply: &ConfigReply) -> Vec<Parameter> {
@@ -78,7 +67,7 @@ fn field(name: &str) -> &'static str {
 /// The configuration request for parameters a viewer set; a value of the wrong type, an
 /// unknown or a read-only name refuses the whole request, naming the parameter.
 pub fn request_of(parameters: &[Parameter]) -> Result<ConfigRequest, RequestError> {
-    let mut request = unchanged();
+    let mut request = ConfigRequest::unchanged();
     for p in parameters {
         match p.name.as_str() {
             KP => request.kp_per_s2 = Some(number(p)?),
@@ -198,6 +187,7 @@ pub fn service_command(service: &str, payload: &[u8]) -> Result<TrajectoryComman
 #[cfg(test)]
 mod tests {
     use super::*;
+    use panto_protocol::Header;
 
     fn reply() -> ConfigReply {
         ConfigReply {

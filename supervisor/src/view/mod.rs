@@ -39,7 +39,7 @@ use foxglove::{
 };
 use panto_bus::{BusError, RateLimit, RawSample, RawSubscriber};
 use panto_model::Links;
-use panto_protocol::{encode_json, keys};
+use panto_protocol::{encode_json, keys, ConfigRequest};
 use panto_recording::recording::Stream;
 
 use self::core::{Frame, Linkage, Rate, ReferencePoint, TrackingError, ViewCore, ViewStats};
@@ -88,6 +88,8 @@ pub struct View {
 struct Channels {
     json: BTreeMap<String, Arc<RawChannel>>,
     linkage: Channel<SceneUpdate>,
+    /// What the channels and the server are registered in: they close when it goes.
+    _context: Arc<Context>,
 }
 
 fn json_channel(
@@ -141,7 +143,11 @@ impl Channels {
         let linkage = ChannelBuilder::new(keys::view(robot, "linkage"))
             .context(ctx)
             .build::<SceneUpdate>();
-        Ok(Channels { json, linkage })
+        Ok(Channels {
+            json,
+            linkage,
+            _context: Arc::clone(ctx),
+        })
     }
 
     fn log(&self, frame: &Frame) {
@@ -274,7 +280,7 @@ impl ParameterHandler for ControllerParameters {
         responder: GetParametersResponder,
     ) {
         let client = Arc::clone(&self.client);
-        tokio::task::spawn_blocking(move || match client.config(controls::unchanged()) {
+        tokio::task::spawn_blocking(move || match client.config(ConfigRequest::unchanged()) {
             Ok(reply) => {
                 responder.respond(controls::named(controls::parameters_of(&reply), &names))
             }
@@ -299,7 +305,7 @@ impl ParameterHandler for ControllerParameters {
             // What to send back when nothing changed: the values as they are.
             let current = |client: &Client| {
                 client
-                    .config(controls::unchanged())
+                    .config(ConfigRequest::unchanged())
                     .map(|r| controls::parameters_of(&r))
                     .unwrap_or_default()
             };

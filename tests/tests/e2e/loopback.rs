@@ -4,14 +4,15 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use panto_controller::Case;
-use panto_e2e::{bin_dir, binary, config_file, pantograph, process_exists, Reaped};
+use panto_e2e::{
+    bin_dir, config_file, json_of, pantograph, process_exists, start_up, start_up_with,
+};
 use panto_model::Config;
 use panto_protocol::{Node, Stepping};
 use panto_sim::experiment::{run_case_with, CircleSpec};
@@ -118,64 +119,6 @@ fn sigterm_stops_every_node_and_leaves_no_process() {
     for (name, pid) in pids {
         assert!(!process_exists(pid), "{name} (pid {pid}) still running");
     }
-}
-
-/// `pantograph up` as a user starts it; returns the process, its endpoint and the node pids.
-fn start_up(config: &std::path::Path) -> (Reaped, String, Vec<u32>) {
-    start_up_with(config, &[])
-}
-
-fn start_up_with(config: &std::path::Path, extra: &[&str]) -> (Reaped, String, Vec<u32>) {
-    let endpoint = free_endpoint().unwrap();
-    let mut child = Command::new(binary("pantograph"))
-        .args([
-            "up",
-            "--listen",
-            &endpoint,
-            "--config",
-            config.to_str().unwrap(),
-        ])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let stdout = child.stdout.take().unwrap();
-    let up = Reaped::new(child);
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    let mut pids = Vec::new();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        let line = rx
-            .recv_timeout(left)
-            .expect("pantograph up printed its nodes");
-        if let Some(pid) = line.split("pid ").nth(1) {
-            pids.push(pid.trim().parse().unwrap());
-        }
-        if line.starts_with("connect with:") {
-            break;
-        }
-    }
-    assert_eq!(pids.len(), 3);
-    (up, endpoint, pids)
-}
-
-fn json_of(out: &std::process::Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 #[test]

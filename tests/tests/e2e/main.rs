@@ -10,3 +10,4 @@ mod deploy;
 mod faults;
 mod loopback;
 mod record;
+mod view;
