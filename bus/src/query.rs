@@ -4,6 +4,7 @@
 use std::time::Duration;
 
 use panto_protocol::{decode, decode_json, encode, encode_json, DecodeError, Message};
+use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::Query;
 use zenoh::Wait;
@@ -119,11 +120,10 @@ impl Queryable {
 
     /// The next pending request, if any.
     pub fn try_next(&self) -> Option<Request> {
-        self.inner
-            .try_recv()
-            .ok()
-            .flatten()
-            .map(|query| Request { query })
+        self.inner.try_recv().ok().flatten().map(|query| Request {
+            query,
+            key: self.key.clone(),
+        })
     }
 }
 
@@ -137,6 +137,9 @@ pub enum Format {
 /// One request to a queryable.
 pub struct Request {
     query: Query,
+    /// The queryable's own key: replies carry it, so that a query on a wildcard
+    /// (`panto/r0/*/stats`) tells which node answered.
+    key: String,
 }
 
 impl Request {
@@ -164,15 +167,16 @@ impl Request {
         })
     }
 
-    /// Replies with `message` in the request's format.
+    /// Replies with `message` in the request's format, JSON marked as such (zenohd's REST
+    /// plugin then embeds it as JSON rather than base64).
     pub fn reply<M: Message>(&self, message: &M) -> Result<(), BusError> {
-        let payload = match self.format() {
-            Format::Postcard => encode(message),
-            Format::Json => encode_json(message),
+        let (payload, encoding) = match self.format() {
+            Format::Postcard => (encode(message), Encoding::APPLICATION_OCTET_STREAM),
+            Format::Json => (encode_json(message), Encoding::APPLICATION_JSON),
         };
-        let key = self.query.key_expr().clone();
         self.query
-            .reply(key, payload)
+            .reply(self.key.clone(), payload)
+            .encoding(encoding)
             .wait()
             .map_err(zenoh_err("reply"))
     }

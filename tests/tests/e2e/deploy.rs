@@ -48,6 +48,16 @@ fn counter(status: &serde_json::Value, node: &str, name: &str) -> u64 {
         .unwrap_or_else(|| panic!("no counter {name} in {s}"))
 }
 
+/// Port of zenohd's REST plugin on A.
+const REST_PORT: u16 = 8000;
+
+/// Where the REST plugin the test command builds (`-p zenoh-plugin-rest`) is: beside the
+/// binaries.
+fn rest_plugin_dir() -> Option<PathBuf> {
+    let dir = panto_e2e::bin_dir();
+    dir.join("libzenoh_plugin_rest.so").is_file().then_some(dir)
+}
+
 /// Three hosts with zenohd on A, ready for a manifest.
 struct Site {
     hosts: Hosts,
@@ -86,20 +96,23 @@ impl Site {
         Some(site)
     }
 
+    /// zenohd on A, with its REST plugin on port [`REST_PORT`] when the plugin is built.
     fn start_router(&mut self) {
-        let config = deploy_dir().join("zenoh/router.json5");
+        let config = deploy_dir()
+            .join("zenoh/router.json5")
+            .display()
+            .to_string();
         let log = self.dir.join(format!("zenohd-{}.log", self.router_starts));
         self.router_starts += 1;
         let a = self.hosts.a.clone();
         let zenohd = self.zenohd.clone();
-        self.router = self.hosts.spawn(
-            &a,
-            &zenohd,
-            &["-c", &config.display().to_string()],
-            &self.dir,
-            &[],
-            &log,
-        );
+        let plugins = rest_plugin_dir().map(|d| d.display().to_string());
+        let mut args = vec!["-c", &config];
+        let port = REST_PORT.to_string();
+        if let Some(dir) = &plugins {
+            args.extend(["--plugin-search-dir", dir, "--rest-http-port", &port]);
+        }
+        self.router = self.hosts.spawn(&a, &zenohd, &args, &self.dir, &[], &log);
     }
 
     /// Writes the manifest for `config`, checks it, and starts host A's and B's nodes with
@@ -217,6 +230,23 @@ fn config(turns: f64) -> Config {
     config
 }
 
+/// A Foxglove client that subscribes to the truth and exits at the first message.
+const VIEW_ONE_TRUTH: &str = r#"
+import asyncio, json, sys, websockets
+async def main():
+    async with websockets.connect(sys.argv[1], subprotocols=["foxglove.sdk.v1"], open_timeout=20) as ws:
+        while True:
+            m = await asyncio.wait_for(ws.recv(), 20)
+            if isinstance(m, bytes):
+                print(json.loads(m[13:])["header"]["seq"])
+                return
+            m = json.loads(m)
+            for c in m.get("channels", []) if m.get("op") == "advertise" else []:
+                if c["topic"] == "panto/r0/plant/truth":
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": c["id"]}]}))
+asyncio.run(main())
+"#;
+
 #[test]
 fn three_hosts_track_a_circle_and_survive_a_router_restart() {
     let _guard = panto_e2e::side_by_side();
@@ -236,6 +266,80 @@ fn three_hosts_track_a_circle_and_survive_a_router_restart() {
     let max = first["cases"][0]["max_um"].as_f64().unwrap();
     // The in-process margin of task-dob (0.46 µm rms, 1.13 µm max): within 2 µm.
     assert!(max <= 2.0, "task-dob across three hosts: max {max} µm");
+
+    // The lightest client: curl through zenohd's REST plugin, from C.
+    match rest_plugin_dir() {
+        Some(_) => {
+            let url = |path: &str| format!("http://{A_TO_C}:{REST_PORT}/panto/r0/{path}");
+            let curl = |path: &str| {
+                let out = site.hosts.run(
+                    &site.hosts.c,
+                    Path::new("curl"),
+                    &["-sSf", "--max-time", "20", &url(path)],
+                    &site.dir,
+                    Duration::from_secs(30),
+                );
+                assert!(out.status.success(), "curl {}: {}", url(path), String::from_utf8_lossy(&out.stderr));
+                serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+            };
+            let estimate = curl("observer/estimate?format=json;_raw=true");
+            assert_eq!(estimate["header"]["version"], panto_protocol::PROTOCOL_VERSION, "{estimate}");
+            assert!(estimate["task_disturbance_n"][0].as_f64().is_some(), "{estimate}");
+            let stats = curl("*/stats?format=json");
+            let mut keys: Vec<&str> = stats.as_array().unwrap().iter().map(|r| r["key"].as_str().unwrap()).collect();
+            keys.sort();
+            assert_eq!(keys, ["panto/r0/controller/stats", "panto/r0/observer/stats", "panto/r0/plant/stats"]);
+            for reply in stats.as_array().unwrap() {
+                assert!(reply["value"]["steps"].as_u64().unwrap() > 0, "{reply}");
+            }
+        }
+        None => skip_or_fail("zenohd's REST plugin not built (the README's test command builds it: -p zenoh-plugin-rest)"),
+    }
+
+    // The live view as a client of the router, on C: a Foxglove client there gets truth
+    // (of a hold: a lockstep plant whose circle is done waits).
+    let hold = site.hosts.run(
+        &site.hosts.c,
+        &binary("pantograph"),
+        &["hold", "--connect", &router_from_c()],
+        &site.dir,
+        Duration::from_secs(30),
+    );
+    assert!(
+        hold.status.success(),
+        "{}",
+        String::from_utf8_lossy(&hold.stderr)
+    );
+    let view = site.hosts.spawn(
+        &site.hosts.c.clone(),
+        &binary("pantograph"),
+        &[
+            "view",
+            "--connect",
+            &router_from_c(),
+            "--listen",
+            "127.0.0.1:8765",
+        ],
+        &site.dir,
+        &[],
+        &site.dir.join("view.log"),
+    );
+    panto_e2e::wait_for("the view's ready line", Duration::from_secs(30), || {
+        std::fs::read_to_string(site.dir.join("view.log")).is_ok_and(|l| l.contains("view: ws://"))
+    });
+    let out = site.hosts.run(
+        &site.hosts.c,
+        Path::new("python3"),
+        &["-c", VIEW_ONE_TRUTH, "ws://127.0.0.1:8765"],
+        &site.dir,
+        Duration::from_secs(60),
+    );
+    assert!(
+        out.status.success(),
+        "view through the router: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    site.hosts.kill(view);
 
     // Kill the router and start it again: every node reconnects by itself.
     site.hosts.kill(site.router);
