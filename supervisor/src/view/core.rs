@@ -140,7 +140,8 @@ impl<T: Clone> Decimator<T> {
     }
 }
 
-/// The position error against the reference (channel `panto/<robot>/view/error`).
+/// The position error against the reference (channel `panto/<robot>/view/error`), and both
+/// positions about the trajectory's centre, the paper's Fig. 8/9 view.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, JsonSchema)]
 pub struct TrackingError {
     /// The truth sample's header.
@@ -149,6 +150,10 @@ pub struct TrackingError {
     pub error_um: [f64; 2],
     /// Its length in µm.
     pub norm_um: f64,
+    /// The true position about the circle's centre (the hold point), in µm.
+    pub position_um: [f64; 2],
+    /// The reference about the same centre, in µm.
+    pub reference_um: [f64; 2],
 }
 
 /// The controller's reference at a step (channel `panto/<robot>/view/reference`).
@@ -215,6 +220,7 @@ struct Following {
     epoch: u32,
     start_seq: u64,
     trajectory: Trajectory,
+    center_m: [f64; 2],
 }
 
 /// Samples in, frames out.
@@ -227,7 +233,8 @@ pub struct ViewCore {
     truth: Decimator<Truth>,
     command: Decimator<Command>,
     estimate: Decimator<Estimate>,
-    tracking: Decimator<(Truth, [f64; 2])>,
+    /// A truth sample with its reference and the trajectory's centre.
+    tracking: Decimator<(Truth, [f64; 2], [f64; 2])>,
     following: Option<Following>,
     stats: ViewStats,
 }
@@ -374,6 +381,10 @@ impl ViewCore {
                     epoch: m.header.epoch,
                     start_seq: m.header.seq,
                     trajectory,
+                    center_m: match trajectory {
+                        Trajectory::Circle(c) => c.center_m,
+                        Trajectory::Hold { position_m } => position_m,
+                    },
                 });
             }
             ControllerChange::Config(_) => {}
@@ -381,23 +392,28 @@ impl ViewCore {
         self.sent(key, vec![m], out);
     }
 
-    /// The reference at a truth sample, when the controller follows a trajectory of its run.
-    fn reference(&self, header: &Header) -> Option<[f64; 2]> {
+    /// The reference at a truth sample and the trajectory's centre, when the controller
+    /// follows a trajectory of its run.
+    fn reference_and_center(&self, header: &Header) -> Option<([f64; 2], [f64; 2])> {
         let f = self.following.filter(|f| f.epoch == header.epoch)?;
         let k = header.seq.checked_sub(f.start_seq)?;
-        Some(
-            f.trajectory
-                .sample(k as f64 * self.period_s)
-                .position_m
-                .into(),
-        )
+        let reference = f
+            .trajectory
+            .sample(k as f64 * self.period_s)
+            .position_m
+            .into();
+        Some((reference, f.center_m))
+    }
+
+    fn reference(&self, header: &Header) -> Option<[f64; 2]> {
+        self.reference_and_center(header).map(|(r, _)| r)
     }
 
     fn truth(&mut self, key: &str, m: Truth, out: &mut Vec<Frame>) {
         if !self.admit(Stream::Truth, key, &m.header) {
             return;
         }
-        let reference = self.reference(&m.header);
+        let reference = self.reference_and_center(&m.header);
         let mut kept = Vec::new();
         self.truth
             .push(m.header.stamp_ns, norm(m.torque_nm), m, &mut kept);
@@ -405,7 +421,7 @@ impl ViewCore {
             out.push(Frame::Linkage(self.linkage(t)));
         }
         self.sent(key, kept, out);
-        let Some(reference) = reference else {
+        let Some((reference, center)) = reference else {
             return;
         };
         let error_topic = self.derived_topic("error");
@@ -417,21 +433,25 @@ impl ViewCore {
             m.position_m[1] - reference[1],
         ]);
         let mut kept = Vec::new();
-        self.tracking
-            .push(m.header.stamp_ns, error_norm, (m, reference), &mut kept);
+        self.tracking.push(
+            m.header.stamp_ns,
+            error_norm,
+            (m, reference, center),
+            &mut kept,
+        );
         let n = kept.len() as u64;
         self.counts(&error_topic).sent += n;
         self.counts(&reference_topic).sent += n;
-        for (truth, reference) in kept {
-            let error_um = [
-                (truth.position_m[0] - reference[0]) * 1e6,
-                (truth.position_m[1] - reference[1]) * 1e6,
-            ];
+        let um_about = |p: [f64; 2], c: [f64; 2]| [(p[0] - c[0]) * 1e6, (p[1] - c[1]) * 1e6];
+        for (truth, reference, center) in kept {
+            let error_um = um_about(truth.position_m, reference);
             let stamp_ns = truth.header.stamp_ns;
             let error = TrackingError {
                 header: truth.header,
                 error_um,
                 norm_um: norm(error_um),
+                position_um: um_about(truth.position_m, center),
+                reference_um: um_about(reference, center),
             };
             let point = ReferencePoint {
                 header: truth.header,

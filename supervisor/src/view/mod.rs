@@ -110,39 +110,78 @@ fn schema_of<T: schemars::JsonSchema>() -> Vec<u8> {
     serde_json::to_vec(&schemars::schema_for!(T)).unwrap_or_default()
 }
 
+/// A channel the view offers.
+#[derive(Debug, Clone)]
+pub struct ChannelSpec {
+    pub topic: String,
+    pub schema_name: String,
+    /// The JSON Schema of a JSON channel; None for the linkage (a `foxglove.SceneUpdate`).
+    pub json_schema: Option<Vec<u8>>,
+}
+
+/// Every channel the view of `robot` offers: the recordings' streams under their names and
+/// schemas, then the view's own.
+pub fn channel_specs(robot: &str) -> Vec<ChannelSpec> {
+    let mut specs: Vec<ChannelSpec> = Stream::ALL
+        .into_iter()
+        .map(|stream| ChannelSpec {
+            topic: stream.key(robot),
+            schema_name: stream.type_name().to_string(),
+            json_schema: Some(stream.json_schema()),
+        })
+        .collect();
+    for (channel, name, schema) in [
+        (
+            "error",
+            "panto.view.TrackingError",
+            schema_of::<TrackingError>(),
+        ),
+        (
+            "reference",
+            "panto.view.ReferencePoint",
+            schema_of::<ReferencePoint>(),
+        ),
+        (
+            "controller",
+            "panto.ControllerStatus",
+            schema_of::<panto_protocol::ControllerStatus>(),
+        ),
+        ("stats", "panto.view.ViewStats", schema_of::<ViewStats>()),
+    ] {
+        specs.push(ChannelSpec {
+            topic: keys::view(robot, channel),
+            schema_name: name.to_string(),
+            json_schema: Some(schema),
+        });
+    }
+    specs.push(ChannelSpec {
+        topic: keys::view(robot, "linkage"),
+        schema_name: "foxglove.SceneUpdate".to_string(),
+        json_schema: None,
+    });
+    specs
+}
+
 impl Channels {
     fn new(ctx: &Arc<Context>, robot: &str) -> Result<Channels, String> {
         let mut json = BTreeMap::new();
-        for stream in Stream::ALL {
-            let topic = stream.key(robot);
-            let channel =
-                json_channel(ctx, topic.clone(), stream.type_name(), stream.json_schema())?;
-            json.insert(topic, channel);
+        let mut linkage = None;
+        for spec in channel_specs(robot) {
+            match spec.json_schema {
+                Some(schema) => {
+                    let channel = json_channel(ctx, spec.topic.clone(), &spec.schema_name, schema)?;
+                    json.insert(spec.topic, channel);
+                }
+                None => {
+                    linkage = Some(
+                        ChannelBuilder::new(spec.topic)
+                            .context(ctx)
+                            .build::<SceneUpdate>(),
+                    );
+                }
+            }
         }
-        for (channel, name, schema) in [
-            (
-                "error",
-                "panto.view.TrackingError",
-                schema_of::<TrackingError>(),
-            ),
-            (
-                "reference",
-                "panto.view.ReferencePoint",
-                schema_of::<ReferencePoint>(),
-            ),
-            (
-                "controller",
-                "panto.ControllerStatus",
-                schema_of::<panto_protocol::ControllerStatus>(),
-            ),
-            ("stats", "panto.view.ViewStats", schema_of::<ViewStats>()),
-        ] {
-            let topic = keys::view(robot, channel);
-            json.insert(topic.clone(), json_channel(ctx, topic, name, schema)?);
-        }
-        let linkage = ChannelBuilder::new(keys::view(robot, "linkage"))
-            .context(ctx)
-            .build::<SceneUpdate>();
+        let linkage = linkage.ok_or("no linkage channel")?;
         Ok(Channels {
             json,
             linkage,
@@ -571,6 +610,66 @@ fn poll_status(client: &Client, channel: Option<Arc<RawChannel>>, stopping: &Ato
             std::thread::sleep(next - now);
         } else {
             next = now;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LAYOUT: &str = include_str!("../../../deploy/foxglove/pantograph-layout.json");
+
+    /// Every message path of the shipped layout names a channel the view offers and a field
+    /// of its schema; every 3D topic and every service is one the view serves.
+    #[test]
+    fn the_shipped_layout_names_only_channels_fields_and_services_the_view_serves() {
+        let layout: serde_json::Value = serde_json::from_str(LAYOUT).unwrap();
+        let specs = channel_specs("r0");
+        let mut paths = Vec::new();
+        fn collect(v: &serde_json::Value, out: &mut Vec<String>) {
+            match v {
+                serde_json::Value::Object(m) => {
+                    for (k, v) in m {
+                        match (k.as_str(), v) {
+                            ("value", serde_json::Value::String(s)) => out.push(s.clone()),
+                            _ => collect(v, out),
+                        }
+                    }
+                }
+                serde_json::Value::Array(a) => a.iter().for_each(|v| collect(v, out)),
+                _ => {}
+            }
+        }
+        collect(&layout["configById"], &mut paths);
+        assert!(paths.len() >= 10, "{paths:?}");
+        for path in &paths {
+            let (topic, rest) = path.split_once('.').unwrap();
+            let field = rest.split(['[', '.']).next().unwrap();
+            let spec = specs
+                .iter()
+                .find(|s| s.topic == topic)
+                .unwrap_or_else(|| panic!("{path}: the view has no channel {topic}"));
+            let schema: serde_json::Value =
+                serde_json::from_slice(spec.json_schema.as_ref().unwrap()).unwrap();
+            assert!(
+                schema["properties"].get(field).is_some(),
+                "{path}: {} has no field {field}",
+                spec.schema_name
+            );
+        }
+        for (id, config) in layout["configById"].as_object().unwrap() {
+            if id.starts_with("3D!") {
+                for topic in config["topics"].as_object().unwrap().keys() {
+                    assert!(specs.iter().any(|s| &s.topic == topic), "{id}: {topic}");
+                }
+            }
+            if id.starts_with("CallService!") {
+                let name = config["serviceName"].as_str().unwrap();
+                let payload = config["requestPayload"].as_str().unwrap();
+                controls::service_command(name, payload.as_bytes())
+                    .unwrap_or_else(|e| panic!("{id}: {e}"));
+            }
         }
     }
 }
