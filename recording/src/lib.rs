@@ -6,10 +6,13 @@
 //! - [`recording`]: the MCAP writer and reader;
 //! - [`replay`]: a recording fed to a controller in-process, compared bit for bit;
 //! - [`plot`]: figures of a run (path, error, torques, disturbance estimate);
+//! - [`derived`]: what the raw streams lack and a viewer wants (the reference, the error
+//!   against it, the linkage), thinned to a viewer's rate: for the live view and recordings;
 //! - [`delay_figure`]: the delay study's figure;
 //! - [`output`]: the recordings and figures `experiment` and `demo` write.
 
 pub mod delay_figure;
+pub mod derived;
 pub mod output;
 pub mod plot;
 pub mod recording;

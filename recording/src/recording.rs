@@ -18,6 +18,8 @@ use panto_protocol::{
 };
 use serde::Serialize;
 
+use crate::derived::{derived_channels, Frame, ViewCore};
+
 /// Prefix of the channels that keep the original postcard bytes.
 pub const RAW_PREFIX: &str = "postcard/";
 /// Message encoding of the raw channels (not a well-known MCAP encoding: readers skip it).
@@ -166,6 +168,12 @@ pub struct RecordingWriter<W: Write + Seek> {
     schemas: BTreeMap<Stream, u16>,
     channels: BTreeMap<String, Channels>,
     summary: RecordSummary,
+    /// Per robot, the derived channels (the live view's error and reference), so that a
+    /// viewer's layout opens a recording too.
+    derived: BTreeMap<String, ViewCore>,
+    /// Their channel ids, by topic.
+    derived_channels: BTreeMap<String, u16>,
+    frames: Vec<Frame>,
 }
 
 impl RecordingWriter<std::io::BufWriter<std::fs::File>> {
@@ -197,7 +205,75 @@ impl<W: Write + Seek> RecordingWriter<W> {
             schemas: BTreeMap::new(),
             channels: BTreeMap::new(),
             summary: RecordSummary::default(),
+            derived: BTreeMap::new(),
+            derived_channels: BTreeMap::new(),
+            frames: Vec::new(),
         })
+    }
+
+    /// The channel of a derived topic (`panto/<robot>/view/<name>`), added on its first frame.
+    fn derived_channel(&mut self, topic: &str) -> Result<Option<u16>, RecordingError> {
+        if let Some(&id) = self.derived_channels.get(topic) {
+            return Ok(Some(id));
+        }
+        let Some((_, name, schema)) = derived_channels()
+            .into_iter()
+            .find(|(channel, _, _)| topic.ends_with(&format!("/view/{channel}")))
+        else {
+            return Ok(None);
+        };
+        let schema = self
+            .mcap
+            .add_schema(name, "jsonschema", &schema)
+            .map_err(|e| self.mcap_error(e))?;
+        let id = self
+            .mcap
+            .add_channel(schema, topic, "json", &BTreeMap::new())
+            .map_err(|e| self.mcap_error(e))?;
+        self.derived_channels.insert(topic.to_string(), id);
+        Ok(Some(id))
+    }
+
+    /// Runs a truth sample or an event through its robot's derived channels and writes what
+    /// comes out.
+    fn write_derived(
+        &mut self,
+        robot: &str,
+        key: &str,
+        payload: &[u8],
+        log_time_ns: u64,
+    ) -> Result<(), RecordingError> {
+        let core = self
+            .derived
+            .entry(robot.to_string())
+            .or_insert_with(|| ViewCore::derived_only(robot));
+        let mut frames = std::mem::take(&mut self.frames);
+        // Decoded already by the caller: a sample that does not decode never gets here.
+        let _ = core.push(key, payload, &mut frames);
+        for frame in frames.drain(..) {
+            let Frame::Json {
+                topic,
+                json,
+                stamp_ns,
+                seq,
+            } = frame
+            else {
+                continue;
+            };
+            if let Some(channel_id) = self.derived_channel(&topic)? {
+                let message = mcap::records::MessageHeader {
+                    channel_id,
+                    sequence: seq as u32,
+                    log_time: log_time_ns,
+                    publish_time: stamp_ns,
+                };
+                self.mcap
+                    .write_to_known_channel(&message, &json)
+                    .map_err(|e| self.mcap_error(e))?;
+            }
+        }
+        self.frames = frames;
+        Ok(())
     }
 
     fn mcap_error(&self, e: mcap::McapError) -> RecordingError {
@@ -253,7 +329,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         payload: &[u8],
         log_time_ns: u64,
     ) -> Result<(), RecordingError> {
-        let Some((_, stream)) = Stream::of_key(key) else {
+        let Some((robot, stream)) = Stream::of_key(key) else {
             self.summary.other_keys += 1;
             return Ok(());
         };
@@ -292,6 +368,9 @@ impl<W: Write + Seek> RecordingWriter<W> {
             self.mcap
                 .write_to_known_channel(&message, data)
                 .map_err(|e| self.mcap_error(e))?;
+        }
+        if matches!(stream, Stream::Truth | Stream::Event) {
+            self.write_derived(&robot, key, payload, log_time_ns)?;
         }
         Ok(())
     }

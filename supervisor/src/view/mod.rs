@@ -4,7 +4,7 @@
 //!
 //! - The streams keep the recordings' channel names and JSON schemas ([`Stream`]), so one
 //!   layout opens a recording and a live run; the view adds `panto/<robot>/view/*`: `error`
-//!   and `reference` ([`core`]), `controller` (the controller's status, DOB weight included,
+//!   and `reference` ([`core`], shared with the recordings), `controller` (the controller's status, DOB weight included,
 //!   polled at 10 Hz), `stats` (the bridge's own, 1 Hz) and `linkage` (a `foxglove.SceneUpdate`).
 //! - Zenoh's receive thread only copies each sample into a bounded queue (full: dropped and
 //!   counted, never waited on); one thread runs the [`core::ViewCore`] and hands frames to the
@@ -15,7 +15,8 @@
 //!   validation, and a refusal comes back to the viewer as an error status.
 
 pub mod controls;
-pub mod core;
+
+pub use panto_recording::derived as core;
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -42,7 +43,7 @@ use panto_model::Links;
 use panto_protocol::{encode_json, keys, ConfigRequest};
 use panto_recording::recording::Stream;
 
-use self::core::{Frame, Linkage, Rate, ReferencePoint, TrackingError, ViewCore, ViewStats};
+use self::core::{derived_channels, schema_of, Frame, Linkage, Rate, ViewCore, ViewStats};
 use crate::client::Client;
 
 /// Samples queued between zenoh's receive thread and the view: a second of every stream at
@@ -106,10 +107,6 @@ fn json_channel(
         .map_err(|e| e.to_string())
 }
 
-fn schema_of<T: schemars::JsonSchema>() -> Vec<u8> {
-    serde_json::to_vec(&schemars::schema_for!(T)).unwrap_or_default()
-}
-
 /// A channel the view offers.
 #[derive(Debug, Clone)]
 pub struct ChannelSpec {
@@ -130,24 +127,15 @@ pub fn channel_specs(robot: &str) -> Vec<ChannelSpec> {
             json_schema: Some(stream.json_schema()),
         })
         .collect();
-    for (channel, name, schema) in [
-        (
-            "error",
-            "panto.view.TrackingError",
-            schema_of::<TrackingError>(),
-        ),
-        (
-            "reference",
-            "panto.view.ReferencePoint",
-            schema_of::<ReferencePoint>(),
-        ),
+    let own = [
         (
             "controller",
             "panto.ControllerStatus",
             schema_of::<panto_protocol::ControllerStatus>(),
         ),
         ("stats", "panto.view.ViewStats", schema_of::<ViewStats>()),
-    ] {
+    ];
+    for (channel, name, schema) in derived_channels().into_iter().chain(own) {
         specs.push(ChannelSpec {
             topic: keys::view(robot, channel),
             schema_name: name.to_string(),
@@ -470,7 +458,7 @@ impl View {
             })?;
         let stopping = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Mutex::new(ViewStats::default()));
-        let core = ViewCore::new(&robot, options.links, options.period_s, options.rate);
+        let core = ViewCore::new(&robot, options.links, Some(options.period_s), options.rate);
         let pump = Pump {
             core,
             channels,

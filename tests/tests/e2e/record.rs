@@ -96,6 +96,11 @@ fn read_back(file: &Path) -> ReadBack {
                     .unwrap()
                     .header
             }
+            // Derived by the recorder: the error and the reference at a truth sample.
+            "error" | "reference" => {
+                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+                serde_json::from_value(v["header"].clone()).unwrap()
+            }
             other => panic!("unexpected channel {other}"),
         };
         assert_eq!(m.sequence, header.seq as u32);
@@ -240,9 +245,19 @@ fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_
         "panto.Command",
         "panto.Estimate",
         "panto.ControllerEvent",
+        "panto.view.TrackingError",
+        "panto.view.ReferencePoint",
     ] {
         assert!(back.schemas.contains(t), "{t} in {:?}", back.schemas);
     }
+    // The live view's derived channels, so that its layout opens the recording: one error
+    // and one reference per truth sample from the circle's start on.
+    let errors = back.counts["panto/r0/view/error"];
+    assert_eq!(errors, back.counts["panto/r0/view/reference"]);
+    assert!(
+        errors > 10_000 && errors <= back.counts["panto/r0/plant/truth"],
+        "{errors} errors"
+    );
     // The JSON and postcard channels of a key hold the same messages.
     for (topic, n) in &back.counts {
         if let Some(key) = topic.strip_prefix("postcard/") {

@@ -1,5 +1,7 @@
-//! The live view's core, without I/O: the robot's samples in (key and postcard bytes, as they
-//! come off the bus), the frames a viewer is sent out, thinned to its rate.
+//! Derived channels, without I/O: a robot's samples in (key and postcard bytes, as they come
+//! off the bus), the frames a viewer is sent out, thinned to its rate. The core of the live
+//! view (`pantograph view`), and what recordings add to the streams (at full rate, the derived
+//! channels only), so that one layout opens both.
 //!
 //! - Every stream is thinned by a [`Decimator`]: per window of `2/R` seconds of sample time it
 //!   keeps the two samples where the stream's main signal is smallest and largest (so at most
@@ -12,6 +14,7 @@
 
 use std::collections::BTreeMap;
 
+use crate::recording::Stream;
 use nalgebra::Vector2;
 use panto_controller::Trajectory;
 use panto_model::kinematics::e;
@@ -20,9 +23,30 @@ use panto_protocol::{
     decode, encode_json, Arrival, Command, ControllerChange, ControllerEvent, DecodeError,
     Estimate, Header, Message, Sensors, StreamOrder, TrajectoryCommand, Truth,
 };
-use panto_recording::recording::Stream;
 use schemars::JsonSchema;
 use serde::Serialize;
+
+/// The JSON Schema of a type, as channels carry it.
+pub fn schema_of<T: JsonSchema>() -> Vec<u8> {
+    serde_json::to_vec(&schemars::schema_for!(T)).unwrap_or_default()
+}
+
+/// The derived JSON channels: the name under `panto/<robot>/view/`, the schema's name and the
+/// JSON Schema.
+pub fn derived_channels() -> [(&'static str, &'static str, Vec<u8>); 2] {
+    [
+        (
+            "error",
+            "panto.view.TrackingError",
+            schema_of::<TrackingError>(),
+        ),
+        (
+            "reference",
+            "panto.view.ReferencePoint",
+            schema_of::<ReferencePoint>(),
+        ),
+    ]
+}
 
 /// How many messages per second a viewer gets of each channel.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -205,10 +229,11 @@ pub struct ViewStats {
 /// One message for the viewer.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Frame {
-    /// JSON on the channel named `topic`, for the sample time `stamp_ns`.
+    /// JSON on the channel named `topic`, of step `seq` at sample time `stamp_ns`.
     Json {
         topic: String,
         json: Vec<u8>,
+        seq: u64,
         stamp_ns: u64,
     },
     Linkage(Linkage),
@@ -227,7 +252,11 @@ struct Following {
 pub struct ViewCore {
     robot: String,
     links: Links,
-    period_s: f64,
+    /// The control period; None until known (the controller's start event gives it).
+    period_s: Option<f64>,
+    /// Whether the streams themselves are sent too (the live view), or only what is derived
+    /// from them (recordings, which hold the streams already).
+    streams: bool,
     order: BTreeMap<Stream, StreamOrder>,
     sensors: Decimator<Sensors>,
     truth: Decimator<Truth>,
@@ -245,12 +274,13 @@ fn norm(v: [f64; 2]) -> f64 {
 
 impl ViewCore {
     /// A view of `robot` whose linkage has `links` and whose controller steps every
-    /// `period_s` (until its start event says otherwise).
-    pub fn new(robot: &str, links: Links, period_s: f64, rate: Rate) -> ViewCore {
+    /// `period_s` (None: unknown until its start event).
+    pub fn new(robot: &str, links: Links, period_s: Option<f64>, rate: Rate) -> ViewCore {
         ViewCore {
             robot: robot.to_string(),
             links,
             period_s,
+            streams: true,
             order: BTreeMap::new(),
             sensors: Decimator::new(rate),
             truth: Decimator::new(rate),
@@ -259,6 +289,14 @@ impl ViewCore {
             tracking: Decimator::new(rate),
             following: None,
             stats: ViewStats::default(),
+        }
+    }
+
+    /// Only the derived channels (error, reference), every sample: what a recording adds.
+    pub fn derived_only(robot: &str) -> ViewCore {
+        ViewCore {
+            streams: false,
+            ..ViewCore::new(robot, Links::PAPER, None, Rate::Full)
         }
     }
 
@@ -301,6 +339,10 @@ impl ViewCore {
             self.stats.other_keys += 1;
             return Ok(());
         }
+        // What is derived comes from the truth and the controller's events only.
+        if !self.streams && !matches!(stream, Stream::Truth | Stream::Event) {
+            return Ok(());
+        }
         let decoded = match stream {
             Stream::Sensors => decode::<Sensors>(payload).map(|m| self.sensors(key, m, out)),
             Stream::Truth => decode::<Truth>(payload).map(|m| self.truth(key, m, out)),
@@ -326,9 +368,13 @@ impl ViewCore {
     }
 
     fn sent<M: Message>(&mut self, topic: &str, kept: Vec<M>, out: &mut Vec<Frame>) {
+        if !self.streams {
+            return;
+        }
         self.counts(topic).sent += kept.len() as u64;
         out.extend(kept.into_iter().map(|m| Frame::Json {
             topic: topic.to_string(),
+            seq: m.header().seq,
             stamp_ns: m.header().stamp_ns,
             json: encode_json(&m),
         }));
@@ -367,7 +413,7 @@ impl ViewCore {
         match &m.change {
             ControllerChange::Fresh { rate_hz, .. } => {
                 if rate_hz.is_finite() && *rate_hz > 0.0 {
-                    self.period_s = 1.0 / rate_hz;
+                    self.period_s = Some(1.0 / rate_hz);
                 }
                 self.following = None;
             }
@@ -399,7 +445,7 @@ impl ViewCore {
         let k = header.seq.checked_sub(f.start_seq)?;
         let reference = f
             .trajectory
-            .sample(k as f64 * self.period_s)
+            .sample(k as f64 * self.period_s?)
             .position_m
             .into();
         Some((reference, f.center_m))
@@ -445,7 +491,7 @@ impl ViewCore {
         let um_about = |p: [f64; 2], c: [f64; 2]| [(p[0] - c[0]) * 1e6, (p[1] - c[1]) * 1e6];
         for (truth, reference, center) in kept {
             let error_um = um_about(truth.position_m, reference);
-            let stamp_ns = truth.header.stamp_ns;
+            let (seq, stamp_ns) = (truth.header.seq, truth.header.stamp_ns);
             let error = TrackingError {
                 header: truth.header,
                 error_um,
@@ -460,11 +506,13 @@ impl ViewCore {
             out.push(Frame::Json {
                 topic: error_topic.clone(),
                 json: serde_json::to_vec(&error).unwrap_or_default(),
+                seq,
                 stamp_ns,
             });
             out.push(Frame::Json {
                 topic: reference_topic.clone(),
                 json: serde_json::to_vec(&point).unwrap_or_default(),
+                seq,
                 stamp_ns,
             });
         }
@@ -571,7 +619,7 @@ mod tests {
 
     #[test]
     fn repeats_and_late_samples_are_never_sent_and_steps_increase() {
-        let mut core = ViewCore::new("r0", Links::PAPER, 1e-4, Rate::Full);
+        let mut core = ViewCore::new("r0", Links::PAPER, Some(1e-4), Rate::Full);
         let key = panto_protocol::keys::truth("r0");
         let mut out = Vec::new();
         for seq in [0, 1, 1, 3, 2, 4] {
@@ -597,7 +645,7 @@ mod tests {
 
     #[test]
     fn malformed_and_foreign_samples_are_counted_not_sent() {
-        let mut core = ViewCore::new("r0", Links::PAPER, 1e-4, Rate::Full);
+        let mut core = ViewCore::new("r0", Links::PAPER, Some(1e-4), Rate::Full);
         let mut out = Vec::new();
         assert!(core
             .push(&panto_protocol::keys::truth("r0"), &[3, 0, 1], &mut out)
@@ -632,7 +680,7 @@ mod tests {
 
     #[test]
     fn the_error_is_against_the_reference_from_the_circles_start() {
-        let mut core = ViewCore::new("r0", Links::PAPER, 1e-4, Rate::Full);
+        let mut core = ViewCore::new("r0", Links::PAPER, Some(1e-4), Rate::Full);
         let mut out = Vec::new();
         // Before any trajectory: no reference, no error.
         core.push(
@@ -717,7 +765,7 @@ mod tests {
 
     #[test]
     fn the_linkage_closes_at_the_true_end_effector() {
-        let core = ViewCore::new("r0", Links::PAPER, 1e-4, Rate::Full);
+        let core = ViewCore::new("r0", Links::PAPER, Some(1e-4), Rate::Full);
         let q = [1.2, 1.9];
         let pose = panto_model::kinematics::forward(&Links::PAPER, Vector2::from(q)).unwrap();
         let mut t = truth(0, 0.0);
