@@ -44,7 +44,7 @@ pub fn named(parameters: Vec<Parameter>, names: &[String]) -> Vec<Parameter> {
     }
     parameters
         .into_iter()
-        .filter(|p| names.iter().any(|n| *n == p.name))
+        .filter(|p| names.contains(&p.name))
         .collect()
 }
 

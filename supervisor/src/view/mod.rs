@@ -238,7 +238,7 @@ fn scene(l: &Linkage) -> SceneUpdate {
         .bases_m
         .iter()
         .chain(&l.elbows_m)
-        .map(|p| ball(*p, 0.003, grey.clone()))
+        .map(|p| ball(*p, 0.003, grey))
         .collect();
     spheres.push(ball(
         l.end_effector_m,
