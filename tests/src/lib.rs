@@ -242,3 +242,21 @@ pub fn json_of(out: &Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
 }
+
+/// Whether python3 can `import modules` (e.g. `"mcap, jsonschema"`). When it cannot, a test
+/// fails if the environment variable `require` is set (`.ci/run` sets it after installing
+/// them), and otherwise prints why it skips, with `install` (the pip command).
+pub fn python_has(modules: &str, require: &str, install: &str) -> bool {
+    let has = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has {
+        assert!(
+            std::env::var_os(require).is_none(),
+            "python3 with {modules} is required here ({require} is set; .ci/run installs it: {install})"
+        );
+        eprintln!("SKIPPED: python3 cannot import {modules} ({install})");
+    }
+    has
+}

@@ -298,48 +298,51 @@ fn three_hosts_track_a_circle_and_survive_a_router_restart() {
 
     // The live view as a client of the router, on C: a Foxglove client there gets truth
     // (of a hold: a lockstep plant whose circle is done waits).
-    let hold = site.hosts.run(
-        &site.hosts.c,
-        &binary("pantograph"),
-        &["hold", "--connect", &router_from_c()],
-        &site.dir,
-        Duration::from_secs(30),
-    );
-    assert!(
-        hold.status.success(),
-        "{}",
-        String::from_utf8_lossy(&hold.stderr)
-    );
-    let view = site.hosts.spawn(
-        &site.hosts.c.clone(),
-        &binary("pantograph"),
-        &[
-            "view",
-            "--connect",
-            &router_from_c(),
-            "--listen",
-            "127.0.0.1:8765",
-        ],
-        &site.dir,
-        &[],
-        &site.dir.join("view.log"),
-    );
-    panto_e2e::wait_for("the view's ready line", Duration::from_secs(30), || {
-        std::fs::read_to_string(site.dir.join("view.log")).is_ok_and(|l| l.contains("view: ws://"))
-    });
-    let out = site.hosts.run(
-        &site.hosts.c,
-        Path::new("python3"),
-        &["-c", VIEW_ONE_TRUTH, "ws://127.0.0.1:8765"],
-        &site.dir,
-        Duration::from_secs(60),
-    );
-    assert!(
-        out.status.success(),
-        "view through the router: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    site.hosts.kill(view);
+    if crate::view::has_websockets() {
+        let hold = site.hosts.run(
+            &site.hosts.c,
+            &binary("pantograph"),
+            &["hold", "--connect", &router_from_c()],
+            &site.dir,
+            Duration::from_secs(30),
+        );
+        assert!(
+            hold.status.success(),
+            "{}",
+            String::from_utf8_lossy(&hold.stderr)
+        );
+        let view = site.hosts.spawn(
+            &site.hosts.c.clone(),
+            &binary("pantograph"),
+            &[
+                "view",
+                "--connect",
+                &router_from_c(),
+                "--listen",
+                "127.0.0.1:8765",
+            ],
+            &site.dir,
+            &[],
+            &site.dir.join("view.log"),
+        );
+        panto_e2e::wait_for("the view's ready line", Duration::from_secs(30), || {
+            std::fs::read_to_string(site.dir.join("view.log"))
+                .is_ok_and(|l| l.contains("view: ws://"))
+        });
+        let out = site.hosts.run(
+            &site.hosts.c,
+            Path::new("python3"),
+            &["-c", VIEW_ONE_TRUTH, "ws://127.0.0.1:8765"],
+            &site.dir,
+            Duration::from_secs(60),
+        );
+        assert!(
+            out.status.success(),
+            "view through the router: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        site.hosts.kill(view);
+    }
 
     // Kill the router and start it again: every node reconnects by itself.
     site.hosts.kill(site.router);

@@ -245,16 +245,11 @@ sys.exit("no estimate reply")
 
 #[test]
 fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
-    let has_zenoh = Command::new("python3")
-        .args(["-c", "import zenoh"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !has_zenoh {
-        assert!(
-            std::env::var_os("PANTOGRAPH_REQUIRE_PYTHON_ZENOH").is_none(),
-            "python3 with eclipse-zenoh is required here (.ci/run installs it)"
-        );
-        eprintln!("SKIPPED: python3 has no `zenoh` module (pip install eclipse-zenoh==1.10.2)");
+    if !panto_e2e::python_has(
+        "zenoh",
+        "PANTOGRAPH_REQUIRE_PYTHON_ZENOH",
+        "pip install eclipse-zenoh==1.10.2",
+    ) {
         return;
     }
     let _guard = panto_e2e::side_by_side();

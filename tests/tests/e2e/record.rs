@@ -119,16 +119,11 @@ fn read_back(file: &Path) -> ReadBack {
 /// The Python `mcap` package reads the file: message counts per topic, and every JSON message
 /// validated against its channel's schema (with `jsonschema`).
 fn python_counts(file: &Path) -> Option<BTreeMap<String, u64>> {
-    let has = Command::new("python3")
-        .args(["-c", "import mcap, jsonschema"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !has {
-        assert!(
-            std::env::var_os("PANTOGRAPH_REQUIRE_PYTHON_MCAP").is_none(),
-            "python3 with mcap and jsonschema is required here (.ci/run installs them)"
-        );
-        eprintln!("SKIPPED the Python reader: pip install mcap jsonschema");
+    if !panto_e2e::python_has(
+        "mcap, jsonschema",
+        "PANTOGRAPH_REQUIRE_PYTHON_MCAP",
+        "pip install mcap==1.6.0 jsonschema==4.26.0",
+    ) {
         return None;
     }
     const SCRIPT: &str = r#"

@@ -12,19 +12,13 @@ use panto_e2e::{
 
 const CLIENT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/e2e/view_client.py");
 
-fn has_websockets() -> bool {
-    let has = Command::new("python3")
-        .args(["-c", "import websockets"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !has {
-        assert!(
-            std::env::var_os("PANTOGRAPH_REQUIRE_PYTHON_WEBSOCKETS").is_none(),
-            "python3 with websockets is required here (.ci/run installs it)"
-        );
-        eprintln!("SKIPPED: python3 has no `websockets` module (pip install websockets==15.0.1)");
-    }
-    has
+/// Python's `websockets`, the client of these tests.
+pub fn has_websockets() -> bool {
+    panto_e2e::python_has(
+        "websockets",
+        "PANTOGRAPH_REQUIRE_PYTHON_WEBSOCKETS",
+        "pip install websockets==15.0.1",
+    )
 }
 
 /// Realtime, because a viewer pushing back would show there as steps the plant loses (in
