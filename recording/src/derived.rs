@@ -26,10 +26,7 @@ use panto_protocol::{
 use schemars::JsonSchema;
 use serde::Serialize;
 
-/// The JSON Schema of a type, as channels carry it.
-pub fn schema_of<T: JsonSchema>() -> Vec<u8> {
-    serde_json::to_vec(&schemars::schema_for!(T)).unwrap_or_default()
-}
+pub use crate::schema::schema_of;
 
 /// The derived JSON channels: the name under `panto/<robot>/view/`, the schema's name and the
 /// JSON Schema.

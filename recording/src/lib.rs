@@ -5,6 +5,8 @@
 //! # Layout
 //! - [`recording`]: the MCAP writer and reader;
 //! - [`replay`]: a recording fed to a controller in-process, compared bit for bit;
+//! - [`schema`]: the JSON Schemas in the subset Foxglove and Lichtblick read, and the JSON
+//!   they describe;
 //! - [`plot`]: figures of a run (path, error, torques, disturbance estimate);
 //! - [`derived`]: what the raw streams lack and a viewer wants (the reference, the error
 //!   against it, the linkage), thinned to a viewer's rate: for the live view and recordings;
@@ -17,3 +19,4 @@ pub mod output;
 pub mod plot;
 pub mod recording;
 pub mod replay;
+pub mod schema;

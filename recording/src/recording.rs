@@ -77,30 +77,42 @@ impl Stream {
         }
     }
 
-    /// The JSON Schema of the message type (draft 2020-12).
+    /// The JSON Schema of the message type, in the subset Foxglove and Lichtblick read
+    /// ([`crate::schema`]).
     pub fn json_schema(self) -> Vec<u8> {
-        let schema = match self {
-            Stream::Sensors => schemars::schema_for!(Sensors),
-            Stream::Truth => schemars::schema_for!(Truth),
-            Stream::Command => schemars::schema_for!(Command),
-            Stream::Estimate => schemars::schema_for!(Estimate),
-            Stream::Event => schemars::schema_for!(ControllerEvent),
-        };
-        serde_json::to_vec_pretty(&schema).unwrap_or_default()
+        use crate::schema::schema_of;
+        match self {
+            Stream::Sensors => schema_of::<Sensors>(),
+            Stream::Truth => schema_of::<Truth>(),
+            Stream::Command => schema_of::<Command>(),
+            Stream::Estimate => schema_of::<Estimate>(),
+            Stream::Event => schema_of::<ControllerEvent>(),
+        }
     }
 
-    /// Decodes postcard bytes of this stream: the header and the JSON form.
+    /// Decodes postcard bytes of this stream: the header and the JSON form (the one its
+    /// [`Stream::json_schema`] describes: Nones left out, a unit trajectory as an object).
     pub fn to_json(self, bytes: &[u8]) -> Result<(Header, Vec<u8>), DecodeError> {
         fn json<M: Message>(bytes: &[u8]) -> Result<(Header, Vec<u8>), DecodeError> {
             let m = decode::<M>(bytes)?;
             Ok((*m.header(), encode_json(&m)))
         }
+        /// Through a JSON value, for the types with Options or unit variants.
+        fn viewer<M: Message>(
+            bytes: &[u8],
+            paths: &[&[&str]],
+        ) -> Result<(Header, Vec<u8>), DecodeError> {
+            let m = decode::<M>(bytes)?;
+            let mut value =
+                serde_json::to_value(&m).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+            Ok((*m.header(), crate::schema::viewer_json(&mut value, paths)))
+        }
         match self {
             Stream::Sensors => json::<Sensors>(bytes),
             Stream::Truth => json::<Truth>(bytes),
-            Stream::Command => json::<Command>(bytes),
+            Stream::Command => viewer::<Command>(bytes, &[]),
             Stream::Estimate => json::<Estimate>(bytes),
-            Stream::Event => json::<ControllerEvent>(bytes),
+            Stream::Event => viewer::<ControllerEvent>(bytes, &[&["change", "trajectory"]]),
         }
     }
 }

@@ -27,8 +27,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use foxglove::messages::{
-    line_primitive, Color, LinePrimitive, Point3, Pose, Quaternion, SceneEntity, SceneUpdate,
-    SpherePrimitive, Vector3,
+    line_primitive, Color, FrameTransform, FrameTransforms, LinePrimitive, Point3, Pose,
+    Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Vector3,
 };
 use foxglove::websocket::service::{Service, ServiceSchema};
 use foxglove::websocket::{
@@ -40,7 +40,7 @@ use foxglove::{
 };
 use panto_bus::{BusError, RateLimit, RawSample, RawSubscriber};
 use panto_model::Links;
-use panto_protocol::{encode_json, keys, ConfigRequest};
+use panto_protocol::{keys, ConfigRequest};
 use panto_recording::recording::Stream;
 
 use self::core::{derived_channels, schema_of, Frame, Linkage, Rate, ViewCore, ViewStats};
@@ -89,6 +89,8 @@ pub struct View {
 struct Channels {
     json: BTreeMap<String, Arc<RawChannel>>,
     linkage: Channel<SceneUpdate>,
+    /// `world` → `pantograph` (identity), so that a 3D panel knows the linkage's frame.
+    frames: Channel<FrameTransforms>,
     /// What the channels and the server are registered in: they close when it goes.
     _context: Arc<Context>,
 }
@@ -112,7 +114,8 @@ fn json_channel(
 pub struct ChannelSpec {
     pub topic: String,
     pub schema_name: String,
-    /// The JSON Schema of a JSON channel; None for the linkage (a `foxglove.SceneUpdate`).
+    /// The JSON Schema of a JSON channel; None for the linkage and its frame (protobuf, the
+    /// `foxglove` crate's own `SceneUpdate` and `FrameTransforms`).
     pub json_schema: Option<Vec<u8>>,
 }
 
@@ -142,11 +145,16 @@ pub fn channel_specs(robot: &str) -> Vec<ChannelSpec> {
             json_schema: Some(schema),
         });
     }
-    specs.push(ChannelSpec {
-        topic: keys::view(robot, "linkage"),
-        schema_name: "foxglove.SceneUpdate".to_string(),
-        json_schema: None,
-    });
+    for (channel, name) in [
+        ("linkage", "foxglove.SceneUpdate"),
+        ("tf", "foxglove.FrameTransforms"),
+    ] {
+        specs.push(ChannelSpec {
+            topic: keys::view(robot, channel),
+            schema_name: name.to_string(),
+            json_schema: None,
+        });
+    }
     specs
 }
 
@@ -154,27 +162,61 @@ impl Channels {
     fn new(ctx: &Arc<Context>, robot: &str) -> Result<Channels, String> {
         let mut json = BTreeMap::new();
         let mut linkage = None;
+        let mut frames = None;
         for spec in channel_specs(robot) {
-            match spec.json_schema {
-                Some(schema) => {
+            match (spec.json_schema, spec.schema_name.as_str()) {
+                (Some(schema), _) => {
                     let channel = json_channel(ctx, spec.topic.clone(), &spec.schema_name, schema)?;
                     json.insert(spec.topic, channel);
                 }
-                None => {
+                (None, "foxglove.SceneUpdate") => {
                     linkage = Some(
                         ChannelBuilder::new(spec.topic)
                             .context(ctx)
                             .build::<SceneUpdate>(),
                     );
                 }
+                (None, _) => {
+                    frames = Some(
+                        ChannelBuilder::new(spec.topic)
+                            .context(ctx)
+                            .build::<FrameTransforms>(),
+                    );
+                }
             }
         }
         let linkage = linkage.ok_or("no linkage channel")?;
+        let frames = frames.ok_or("no frame channel")?;
         Ok(Channels {
             json,
             linkage,
+            frames,
             _context: Arc::clone(ctx),
         })
+    }
+
+    /// The linkage's frame, once a second with the stats.
+    fn log_frames(&self) {
+        if self.frames.has_sinks() {
+            self.frames.log(&FrameTransforms {
+                transforms: vec![FrameTransform {
+                    timestamp: None,
+                    parent_frame_id: "world".into(),
+                    child_frame_id: "pantograph".into(),
+                    translation: Some(Vector3 {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 0.0,
+                    }),
+                    rotation: Some(Quaternion {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 0.0,
+                        w: 1.0,
+                    }),
+                }],
+            });
+        }
     }
 
     fn log(&self, frame: &Frame) {
@@ -570,6 +612,7 @@ impl Pump {
         if let Some(channel) = self.channels.json.get(&self.stats_topic) {
             channel.log(&serde_json::to_vec(&snapshot).unwrap_or_default());
         }
+        self.channels.log_frames();
         if let Ok(mut shared) = self.stats.lock() {
             *shared = snapshot;
         }
@@ -584,7 +627,10 @@ fn poll_status(client: &Client, channel: Option<Arc<RawChannel>>, stopping: &Ato
     while !stopping.load(Ordering::Relaxed) {
         if channel.has_sinks() {
             match client.controller_status() {
-                Ok(status) => channel.log(&encode_json(&status)),
+                Ok(status) => {
+                    let mut value = serde_json::to_value(status).unwrap_or_default();
+                    channel.log(&panto_recording::schema::viewer_json(&mut value, &[]));
+                }
                 Err(e) => {
                     if let Some(n) = warn.allow() {
                         tracing::warn!("view: controller status: {e} ({n} so far)");
