@@ -22,7 +22,7 @@ use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, TrySendError};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock, Weak};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -337,7 +337,8 @@ fn scene(l: &Linkage) -> SceneUpdate {
 /// queryable on a blocking thread (the server's callbacks must not block).
 struct ControllerParameters {
     client: Arc<Client>,
-    server: Arc<OnceLock<WebSocketServerHandle>>,
+    /// Weak: the server owns this handler, and `View::stop` takes the server's handle back.
+    server: Weak<OnceLock<WebSocketServerHandle>>,
 }
 
 impl ParameterHandler for ControllerParameters {
@@ -368,7 +369,7 @@ impl ParameterHandler for ControllerParameters {
         responder: SetParametersResponder,
     ) {
         let client = Arc::clone(&self.client);
-        let server = Arc::clone(&self.server);
+        let server = Weak::clone(&self.server);
         tokio::task::spawn_blocking(move || {
             let viewer = responder.client();
             // What to send back when nothing changed: the values as they are.
@@ -389,8 +390,10 @@ impl ParameterHandler for ControllerParameters {
             match client.config(request) {
                 Ok(reply) if reply.accepted => {
                     let values = controls::parameters_of(&reply);
-                    if let Some(server) = server.get() {
-                        server.publish_parameter_values(values.clone());
+                    if let Some(server) = server.upgrade() {
+                        if let Some(server) = server.get() {
+                            server.publish_parameter_values(values.clone());
+                        }
                     }
                     responder.respond(values);
                 }
@@ -477,7 +480,7 @@ impl View {
             .supported_encodings(["json"])
             .parameter_handler(Arc::new(ControllerParameters {
                 client: Arc::clone(&client),
-                server: Arc::clone(&server_slot),
+                server: Arc::downgrade(&server_slot),
             }))
             .services(services(&client))
             .start_blocking()
