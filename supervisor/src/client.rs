@@ -110,6 +110,20 @@ impl Client {
         self.first(key, node, replies)
     }
 
+    /// [`Client::ask_async`] of `node` when it is in `alive`; None (asked nothing) otherwise.
+    async fn ask_if_alive<Req: Message, Rep: Message>(
+        &self,
+        alive: &[Node],
+        node: Node,
+        key: String,
+        request: Option<&Req>,
+    ) -> Option<Result<Rep, ClientError>> {
+        match alive.contains(&node) {
+            true => Some(self.ask_async::<Req, Rep>(&key, node, request).await),
+            false => None,
+        }
+    }
+
     /// What `status` shows: the alive nodes, each one's stats and the controller's state,
     /// asked of every node at once (a node that does not answer costs one timeout, not one
     /// per node).
@@ -122,56 +136,30 @@ impl Client {
                 key: keys::alive_all(&self.robot),
                 reason: format!("no runtime for the queries: {e}"),
             })?;
-        let stats_of = |node: Node| {
-            let asked = alive.contains(&node);
-            async move {
-                match asked {
-                    true => Some(
-                        self.ask_async::<Ack, NodeStats>(
-                            &keys::stats(&self.robot, node),
-                            node,
-                            None,
-                        )
-                        .await,
-                    ),
-                    false => None,
-                }
-            }
-        };
-        let controller_alive = alive.contains(&Node::Controller);
-        let status = async {
-            match controller_alive {
-                true => Some(
-                    self.ask_async::<Ack, ControllerStatus>(
-                        &keys::status(&self.robot),
-                        Node::Controller,
-                        None,
-                    )
-                    .await,
-                ),
-                false => None,
-            }
-        };
-        let config = async {
-            match controller_alive {
-                true => Some(
-                    self.ask_async::<ConfigRequest, ConfigReply>(
-                        &keys::config(&self.robot),
-                        Node::Controller,
-                        Some(&ConfigRequest::unchanged()),
-                    )
-                    .await,
-                ),
-                false => None,
-            }
-        };
+        let unchanged = ConfigRequest::unchanged();
         let (plant, observer, controller, status, config) = runtime.block_on(async {
+            let stats_of = |node: Node| {
+                self.ask_if_alive::<Ack, NodeStats>(
+                    &alive,
+                    node,
+                    keys::stats(&self.robot, node),
+                    None,
+                )
+            };
+            let controller = |key| {
+                self.ask_if_alive::<Ack, ControllerStatus>(&alive, Node::Controller, key, None)
+            };
             tokio::join!(
                 stats_of(Node::Plant),
                 stats_of(Node::Observer),
                 stats_of(Node::Controller),
-                status,
-                config
+                controller(keys::status(&self.robot)),
+                self.ask_if_alive::<ConfigRequest, ConfigReply>(
+                    &alive,
+                    Node::Controller,
+                    keys::config(&self.robot),
+                    Some(&unchanged)
+                )
             )
         });
         let stats = [plant, observer, controller]
