@@ -341,10 +341,19 @@ impl ViewCore {
             return Ok(());
         }
         let decoded = match stream {
-            Stream::Sensors => decode::<Sensors>(payload).map(|m| self.sensors(key, m, out)),
+            Stream::Sensors => decode::<Sensors>(payload).map(|m| {
+                let value = norm(m.applied_current_a);
+                self.thin(stream, key, m, value, |c| &mut c.sensors, out)
+            }),
             Stream::Truth => decode::<Truth>(payload).map(|m| self.truth(key, m, out)),
-            Stream::Command => decode::<Command>(payload).map(|m| self.command(key, m, out)),
-            Stream::Estimate => decode::<Estimate>(payload).map(|m| self.estimate(key, m, out)),
+            Stream::Command => decode::<Command>(payload).map(|m| {
+                let value = norm(m.current_a);
+                self.thin(stream, key, m, value, |c| &mut c.command, out)
+            }),
+            Stream::Estimate => decode::<Estimate>(payload).map(|m| {
+                let value = norm(m.task_disturbance_n).max(norm(m.joint_disturbance_nm));
+                self.thin(stream, key, m, value, |c| &mut c.estimate, out)
+            }),
             Stream::Event => decode::<ControllerEvent>(payload).map(|m| self.event(key, m, out)),
         };
         if decoded.is_err() {
@@ -377,29 +386,21 @@ impl ViewCore {
         }));
     }
 
-    fn sensors(&mut self, key: &str, m: Sensors, out: &mut Vec<Frame>) {
-        if self.admit(Stream::Sensors, key, &m.header) {
+    /// A stream sample admitted in order, thinned by the decimator `pick` chooses on its main
+    /// signal `value`, and what is kept sent.
+    fn thin<M: Message + Clone>(
+        &mut self,
+        stream: Stream,
+        key: &str,
+        m: M,
+        value: f64,
+        pick: fn(&mut ViewCore) -> &mut Decimator<M>,
+        out: &mut Vec<Frame>,
+    ) {
+        if self.admit(stream, key, m.header()) {
             let mut kept = Vec::new();
-            self.sensors
-                .push(m.header.stamp_ns, norm(m.applied_current_a), m, &mut kept);
-            self.sent(key, kept, out);
-        }
-    }
-
-    fn command(&mut self, key: &str, m: Command, out: &mut Vec<Frame>) {
-        if self.admit(Stream::Command, key, &m.header) {
-            let mut kept = Vec::new();
-            self.command
-                .push(m.header.stamp_ns, norm(m.current_a), m, &mut kept);
-            self.sent(key, kept, out);
-        }
-    }
-
-    fn estimate(&mut self, key: &str, m: Estimate, out: &mut Vec<Frame>) {
-        if self.admit(Stream::Estimate, key, &m.header) {
-            let mut kept = Vec::new();
-            let value = norm(m.task_disturbance_n).max(norm(m.joint_disturbance_nm));
-            self.estimate.push(m.header.stamp_ns, value, m, &mut kept);
+            let stamp_ns = m.header().stamp_ns;
+            pick(self).push(stamp_ns, value, m, &mut kept);
             self.sent(key, kept, out);
         }
     }

@@ -22,7 +22,7 @@ use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, TrySendError};
-use std::sync::{Arc, Mutex, OnceLock, Weak};
+use std::sync::{Arc, OnceLock, Weak};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -81,8 +81,9 @@ pub struct View {
     server: Arc<OnceLock<WebSocketServerHandle>>,
     subscriber: Option<RawSubscriber>,
     stopping: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<()>>,
-    stats: Arc<Mutex<ViewStats>>,
+    /// Returns the final stats when it ends.
+    pump: Option<JoinHandle<ViewStats>>,
+    status: Option<JoinHandle<()>>,
 }
 
 /// The channels a viewer is offered, by topic.
@@ -502,14 +503,12 @@ impl View {
                 }
             })?;
         let stopping = Arc::new(AtomicBool::new(false));
-        let stats = Arc::new(Mutex::new(ViewStats::default()));
         let core = ViewCore::new(&robot, options.links, Some(options.period_s), options.rate);
         let pump = Pump {
             core,
             channels,
             rx,
             dropped,
-            stats: Arc::clone(&stats),
             stopping: Arc::clone(&stopping),
             server: Arc::clone(&server_slot),
             stats_topic: keys::view(&robot, "stats"),
@@ -525,20 +524,21 @@ impl View {
         let poll_stop = Arc::clone(&stopping);
         let mut status_client = client.for_robot(&robot);
         status_client.timeout = STATUS_PERIOD * 5;
-        let threads = vec![
-            spawn("view", Box::new(move || pump.run()))?,
-            spawn(
-                "view-status",
-                Box::new(move || poll_status(&status_client, status_channel, &poll_stop)),
-            )?,
-        ];
+        let status = spawn(
+            "view-status",
+            Box::new(move || poll_status(&status_client, status_channel, &poll_stop)),
+        )?;
+        let pump = std::thread::Builder::new()
+            .name("view".into())
+            .spawn(move || pump.run())
+            .map_err(|e| server_error(format!("starting the view thread: {e}")))?;
         Ok(View {
             addr,
             server: server_slot,
             subscriber: Some(subscriber),
             stopping,
-            threads,
-            stats,
+            pump: Some(pump),
+            status: Some(status),
         })
     }
 
@@ -547,22 +547,22 @@ impl View {
         self.addr
     }
 
-    /// The bridge's stats as of its last second.
-    pub fn stats(&self) -> ViewStats {
-        self.stats.lock().map(|s| s.clone()).unwrap_or_default()
-    }
-
     /// Stops serving; returns the final stats.
     pub fn stop(mut self) -> ViewStats {
         self.subscriber.take();
         self.stopping.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
-            let _ = t.join();
+        if let Some(status) = self.status.take() {
+            let _ = status.join();
         }
+        let stats = self
+            .pump
+            .take()
+            .and_then(|pump| pump.join().ok())
+            .unwrap_or_default();
         if let Some(server) = Arc::into_inner(self.server).and_then(OnceLock::into_inner) {
             let _ = server.stop();
         }
-        self.stats.lock().map(|s| s.clone()).unwrap_or_default()
+        stats
     }
 }
 
@@ -572,14 +572,14 @@ struct Pump {
     channels: Channels,
     rx: Receiver<RawSample>,
     dropped: Arc<AtomicU64>,
-    stats: Arc<Mutex<ViewStats>>,
     stopping: Arc<AtomicBool>,
     server: Arc<OnceLock<WebSocketServerHandle>>,
     stats_topic: String,
 }
 
 impl Pump {
-    fn run(mut self) {
+    /// Runs until stopped; returns the final stats.
+    fn run(mut self) -> ViewStats {
         let mut frames = Vec::new();
         let mut warn = RateLimit::new();
         let mut next_stats = Instant::now() + STATS_PERIOD;
@@ -604,6 +604,7 @@ impl Pump {
             }
         }
         self.publish_stats();
+        self.core.stats().clone()
     }
 
     fn publish_stats(&mut self) {
@@ -611,14 +612,11 @@ impl Pump {
         let stats = self.core.stats_mut();
         stats.queue_dropped = self.dropped.load(Ordering::Relaxed);
         stats.viewers = viewers;
-        let snapshot = stats.clone();
+        let json = serde_json::to_vec(stats).unwrap_or_default();
         if let Some(channel) = self.channels.json.get(&self.stats_topic) {
-            channel.log(&serde_json::to_vec(&snapshot).unwrap_or_default());
+            channel.log(&json);
         }
         self.channels.log_frames();
-        if let Ok(mut shared) = self.stats.lock() {
-            *shared = snapshot;
-        }
     }
 }
 
