@@ -12,6 +12,8 @@
 //!   inside a zenoh callback), replying postcard or, with `format=json`, JSON; [`Bus::get`]
 //!   for clients;
 //! - [`liveliness`]: tokens, queries and watches;
+//! - [`realtime`]: SCHED_FIFO, CPU affinity and locked memory for a node, each applied when
+//!   permitted and reported otherwise;
 //! - [`inject::Faults`]: sample loss and reordering on receive, for fault tests.
 //!
 //! Everything here is synchronous (`zenoh::Wait`): each node is one loop that owns its state.
@@ -23,13 +25,14 @@ pub mod pingpong;
 pub mod process;
 pub mod pubsub;
 pub mod query;
+pub mod realtime;
 pub mod session;
 
 use std::time::{Duration, Instant};
 
 pub use liveliness::{LivelinessToken, LivelinessWatch};
 pub use pubsub::{Publisher, RawSample, RawSubscriber, StreamQos, Subscriber, Waited};
-pub use query::{Format, Queryable, Request};
+pub use query::{Answer, Format, Queryable, Request};
 pub use session::{check_config_file, check_endpoint, Bus, BusOptions};
 
 /// A bus error, with what was being done.
@@ -45,7 +48,16 @@ pub(crate) fn zenoh_err(what: impl Into<String>) -> impl FnOnce(zenoh::Error) ->
     let what = what.into();
     move |e| BusError::Zenoh {
         what,
-        reason: e.to_string(),
+        reason: without_source_location(&e.to_string()),
+    }
+}
+
+/// Zenoh's error text without the source file it was raised in (`... at /root/.cargo/.../
+/// orchestrator.rs:447.`): users read these lines.
+fn without_source_location(reason: &str) -> String {
+    match reason.rfind(" at ") {
+        Some(i) if reason[i..].contains(".rs:") => reason[..i].trim_end().to_string(),
+        _ => reason.to_string(),
     }
 }
 
@@ -91,6 +103,17 @@ impl Default for RateLimit {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn zenoh_errors_lose_their_source_location() {
+        assert_eq!(
+            without_source_location(
+                "Unable to connect to any of [tcp/127.0.0.1:1]! at /root/.cargo/registry/src/x/zenoh-1.10.2/src/net/runtime/orchestrator.rs:447."
+            ),
+            "Unable to connect to any of [tcp/127.0.0.1:1]!"
+        );
+        assert_eq!(without_source_location("look at me"), "look at me");
+    }
 
     #[test]
     fn rate_limit_allows_one_per_interval() {

@@ -1,7 +1,7 @@
 //! Queryables polled from the node loop, their requests and replies (postcard, or JSON with
 //! `format=json`), and the client side's queries.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use panto_protocol::{decode, decode_json, encode, encode_json, DecodeError, Message};
 use zenoh::bytes::Encoding;
@@ -26,15 +26,19 @@ impl Bus {
             warn: RateLimit::new(),
         })
     }
-    /// Queries `key` with an optional postcard request and decodes every postcard reply.
-    /// Replies that fail to decode are returned as errors, one per reply.
+    /// Queries `key` with an optional postcard request and decodes every postcard reply, once
+    /// a queryable matches `key` (waited for up to `timeout`: a node that has just started is
+    /// asked, not reported missing). Replies that fail to decode are errors, one per reply.
     pub fn get<Req: Message, Rep: Message>(
         &self,
         key: &str,
         request: Option<&Req>,
         timeout: Duration,
-    ) -> Result<Vec<Result<Rep, String>>, BusError> {
-        let mut builder = self.session.get(key.to_string()).timeout(timeout);
+    ) -> Result<Answer<Rep>, BusError> {
+        let Some(querier) = self.matched_querier(key, timeout)? else {
+            return Ok(Answer::Unmatched);
+        };
+        let mut builder = querier.get();
         if let Some(req) = request {
             builder = builder.payload(encode(req));
         }
@@ -43,7 +47,47 @@ impl Bus {
         while let Ok(reply) = replies.recv() {
             out.push(decode_reply(&reply));
         }
-        Ok(out)
+        Ok(Answer::Replies(out))
+    }
+
+    /// True once a queryable matches `key` (as seen by this session), false if none did
+    /// within `timeout`.
+    pub fn wait_matched(&self, key: &str, timeout: Duration) -> Result<bool, BusError> {
+        Ok(self.matched_querier(key, timeout)?.is_some())
+    }
+
+    /// A querier of `key` once some queryable matches it, or None when none did within
+    /// `timeout`.
+    fn matched_querier(
+        &self,
+        key: &str,
+        timeout: Duration,
+    ) -> Result<Option<zenoh::query::Querier<'static>>, BusError> {
+        let deadline = Instant::now() + timeout;
+        let querier = self
+            .session
+            .declare_querier(key.to_string())
+            .timeout(timeout)
+            .wait()
+            .map_err(zenoh_err(format!("declare querier {key}")))?;
+        let listener = querier
+            .matching_listener()
+            .wait()
+            .map_err(zenoh_err(format!("matching listener {key}")))?;
+        let mut matching = querier
+            .matching_status()
+            .wait()
+            .map_err(zenoh_err(format!("matching status {key}")))?
+            .matching();
+        while !matching {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match listener.recv_timeout(left) {
+                Ok(Some(status)) => matching = status.matching(),
+                _ => return Ok(None),
+            }
+        }
+        drop(listener);
+        Ok(Some(querier))
     }
 
     /// [`Bus::get`] without blocking a thread: many queries wait together on one task (the
@@ -89,6 +133,15 @@ impl Bus {
         }
         Ok(out)
     }
+}
+
+/// What a query to one key found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Answer<Rep> {
+    /// No queryable matched the key within the timeout: nothing serves it.
+    Unmatched,
+    /// The replies (possibly none: the queryable did not answer in time).
+    Replies(Vec<Result<Rep, String>>),
 }
 
 /// A queryable polled from the node loop; it counts the requests that do not decode.

@@ -137,6 +137,13 @@ pub fn run(
         rate: RateMeter::new(),
     };
     node.fresh();
+    // The real-time options, from the loop's own thread (SCHED_FIFO is per thread).
+    let rt = &config.realtime;
+    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
+        rt.fifo_priority,
+        rt.lock_memory,
+        rt.controller_cpus.cpus(),
+    ));
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Controller))?;
     let _instance = bus.liveliness_token(&keys::controller_instance(robot, &bus.id()))?;
@@ -485,6 +492,7 @@ impl ControllerNode<'_> {
             latency_p99_us: p99,
             latency_max_us: max,
             bad_requests: self.queries.iter().map(Queryable::bad_requests).sum(),
+            realtime: panto_bus::realtime::applied(),
             injected: injected_counters(&[self.sensors.injected(), self.estimates.injected()]),
             counters: NodeCounters::Controller(ControllerCounters {
                 saturated: s.saturated,

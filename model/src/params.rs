@@ -221,8 +221,60 @@ pub struct TrajectoryParams {
     pub ramp_s: f64,
 }
 
+/// Real-time options of the node processes: each is applied when the operating system permits
+/// and otherwise reported (one warning, and in `status`); the loop then runs without it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeParams {
+    /// SCHED_FIFO priority (1..=99) of each node's loop thread; 0: the normal scheduler.
+    pub fifo_priority: u8,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE) in each node: no page faults in the loop.
+    pub lock_memory: bool,
+    /// CPUs each node's process is pinned to (its zenoh threads too); empty: any.
+    pub plant_cpus: CpuSet,
+    pub controller_cpus: CpuSet,
+    pub observer_cpus: CpuSet,
+}
+
+/// A set of CPUs 0..64, written as a list (`[1]`, `[0, 1]`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CpuSet(u64);
+
+impl CpuSet {
+    pub const MAX: u16 = 64;
+
+    pub fn of(cpus: &[u16]) -> Result<CpuSet, String> {
+        cpus.iter()
+            .try_fold(CpuSet(0), |set, &cpu| match cpu < Self::MAX {
+                true => Ok(CpuSet(set.0 | 1 << cpu)),
+                false => Err(format!("CPU {cpu} is not in 0..{}", Self::MAX)),
+            })
+    }
+
+    pub fn cpus(self) -> Vec<u16> {
+        (0..Self::MAX).filter(|c| self.0 & (1 << c) != 0).collect()
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.0 == 0
+    }
+}
+
+impl Serialize for CpuSet {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.cpus().serialize(serializer)
+    }
+}
+
+impl<'de> Deserialize<'de> for CpuSet {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<CpuSet, D::Error> {
+        let cpus = Vec::<u16>::deserialize(deserializer)?;
+        CpuSet::of(&cpus).map_err(serde::de::Error::custom)
+    }
+}
+
 /// One configuration file: `[robot]` (nominal), `[uncertainty]`, `[sensors]`, `[control]`,
-/// `[plant]`, `[trajectory]`.
+/// `[plant]`, `[trajectory]`, and the optional `[realtime]` (off when left out).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
@@ -232,6 +284,8 @@ pub struct Config {
     pub control: ControlParams,
     pub plant: PlantParams,
     pub trajectory: TrajectoryParams,
+    #[serde(default)]
+    pub realtime: RealtimeParams,
 }
 
 /// A configuration that cannot be used, with the field or place at fault.
@@ -514,6 +568,12 @@ impl Config {
             return Err(invalid("plant.watchdog_periods", "must be >= 1"));
         }
         positive("plant.step_timeout_s", self.plant.step_timeout_s)?;
+        if self.realtime.fifo_priority > 99 {
+            return Err(invalid(
+                "realtime.fifo_priority",
+                "must be 0 (normal scheduling) or a SCHED_FIFO priority in 1..=99",
+            ));
+        }
 
         let t = &self.trajectory;
         finite("trajectory.center_m[0]", t.center_m[0])?;

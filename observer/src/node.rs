@@ -37,6 +37,13 @@ pub fn run(
         intake: ObserverIntake::new(config),
         rate: RateMeter::new(),
     };
+    let rt = &config.realtime;
+    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
+        rt.fifo_priority,
+        rt.lock_memory,
+        rt.observer_cpus.cpus(),
+    ));
+    // Alive once every queryable is declared: a client that saw the token gets answers.
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Observer))?;
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "observer up");
@@ -127,6 +134,7 @@ impl ObserverNode {
             latency_p99_us: 0.0,
             latency_max_us: 0.0,
             bad_requests: self.reset_q.bad_requests(),
+            realtime: panto_bus::realtime::applied(),
             injected: injected_counters(&[self.sensors.injected()]),
             counters: NodeCounters::Observer(ObserverCounters {
                 skipped: o.skipped,

@@ -23,8 +23,8 @@ use panto_bus::{
 };
 use panto_model::Config;
 use panto_protocol::{
-    keys, sensor_flags, Ack, Command, Header, Node, NodeCounters, NodeStats, PlantCounters,
-    RequestError, ResetRequest, Sensors, Truth,
+    keys, sensor_flags, Ack, BrakeReason, Command, Header, Node, NodeCounters, NodeStats,
+    PlantCounters, RequestError, ResetRequest, Sensors, Truth,
 };
 
 use crate::safety::{Action, Conflict, Deadlines, Safety};
@@ -98,6 +98,13 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
         trip_warning: RateLimit::new(),
         controllers: bus.liveliness_watch(&keys::controller_instances(robot))?,
     };
+    let rt = &options.config.realtime;
+    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
+        rt.fifo_priority,
+        rt.lock_memory,
+        rt.plant_cpus.cpus(),
+    ));
+    // Alive once every queryable is declared: a client that saw the token gets answers.
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Plant))?;
     tracing::info!(
@@ -152,7 +159,7 @@ impl PlantNode<'_> {
                 let (_, ignored) = self.commands.latest();
                 self.stale += ignored;
                 if self.plant.is_moving() {
-                    self.brake_to_rest("two controllers alive", shutdown)?;
+                    self.brake_to_rest(BrakeReason::ControllerConflict, shutdown)?;
                 }
                 if self.last_publish.elapsed() >= REPUBLISH {
                     self.publish()?;
@@ -174,18 +181,14 @@ impl PlantNode<'_> {
                 }
                 Waited::Ahead(_) => self.stale += 1,
                 Waited::TimedOut => {
-                    // A live controller that stops answering has ended its motion (simulated
-                    // time stands still meanwhile); with none alive, the robot is left moving.
+                    // At rest, a silent controller has ended its motion (simulated time stands
+                    // still meanwhile); moving, it is gone or hung: the robot is braked.
                     let alive = self.controllers.alive().len();
-                    if self
-                        .safety
-                        .step_timed_out(Instant::now(), self.plant.is_moving(), alive)
+                    if let Some(reason) =
+                        self.safety
+                            .step_timed_out(Instant::now(), self.plant.is_moving(), alive)
                     {
-                        let why = format!(
-                            "no Command({k}) for {:.1} s while moving, and no controller alive",
-                            self.options.config.plant.step_timeout_s
-                        );
-                        self.brake_to_rest(&why, shutdown)?;
+                        self.brake_to_rest(reason, shutdown)?;
                     }
                     if self.last_publish.elapsed() >= REPUBLISH {
                         self.publish()?;
@@ -199,10 +202,19 @@ impl PlantNode<'_> {
     /// Lockstep, no command within the step timeout while moving (the controller is gone),
     /// or two controllers: zero torque, stepping alone (publishing each step) until the
     /// mechanism is at rest, for at most `BRAKE_LIMIT_S` of simulated time.
-    fn brake_to_rest(&mut self, why: &str, shutdown: &AtomicBool) -> Result<(), NodeError> {
+    fn brake_to_rest(
+        &mut self,
+        reason: BrakeReason,
+        shutdown: &AtomicBool,
+    ) -> Result<(), NodeError> {
         let k = self.plant.step_index();
-        tracing::warn!(step = k, "{why}: braking to rest (zero torque)");
-        self.safety.braking_to_rest();
+        tracing::warn!(
+            step = k,
+            timeout_s = self.options.config.plant.step_timeout_s,
+            "{}: braking to rest (zero torque)",
+            reason.describe()
+        );
+        self.safety.braking_to_rest(k, reason);
         let limit = self.safety.brake_limit_steps();
         let mut steps = 0;
         while self.plant.is_moving() && steps < limit && !is_set(shutdown) {
@@ -342,6 +354,7 @@ impl PlantNode<'_> {
             latency_p99_us: p99,
             latency_max_us: max,
             bad_requests: self.reset_q.bad_requests(),
+            realtime: panto_bus::realtime::applied(),
             injected: injected_counters(&[self.commands.injected()]),
             counters: NodeCounters::Plant(PlantCounters {
                 saturated_steps: s.saturated_steps,
@@ -351,6 +364,7 @@ impl PlantNode<'_> {
                 commands_late: self.safety.commands_late(),
                 controllers_alive: self.controllers.alive().len() as u64,
                 controller_conflicts: self.safety.controller_conflicts,
+                last_brake: self.safety.last_brake,
             }),
         }
     }

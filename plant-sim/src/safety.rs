@@ -11,14 +11,15 @@
 //! - **Held command** (realtime): only a newer command of the current run replaces it; a late
 //!   one never does, and while two controllers are alive none is held.
 //! - **Step timeout** (lockstep): no command for `plant.step_timeout_s` of wall time while the
-//!   mechanism moves and no controller is alive: brake to rest, for at most
-//!   [`BRAKE_LIMIT_S`] of simulated time.
+//!   mechanism moves: brake to rest, for at most [`BRAKE_LIMIT_S`] of simulated time, whether
+//!   the controller is gone or alive but silent (hung, stopped with SIGSTOP, starved of
+//!   estimates). A healthy run never waits that long for a command, so it stays deterministic.
 //! - **Conflict**: more than one controller alive: follow neither, brake to rest.
 
 use std::time::{Duration, Instant};
 
 use panto_model::Config;
-use panto_protocol::{Arrival, Command, StreamOrder};
+use panto_protocol::{Arrival, Brake, BrakeReason, Command, StreamOrder};
 
 /// Longest the plant brakes on its own in lockstep, in simulated seconds.
 pub const BRAKE_LIMIT_S: f64 = 5.0;
@@ -58,6 +59,8 @@ pub struct Safety {
     pub controller_conflicts: u64,
     /// Commands dropped: of another run, replaced before use, or sent during a conflict.
     pub stale: u64,
+    /// The last time the torque was cut on the plant's own decision.
+    pub last_brake: Option<Brake>,
 }
 
 impl Safety {
@@ -74,6 +77,7 @@ impl Safety {
             watchdog_trips: 0,
             controller_conflicts: 0,
             stale: 0,
+            last_brake: None,
         }
     }
 
@@ -121,6 +125,10 @@ impl Safety {
                 let tripped = !self.braking && self.held.is_some();
                 if tripped {
                     self.watchdog_trips += 1;
+                    self.last_brake = Some(Brake {
+                        step: k,
+                        reason: BrakeReason::Watchdog,
+                    });
                 }
                 self.braking = true;
                 Action::Brake { tripped }
@@ -133,18 +141,27 @@ impl Safety {
         self.last_step = now;
     }
 
-    /// Lockstep, no command yet: true when the plant must brake to rest (no command for the
-    /// step timeout while moving, and no controller alive). A live controller that stops
-    /// answering has ended its motion: simulated time stands still meanwhile.
-    pub fn step_timed_out(&self, now: Instant, moving: bool, controllers_alive: usize) -> bool {
-        now.saturating_duration_since(self.last_step) >= self.step_timeout
-            && moving
-            && controllers_alive == 0
+    /// Lockstep, no command yet: why the plant must brake to rest, if it must (no command for
+    /// the step timeout while moving). At rest, a silent controller has ended its motion and
+    /// simulated time stands still; moving, it is treated like a dead one.
+    pub fn step_timed_out(
+        &self,
+        now: Instant,
+        moving: bool,
+        controllers_alive: usize,
+    ) -> Option<BrakeReason> {
+        let timed_out = now.saturating_duration_since(self.last_step) >= self.step_timeout;
+        match (timed_out && moving, controllers_alive) {
+            (false, _) => None,
+            (true, 0) => Some(BrakeReason::ControllerGone),
+            (true, _) => Some(BrakeReason::ControllerSilent),
+        }
     }
 
-    /// Lockstep: a brake to rest begins (a trip is counted).
-    pub fn braking_to_rest(&mut self) {
+    /// Lockstep: a brake to rest begins at step `k` (a trip is counted).
+    pub fn braking_to_rest(&mut self, k: u64, reason: BrakeReason) {
         self.watchdog_trips += 1;
+        self.last_brake = Some(Brake { step: k, reason });
     }
 
     /// Lockstep: the brake to rest ended at `now`; the step timeout counts from here.
@@ -305,31 +322,53 @@ mod tests {
     }
 
     #[test]
-    fn the_lockstep_step_timeout_brakes_only_a_moving_plant_with_no_controller() {
+    fn the_lockstep_step_timeout_brakes_a_moving_plant_whose_controller_is_gone_or_silent() {
         let t0 = Instant::now();
         let mut s = Safety::new(&config(), t0);
         s.stepped(t0 + ms(100));
-        assert!(!s.step_timed_out(t0 + ms(599), true, 0), "not yet 0.5 s");
-        assert!(s.step_timed_out(t0 + ms(600), true, 0));
-        assert!(
-            !s.step_timed_out(t0 + ms(600), false, 0),
+        assert_eq!(
+            s.step_timed_out(t0 + ms(599), true, 0),
+            None,
+            "not yet 0.5 s"
+        );
+        assert_eq!(
+            s.step_timed_out(t0 + ms(600), true, 0),
+            Some(BrakeReason::ControllerGone)
+        );
+        assert_eq!(
+            s.step_timed_out(t0 + ms(600), false, 0),
+            None,
             "at rest: nothing to brake"
         );
-        assert!(
-            !s.step_timed_out(t0 + ms(600), true, 1),
-            "a live controller ended its motion"
+        assert_eq!(
+            s.step_timed_out(t0 + ms(600), false, 1),
+            None,
+            "at rest, a live controller ended its motion"
         );
-        s.braking_to_rest();
+        assert_eq!(
+            s.step_timed_out(t0 + ms(600), true, 1),
+            Some(BrakeReason::ControllerSilent),
+            "moving, a live but silent controller is treated like a dead one"
+        );
+        s.braking_to_rest(42, BrakeReason::ControllerSilent);
         s.braked_to_rest(t0 + ms(700));
         assert_eq!(s.watchdog_trips, 1);
-        assert!(
-            !s.step_timed_out(t0 + ms(1100), true, 0),
+        assert_eq!(
+            s.last_brake,
+            Some(Brake {
+                step: 42,
+                reason: BrakeReason::ControllerSilent
+            })
+        );
+        assert_eq!(
+            s.step_timed_out(t0 + ms(1100), true, 0),
+            None,
             "counts from the brake's end"
         );
-        assert!(s.step_timed_out(t0 + ms(1200), true, 0));
+        assert!(s.step_timed_out(t0 + ms(1200), true, 0).is_some());
         // A reset restarts the timeout.
         s.reset(t0 + ms(1200));
-        assert!(!s.step_timed_out(t0 + ms(1300), true, 0));
+        assert_eq!(s.step_timed_out(t0 + ms(1300), true, 0), None);
     }
 
     #[test]

@@ -24,7 +24,7 @@ pub use order::{Arrival, Run, Runs, StreamOrder};
 pub use requests::*;
 
 /// Version stamped on every message; decode refuses any other.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// Carried first by every message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -216,7 +216,7 @@ mod tests {
         assert_eq!(
             hex,
             concat!(
-                "03",
+                "04",
                 "00",
                 "07",
                 "e0dc2a", // version, epoch, // version, seq, stamp_ns (varints)
@@ -239,10 +239,10 @@ mod tests {
             estimate_seq: Some(0),
         };
         let hex: String = encode(&c).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(hex, "03000102000000000000f03f000000000000f0bf0100");
+        assert_eq!(hex, "04000102000000000000f03f000000000000f0bf0100");
     }
 
-    /// The typed stats (version 3): node and stepping as enum indices, the counters as the
+    /// The typed stats (version 4): node and stepping as enum indices, the counters as the
     /// node's variant with its fields in order.
     #[test]
     fn golden_bytes_stats() {
@@ -261,6 +261,12 @@ mod tests {
             latency_max_us: 0.0,
             bad_requests: 4,
             injected: None,
+            realtime: RealtimeApplied {
+                fifo_priority: Some(80),
+                cpus: vec![1],
+                memory_locked: true,
+                refused: vec![],
+            },
             counters: NodeCounters::Plant(PlantCounters {
                 watchdog_trips: 7,
                 controllers_alive: 1,
@@ -271,7 +277,7 @@ mod tests {
         assert_eq!(
             hex,
             concat!(
-                "03000506",         // header
+                "04000506",         // header
                 "00",               // node: plant
                 "01",               // stepping: realtime
                 "000000000000e03f", // uptime 0.5 s
@@ -283,12 +289,17 @@ mod tests {
                 "0000000000000000", // latencies
                 "04",               // bad requests
                 "00",               // injected: none
+                "0150",             // SCHED_FIFO 80
+                "0101",             // CPUs [1]
+                "01",               // memory locked
+                "00",               // refused: none
                 "00",               // counters: plant
                 "000000",           // saturated, refused, braked
                 "07",               // watchdog trips
                 "00",               // commands late
                 "01",               // controllers alive
                 "00",               // controller conflicts
+                "00",               // last brake: none
             )
         );
         assert_eq!(decode::<NodeStats>(&encode(&stats)), Ok(stats));
@@ -306,7 +317,7 @@ mod tests {
                 expected: PROTOCOL_VERSION
             }
         );
-        assert!(err.to_string().contains('9') && err.to_string().contains('3'));
+        assert!(err.to_string().contains('9') && err.to_string().contains('4'));
     }
 
     #[test]
@@ -338,7 +349,7 @@ mod tests {
         };
         let text = String::from_utf8(encode_json(&e)).unwrap();
         assert!(
-            text.starts_with("{\"header\":{\"version\":3,\"epoch\":0,\"seq\":4"),
+            text.starts_with("{\"header\":{\"version\":4,\"epoch\":0,\"seq\":4"),
             "{text}"
         );
         assert!(
@@ -346,15 +357,15 @@ mod tests {
             "{text}"
         );
         assert_eq!(decode_json::<Estimate>(text.as_bytes()).unwrap(), e);
-        let wrong = text.replace("\"version\":3", "\"version\":1");
+        let wrong = text.replace("\"version\":4", "\"version\":1");
         assert!(matches!(
             decode_json::<Estimate>(wrong.as_bytes()),
             Err(DecodeError::Version { found: 1, .. })
         ));
-        let req = r#"{"header":{"version":3,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
+        let req = r#"{"header":{"version":4,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
         let parsed: TrajectoryRequest = decode_json(req.as_bytes()).unwrap();
         assert!(matches!(parsed.command, TrajectoryCommand::Circle(c) if c.radius_m == 5e-5));
-        let stop = r#"{"header":{"version":3,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
+        let stop = r#"{"header":{"version":4,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
         assert_eq!(
             decode_json::<TrajectoryRequest>(stop.as_bytes())
                 .unwrap()
@@ -451,6 +462,7 @@ mod tests {
                     dropped: 5,
                     late: 6,
                 }),
+                realtime: RealtimeApplied::default(),
                 counters: NodeCounters::Controller(ControllerCounters {
                     estimates_missing: 1,
                     ..Default::default()

@@ -202,8 +202,44 @@ pub struct NodeStats {
     pub bad_requests: u64,
     /// The fault injector's counts, when one runs (fault tests only).
     pub injected: Option<Injected>,
+    /// The real-time options the node's process runs with (`[realtime]`, realtime stepping).
+    pub realtime: RealtimeApplied,
     /// The node's own counters.
     pub counters: NodeCounters,
+}
+
+/// The real-time options a node asked for and what the operating system granted.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RealtimeApplied {
+    /// SCHED_FIFO priority of the loop thread; None: the normal scheduler.
+    pub fifo_priority: Option<u8>,
+    /// CPUs the process is pinned to; empty: any.
+    pub cpus: Vec<u16>,
+    /// Memory locked (mlockall): no page faults in the loop.
+    pub memory_locked: bool,
+    /// What was asked for and refused, one phrase each (e.g. "SCHED_FIFO 80: EPERM").
+    pub refused: Vec<String>,
+}
+
+impl RealtimeApplied {
+    /// One line for `status`: what runs, and what was refused.
+    pub fn describe(&self) -> String {
+        let mut parts = vec![match self.fifo_priority {
+            Some(p) => format!("SCHED_FIFO {p}"),
+            None => "normal scheduling".to_string(),
+        }];
+        if !self.cpus.is_empty() {
+            let cpus: Vec<String> = self.cpus.iter().map(u16::to_string).collect();
+            parts.push(format!("CPUs {}", cpus.join(",")));
+        }
+        if self.memory_locked {
+            parts.push("memory locked".into());
+        }
+        if !self.refused.is_empty() {
+            parts.push(format!("refused: {}", self.refused.join("; ")));
+        }
+        parts.join(", ")
+    }
 }
 
 impl NodeStats {
@@ -264,6 +300,46 @@ pub struct PlantCounters {
     pub controllers_alive: u64,
     /// Times a second controller appeared.
     pub controller_conflicts: u64,
+    /// Why and at which step the plant last cut the torque on its own (None: never).
+    pub last_brake: Option<Brake>,
+}
+
+/// The plant cut the torque on its own at `step`, for `reason`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Brake {
+    pub step: u64,
+    pub reason: BrakeReason,
+}
+
+/// Why the plant cut the torque on its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BrakeReason {
+    /// Realtime: no fresh command for `plant.watchdog_periods`.
+    Watchdog,
+    /// Lockstep: no command for `plant.step_timeout_s` while moving, no controller alive.
+    ControllerGone,
+    /// Lockstep: no command for `plant.step_timeout_s` while moving, though a controller's
+    /// liveliness token is up (hung, stopped, or starved of estimates).
+    ControllerSilent,
+    /// More than one controller alive: following neither.
+    ControllerConflict,
+}
+
+impl BrakeReason {
+    /// One phrase for `status` and logs.
+    pub fn describe(self) -> &'static str {
+        match self {
+            BrakeReason::Watchdog => "no fresh command within the watchdog (realtime)",
+            BrakeReason::ControllerGone => {
+                "no command within the step timeout while moving, and no controller alive"
+            }
+            BrakeReason::ControllerSilent => {
+                "the controller is alive but sent no command within the step timeout while moving (hung or stopped?)"
+            }
+            BrakeReason::ControllerConflict => "two controllers alive",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -353,6 +429,7 @@ mod tests {
             latency_max_us: 0.0,
             bad_requests: 0,
             injected: None,
+            realtime: RealtimeApplied::default(),
             counters: NodeCounters::Plant(PlantCounters {
                 watchdog_trips: 3,
                 braked_steps: 7,

@@ -4,7 +4,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 pub use panto_bus::BusOptions;
-use panto_bus::{Bus, BusError};
+use panto_bus::{Answer, Bus, BusError};
 use panto_protocol::{
     keys, Ack, ConfigReply, ConfigRequest, ControllerStatus, Estimate, Header, Message, Node,
     NodeStats, ResetRequest, TrajectoryCommand, TrajectoryRequest,
@@ -15,12 +15,20 @@ use panto_protocol::{
 pub enum ClientError {
     #[error(transparent)]
     Bus(#[from] BusError),
-    #[error("no reply on {key} within {timeout:?}: is the {node} running? (`pantograph status`)")]
+    #[error("no {node} serves {key} (none reached within {timeout:?}): is the {node} running? (`pantograph status`)")]
+    NotServed {
+        key: String,
+        node: String,
+        timeout: Duration,
+    },
+    #[error("the {node} did not answer on {key} within {timeout:?} (it is reached but busy or stuck: `pantograph status`)")]
     NoReply {
         key: String,
         node: String,
         timeout: Duration,
     },
+    #[error("nothing answers at {endpoints}: start `pantograph up --listen {first}` (or zenohd) there, or give the endpoint it printed with --connect")]
+    Unreachable { endpoints: String, first: String },
     #[error("{key}: {reason}")]
     BadReply { key: String, reason: String },
 }
@@ -47,9 +55,23 @@ pub struct Client {
 }
 
 impl Client {
+    /// Opens a session; in client mode, a router that cannot be reached is one line naming
+    /// the endpoints and what to start there.
     pub fn connect(options: &BusOptions, robot: &str) -> Result<Client, ClientError> {
+        let bus = Bus::open(options).map_err(|e| match e {
+            BusError::Zenoh { reason, .. }
+                if options.mode.as_deref() == Some("client")
+                    && reason.contains("Unable to connect") =>
+            {
+                ClientError::Unreachable {
+                    endpoints: options.connect.join(", "),
+                    first: options.connect.first().cloned().unwrap_or_default(),
+                }
+            }
+            e => ClientError::Bus(e),
+        })?;
         Ok(Client {
-            bus: Arc::new(Bus::open(options)?),
+            bus: Arc::new(bus),
             robot: robot.to_string(),
             timeout: Duration::from_secs(3),
         })
@@ -71,8 +93,14 @@ impl Client {
         node: Node,
         request: Option<&Req>,
     ) -> Result<Rep, ClientError> {
-        let replies = self.bus.get::<Req, Rep>(key, request, self.timeout)?;
-        self.first(key, node, replies)
+        match self.bus.get::<Req, Rep>(key, request, self.timeout)? {
+            Answer::Replies(replies) => self.first(key, node, replies),
+            Answer::Unmatched => Err(ClientError::NotServed {
+                key: key.to_string(),
+                node: node.name().to_string(),
+                timeout: self.timeout,
+            }),
+        }
     }
 
     /// The one reply expected, or why there is none.
@@ -220,6 +248,64 @@ impl Client {
         nodes.sort();
         nodes.dedup();
         Ok(nodes)
+    }
+
+    /// The readiness contract: waits (up to `timeout`) until every node in `nodes` is alive
+    /// and answers a stats request through this session, the observer answers with an estimate
+    /// and the controller's trajectory queryable is matched here. A router session that passes
+    /// this routes a client's first request as well.
+    pub fn wait_ready(&self, nodes: &[Node], timeout: Duration) -> Result<(), ClientError> {
+        let deadline = std::time::Instant::now() + timeout;
+        let left = || deadline.saturating_duration_since(std::time::Instant::now());
+        self.wait_alive(nodes, timeout)?;
+        for &node in nodes {
+            self.retry_until(deadline, |c| c.stats(node).map(|_| ()))?;
+            // What clients ask first: the observer's estimate answered with one (it has
+            // seen a sensor sample), the controller's trajectory served.
+            match node {
+                Node::Observer => self.retry_until(deadline, |c| c.estimate().map(|_| ()))?,
+                Node::Controller => {
+                    let key = keys::trajectory(&self.robot);
+                    if !self.bus.wait_matched(&key, left())? {
+                        return Err(ClientError::NotServed {
+                            key,
+                            node: node.name().to_string(),
+                            timeout,
+                        });
+                    }
+                }
+                Node::Plant => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Asks `request` until it succeeds or `deadline` passes: a node declared but not yet
+    /// serving (no reply, nothing matched, an error reply such as "no estimate yet") is asked
+    /// again; each try waits on zenoh (matching, then the reply), never on a fixed sleep.
+    fn retry_until(
+        &self,
+        deadline: std::time::Instant,
+        request: impl Fn(&Client) -> Result<(), ClientError>,
+    ) -> Result<(), ClientError> {
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let attempt = Client {
+                bus: Arc::clone(&self.bus),
+                robot: self.robot.clone(),
+                timeout: left.min(self.timeout),
+            };
+            match request(&attempt) {
+                Ok(()) => return Ok(()),
+                Err(e @ ClientError::Bus(_)) => return Err(e),
+                Err(e) if left.is_zero() => return Err(e),
+                Err(ClientError::BadReply { .. }) => {
+                    // An error reply comes at once: pace the next try by the node's loop.
+                    std::thread::sleep(Duration::from_millis(5).min(left));
+                }
+                Err(_) => {}
+            }
+        }
     }
 
     /// Waits until every node in `nodes` is alive, up to `timeout`.

@@ -27,8 +27,11 @@ pub fn degraded_reasons(
     }
     for (s, plant) in stats.iter().filter_map(|s| Some((s, s.plant()?))) {
         if plant.watchdog_trips > 0 {
+            let last = plant.last_brake.map_or(String::new(), |b| {
+                format!("; last at step {}: {}", b.step, b.reason.describe())
+            });
             reasons.push(format!(
-                "{}: watchdog tripped {} time(s) (zero torque)",
+                "{}: watchdog tripped {} time(s) (zero torque){last}",
                 s.node, plant.watchdog_trips
             ));
         }
@@ -39,13 +42,22 @@ pub fn degraded_reasons(
             ));
         }
     }
+    for s in stats.iter().filter(|s| !s.realtime.refused.is_empty()) {
+        reasons.push(format!(
+            "{}: real-time options refused, running without them: {}",
+            s.node,
+            s.realtime.refused.join("; ")
+        ));
+    }
     reasons
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use panto_protocol::{Header, Measurement, NodeCounters, PlantCounters, Stepping};
+    use panto_protocol::{
+        Brake, BrakeReason, Header, Measurement, NodeCounters, PlantCounters, Stepping,
+    };
 
     fn plant(counters: PlantCounters) -> NodeStats {
         NodeStats {
@@ -63,6 +75,7 @@ mod tests {
             latency_max_us: 0.0,
             bad_requests: 0,
             injected: None,
+            realtime: Default::default(),
             counters: NodeCounters::Plant(counters),
         }
     }
@@ -96,6 +109,10 @@ mod tests {
         let stats = [plant(PlantCounters {
             watchdog_trips: 2,
             controllers_alive: 2,
+            last_brake: Some(Brake {
+                step: 1234,
+                reason: BrakeReason::ControllerSilent,
+            }),
             ..Default::default()
         })];
         let reasons = degraded_reasons(&[Node::Plant, Node::Controller], &stats, Some(&c));
@@ -104,9 +121,21 @@ mod tests {
         assert!(reasons[1].starts_with("DOB compensation at weight 0.40"));
         assert_eq!(
             reasons[2],
-            "plant: watchdog tripped 2 time(s) (zero torque)"
+            "plant: watchdog tripped 2 time(s) (zero torque); last at step 1234: the controller \
+             is alive but sent no command within the step timeout while moving (hung or stopped?)"
         );
         assert!(reasons[3].starts_with("plant: 2 controllers alive"));
+    }
+
+    #[test]
+    fn refused_realtime_options_are_named() {
+        let mut s = plant(PlantCounters::default());
+        s.realtime.refused = vec!["SCHED_FIFO 80: Operation not permitted".into()];
+        let reasons = degraded_reasons(&Node::ALL, &[s], None);
+        assert_eq!(
+            reasons,
+            ["plant: real-time options refused, running without them: SCHED_FIFO 80: Operation not permitted"]
+        );
     }
 
     #[test]

@@ -102,7 +102,8 @@ pub struct LaunchArgs {
 }
 
 /// Starts the three nodes wired to a hub that the supervisor's own session (a router) listens
-/// on, and waits until each is alive.
+/// on, and waits until each is ready ([`Client::wait_ready`]): a client that connects to the
+/// hub once this returns is answered at its first request.
 pub fn launch(
     args: &LaunchArgs,
     hub: &str,
@@ -132,7 +133,7 @@ pub fn launch(
         observer_args: vec![],
     })
     .map_err(|e| anyhow!(e))?;
-    client.wait_alive(&Node::ALL, Duration::from_secs(20))?;
+    client.wait_ready(&Node::ALL, Duration::from_secs(20))?;
     Ok((client, nodes))
 }
 

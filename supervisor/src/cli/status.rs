@@ -84,6 +84,9 @@ pub fn run(args: Args) -> Result<()> {
             c.estimates_missing
         );
     }
+    for s in stats.iter().filter(|s| s.realtime != Default::default()) {
+        println!("{}: realtime: {}", s.node.name(), s.realtime.describe());
+    }
     for reason in &degraded {
         println!("DEGRADED: {reason}");
     }

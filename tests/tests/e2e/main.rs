@@ -9,5 +9,6 @@ mod bench;
 mod deploy;
 mod faults;
 mod loopback;
+mod ready;
 mod record;
 mod view;
