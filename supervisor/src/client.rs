@@ -38,11 +38,13 @@ pub enum ClientError {
 pub struct Snapshot {
     /// Nodes alive, in start order.
     pub alive: Vec<Node>,
-    /// The stats of each alive node, in the same order.
+    /// The stats of each alive node that answered, in the same order.
     pub stats: Vec<NodeStats>,
-    /// The controller's state, when it is alive.
+    /// Alive nodes that did not answer (stopped, hung or overloaded), with what the query got.
+    pub silent: Vec<(Node, String)>,
+    /// The controller's state, when it is alive and answered.
     pub controller: Option<ControllerStatus>,
-    /// The controller's configuration (mode and gains), when it is alive.
+    /// The controller's configuration (mode and gains), when it is alive and answered.
     pub config: Option<ConfigReply>,
 }
 
@@ -154,7 +156,7 @@ impl Client {
 
     /// What `status` shows: the alive nodes, each one's stats and the controller's state,
     /// asked of every node at once (a node that does not answer costs one timeout, not one
-    /// per node).
+    /// per node, and is listed as silent: a stopped controller is reported, not an error).
     pub fn snapshot(&self) -> Result<Snapshot, ClientError> {
         let alive = self.alive()?;
         let runtime = tokio::runtime::Builder::new_current_thread()
@@ -190,18 +192,41 @@ impl Client {
                 )
             )
         });
-        let stats = [plant, observer, controller]
-            .into_iter()
-            .flatten()
-            .collect::<Result<Vec<_>, _>>()?;
+        let mut stats = Vec::new();
+        let mut silent = Vec::new();
+        for (node, answer) in [
+            (Node::Plant, plant),
+            (Node::Observer, observer),
+            (Node::Controller, controller),
+        ] {
+            match answer {
+                Some(Ok(s)) => stats.push(s),
+                Some(Err(ClientError::Bus(e))) => return Err(ClientError::Bus(e)),
+                Some(Err(e)) => silent.push((node, e.to_string())),
+                None => {}
+            }
+        }
         Ok(Snapshot {
             alive,
             stats,
-            controller: status.transpose()?,
-            config: config.transpose()?,
+            silent,
+            controller: answered(status)?,
+            config: answered(config)?,
         })
     }
+}
 
+/// A reply of a node that may be silent: None unless it answered; only a bus failure is an
+/// error (a silent node is listed in [`Snapshot::silent`] from its stats query).
+fn answered<Rep>(answer: Option<Result<Rep, ClientError>>) -> Result<Option<Rep>, ClientError> {
+    match answer {
+        Some(Ok(reply)) => Ok(Some(reply)),
+        Some(Err(ClientError::Bus(e))) => Err(ClientError::Bus(e)),
+        _ => Ok(None),
+    }
+}
+
+impl Client {
     pub fn trajectory(&self, command: TrajectoryCommand) -> Result<Ack, ClientError> {
         let request = TrajectoryRequest {
             header: Header::new(0, 0),

@@ -6,6 +6,7 @@ use panto_protocol::{ControllerStatus, MotionState, Node, NodeStats};
 /// Why the loop runs below its designed performance (empty when it does not).
 pub fn degraded_reasons(
     alive: &[Node],
+    silent: &[Node],
     stats: &[NodeStats],
     controller: Option<&ControllerStatus>,
 ) -> Vec<String> {
@@ -14,6 +15,11 @@ pub fn degraded_reasons(
         .filter(|n| !alive.contains(n))
         .map(|n| format!("{n} not alive"))
         .collect();
+    reasons.extend(
+        silent
+            .iter()
+            .map(|n| format!("{n} alive but not answering (stopped, hung or overloaded)")),
+    );
     let running =
         |c: &&ControllerStatus| matches!(c.motion, MotionState::Moving | MotionState::Holding);
     if let Some(c) = controller
@@ -100,7 +106,7 @@ mod tests {
             controllers_alive: 1,
             ..Default::default()
         })];
-        assert!(degraded_reasons(&Node::ALL, &stats, Some(&c)).is_empty());
+        assert!(degraded_reasons(&Node::ALL, &[], &stats, Some(&c)).is_empty());
     }
 
     #[test]
@@ -115,7 +121,7 @@ mod tests {
             }),
             ..Default::default()
         })];
-        let reasons = degraded_reasons(&[Node::Plant, Node::Controller], &stats, Some(&c));
+        let reasons = degraded_reasons(&[Node::Plant, Node::Controller], &[], &stats, Some(&c));
         assert_eq!(reasons.len(), 4, "{reasons:#?}");
         assert_eq!(reasons[0], "observer not alive");
         assert!(reasons[1].starts_with("DOB compensation at weight 0.40"));
@@ -128,10 +134,19 @@ mod tests {
     }
 
     #[test]
+    fn an_alive_node_that_does_not_answer_is_named() {
+        let reasons = degraded_reasons(&Node::ALL, &[Node::Controller], &[], None);
+        assert_eq!(
+            reasons,
+            ["controller alive but not answering (stopped, hung or overloaded)"]
+        );
+    }
+
+    #[test]
     fn refused_realtime_options_are_named() {
         let mut s = plant(PlantCounters::default());
         s.realtime.refused = vec!["SCHED_FIFO 80: Operation not permitted".into()];
-        let reasons = degraded_reasons(&Node::ALL, &[s], None);
+        let reasons = degraded_reasons(&Node::ALL, &[], &[s], None);
         assert_eq!(
             reasons,
             ["plant: real-time options refused, running without them: SCHED_FIFO 80: Operation not permitted"]
@@ -141,6 +156,6 @@ mod tests {
     #[test]
     fn a_fading_dob_is_not_degraded_while_the_robot_is_stopped() {
         let c = controller(MotionState::Stopped, 0.0);
-        assert!(degraded_reasons(&Node::ALL, &[], Some(&c)).is_empty());
+        assert!(degraded_reasons(&Node::ALL, &[], &[], Some(&c)).is_empty());
     }
 }

@@ -108,7 +108,11 @@ impl Stack {
     }
 
     pub fn sigkill(&self, node: Node) {
-        kill(Pid::from_raw(self.pid(node) as i32), Signal::SIGKILL).unwrap();
+        self.signal(node, Signal::SIGKILL);
+    }
+
+    pub fn signal(&self, node: Node, signal: Signal) {
+        kill(Pid::from_raw(self.pid(node) as i32), signal).unwrap();
     }
 
     pub fn stats(&self, node: Node) -> NodeStats {

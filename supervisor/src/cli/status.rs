@@ -21,14 +21,20 @@ pub fn run(args: Args) -> Result<()> {
     let Snapshot {
         alive,
         stats,
+        silent,
         controller,
         config,
     } = client.snapshot()?;
-    let degraded = degraded_reasons(&alive, &stats, controller.as_ref());
+    let silent_nodes: Vec<Node> = silent.iter().map(|(n, _)| *n).collect();
+    let degraded = degraded_reasons(&alive, &silent_nodes, &stats, controller.as_ref());
     if args.json {
+        let silent: Vec<_> = silent
+            .iter()
+            .map(|(node, error)| serde_json::json!({ "node": node, "error": error }))
+            .collect();
         println!(
             "{}",
-            serde_json::json!({ "robot": client.robot, "alive": alive, "stats": stats, "controller": controller, "config": config, "degraded": degraded })
+            serde_json::json!({ "robot": client.robot, "alive": alive, "stats": stats, "silent": silent, "controller": controller, "config": config, "degraded": degraded })
         );
         return Ok(());
     }
@@ -72,6 +78,9 @@ pub fn run(args: Args) -> Result<()> {
     }
     for node in Node::ALL.iter().filter(|n| !alive.contains(n)) {
         println!("{:<11} NOT ALIVE", node.name());
+    }
+    for (node, error) in &silent {
+        println!("{:<11} NOT ANSWERING: {error}", node.name());
     }
     if let Some(c) = stats.iter().find_map(|s| s.controller()) {
         println!(

@@ -6,12 +6,13 @@
 
 use std::time::{Duration, Instant};
 
+use nix::sys::signal::Signal;
 use panto_e2e::stack::{
     assert_at_rest, circle, circle_wait, is_at_rest, max_error, newest, realtime_dob_config, start,
     start_with, words, Flags,
 };
 use panto_model::Config;
-use panto_protocol::{keys, sensor_flags, Command, Sensors, Truth};
+use panto_protocol::{keys, sensor_flags, BrakeReason, Command, Sensors, Truth};
 use panto_protocol::{Node, Stepping};
 
 #[test]
@@ -158,23 +159,80 @@ fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stop
     );
 }
 
+/// A controller that hangs keeps its liveliness token: the plant must not wait for it
+/// forever. Stopped with SIGSTOP while moving, it is treated like a dead one after the step
+/// timeout (and `status` says why); continued, it rejoins and the next circle tracks; killed,
+/// the same brake.
 #[test]
-fn controller_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout() {
+fn controller_stopped_or_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout() {
     let _guard = panto_e2e::side_by_side();
     let mut config = Config::default_config().unwrap();
     config.plant.step_timeout_s = 0.5;
+    let timeout = Duration::from_secs_f64(config.plant.step_timeout_s);
     let stack = start("fault-ls", &config, Stepping::Lockstep, "task-dob");
     circle(&stack, "3");
     stack.wait_plant("the circle under way", Duration::from_secs(180), |s| {
         s.steps > 8000
     });
     assert_eq!(stack.plant().watchdog_trips, 0, "no trip while controlled");
-    stack.sigkill(Node::Controller);
+
+    stack.signal(Node::Controller, Signal::SIGSTOP);
+    let stopped = Instant::now();
     stack.wait_plant("the step timeout trips", Duration::from_secs(20), |s| {
         s.plant().is_some_and(|c| c.watchdog_trips == 1)
     });
-    let braked = stack.plant().braked_steps;
-    assert!(braked > 0, "braked {braked} steps on its own");
+    let tripped_after = stopped.elapsed();
+    // The timeout counts from the last command (just before the signal); the margin is the
+    // plant's 20 ms poll and this test's stats queries.
+    assert!(
+        tripped_after >= timeout.mul_f64(0.9) && tripped_after <= timeout + Duration::from_secs(1),
+        "braked {tripped_after:?} after SIGSTOP (timeout {timeout:?})"
+    );
+    let brake = stack.plant().last_brake.unwrap();
+    assert_eq!(brake.reason, BrakeReason::ControllerSilent);
+    assert!(stack.plant().braked_steps > 0);
+    assert_at_rest(&newest(&mut stack.truth()));
+    let status = stack.status();
+    assert!(
+        status["alive"].to_string().contains("controller"),
+        "its token stays: {status}"
+    );
+    let degraded = status["degraded"].to_string();
+    assert!(
+        degraded.contains("controller alive but not answering")
+            && degraded.contains("the controller is alive but sent no command"),
+        "{status}"
+    );
+
+    stack.signal(Node::Controller, Signal::SIGCONT);
+    let at_brake = stack.stats(Node::Plant).steps;
+    stack.wait_plant(
+        "the controller answers again",
+        Duration::from_secs(20),
+        |s| s.steps > at_brake + 100,
+    );
+    let rejoined = max_error(circle_wait(&stack, "1.25"));
+    assert!(rejoined <= 2.0, "max {rejoined} µm after SIGCONT");
+    assert_eq!(
+        stack.plant().watchdog_trips,
+        1,
+        "no trip while controlled again"
+    );
+
+    circle(&stack, "3");
+    stack.wait_plant("the next circle under way", Duration::from_secs(180), |s| {
+        s.steps > at_brake + 30_000
+    });
+    stack.sigkill(Node::Controller);
+    stack.wait_plant(
+        "the step timeout trips again",
+        Duration::from_secs(20),
+        |s| s.plant().is_some_and(|c| c.watchdog_trips == 2),
+    );
+    assert_eq!(
+        stack.plant().last_brake.map(|b| b.reason),
+        Some(BrakeReason::ControllerGone)
+    );
     let steps = stack.stats(Node::Plant).steps;
     panto_e2e::observation_window(Duration::from_millis(500));
     assert_eq!(
@@ -184,7 +242,7 @@ fn controller_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout
     );
     // The plant republishes its last sample while it waits.
     assert_at_rest(&newest(&mut stack.truth()));
-    assert_eq!(stack.plant().watchdog_trips, 1, "one trip, one log line");
+    assert_eq!(stack.plant().watchdog_trips, 2, "one trip, one log line");
 }
 
 #[test]
