@@ -18,7 +18,9 @@ pub enum StreamQos {
     /// Control samples (sensors, commands, estimates): real-time priority, express (no
     /// batching delay), blocking congestion control so that lockstep never loses a step.
     Control,
-    /// Evaluation and recording (truth): lower priority, still lossless.
+    /// Evaluation, recording and viewing (truth, controller events): lower priority, and
+    /// dropped rather than waited for when a receiver's queue is full, so that no slow
+    /// subscriber ever blocks a node. Receivers count what they missed by the step indices.
     Telemetry,
 }
 
@@ -49,7 +51,7 @@ impl Bus {
                 .congestion_control(CongestionControl::Block),
             StreamQos::Telemetry => builder
                 .priority(Priority::Data)
-                .congestion_control(CongestionControl::Block),
+                .congestion_control(CongestionControl::Drop),
         };
         builder
             .wait()

@@ -59,6 +59,9 @@ impl BusOptions {
                 .insert_json5("mode", "\"peer\"")
                 .map_err(cfg_err("mode"))?;
         }
+        if self.mode.as_deref() == Some("router") {
+            router_never_blocks(&mut config)?;
+        }
         if !self.connect.is_empty() {
             config
                 .insert_json5("connect/endpoints", &json_list(&self.connect))
@@ -71,6 +74,30 @@ impl BusOptions {
         }
         Ok(config)
     }
+}
+
+/// The rule every router of the stack runs with (deploy/zenoh/*router*.json5 carry the same):
+/// a put it forwards is dropped, not waited for, when the receiver's queue is full. One
+/// receiver that stops reading (a stuck dashboard) then loses samples, counted by its step
+/// indices, instead of stalling the router and with it every node. The loop's own hops keep
+/// their blocking settings where they start; lockstep has one sample per stream in flight, so a
+/// healthy receiver's queue never fills.
+pub const ROUTER_EGRESS_DROPS: &str = r#"[{ id: "never_block_on_a_slow_receiver", messages: ["put"], flows: ["egress"], overwrite: { congestion_control: "drop" } }]"#;
+
+fn router_never_blocks(config: &mut zenoh::Config) -> Result<(), BusError> {
+    let set = config
+        .get_json("qos/network")
+        .is_ok_and(|rules| rules.trim() != "[]");
+    if set {
+        // The file has its own rules: they are the user's choice.
+        return Ok(());
+    }
+    config
+        .insert_json5("qos/network", ROUTER_EGRESS_DROPS)
+        .map_err(|e| BusError::Config {
+            what: "qos/network".into(),
+            reason: e.to_string(),
+        })
 }
 
 /// Loads a Zenoh configuration file as a node would, without opening a session.
@@ -197,6 +224,26 @@ mod tests {
             ..Default::default()
         };
         assert!(missing.to_config().is_err());
+        let router = BusOptions {
+            mode: Some("router".into()),
+            ..Default::default()
+        };
+        let qos = router.to_config().unwrap().get_json("qos/network").unwrap();
+        assert!(qos.contains("\"drop\"") && qos.contains("egress"), "{qos}");
+    }
+
+    /// The shipped router configurations carry the same rule as a router opened from flags.
+    #[test]
+    fn shipped_routers_drop_rather_than_block_on_a_slow_receiver() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenoh");
+        for file in ["router.json5", "tls/router.json5", "acl/router.json5"] {
+            let config = zenoh::Config::from_file(root.join(file)).unwrap();
+            let qos = config.get_json("qos/network").unwrap();
+            assert!(
+                qos.contains("never_block_on_a_slow_receiver") && qos.contains("\"drop\""),
+                "{file}: {qos}"
+            );
+        }
     }
 
     #[test]

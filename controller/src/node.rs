@@ -114,7 +114,7 @@ pub fn run(
         stepping,
         controller: Controller::from_config(config, mode)?,
         commands: bus.publisher(&keys::command(robot), StreamQos::Control)?,
-        events: bus.publisher(&keys::controller_event(robot), StreamQos::Control)?,
+        events: bus.publisher(&keys::controller_event(robot), StreamQos::Telemetry)?,
         unannounced: Vec::with_capacity(8),
         config_toml: toml::to_string(config).unwrap_or_default(),
         events_dropped: 0,

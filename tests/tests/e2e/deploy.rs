@@ -498,6 +498,106 @@ fn a_slow_link_to_the_observer_in_realtime_ages_the_estimate_and_the_loop_still_
     assert!(max.is_finite() && max < 1000.0, "max error {max} µm");
 }
 
+/// A dashboard on host C subscribes to everything through zenohd and stops reading for 10 s:
+/// the router drops what that one receiver cannot take (its own count shows the gap), the
+/// realtime plant keeps its rate and `status` keeps answering.
+#[test]
+fn a_subscriber_that_stops_reading_costs_the_realtime_plant_no_steps_and_status_answers() {
+    if !panto_e2e::python_has(
+        "zenoh",
+        "PANTOGRAPH_REQUIRE_PYTHON_ZENOH",
+        "pip install eclipse-zenoh==1.10.2",
+    ) {
+        return;
+    }
+    let _guard = panto_e2e::alone();
+    let Some(mut site) = Site::new("stuck") else {
+        return;
+    };
+    let mut config = config(3.0);
+    config.control = Config::paper_gains().unwrap().control;
+    config.control.rate_hz = 1000.0;
+    config.control.dob_gain_rad_s = 200.0;
+    config.control.estimate_delay_steps = 2;
+    site.launch(&config, "realtime", &format!("tcp/{A_TO_B}:7447"));
+    site.wait_all_alive(Duration::from_secs(60));
+    let plant = |site: &Site| {
+        let status = site.supervisor(&["status"], Duration::from_secs(20));
+        let stats = status["stats"]
+            .as_array()
+            .and_then(|s| s.iter().find(|s| s["node"] == "plant").cloned())
+            .unwrap_or_else(|| panic!("no plant stats: {status}"));
+        (
+            stats["steps"].as_u64().unwrap() as f64,
+            stats["uptime_s"].as_f64().unwrap(),
+        )
+    };
+    let rate = |a: (f64, f64), b: (f64, f64)| (b.0 - a.0) / (b.1 - a.1);
+    let before_start = plant(&site);
+    panto_e2e::observation_window(Duration::from_secs(3));
+    let before_end = plant(&site);
+    let rate_before = rate(before_start, before_end);
+
+    let stall = Duration::from_secs(10);
+    let log = site.dir.join("stuck.log");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/e2e/stuck_subscriber.py");
+    let c = site.hosts.c.clone();
+    let dir = site.dir.clone();
+    let stuck = site.hosts.spawn(
+        &c,
+        std::path::Path::new("python3"),
+        &[script, &router_from_c(), &stall.as_secs_f64().to_string()],
+        &dir,
+        &[],
+        &log,
+    );
+    panto_e2e::wait_for("the dashboard subscribed", Duration::from_secs(30), || {
+        std::fs::read_to_string(&log).is_ok_and(|t| t.contains("subscribed"))
+    });
+    let stall_start = plant(&site);
+    let stalled_at = Instant::now();
+    // Status answers all along (each call asserts its success).
+    let mut answered = 0;
+    while stalled_at.elapsed() + Duration::from_secs(1) < stall {
+        plant(&site);
+        answered += 1;
+        panto_e2e::observation_window(Duration::from_millis(500));
+    }
+    let stall_end = plant(&site);
+    let rate_stalled = rate(stall_start, stall_end);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while site.hosts.running(stuck) {
+        assert!(
+            Instant::now() < deadline,
+            "the dashboard script did not end"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let text = std::fs::read_to_string(&log).unwrap();
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("{text}"));
+    let report: serde_json::Value = serde_json::from_str(line).unwrap();
+    eprintln!(
+        "plant {rate_before:.1} steps/s before, {rate_stalled:.1} while a subscriber stalled \
+         (ratio {:.3}); status answered {answered} times; the dashboard: {report}",
+        rate_stalled / rate_before
+    );
+    assert!(
+        (rate_stalled / rate_before - 1.0).abs() < 0.05,
+        "plant rate {rate_before:.1} → {rate_stalled:.1} steps/s while a subscriber stalled"
+    );
+    assert!(answered >= 5, "status answered {answered} times");
+    // It missed most of the ~10 000 truth samples of the stall, and got the ones after it.
+    assert!(
+        report["truth_missed"].as_u64().unwrap() > 1000,
+        "the router dropped for the stalled receiver: {report}"
+    );
+    assert!(report["truth"].as_u64().unwrap() > 100, "{report}");
+}
+
 /// deploy/zenoh copied to a scratch folder with fresh certificates from deploy/tls/gen-certs.sh
 /// (plus a second, unrelated CA's), as the nodes find them: relative to their folder.
 fn tls_folder(tag: &str) -> PathBuf {
