@@ -12,6 +12,7 @@
 //! - [`health`]: why a running robot is degraded (`status`);
 //! - [`launcher`] and [`manifest`]: starting nodes on this machine, or this host's share of a
 //!   multi-host deployment; [`supervise`]: keeping them running (tokio);
+//! - [`probe`]: whether this machine holds a realtime rate, measured before `up` starts;
 //! - [`recorder`]: the live recorder on the bus;
 //! - [`bench_stack`]: the deployments `pantograph bench` measures;
 //! - [`view`]: the live view for Foxglove and Lichtblick (`pantograph view`).
@@ -22,6 +23,7 @@ pub mod distributed;
 pub mod health;
 pub mod launcher;
 pub mod manifest;
+pub mod probe;
 pub mod recorder;
 pub mod supervise;
 pub mod view;

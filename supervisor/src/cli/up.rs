@@ -9,6 +9,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use panto_protocol::Stepping;
 use panto_supervisor::launcher::{free_endpoint, NodeSet, Programs};
 use panto_supervisor::manifest::Loaded;
+use panto_supervisor::probe;
 use panto_supervisor::supervise::{Ended, Supervisor};
 
 use super::{launch, load_config_file, parse_case, CaseArg, LaunchArgs};
@@ -42,6 +43,9 @@ pub struct Args {
     /// Validate the manifest (one line per problem) and start nothing.
     #[arg(long, requires = "manifest")]
     check: bool,
+    /// Realtime: start even when the probe says this machine cannot hold the rate.
+    #[arg(long)]
+    force: bool,
     /// The zenoh router's program, for manifests whose host runs zenohd.
     #[arg(long, value_name = "PROGRAM", default_value = "zenohd")]
     zenohd: PathBuf,
@@ -51,7 +55,10 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(path) = &args.manifest {
         return up_manifest(&args, path);
     }
-    load_config_file(args.launch.config.as_deref())?;
+    let config = load_config_file(args.launch.config.as_deref())?;
+    if args.stepping == Stepping::Realtime {
+        check_realtime_rate(config.control.rate_hz, args.force)?;
+    }
     let hub = match args.listen {
         Some(ep) => ep,
         None => free_endpoint().context("--listen: no free loopback port")?,
@@ -74,6 +81,23 @@ pub fn run(args: Args) -> Result<()> {
     println!("connect with: pantograph status --connect {hub}   (Ctrl-C stops everything)");
     let _ = std::io::stdout().flush();
     keep_running(&mut supervisor, &mut nodes, "")
+}
+
+/// Realtime: probes the timer and the bus (half a second) and refuses a rate this machine
+/// cannot hold, unless forced.
+fn check_realtime_rate(rate_hz: f64, force: bool) -> Result<()> {
+    let probe = probe::measure(rate_hz).map_err(|e| anyhow!("realtime probe: {e}"))?;
+    match probe.check(rate_hz) {
+        Ok(()) => {
+            eprintln!("pantograph up: realtime probe: {}", probe.summary());
+            Ok(())
+        }
+        Err(refused) if force => {
+            eprintln!("pantograph up: warning (--force): {refused}");
+            Ok(())
+        }
+        Err(refused) => Err(refused.into()),
+    }
 }
 
 /// Supervises until Ctrl-C/SIGTERM or until a node exits (an error naming it).

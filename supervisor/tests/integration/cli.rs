@@ -327,3 +327,57 @@ fn tune_refuses_bad_options_in_one_line() {
         assert!(err.contains(field), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_client_pointed_where_nothing_listens_says_so_in_one_line() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let out = pantograph(&["status", "--connect", &endpoint]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains(&format!("nothing answers at {endpoint}"))
+            && stderr.contains("pantograph up --listen")
+            && !stderr.contains(".rs:"),
+        "{stderr}"
+    );
+}
+
+/// A realtime rate no machine holds over the bus (a 5 µs period) is refused before any node
+/// starts, with the rate this one holds.
+#[test]
+fn up_refuses_a_realtime_rate_the_machine_cannot_hold() {
+    let dir = std::env::temp_dir().join(format!("panto-probe-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("fast.toml");
+    let text =
+        panto_model::params::DEFAULT_CONFIG_TOML.replace("rate_hz = 10000.0", "rate_hz = 200000.0");
+    assert!(text.contains("rate_hz = 200000.0"));
+    std::fs::write(&config, text).unwrap();
+    let started = std::time::Instant::now();
+    let out = pantograph(&[
+        "up",
+        "--stepping",
+        "realtime",
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("realtime at 200000 Hz") && stderr.contains("holds about"),
+        "{stderr}"
+    );
+    assert!(
+        out.stdout.is_empty(),
+        "nothing started: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(started.elapsed() < std::time::Duration::from_secs(30));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,232 @@
+//! Whether this machine can hold a realtime rate, found out before the nodes start: a short
+//! probe of the two things every period needs, as the bench measures them (the timer: how late
+//! a loop sleeping to absolute deadlines wakes; the bus: one Zenoh round trip with the nodes'
+//! settings, as Sensors(k) out and Command(k) back), and the rate they leave room for.
+//!
+//! The verdict is pure ([`Probe::check`]), so the rule is unit-tested on made-up figures; the
+//! measurement ([`measure`]) takes about half a second.
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use panto_bus::node::LatencyHistogram;
+use panto_bus::pingpong::{ping, pong, PingOptions};
+use panto_bus::process::free_endpoint;
+use panto_bus::{Bus, BusOptions};
+
+/// What one probe measured.
+#[derive(Debug, Clone)]
+pub struct Probe {
+    /// Round trips over loopback with the nodes' settings.
+    pub round_trip: LatencyHistogram,
+    /// How late a loop at the asked rate woke, per tick.
+    pub lateness: LatencyHistogram,
+    /// Ticks of that loop a whole period late (the plant's overrun rule).
+    pub overruns: u64,
+}
+
+/// Most overruns of the timer alone, per tick, at a rate that is held.
+pub const MAX_OVERRUN_FRACTION: f64 = 0.02;
+
+/// A rate the machine cannot hold, with what it can.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error(
+    "realtime at {rate_hz:.0} Hz needs a loop closed within {period_us:.0} µs, and this machine \
+     takes {round_trip_p90_us:.0} µs for a round trip over the bus (p90) plus {late_p90_us:.0} µs \
+     of timer lateness (p90), with {overrun_percent:.1} % of the timer's ticks a whole period \
+     late: it holds about {holdable_hz:.0} Hz. Give a configuration with control.rate_hz at \
+     most that (with gains that pass its stability check), or --force to run anyway"
+)]
+pub struct RateRefused {
+    pub rate_hz: f64,
+    pub period_us: f64,
+    pub round_trip_p90_us: f64,
+    pub late_p90_us: f64,
+    pub overrun_percent: f64,
+    pub holdable_hz: f64,
+}
+
+impl Probe {
+    /// The highest rate whose period fits one round trip after the timer's lateness (both
+    /// p90: nine periods in ten close in time, the plant holds the last command through the
+    /// others), to two significant digits, rounded down.
+    pub fn holdable_hz(&self) -> f64 {
+        let budget_us = self.round_trip.quantile_us(0.9) + self.lateness.quantile_us(0.9);
+        round_down_2(1e6 / budget_us.max(1e-3))
+    }
+
+    /// Overruns per tick of the timer alone at the asked rate.
+    pub fn overrun_fraction(&self) -> f64 {
+        self.overruns as f64 / self.lateness.count().max(1) as f64
+    }
+
+    /// Ok when `rate_hz` (the rate the timer was probed at) can be held; else what can.
+    pub fn check(&self, rate_hz: f64) -> Result<(), RateRefused> {
+        let holdable_hz = self.holdable_hz();
+        let overruns = self.overrun_fraction();
+        if rate_hz <= holdable_hz && overruns <= MAX_OVERRUN_FRACTION {
+            return Ok(());
+        }
+        Err(RateRefused {
+            rate_hz,
+            period_us: 1e6 / rate_hz,
+            round_trip_p90_us: self.round_trip.quantile_us(0.9),
+            late_p90_us: self.lateness.quantile_us(0.9),
+            overrun_percent: 100.0 * overruns,
+            // A timer that overruns at the asked rate holds less than it, whatever the bus.
+            holdable_hz: match overruns > MAX_OVERRUN_FRACTION {
+                true => holdable_hz.min(round_down_2(rate_hz * 0.9)),
+                false => holdable_hz,
+            },
+        })
+    }
+
+    /// One line for the log.
+    pub fn summary(&self) -> String {
+        format!(
+            "round trip p90 {:.0} µs, timer late p90 {:.0} µs, {:.2} % overruns: holds about {:.0} Hz",
+            self.round_trip.quantile_us(0.9),
+            self.lateness.quantile_us(0.9),
+            100.0 * self.overrun_fraction(),
+            self.holdable_hz()
+        )
+    }
+}
+
+fn round_down_2(x: f64) -> f64 {
+    if !(x.is_finite() && x > 0.0) {
+        return 0.0;
+    }
+    let scale = 10f64.powi(x.log10().floor() as i32 - 1);
+    (x / scale).floor() * scale
+}
+
+/// Sleeps to absolute deadlines at `rate_hz` for `window` and records how late each wake-up
+/// was (a tick a whole period late restarts the schedule, as the plant's loop does).
+fn timer_lateness(rate_hz: f64, window: Duration) -> (LatencyHistogram, u64) {
+    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let mut late = LatencyHistogram::new();
+    let mut overruns = 0;
+    let end = Instant::now() + window;
+    let mut next = Instant::now() + period;
+    while Instant::now() < end {
+        if let Some(left) = next.checked_duration_since(Instant::now()) {
+            std::thread::sleep(left);
+        }
+        let now = Instant::now();
+        late.push(now.saturating_duration_since(next));
+        next = if now > next + period {
+            overruns += 1;
+            now + period
+        } else {
+            next + period
+        };
+    }
+    (late, overruns)
+}
+
+/// Round trips between two sessions of this process over loopback TCP, peer to peer with the
+/// nodes' stream settings, for `window` after a short warm-up.
+fn round_trips(window: Duration) -> Result<LatencyHistogram, String> {
+    let endpoint = free_endpoint().map_err(|e| format!("no free loopback port: {e}"))?;
+    let tag = format!("probe{}", std::process::id());
+    let pong_bus = Bus::open(&BusOptions {
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    })
+    .map_err(|e| e.to_string())?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let pong_thread = {
+        let (tag, stop) = (tag.clone(), Arc::clone(&stop));
+        std::thread::spawn(move || pong(&pong_bus, &tag, 32, &stop).map(|_| ()))
+    };
+    let ping_bus = Bus::open(&BusOptions {
+        connect: vec![endpoint],
+        ..Default::default()
+    })
+    .map_err(|e| e.to_string())?;
+    let measured = ping(
+        &ping_bus,
+        &PingOptions {
+            tag,
+            request_bytes: 64,
+            reply_bytes: 32,
+            warmup: Duration::from_millis(50),
+            duration: window,
+            connect_timeout: Duration::from_secs(5),
+        },
+    );
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let _ = pong_thread.join();
+    Ok(measured.map_err(|e| e.to_string())?.rtt)
+}
+
+/// Measures the timer at `rate_hz` and the bus's round trip, about a quarter second each.
+pub fn measure(rate_hz: f64) -> Result<Probe, String> {
+    let window = Duration::from_millis(250);
+    let (lateness, overruns) = timer_lateness(rate_hz, window);
+    Ok(Probe {
+        lateness,
+        overruns,
+        round_trip: round_trips(window)?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn probe(round_trip_us: u64, late_us: u64) -> Probe {
+        let mut p = Probe {
+            round_trip: LatencyHistogram::new(),
+            lateness: LatencyHistogram::new(),
+            overruns: 0,
+        };
+        for _ in 0..100 {
+            p.round_trip.push(Duration::from_micros(round_trip_us));
+            p.lateness.push(Duration::from_micros(late_us));
+        }
+        p
+    }
+
+    #[test]
+    fn a_rate_is_held_when_a_round_trip_and_the_lateness_fit_in_a_period() {
+        // 150 µs + 60 µs: about 4.7 kHz.
+        let p = probe(150, 60);
+        let holdable = p.holdable_hz();
+        assert!((4000.0..=4800.0).contains(&holdable), "{holdable}");
+        assert_eq!(p.check(1000.0), Ok(()));
+        let refused = p.check(10_000.0).unwrap_err();
+        assert_eq!(refused.holdable_hz, holdable);
+        let text = refused.to_string();
+        assert!(
+            text.contains("10000 Hz") && text.contains("--force") && text.contains("holds about"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn a_timer_that_overruns_refuses_the_rate_whatever_the_bus() {
+        let mut p = probe(10, 10);
+        assert_eq!(p.check(1000.0), Ok(()));
+        p.overruns = 5; // of 100 ticks
+        let refused = p.check(1000.0).unwrap_err();
+        assert_eq!(refused.holdable_hz, 900.0);
+        assert!(refused.to_string().contains("5.0 %"), "{refused}");
+    }
+
+    #[test]
+    fn a_stalling_machine_holds_little_and_says_so() {
+        let p = probe(20_000, 5_000);
+        assert!(p.holdable_hz() <= 40.0, "{}", p.holdable_hz());
+        assert!(p.check(1000.0).is_err());
+    }
+
+    #[test]
+    fn rates_round_down_to_two_digits() {
+        assert_eq!(round_down_2(4761.9), 4700.0);
+        assert_eq!(round_down_2(99.9), 99.0);
+        assert_eq!(round_down_2(f64::INFINITY), 0.0);
+    }
+}
