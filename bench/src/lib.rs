@@ -168,6 +168,19 @@ pub struct Realtime {
     /// The machine's own floor: the overrun fraction of a bare loop that only sleeps to the
     /// same deadlines (same rule), measured just before, for as long.
     pub timer_overrun_fraction: f64,
+    /// The real-time options the plant ran with (`[realtime]`; the default: none asked).
+    #[serde(default)]
+    pub options: panto_protocol::RealtimeApplied,
+}
+
+/// The `[realtime]` options of the bench's second 1 kHz run: SCHED_FIFO 50 for each loop and
+/// locked memory (no CPU pinning: which CPUs to give the loops is the deployment's choice).
+pub fn realtime_options() -> panto_model::RealtimeParams {
+    panto_model::RealtimeParams {
+        fifo_priority: 50,
+        lock_memory: true,
+        ..Default::default()
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -301,13 +314,22 @@ pub fn run(
             window.as_secs_f64()
         ));
         let timer = local::timer_floor(rate, window);
-        let mut r = realtime_run(launcher, rate, window)?;
+        let mut r = realtime_run(launcher, rate, window, Default::default())?;
         r.timer_overrun_fraction = timer;
         realtime.push(r);
+        if i == 0 {
+            progress(&format!(
+                "realtime at {rate:.0} Hz, {:.0} s, with SCHED_FIFO and locked memory",
+                window.as_secs_f64()
+            ));
+            let mut r = realtime_run(launcher, rate, window, realtime_options())?;
+            r.timer_overrun_fraction = timer;
+            realtime.push(r);
+        }
     }
     let highest_sustained_hz = realtime
         .iter()
-        .filter(|r| r.sustained)
+        .filter(|r| r.sustained && r.options == Default::default())
         .map(|r| r.rate_hz)
         .fold(None, |m: Option<f64>, r| Some(m.map_or(r, |m| m.max(r))));
     progress("in-process closed loop, one thread");
@@ -448,8 +470,14 @@ pub fn realtime_config(rate_hz: f64) -> Result<Config, String> {
     Ok(config)
 }
 
-fn realtime_run(launcher: &dyn Launch, rate_hz: f64, window: Duration) -> Result<Realtime, String> {
-    let config = realtime_config(rate_hz)?;
+fn realtime_run(
+    launcher: &dyn Launch,
+    rate_hz: f64,
+    window: Duration,
+    options: panto_model::RealtimeParams,
+) -> Result<Realtime, String> {
+    let mut config = realtime_config(rate_hz)?;
+    config.realtime = options;
     let deployment = launcher.launch(&config, Stepping::Realtime, 1)?;
     let stats = |node: Node| deployment.stats(0, node);
     deployment.start(long_circle(&config))?;
@@ -482,6 +510,7 @@ fn realtime_run(launcher: &dyn Launch, rate_hz: f64, window: Duration) -> Result
         watchdog_trips: trips,
         sustained: steps > 0 && overrun_fraction < MAX_OVERRUN_FRACTION && trips == 0,
         timer_overrun_fraction: 0.0,
+        options: plant.realtime.clone(),
     })
 }
 

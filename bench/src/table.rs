@@ -60,7 +60,15 @@ pub fn table(r: &BenchReport) -> String {
         let _ = writeln!(
             out,
             "{:<46} {:>7.3} % overruns (timer alone {:.3} %) {:>6.1} / {:.1} / {:.1} µs; estimate age {:.0} / {:.0} µs{}",
-            format!("realtime {:.0} Hz, {:.0} s", rt.rate_hz, rt.seconds),
+            match rt.options == Default::default() {
+                true => format!("realtime {:.0} Hz, {:.0} s", rt.rate_hz, rt.seconds),
+                false => format!(
+                    "realtime {:.0} Hz, {:.0} s, {}",
+                    rt.rate_hz,
+                    rt.seconds,
+                    rt.options.describe()
+                ),
+            },
             100.0 * rt.overrun_fraction,
             100.0 * rt.timer_overrun_fraction,
             rt.latency_p50_us,
@@ -158,6 +166,7 @@ mod tests {
                 watchdog_trips: 3,
                 sustained: false,
                 timer_overrun_fraction: 0.001,
+                options: Default::default(),
             }],
             highest_sustained_hz: None,
             in_process: vec![InProcess {

@@ -19,5 +19,6 @@ pub mod units;
 
 pub use nalgebra::{Matrix2, Vector2};
 pub use params::{
-    Config, ConfigError, ControlParams, Links, Plane, RobotParams, SensorParams, Uncertainty,
+    Config, ConfigError, ControlParams, CpuSet, Links, Plane, RealtimeParams, RobotParams,
+    SensorParams, Uncertainty,
 };

@@ -82,10 +82,18 @@ fn quick_bench_reports_every_part_in_the_documented_shape() {
         );
     }
 
-    // Realtime: 1 kHz, then the ladder, each beside the machine's own timer floor.
+    // Realtime: 1 kHz without and with the [realtime] options, then the ladder, each beside
+    // the machine's own timer floor.
     let realtime = report["realtime"].as_array().unwrap();
     let rates: Vec<f64> = realtime.iter().map(|r| number(r, "rate_hz")).collect();
-    assert_eq!(rates, [1000.0, 2000.0, 5000.0, 10_000.0, 20_000.0]);
+    assert_eq!(rates, [1000.0, 1000.0, 2000.0, 5000.0, 10_000.0, 20_000.0]);
+    assert_eq!(realtime[0]["options"]["fifo_priority"], Value::Null);
+    // What the second run got, or why not, is in its report (granted here as root).
+    let with = &realtime[1]["options"];
+    assert!(
+        with["fifo_priority"] == 50 || with["refused"].to_string().contains("SCHED_FIFO 50"),
+        "{with}"
+    );
     for r in realtime {
         let f = number(r, "overrun_fraction");
         assert!((0.0..=1.0).contains(&f), "{r}");
@@ -113,7 +121,7 @@ fn quick_bench_reports_every_part_in_the_documented_shape() {
     }
     let highest = realtime
         .iter()
-        .filter(|r| r["sustained"] == Value::Bool(true))
+        .filter(|r| r["sustained"] == Value::Bool(true) && r["options"]["fifo_priority"].is_null())
         .map(|r| number(r, "rate_hz"))
         .fold(None, |m: Option<f64>, r| Some(m.map_or(r, |m| m.max(r))));
     assert_eq!(report["highest_sustained_hz"].as_f64(), highest);
