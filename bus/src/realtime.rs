@@ -35,9 +35,10 @@ pub fn applied() -> RealtimeApplied {
     APPLIED.get().cloned().unwrap_or_default()
 }
 
-/// Applies `request`, from the thread that runs the loop (SCHED_FIFO is per thread; the
-/// affinity is set on every thread of the process, zenoh's included). Once per process: a
-/// second call changes nothing and returns the first outcome.
+/// Applies `request`, from the thread that runs the loop. SCHED_FIFO is set on that thread
+/// and the affinity on every thread of the process; threads created afterwards (zenoh's, when
+/// this runs before the session opens, as the node programs do) inherit both. Once per
+/// process: a second call changes nothing and returns the first outcome.
 pub fn apply(request: &RealtimeRequest) -> RealtimeApplied {
     APPLIED.get_or_init(|| apply_now(request)).clone()
 }

@@ -33,7 +33,12 @@ fn parse_case(s: &str) -> Result<Mode, String> {
 
 /// Runs the node with `args` until SIGINT/SIGTERM; an error is one line on stderr.
 pub fn main(args: Args) -> ExitCode {
-    let load = || Config::load_or_default(args.node.config.as_deref()).map_err(anyhow::Error::from);
+    let load = || {
+        let config = Config::load_or_default(args.node.config.as_deref())?;
+        // Before the session opens, on the loop's thread: zenoh's threads inherit them.
+        crate::node::apply_realtime(&config);
+        Ok::<_, anyhow::Error>(config)
+    };
     panto_bus::node::run_program("controller", &args.node, load, |bus, config, shutdown| {
         let exclusive = !args.allow_second_controller;
         let (robot, stepping) = (&args.node.robot, args.node.stepping);

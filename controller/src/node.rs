@@ -137,13 +137,8 @@ pub fn run(
         rate: RateMeter::new(),
     };
     node.fresh();
-    // The real-time options, from the loop's own thread (SCHED_FIFO is per thread).
-    let rt = &config.realtime;
-    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
-        rt.fifo_priority,
-        rt.lock_memory,
-        rt.controller_cpus.cpus(),
-    ));
+    // The program applied them before its session opened; a library caller gets them here.
+    apply_realtime(config);
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Controller))?;
     let _instance = bus.liveliness_token(&keys::controller_instance(robot, &bus.id()))?;
@@ -512,4 +507,15 @@ impl ControllerNode<'_> {
             }),
         }
     }
+}
+
+/// The `[realtime]` options of this node, once per process (see [`panto_bus::realtime`]):
+/// called from the loop's thread before the session opens, they hold for zenoh's threads too.
+pub fn apply_realtime(config: &Config) -> panto_protocol::RealtimeApplied {
+    let rt = &config.realtime;
+    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
+        rt.fifo_priority,
+        rt.lock_memory,
+        rt.controller_cpus.cpus(),
+    ))
 }

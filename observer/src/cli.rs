@@ -18,7 +18,12 @@ pub struct Args {
 
 /// Runs the node with `args` until SIGINT/SIGTERM; an error is one line on stderr.
 pub fn main(args: Args) -> ExitCode {
-    let load = || Config::load_or_default(args.node.config.as_deref()).map_err(anyhow::Error::from);
+    let load = || {
+        let config = Config::load_or_default(args.node.config.as_deref())?;
+        // Before the session opens, on the loop's thread: zenoh's threads inherit them.
+        crate::node::apply_realtime(&config);
+        Ok::<_, anyhow::Error>(config)
+    };
     panto_bus::node::run_program("observer", &args.node, load, |bus, config, shutdown| {
         crate::node::run(bus, &config, &args.node.robot, args.node.stepping, shutdown)
             .map_err(anyhow::Error::from)

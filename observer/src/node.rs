@@ -37,13 +37,8 @@ pub fn run(
         intake: ObserverIntake::new(config),
         rate: RateMeter::new(),
     };
-    let rt = &config.realtime;
-    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
-        rt.fifo_priority,
-        rt.lock_memory,
-        rt.observer_cpus.cpus(),
-    ));
-    // Alive once every queryable is declared: a client that saw the token gets answers.
+    // The program applied them before its session opened; a library caller gets them here.
+    apply_realtime(config);
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Observer))?;
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "observer up");
@@ -145,4 +140,15 @@ impl ObserverNode {
             }),
         }
     }
+}
+
+/// The `[realtime]` options of this node, once per process (see [`panto_bus::realtime`]):
+/// called from the loop's thread before the session opens, they hold for zenoh's threads too.
+pub fn apply_realtime(config: &Config) -> panto_protocol::RealtimeApplied {
+    let rt = &config.realtime;
+    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
+        rt.fifo_priority,
+        rt.lock_memory,
+        rt.observer_cpus.cpus(),
+    ))
 }

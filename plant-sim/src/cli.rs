@@ -26,7 +26,12 @@ pub struct Args {
 
 /// Runs the node with `args` until SIGINT/SIGTERM; an error is one line on stderr.
 pub fn main(args: Args) -> ExitCode {
-    let load = || Config::load_or_default(args.node.config.as_deref()).map_err(anyhow::Error::from);
+    let load = || {
+        let config = Config::load_or_default(args.node.config.as_deref())?;
+        // Before the session opens, on the loop's thread: zenoh's threads inherit them.
+        crate::node::apply_realtime(&config);
+        Ok::<_, anyhow::Error>(config)
+    };
     panto_bus::node::run_program("plant-sim", &args.node, load, |bus, config, shutdown| {
         let options = PlantNodeOptions {
             start_position_m: args.start.unwrap_or(config.trajectory.center_m),

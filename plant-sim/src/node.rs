@@ -98,13 +98,8 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
         trip_warning: RateLimit::new(),
         controllers: bus.liveliness_watch(&keys::controller_instances(robot))?,
     };
-    let rt = &options.config.realtime;
-    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
-        rt.fifo_priority,
-        rt.lock_memory,
-        rt.plant_cpus.cpus(),
-    ));
-    // Alive once every queryable is declared: a client that saw the token gets answers.
+    // The program applied them before its session opened; a library caller gets them here.
+    apply_realtime(&options.config);
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Plant))?;
     tracing::info!(
@@ -375,4 +370,15 @@ pub fn wall_clock_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// The `[realtime]` options of this node, once per process (see [`panto_bus::realtime`]):
+/// called from the loop's thread before the session opens, they hold for zenoh's threads too.
+pub fn apply_realtime(config: &Config) -> panto_protocol::RealtimeApplied {
+    let rt = &config.realtime;
+    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
+        rt.fifo_priority,
+        rt.lock_memory,
+        rt.plant_cpus.cpus(),
+    ))
 }
