@@ -11,4 +11,5 @@ mod faults;
 mod loopback;
 mod ready;
 mod record;
+mod soak;
 mod view;
