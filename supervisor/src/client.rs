@@ -201,8 +201,11 @@ impl Client {
         ] {
             match answer {
                 Some(Ok(s)) => stats.push(s),
-                Some(Err(ClientError::Bus(e))) => return Err(ClientError::Bus(e)),
-                Some(Err(e)) => silent.push((node, e.to_string())),
+                Some(Err(e @ (ClientError::NoReply { .. } | ClientError::NotServed { .. }))) => {
+                    silent.push((node, e.to_string()))
+                }
+                // A reply that does not decode (another protocol version) is said as such.
+                Some(Err(e)) => return Err(e),
                 None => {}
             }
         }
@@ -216,13 +219,13 @@ impl Client {
     }
 }
 
-/// A reply of a node that may be silent: None unless it answered; only a bus failure is an
-/// error (a silent node is listed in [`Snapshot::silent`] from its stats query).
+/// A reply of a node that may be silent: None when it did not answer (it is listed in
+/// [`Snapshot::silent`] from its stats query); any other failure is an error.
 fn answered<Rep>(answer: Option<Result<Rep, ClientError>>) -> Result<Option<Rep>, ClientError> {
     match answer {
         Some(Ok(reply)) => Ok(Some(reply)),
-        Some(Err(ClientError::Bus(e))) => Err(ClientError::Bus(e)),
-        _ => Ok(None),
+        Some(Err(ClientError::NoReply { .. } | ClientError::NotServed { .. })) | None => Ok(None),
+        Some(Err(e)) => Err(e),
     }
 }
 

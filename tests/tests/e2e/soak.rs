@@ -87,7 +87,8 @@ fn soak_realtime_1khz_with_recording_observer_restarts_and_loss() {
     let started = Instant::now();
     let mut next_restart = started + restart_every;
     let mut next_sample = started;
-    let observer_pid = |o: &Option<Reaped>| o.as_ref().map_or(stack.pid(Node::Observer), Reaped::id);
+    let observer_pid =
+        |o: &Option<Reaped>| o.as_ref().map_or(stack.pid(Node::Observer), Reaped::id);
     while started.elapsed() < Duration::from_secs(seconds) {
         if let Some(t) = truth.recv_timeout(Duration::from_millis(50)) {
             let d = (t.position_m[0] - center[0]).hypot(t.position_m[1] - center[1]);
