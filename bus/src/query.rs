@@ -45,7 +45,9 @@ impl Bus {
         let replies = builder.wait().map_err(zenoh_err(format!("get {key}")))?;
         let mut out = Vec::new();
         while let Ok(reply) = replies.recv() {
-            out.push(decode_reply(&reply));
+            if !is_timeout(&reply) {
+                out.push(decode_reply(&reply));
+            }
         }
         Ok(Answer::Replies(out))
     }
@@ -105,7 +107,9 @@ impl Bus {
         let replies = builder.await.map_err(zenoh_err(format!("get {key}")))?;
         let mut out = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
-            out.push(decode_reply(&reply));
+            if !is_timeout(&reply) {
+                out.push(decode_reply(&reply));
+            }
         }
         Ok(out)
     }
@@ -241,6 +245,15 @@ impl Request {
             .wait()
             .map_err(zenoh_err("reply error"))
     }
+}
+
+/// Zenoh's own error reply for a query that nobody answered in time (from this session or
+/// from a router on the way): no reply, not a reply.
+fn is_timeout(reply: &zenoh::query::Reply) -> bool {
+    reply
+        .result()
+        .err()
+        .is_some_and(|e| e.payload().to_bytes().as_ref() == b"Timeout")
 }
 
 /// One reply of a typed query: the decoded message, or why there is none.

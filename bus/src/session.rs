@@ -84,6 +84,13 @@ impl BusOptions {
 /// healthy receiver's queue never fills.
 pub const ROUTER_EGRESS_DROPS: &str = r#"[{ id: "never_block_on_a_slow_receiver", messages: ["put"], flows: ["egress"], overwrite: { congestion_control: "drop" } }]"#;
 
+/// With it, room for a receiver that keeps up on average: each express sample takes a batch of
+/// its own, so the real-time and data queues hold 16 (zenoh's default is 2), and the first
+/// sample to a full queue waits up to 5 ms before the drops begin (the rest of a congestion
+/// spell is dropped at once). A recorder that falls behind for a moment loses nothing.
+pub const ROUTER_QUEUE_SIZES: &str = "{ control: 2, real_time: 16, interactive_high: 2, interactive_low: 2, data_high: 2, data: 16, data_low: 2, background: 2 }";
+pub const ROUTER_WAIT_BEFORE_DROP_US: &str = "5000";
+
 fn router_never_blocks(config: &mut zenoh::Config) -> Result<(), BusError> {
     let set = config
         .get_json("qos/network")
@@ -92,12 +99,22 @@ fn router_never_blocks(config: &mut zenoh::Config) -> Result<(), BusError> {
         // The file has its own rules: they are the user's choice.
         return Ok(());
     }
-    config
-        .insert_json5("qos/network", ROUTER_EGRESS_DROPS)
-        .map_err(|e| BusError::Config {
-            what: "qos/network".into(),
-            reason: e.to_string(),
-        })
+    for (key, value) in [
+        ("qos/network", ROUTER_EGRESS_DROPS),
+        ("transport/link/tx/queue/size", ROUTER_QUEUE_SIZES),
+        (
+            "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+            ROUTER_WAIT_BEFORE_DROP_US,
+        ),
+    ] {
+        config
+            .insert_json5(key, value)
+            .map_err(|e| BusError::Config {
+                what: key.into(),
+                reason: e.to_string(),
+            })?;
+    }
+    Ok(())
 }
 
 /// Loads a Zenoh configuration file as a node would, without opening a session.
@@ -243,6 +260,15 @@ mod tests {
                 qos.contains("never_block_on_a_slow_receiver") && qos.contains("\"drop\""),
                 "{file}: {qos}"
             );
+            let sizes = config.get_json("transport/link/tx/queue/size").unwrap();
+            assert!(
+                sizes.contains("\"real_time\":16") && sizes.contains("\"data\":16"),
+                "{file}: {sizes}"
+            );
+            let wait = config
+                .get_json("transport/link/tx/queue/congestion_control/drop/wait_before_drop")
+                .unwrap();
+            assert_eq!(wait, ROUTER_WAIT_BEFORE_DROP_US, "{file}");
         }
     }
 

@@ -539,9 +539,9 @@ fn a_subscriber_that_stops_reading_costs_the_realtime_plant_no_steps_and_status_
     let rate_before = rate(before_start, before_end);
 
     let stall = Duration::from_secs(10);
+    let c = site.hosts.c.clone();
     let log = site.dir.join("stuck.log");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/e2e/stuck_subscriber.py");
-    let c = site.hosts.c.clone();
     let dir = site.dir.clone();
     let stuck = site.hosts.spawn(
         &c,
@@ -590,12 +590,25 @@ fn a_subscriber_that_stops_reading_costs_the_realtime_plant_no_steps_and_status_
         "plant rate {rate_before:.1} → {rate_stalled:.1} steps/s while a subscriber stalled"
     );
     assert!(answered >= 5, "status answered {answered} times");
-    // It missed most of the ~10 000 truth samples of the stall, and got the ones after it.
+    // What its buffers and the router's queue could not hold of the stall's samples was
+    // dropped by the router and shows as gaps in its step indices; it got the ones after.
+    let missed: u64 = [
+        "plant/sensors",
+        "plant/truth",
+        "controller/command",
+        "observer/estimate",
+    ]
+    .iter()
+    .map(|k| report["missed"][k].as_u64().unwrap())
+    .sum();
     assert!(
-        report["truth_missed"].as_u64().unwrap() > 1000,
+        missed > 1000,
         "the router dropped for the stalled receiver: {report}"
     );
-    assert!(report["truth"].as_u64().unwrap() > 100, "{report}");
+    assert!(
+        report["received"]["plant/truth"].as_u64().unwrap() > 100,
+        "{report}"
+    );
 }
 
 /// deploy/zenoh copied to a scratch folder with fresh certificates from deploy/tls/gen-certs.sh

@@ -1,6 +1,6 @@
 """A dashboard that stops reading: subscribes to panto/<robot>/** through the router with a
 16-deep FIFO, prints `subscribed`, reads nothing for STALL seconds, then drains for 2 s and
-counts the truth samples it missed (gaps in the step index). Prints one JSON object."""
+counts, per stream, the samples it missed (gaps in the step index). Prints one JSON object."""
 import json
 import sys
 import time
@@ -21,7 +21,7 @@ def varint(data, at):
             return value, at
 
 
-def truth_seq(payload):
+def header_seq(payload):
     # postcard Header: version (u16), epoch (u32), seq (u64), each a varint.
     at = 0
     _, at = varint(payload, at)
@@ -37,7 +37,9 @@ with zenoh.open(conf) as session:
     sub = session.declare_subscriber("panto/r0/**", zenoh.handlers.FifoChannel(16))
     print("subscribed", flush=True)
     time.sleep(stall_s)
-    seqs, samples = [], 0
+    streams = ("plant/sensors", "plant/truth", "controller/command", "observer/estimate")
+    seqs = {name: [] for name in streams}
+    samples = 0
     until = time.monotonic() + 2.0
     while time.monotonic() < until:
         sample = sub.try_recv()
@@ -45,10 +47,15 @@ with zenoh.open(conf) as session:
             time.sleep(0.0005)
             continue
         samples += 1
-        if str(sample.key_expr) == "panto/r0/plant/truth":
-            seqs.append(truth_seq(sample.payload.to_bytes()))
-    gaps = sum(
-        b[1] - a[1] - 1 for a, b in zip(seqs, seqs[1:]) if a[0] == b[0] and b[1] > a[1] + 1
-    )
-    print(json.dumps({"samples": samples, "truth": len(seqs), "truth_missed": gaps,
-                      "first": seqs[0][1] if seqs else None, "last": seqs[-1][1] if seqs else None}))
+        name = str(sample.key_expr).removeprefix("panto/r0/")
+        if name in seqs:
+            seqs[name].append(header_seq(sample.payload.to_bytes()))
+
+    def missed(run):
+        return sum(b[1] - a[1] - 1 for a, b in zip(run, run[1:]) if a[0] == b[0] and b[1] > a[1] + 1)
+
+    print(json.dumps({
+        "samples": samples,
+        "received": {name: len(run) for name, run in seqs.items()},
+        "missed": {name: missed(run) for name, run in seqs.items()},
+    }))
