@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -265,21 +265,13 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
         "{}",
         String::from_utf8_lossy(&hold.stderr)
     );
-    let mut child = Command::new("python3")
+    let child = Command::new("python3")
         .args(["-c", PYTHON_GET, &ep])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while child.try_wait().unwrap().is_none() {
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("python client timed out");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let out = child.wait_with_output().unwrap();
+    let out = panto_e2e::wait_output(child, Duration::from_secs(60));
     assert!(
         out.status.success(),
         "python: {}",

@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use panto_e2e::{binary, config_file};
 
@@ -22,7 +22,7 @@ fn fifty_times_in_a_row_the_first_requests_after_the_ready_line_are_answered() {
     let _guard = panto_e2e::side_by_side();
     let (_, config) = config_file("ready", 1.0);
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/e2e/ready_client.py");
-    let mut child = Command::new("python3")
+    let child = Command::new("python3")
         .arg(script)
         .arg(binary("pantograph"))
         .arg(&config)
@@ -31,15 +31,7 @@ fn fifty_times_in_a_row_the_first_requests_after_the_ready_line_are_answered() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(400);
-    while child.try_wait().unwrap().is_none() {
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("the readiness script timed out");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let out = child.wait_with_output().unwrap();
+    let out = panto_e2e::wait_output(child, Duration::from_secs(400));
     assert!(
         out.status.success(),
         "python: {}",
