@@ -31,8 +31,11 @@ pub mod session;
 use std::time::{Duration, Instant};
 
 pub use liveliness::{LivelinessToken, LivelinessWatch};
-pub use pubsub::{Publisher, RawSample, RawSubscriber, StreamQos, Subscriber, Waited};
-pub use query::{Answer, Format, Queryable, Request};
+pub use pubsub::{
+    InlineSubscriber, Publisher, RawSample, RawSubscriber, StreamCounters, StreamQos, Subscriber,
+    Waited,
+};
+pub use query::{Answer, Format, Queryable, Request, Requests};
 pub use session::{check_config_file, check_endpoint, Bus, BusOptions};
 
 /// A bus error, with what was being done.

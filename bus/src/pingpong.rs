@@ -1,16 +1,21 @@
 //! Zenoh's own round trip, measured with the nodes' settings: the floor of `pantograph bench`.
 //!
-//! [`pong`] answers every ping with a reply of a fixed size; [`ping`] publishes a request,
-//! waits for its reply and times the round trip, one at a time, as the lockstep loop does
-//! (Sensors(k) out, Command(k) back). Both ends use the publisher QoS ([`StreamQos::Control`])
-//! and the FIFO subscriber of the nodes, so the only difference from a lockstep step is what
-//! the stack itself adds: codecs, the step computations, the observer and the bookkeeping.
+//! [`pong`] answers every ping with a reply of a fixed size, on zenoh's receive thread (as
+//! zenoh's own `z_pong` does, and as the controller answers Sensors(k)); [`ping`] publishes a
+//! request, waits for its reply on a FIFO subscriber and times the round trip, one at a time,
+//! as the lockstep plant does (Sensors(k) out, Command(k) back, as `z_ping`). Both ends use
+//! the publisher QoS of the nodes ([`StreamQos::Control`]), so the only difference from a
+//! lockstep step is what the stack itself adds: codecs, the step computations, the observer
+//! and the bookkeeping.
 //!
 //! A request carries its sequence number in its first 8 bytes (little endian); a reply echoes
 //! it. Sequence `u64::MAX` asks the pong to stop.
 
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+use zenoh::Wait;
 
 use crate::node::{is_set, LatencyHistogram};
 use crate::{Bus, BusError, StreamQos};
@@ -77,34 +82,54 @@ fn seq_of(bytes: &[u8]) -> Option<u64> {
     Some(u64::from_le_bytes(head))
 }
 
-/// Echoes pings with `reply_bytes`-long replies until a stop request or `shutdown`.
+/// Echoes pings with `reply_bytes`-long replies, from the subscriber's callback, until a
+/// stop request or `shutdown`; returns how many it answered.
 pub fn pong(
     bus: &Bus,
     tag: &str,
     reply_bytes: usize,
     shutdown: &AtomicBool,
 ) -> Result<u64, BusError> {
-    let requests = bus.declare_fifo(&ping_key(tag), 64)?;
     let replies = bus.declare_publisher(&pong_key(tag), StreamQos::Control)?;
-    let mut answered = 0;
-    let put_err = |e: zenoh::Error| BusError::Zenoh {
-        what: format!("put {}", pong_key(tag)),
-        reason: e.to_string(),
+    let answered = Arc::new(AtomicU64::new(0));
+    let (stop, stopped) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
+    let _requests = {
+        let answered = Arc::clone(&answered);
+        bus.session
+            .declare_subscriber(ping_key(tag))
+            .callback(move |sample| match seq_of(&sample.payload().to_bytes()) {
+                Some(STOP) => {
+                    let _ = stop.try_send(Ok(()));
+                }
+                Some(seq) => match replies.put(payload(seq, reply_bytes)).wait() {
+                    Ok(()) => {
+                        answered.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(e) => {
+                        let _ = stop.try_send(Err(e.to_string()));
+                    }
+                },
+                None => {}
+            })
+            .wait()
+            .map_err(crate::zenoh_err(format!(
+                "declare subscriber {}",
+                ping_key(tag)
+            )))?
     };
     while !is_set(shutdown) {
-        let Ok(Some(sample)) = requests.recv_timeout(POLL) else {
-            continue;
-        };
-        match seq_of(&sample.payload().to_bytes()) {
-            Some(STOP) => break,
-            Some(seq) => {
-                zenoh::Wait::wait(replies.put(payload(seq, reply_bytes))).map_err(put_err)?;
-                answered += 1;
+        match stopped.recv_timeout(POLL) {
+            Ok(Ok(())) => break,
+            Ok(Err(reason)) => {
+                return Err(BusError::Zenoh {
+                    what: format!("put {}", pong_key(tag)),
+                    reason,
+                })
             }
-            None => {}
+            Err(_) => {}
         }
     }
-    Ok(answered)
+    Ok(answered.load(Ordering::Relaxed))
 }
 
 /// Round trips to a running [`pong`], one at a time; then asks it to stop.
@@ -120,7 +145,10 @@ pub fn ping(bus: &Bus, options: &PingOptions) -> Result<RoundTrips, BusError> {
     let mut round_trip = |timeout: Duration| -> Result<Option<Duration>, BusError> {
         seq += 1;
         let sent = Instant::now();
-        zenoh::Wait::wait(requests.put(payload(seq, options.request_bytes))).map_err(put_err)?;
+        requests
+            .put(payload(seq, options.request_bytes))
+            .wait()
+            .map_err(put_err)?;
         let deadline = sent + timeout;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
@@ -158,7 +186,10 @@ pub fn ping(bus: &Bus, options: &PingOptions) -> Result<RoundTrips, BusError> {
         }
     }
     let elapsed = start.elapsed();
-    zenoh::Wait::wait(requests.put(payload(STOP, options.request_bytes))).map_err(put_err)?;
+    requests
+        .put(payload(STOP, options.request_bytes))
+        .wait()
+        .map_err(put_err)?;
     Ok(RoundTrips {
         count: rtt.count(),
         elapsed,

@@ -2,6 +2,7 @@
 //! what does not decode, and raw callback subscribers for recorders.
 
 use std::marker::PhantomData;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use panto_protocol::{decode, encode, Message};
@@ -79,18 +80,44 @@ impl Bus {
         depth: usize,
     ) -> Result<Subscriber<M>, BusError> {
         let inner = self.declare_fifo(key, depth)?;
-        let inject = self
-            .faults
-            .as_ref()
-            .filter(|f| f.applies_to(key))
-            .map(|f| inject::Injector::new(f, key));
         Ok(Subscriber {
             inner,
-            key: key.to_string(),
-            decode_errors: 0,
-            warn: RateLimit::new(),
-            inject,
-            _m: PhantomData,
+            decoder: StreamDecoder::new(self, key),
+        })
+    }
+
+    /// A subscriber that decodes each sample and hands it to `on_message` on zenoh's receive
+    /// thread: no queue, and no other thread woken in between (a node's step runs where the
+    /// sample was read, as zenoh's own ping-pong answers). `on_message` must not block on
+    /// anything a receive thread delivers; it may publish. Malformed samples and the fault
+    /// injector are handled as by [`Self::subscriber`], and counted.
+    pub fn subscribe_inline<M: Message + Send + 'static>(
+        &self,
+        key: &str,
+        on_message: impl Fn(M) + Send + Sync + 'static,
+    ) -> Result<InlineSubscriber<M>, BusError> {
+        let decoder = Arc::new(Mutex::new(StreamDecoder::<M>::new(self, key)));
+        let shared = Arc::clone(&decoder);
+        let inner = self
+            .session
+            .declare_subscriber(key.to_string())
+            .callback(move |sample| {
+                // The decoder's lock is released before `on_message` runs, so that a node
+                // reading the counters under its own lock never waits on this thread.
+                let (message, late) = match shared.lock() {
+                    Ok(mut d) => {
+                        let message = d.decode(&sample);
+                        (message, d.held_back())
+                    }
+                    Err(_) => return,
+                };
+                message.into_iter().chain(late).for_each(&on_message);
+            })
+            .wait()
+            .map_err(zenoh_err(format!("declare subscriber {key}")))?;
+        Ok(InlineSubscriber {
+            _inner: inner,
+            counters: StreamCounters(decoder),
         })
     }
 
@@ -148,6 +175,40 @@ pub struct RawSample {
     pub payload: Vec<u8>,
 }
 
+/// A subscriber whose messages are handled on zenoh's receive thread
+/// ([`Bus::subscribe_inline`]); undeclared when dropped.
+pub struct InlineSubscriber<M> {
+    _inner: zenoh::pubsub::Subscriber<()>,
+    counters: StreamCounters<M>,
+}
+
+impl<M> InlineSubscriber<M> {
+    /// What it counts, readable from anywhere (a node's stats).
+    pub fn counters(&self) -> StreamCounters<M> {
+        self.counters.clone()
+    }
+}
+
+/// The counters of an [`InlineSubscriber`]: malformed samples and injected faults.
+pub struct StreamCounters<M>(Arc<Mutex<StreamDecoder<M>>>);
+
+impl<M> Clone for StreamCounters<M> {
+    fn clone(&self) -> Self {
+        StreamCounters(Arc::clone(&self.0))
+    }
+}
+
+impl<M: Message> StreamCounters<M> {
+    pub fn decode_errors(&self) -> u64 {
+        self.0.lock().map_or(0, |d| d.decode_errors)
+    }
+
+    /// As [`Subscriber::injected`].
+    pub fn injected(&self) -> Option<(u64, u64)> {
+        self.0.lock().ok().and_then(|d| d.injected())
+    }
+}
+
 /// Undeclares its callback subscriber when dropped.
 pub struct RawSubscriber {
     _inner: zenoh::pubsub::Subscriber<()>,
@@ -156,39 +217,35 @@ pub struct RawSubscriber {
 /// Typed subscriber with a bounded queue.
 pub struct Subscriber<M> {
     inner: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    decoder: StreamDecoder<M>,
+}
+
+/// One stream's receiving end without the queue: decodes, counts and warns (rate-limited)
+/// about what does not decode, and applies the fault injector. Shared by the FIFO
+/// [`Subscriber`] and the [`InlineSubscriber`].
+struct StreamDecoder<M> {
     key: String,
     decode_errors: u64,
     warn: RateLimit,
     inject: Option<inject::Injector<M>>,
-    _m: PhantomData<fn() -> M>,
 }
 
-/// What [`Subscriber::wait_for`] found.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Waited<M> {
-    /// The message with the awaited step index.
-    Found(M),
-    /// A message from a later step: the awaited one was lost or the sender restarted.
-    Ahead(M),
-    TimedOut,
-}
-
-impl<M: Message> Subscriber<M> {
-    pub fn decode_errors(&self) -> u64 {
-        self.decode_errors
+impl<M: Message> StreamDecoder<M> {
+    fn new(bus: &Bus, key: &str) -> Self {
+        StreamDecoder {
+            key: key.to_string(),
+            decode_errors: 0,
+            warn: RateLimit::new(),
+            inject: bus
+                .faults
+                .as_ref()
+                .filter(|f| f.applies_to(key))
+                .map(|f| inject::Injector::new(f, key)),
+        }
     }
 
-    /// Samples (dropped, held back and delivered late) by the fault injector, if any.
-    pub fn injected(&self) -> Option<(u64, u64)> {
-        self.inject.as_ref().map(|i| (i.dropped, i.reordered))
-    }
-
-    /// A message the fault injector held back, due now.
-    fn held_back(&mut self) -> Option<M> {
-        self.inject.as_mut().and_then(inject::Injector::take_ready)
-    }
-
-    fn decode_sample(&mut self, sample: &Sample) -> Option<M> {
+    /// The message in `sample`, unless it does not decode or the injector drops or holds it.
+    fn decode(&mut self, sample: &Sample) -> Option<M> {
         match decode::<M>(&sample.payload().to_bytes()) {
             Ok(m) => match self.inject.as_mut() {
                 Some(inject) => inject.pass(m),
@@ -204,13 +261,47 @@ impl<M: Message> Subscriber<M> {
         }
     }
 
+    /// A message the fault injector held back, due now.
+    fn held_back(&mut self) -> Option<M> {
+        self.inject.as_mut().and_then(inject::Injector::take_ready)
+    }
+
+    fn injected(&self) -> Option<(u64, u64)> {
+        self.inject.as_ref().map(|i| (i.dropped, i.reordered))
+    }
+}
+
+/// What [`Subscriber::wait_for`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Waited<M> {
+    /// The message with the awaited step index.
+    Found(M),
+    /// A message from a later step: the awaited one was lost or the sender restarted.
+    Ahead(M),
+    TimedOut,
+}
+
+impl<M: Message> Subscriber<M> {
+    pub fn decode_errors(&self) -> u64 {
+        self.decoder.decode_errors
+    }
+
+    /// Samples (dropped, held back and delivered late) by the fault injector, if any.
+    pub fn injected(&self) -> Option<(u64, u64)> {
+        self.decoder.injected()
+    }
+
+    fn held_back(&mut self) -> Option<M> {
+        self.decoder.held_back()
+    }
+
     /// The next well-formed message, if one is queued.
     pub fn try_recv(&mut self) -> Option<M> {
         if let Some(m) = self.held_back() {
             return Some(m);
         }
         while let Ok(Some(sample)) = self.inner.try_recv() {
-            if let Some(m) = self.decode_sample(&sample) {
+            if let Some(m) = self.decoder.decode(&sample) {
                 return Some(m);
             }
         }
@@ -239,7 +330,7 @@ impl<M: Message> Subscriber<M> {
             let left = deadline.saturating_duration_since(Instant::now());
             match self.inner.recv_timeout(left) {
                 Ok(Some(sample)) => {
-                    if let Some(m) = self.decode_sample(&sample) {
+                    if let Some(m) = self.decoder.decode(&sample) {
                         return Some(m);
                     }
                 }

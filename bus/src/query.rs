@@ -1,6 +1,7 @@
 //! Queryables polled from the node loop, their requests and replies (postcard, or JSON with
 //! `format=json`), and the client side's queries.
 
+use std::sync::mpsc::{Receiver, TrySendError};
 use std::time::{Duration, Instant};
 
 use panto_protocol::{decode, decode_json, encode, encode_json, DecodeError, Message};
@@ -12,6 +13,39 @@ use zenoh::Wait;
 use crate::{zenoh_err, Bus, BusError, RateLimit};
 
 impl Bus {
+    /// Queryables of `keys` whose requests queue, in arrival order, on one channel that
+    /// [`Requests::next_timeout`] waits on: a node whose steps run on zenoh's receive thread
+    /// ([`Bus::subscribe_inline`]) serves its requests from its own thread, woken only when
+    /// one comes. A request that finds the queue full is answered with an error at once.
+    pub fn requests(&self, keys: &[String]) -> Result<Requests, BusError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(REQUESTS_QUEUED);
+        let queryables = keys
+            .iter()
+            .enumerate()
+            .map(|(index, key)| {
+                let tx = tx.clone();
+                self.session
+                    .declare_queryable(key.clone())
+                    .callback(move |query| {
+                        if let Err(TrySendError::Full((_, query))) = tx.try_send((index, query)) {
+                            let _ = query
+                                .reply_err(format!("busy: {REQUESTS_QUEUED} requests queued"))
+                                .wait();
+                        }
+                    })
+                    .wait()
+                    .map_err(zenoh_err(format!("declare queryable {key}")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Requests {
+            _queryables: queryables,
+            queue: rx,
+            keys: keys.to_vec(),
+            bad_requests: 0,
+            warn: RateLimit::new(),
+        })
+    }
+
     pub fn queryable(&self, key: &str) -> Result<Queryable, BusError> {
         let inner = self
             .session
@@ -181,6 +215,49 @@ impl Queryable {
             query,
             key: self.key.clone(),
         })
+    }
+}
+
+/// Requests queued by one node's queryables at most ([`Bus::requests`]).
+const REQUESTS_QUEUED: usize = 64;
+
+/// A node's queryables, served from one queue ([`Bus::requests`]); undeclared when dropped.
+pub struct Requests {
+    _queryables: Vec<zenoh::query::Queryable<()>>,
+    queue: Receiver<(usize, Query)>,
+    keys: Vec<String>,
+    bad_requests: u64,
+    warn: RateLimit,
+}
+
+impl Requests {
+    /// The next request within `timeout`, with the index of its key in the list given.
+    pub fn next_timeout(&self, timeout: Duration) -> Option<(usize, Request)> {
+        let (index, query) = self.queue.recv_timeout(timeout).ok()?;
+        Some((
+            index,
+            Request {
+                query,
+                key: self.keys.get(index).cloned().unwrap_or_default(),
+            },
+        ))
+    }
+
+    /// Requests whose payload did not decode, over every key.
+    pub fn bad_requests(&self) -> u64 {
+        self.bad_requests
+    }
+
+    /// As [`Queryable::decode`].
+    pub fn decode<M: Message>(&mut self, request: &Request) -> Option<Result<M, DecodeError>> {
+        let decoded = request.decode::<M>();
+        if let Some(Err(e)) = &decoded {
+            self.bad_requests += 1;
+            if let Some(suppressed) = self.warn.allow() {
+                tracing::warn!(key = %request.key, bad_requests = self.bad_requests, suppressed, "refused a malformed request: {e}");
+            }
+        }
+        decoded
     }
 }
 

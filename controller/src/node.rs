@@ -15,15 +15,19 @@
 //! newest estimate (the controller's own freshness check fades stale ones out).
 
 use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
 use panto_bus::node::{injected_counters, is_set, LatencyHistogram, RateMeter, Stepping};
-use panto_bus::{Bus, BusError, Publisher, Queryable, RateLimit, Request, StreamQos, Subscriber};
+use panto_bus::{
+    Bus, BusError, Publisher, RateLimit, Request, Requests, StreamCounters, StreamQos,
+};
 use panto_model::Config;
 use panto_protocol::{
     keys, Ack, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerCounters,
-    ControllerEvent, ControllerStatus, Estimate, Header, MotionState, Node, NodeCounters,
-    NodeStats, RequestError, ResetRequest, Sensors, TrajectoryCommand, TrajectoryRequest,
+    ControllerEvent, ControllerStatus, DecodeError, Estimate, Header, MotionState, Node,
+    NodeCounters, NodeStats, RequestError, ResetRequest, Sensors, TrajectoryCommand,
+    TrajectoryRequest,
 };
 
 use crate::inbox::{Admit, Inbox, Notice, Selection, ESTIMATE_WAIT};
@@ -50,8 +54,8 @@ pub enum NodeError {
     AnotherController { robot: String, others: String },
 }
 
-struct ControllerNode<'a> {
-    config: &'a Config,
+struct ControllerNode {
+    config: Config,
     stepping: Stepping,
     controller: Controller,
     commands: Publisher<Command>,
@@ -63,10 +67,14 @@ struct ControllerNode<'a> {
     config_toml: String,
     events_dropped: u64,
     events_warn: RateLimit,
-    sensors: Subscriber<Sensors>,
-    estimates: Subscriber<Estimate>,
-    queries: [Queryable; 5],
+    sensors: Option<StreamCounters<Sensors>>,
+    estimates: Option<StreamCounters<Estimate>>,
     inbox: Inbox,
+    /// Lockstep: the step that waits for Estimate(k − d), taken when it arrives or the wait
+    /// runs out.
+    waiting: Option<Waiting>,
+    /// Why a step taken on a receive thread failed: the node stops with it.
+    failure: Option<BusError>,
     last_command: Option<Command>,
     /// The newest sample not answered (lockstep, while stopped): answered as soon as a
     /// trajectory starts.
@@ -77,6 +85,21 @@ struct ControllerNode<'a> {
     /// observer's round trip, wherever it runs.
     estimate_age: LatencyHistogram,
     rate: RateMeter,
+}
+
+/// A sample whose step waits for its estimate.
+#[derive(Debug, Clone, Copy)]
+struct Waiting {
+    sensors: Sensors,
+    since: Instant,
+    until: Instant,
+}
+
+/// The node's state, shared by the receive callbacks that step it and the thread that serves
+/// its requests. Nothing holding it waits on the bus (a put that blocks waits on the link,
+/// never on a receive thread).
+fn locked(node: &Mutex<ControllerNode>) -> MutexGuard<'_, ControllerNode> {
+    node.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// Runs until `shutdown` is raised.
@@ -109,8 +132,8 @@ pub fn run(
             });
         }
     }
-    let mut node = ControllerNode {
-        config,
+    let node = ControllerNode {
+        config: config.clone(),
         stepping,
         controller: Controller::from_config(config, mode)?,
         commands: bus.publisher(&keys::command(robot), StreamQos::Control)?,
@@ -119,16 +142,11 @@ pub fn run(
         config_toml: toml::to_string(config).unwrap_or_default(),
         events_dropped: 0,
         events_warn: RateLimit::new(),
-        sensors: bus.subscriber(&keys::sensors(robot), 64)?,
-        estimates: bus.subscriber(&keys::estimate(robot), 256)?,
-        queries: [
-            bus.queryable(&keys::trajectory(robot))?,
-            bus.queryable(&keys::config(robot))?,
-            bus.queryable(&keys::status(robot))?,
-            bus.queryable(&keys::stats(robot, Node::Controller))?,
-            bus.queryable(&keys::reset(robot, Node::Controller))?,
-        ],
+        sensors: None,
+        estimates: None,
         inbox: Inbox::new(config.control.estimate_delay_steps),
+        waiting: None,
+        failure: None,
         last_command: None,
         pending: None,
         last_seq: 0,
@@ -136,50 +154,72 @@ pub fn run(
         estimate_age: LatencyHistogram::new(),
         rate: RateMeter::new(),
     };
-    node.fresh();
+    let node = Arc::new(Mutex::new(node));
+    locked(&node).fresh();
     // The program applied them before its session opened; a library caller gets them here.
     apply_realtime(config);
+    // Steps run where the sample is read (no hand-off to this thread): Sensors(k) in, and
+    // Command(k) out, on zenoh's receive thread, as zenoh's own ping-pong answers.
+    let sensors = bus.subscribe_inline(&keys::sensors(robot), {
+        let node = Arc::clone(&node);
+        move |s: Sensors| {
+            let mut n = locked(&node);
+            if let Err(e) = n.on_sensors(s) {
+                n.failure.get_or_insert(e);
+            }
+        }
+    })?;
+    let estimates = bus.subscribe_inline(&keys::estimate(robot), {
+        let node = Arc::clone(&node);
+        move |e: Estimate| {
+            let mut n = locked(&node);
+            if let Err(e) = n.on_estimate(e) {
+                n.failure.get_or_insert(e);
+            }
+        }
+    })?;
+    {
+        let mut n = locked(&node);
+        n.sensors = Some(sensors.counters());
+        n.estimates = Some(estimates.counters());
+    }
+    let mut requests = bus.requests(&[
+        keys::trajectory(robot),
+        keys::config(robot),
+        keys::status(robot),
+        keys::stats(robot, Node::Controller),
+        keys::reset(robot, Node::Controller),
+    ])?;
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Controller))?;
     let _instance = bus.liveliness_token(&keys::controller_instance(robot, &bus.id()))?;
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "controller up");
     while !is_set(shutdown) {
-        node.serve()?;
-        // Drained even while stopped: an undrained queue would push back on the observer.
-        node.drain_estimates();
-        match stepping {
-            Stepping::Lockstep => {
-                if let Some(s) = node.sensors.recv_timeout(POLL) {
-                    node.on_sensors(s)?;
-                }
-            }
-            Stepping::Realtime => node.on_newest_sensors()?,
+        // Woken by a request, or when a step's wait for its estimate runs out.
+        let timeout = locked(&node)
+            .waiting
+            .map_or(POLL, |w| w.until.saturating_duration_since(Instant::now()))
+            .min(POLL);
+        let request = requests.next_timeout(timeout);
+        let mut n = locked(&node);
+        if let Some(e) = n.failure.take() {
+            return Err(e.into());
         }
+        if let Some((index, request)) = request {
+            n.serve(index, &request, &mut requests)?;
+        }
+        n.resume()?;
     }
-    tracing::info!(steps = node.controller.stats().steps, "controller stopping");
+    // The callbacks go first: nothing steps once the loop has ended.
+    drop((sensors, estimates));
+    tracing::info!(
+        steps = locked(&node).controller.stats().steps,
+        "controller stopping"
+    );
     Ok(())
 }
 
-impl ControllerNode<'_> {
-    /// Realtime: answers the newest sample queued (by step index, so a late one never wins).
-    fn on_newest_sensors(&mut self) -> Result<(), BusError> {
-        let queued: Vec<Sensors> = std::iter::from_fn(|| self.sensors.try_recv()).collect();
-        let newest = match self.inbox.newest(queued) {
-            Some(newest) => Some(newest),
-            None => self
-                .sensors
-                .recv_timeout(POLL)
-                .map(|s| (s, self.inbox.admit(&s))),
-        };
-        match newest {
-            Some((s, Admit::Use { restarted })) => {
-                self.on_run(restarted);
-                self.answer(s)
-            }
-            _ => Ok(()),
-        }
-    }
-
+impl ControllerNode {
     /// After a sample was admitted: a plant restart starts the controller afresh, and nothing
     /// answered in another run is repeated.
     fn on_run(&mut self, restarted: Option<u32>) {
@@ -216,7 +256,7 @@ impl ControllerNode<'_> {
     /// A fresh controller with the same mode and gains, stopped.
     fn restart_controller(&mut self) {
         let (mode, control) = (self.controller.mode(), *self.controller.control());
-        match Controller::from_config(self.config, mode) {
+        match Controller::from_config(&self.config, mode) {
             Ok(mut c) => {
                 if let Err(e) = c.set_gains(control.kp_per_s2, control.kv_per_s) {
                     tracing::warn!("gains not carried over the plant restart: {e}");
@@ -234,6 +274,12 @@ impl ControllerNode<'_> {
     }
 
     fn on_sensors(&mut self, s: Sensors) -> Result<(), BusError> {
+        if let Some(w) = self.waiting {
+            if w.sensors.header == s.header {
+                // The plant republished the step that waits for its estimate.
+                return Ok(());
+            }
+        }
         match self.inbox.admit(&s) {
             Admit::Drop => Ok(()),
             // Answered already: the same command again, no second step.
@@ -265,10 +311,51 @@ impl ControllerNode<'_> {
         self.step(s)
     }
 
+    fn on_estimate(&mut self, e: Estimate) -> Result<(), BusError> {
+        self.inbox.remember(e);
+        self.resume()
+    }
+
+    /// Takes the waiting step if its estimate came or its wait ran out.
+    fn resume(&mut self) -> Result<(), BusError> {
+        match self.waiting.take() {
+            Some(w) => self.step_since(w.sensors, w.since),
+            None => Ok(()),
+        }
+    }
+
     fn step(&mut self, s: Sensors) -> Result<(), BusError> {
-        let received = Instant::now();
+        // A sample that replaces one still waiting (the plant restarted or was reset).
+        if self.waiting.take().is_some() {
+            self.inbox.stale += 1;
+        }
+        self.step_since(s, Instant::now())
+    }
+
+    /// Steps on `s`, received at `received`, once its estimate is there (lockstep: else it
+    /// waits, see [`Self::resume`]).
+    fn step_since(&mut self, s: Sensors, received: Instant) -> Result<(), BusError> {
         let seq = s.header.seq;
-        let estimate = self.estimate_for(seq);
+        let estimate = match self.stepping {
+            Stepping::Realtime => self.inbox.newest_estimate(),
+            Stepping::Lockstep => {
+                let dob = self.controller.mode().dob;
+                match self.inbox.estimate_for(seq, dob, received, Instant::now()) {
+                    Selection::Ready(estimate) => {
+                        self.log_notices();
+                        estimate
+                    }
+                    Selection::Wait { until } => {
+                        self.waiting = Some(Waiting {
+                            sensors: s,
+                            since: received,
+                            until,
+                        });
+                        return Ok(());
+                    }
+                }
+            }
+        };
         for change in self.unannounced.drain(..) {
             self.events.put(&ControllerEvent {
                 header: s.header,
@@ -289,53 +376,27 @@ impl ControllerNode<'_> {
         Ok(())
     }
 
-    fn drain_estimates(&mut self) {
-        while let Some(e) = self.estimates.try_recv() {
-            self.inbox.remember(e);
+    fn serve(
+        &mut self,
+        index: usize,
+        request: &Request,
+        requests: &mut Requests,
+    ) -> Result<(), BusError> {
+        match index {
+            0 => self.on_trajectory(request, requests.decode(request)),
+            1 => self.on_config(request, requests.decode(request)),
+            2 => request.reply(&self.status()),
+            3 => request.reply(&self.stats(requests.bad_requests())),
+            _ => self.on_reset(request, requests.decode(request)),
         }
     }
 
-    /// Lockstep: Estimate(seq − d), waited for as the inbox says; realtime: the newest one.
-    fn estimate_for(&mut self, seq: u64) -> Option<Estimate> {
-        self.drain_estimates();
-        if self.stepping == Stepping::Realtime {
-            return self.inbox.newest_estimate();
-        }
-        let dob = self.controller.mode().dob;
-        let since = Instant::now();
-        loop {
-            match self.inbox.estimate_for(seq, dob, since, Instant::now()) {
-                Selection::Ready(estimate) => {
-                    self.log_notices();
-                    return estimate;
-                }
-                Selection::Wait { until } => {
-                    let left = until.saturating_duration_since(Instant::now());
-                    if let Some(e) = self.estimates.recv_timeout(left.min(POLL)) {
-                        self.inbox.remember(e);
-                    }
-                }
-            }
-        }
-    }
-
-    fn serve(&mut self) -> Result<(), BusError> {
-        for i in 0..self.queries.len() {
-            while let Some(request) = self.queries[i].try_next() {
-                match i {
-                    0 => self.on_trajectory(&request)?,
-                    1 => self.on_config(&request)?,
-                    2 => request.reply(&self.status())?,
-                    3 => request.reply(&self.stats())?,
-                    _ => self.on_reset(&request)?,
-                }
-            }
-        }
-        Ok(())
-    }
-
-    fn on_trajectory(&mut self, request: &Request) -> Result<(), BusError> {
-        let outcome = match self.queries[0].decode::<TrajectoryRequest>(request) {
+    fn on_trajectory(
+        &mut self,
+        request: &Request,
+        decoded: Option<Result<TrajectoryRequest, DecodeError>>,
+    ) -> Result<(), BusError> {
+        let outcome = match decoded {
             None => Err(RequestError::request(
                 "a TrajectoryRequest payload is required",
             )),
@@ -356,8 +417,12 @@ impl ControllerNode<'_> {
         Ok(())
     }
 
-    fn on_config(&mut self, request: &Request) -> Result<(), BusError> {
-        let outcome = match self.queries[1].decode::<ConfigRequest>(request) {
+    fn on_config(
+        &mut self,
+        request: &Request,
+        decoded: Option<Result<ConfigRequest, DecodeError>>,
+    ) -> Result<(), BusError> {
+        let outcome = match decoded {
             None => Ok(()),
             Some(Err(e)) => Err(RequestError::request(e.to_string())),
             Some(Ok(r)) => apply_config(&mut self.controller, &r).map(|()| {
@@ -389,8 +454,12 @@ impl ControllerNode<'_> {
         })
     }
 
-    fn on_reset(&mut self, request: &Request) -> Result<(), BusError> {
-        let outcome = match self.queries[4].decode::<ResetRequest>(request) {
+    fn on_reset(
+        &mut self,
+        request: &Request,
+        decoded: Option<Result<ResetRequest, DecodeError>>,
+    ) -> Result<(), BusError> {
+        let outcome = match decoded {
             Some(Err(e)) => Err(RequestError::request(e.to_string())),
             decoded => {
                 let current = self.controller.mode();
@@ -399,13 +468,14 @@ impl ControllerNode<'_> {
                     measurement: r.and_then(|r| r.measurement).unwrap_or(current.measurement),
                     dob: r.and_then(|r| r.dob).unwrap_or(current.dob),
                 };
-                match Controller::from_config(self.config, mode) {
+                match Controller::from_config(&self.config, mode) {
                     Ok(c) => {
                         self.controller = c;
                         self.fresh();
                         self.estimate_age.clear();
                         self.last_command = None;
                         self.pending = None;
+                        self.waiting = None;
                         self.last_seq = 0;
                         self.inbox.reset(r.map(|r| r.header.epoch));
                         Ok(())
@@ -468,7 +538,7 @@ impl ControllerNode<'_> {
         }
     }
 
-    fn stats(&self) -> NodeStats {
+    fn stats(&self, bad_requests: u64) -> NodeStats {
         let (p50, p99, max) = self.compute.percentiles();
         let (age_p50, age_p99, age_max) = self.estimate_age.percentiles();
         let s = self.controller.stats();
@@ -480,15 +550,25 @@ impl ControllerNode<'_> {
             uptime_s: self.rate.uptime_s(),
             steps: s.steps,
             step_rate_hz: self.rate.rate_hz(),
-            decode_errors: self.sensors.decode_errors() + self.estimates.decode_errors(),
+            decode_errors: self
+                .sensors
+                .as_ref()
+                .map_or(0, StreamCounters::decode_errors)
+                + self
+                    .estimates
+                    .as_ref()
+                    .map_or(0, StreamCounters::decode_errors),
             stale_samples: inbox.stale,
             overruns: 0,
             latency_p50_us: p50,
             latency_p99_us: p99,
             latency_max_us: max,
-            bad_requests: self.queries.iter().map(Queryable::bad_requests).sum(),
+            bad_requests,
             realtime: panto_bus::realtime::applied(),
-            injected: injected_counters(&[self.sensors.injected(), self.estimates.injected()]),
+            injected: injected_counters(&[
+                self.sensors.as_ref().and_then(StreamCounters::injected),
+                self.estimates.as_ref().and_then(StreamCounters::injected),
+            ]),
             counters: NodeCounters::Controller(ControllerCounters {
                 saturated: s.saturated,
                 faults: s.faults,

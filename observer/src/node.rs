@@ -5,10 +5,11 @@
 //! Which samples are stepped on is the intake's decision; this loop only moves bytes.
 
 use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
 use panto_bus::node::{injected_counters, is_set, RateMeter, Stepping};
-use panto_bus::{Bus, BusError, Publisher, Queryable, StreamQos, Subscriber};
+use panto_bus::{Bus, BusError, Publisher, Request, Requests, StreamCounters, StreamQos};
 use panto_model::Config;
 use panto_protocol::{
     keys, Ack, Estimate, Header, Node, NodeCounters, NodeStats, ObserverCounters, RequestError,
@@ -27,92 +28,109 @@ pub fn run(
     stepping: Stepping,
     shutdown: &AtomicBool,
 ) -> Result<(), BusError> {
-    let mut node = ObserverNode {
+    let node = Arc::new(Mutex::new(ObserverNode {
         stepping,
-        sensors: bus.subscriber::<Sensors>(&keys::sensors(robot), 64)?,
+        sensors: None,
         estimates: bus.publisher::<Estimate>(&keys::estimate(robot), StreamQos::Control)?,
-        estimate_q: bus.queryable(&keys::estimate(robot))?,
-        stats_q: bus.queryable(&keys::stats(robot, Node::Observer))?,
-        reset_q: bus.queryable(&keys::reset(robot, Node::Observer))?,
         intake: ObserverIntake::new(config),
         rate: RateMeter::new(),
-    };
+        failure: None,
+    }));
     // The program applied them before its session opened; a library caller gets them here.
     apply_realtime(config);
+    // Each sample is stepped where it is read, on zenoh's receive thread: Estimate(k) leaves
+    // without waking another thread. The intake drops what is late or of another run (in
+    // realtime too: with no queue, the newest sample is the one just read).
+    let sensors = bus.subscribe_inline(&keys::sensors(robot), {
+        let node = Arc::clone(&node);
+        move |s: Sensors| {
+            let mut n = locked(&node);
+            if let Err(e) = n.on_sensors(s) {
+                n.failure.get_or_insert(e);
+            }
+        }
+    })?;
+    locked(&node).sensors = Some(sensors.counters());
+    let mut requests = bus.requests(&[
+        keys::estimate(robot),
+        keys::stats(robot, Node::Observer),
+        keys::reset(robot, Node::Observer),
+    ])?;
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Observer))?;
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "observer up");
     while !is_set(shutdown) {
-        node.serve()?;
-        let next = match stepping {
-            Stepping::Lockstep => node
-                .sensors
-                .recv_timeout(POLL)
-                .map(|s| node.intake.admit(s)),
-            Stepping::Realtime => {
-                let queued: Vec<Sensors> = std::iter::from_fn(|| node.sensors.try_recv()).collect();
-                match node.intake.newest(queued) {
-                    Some(s) => Some(Intake::Step(s)),
-                    None => node
-                        .sensors
-                        .recv_timeout(POLL)
-                        .map(|s| node.intake.admit(s)),
-                }
-            }
-        };
-        let Some(next) = next else { continue };
-        match next {
-            Intake::Step(s) => {
-                let estimate = node.intake.step(&s);
-                node.rate.tick();
-                node.estimates.put(&estimate)?;
-            }
-            Intake::Republish(e) => node.estimates.put(&e)?,
-            Intake::Drop => {}
+        let request = requests.next_timeout(POLL);
+        let mut n = locked(&node);
+        if let Some(e) = n.failure.take() {
+            return Err(e);
+        }
+        if let Some((index, request)) = request {
+            n.serve(index, &request, &mut requests)?;
         }
     }
-    let samples = node.intake.observer().stats().samples;
+    drop(sensors);
+    let samples = locked(&node).intake.observer().stats().samples;
     tracing::info!(samples, "observer stopping");
     Ok(())
 }
 
+/// The node's state, shared by the receive callback that steps it and the thread that serves
+/// its requests.
+fn locked(node: &Mutex<ObserverNode>) -> MutexGuard<'_, ObserverNode> {
+    node.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
 struct ObserverNode {
     stepping: Stepping,
-    sensors: Subscriber<Sensors>,
+    sensors: Option<StreamCounters<Sensors>>,
     estimates: Publisher<Estimate>,
-    estimate_q: Queryable,
-    stats_q: Queryable,
-    reset_q: Queryable,
     intake: ObserverIntake,
     rate: RateMeter,
+    /// Why a step taken on the receive thread failed: the node stops with it.
+    failure: Option<BusError>,
 }
 
 impl ObserverNode {
-    fn serve(&mut self) -> Result<(), BusError> {
-        while let Some(request) = self.estimate_q.try_next() {
-            match self.intake.latest() {
-                Some(e) => request.reply(e)?,
-                None => request.reply_error("no estimate yet: no sensor sample received")?,
+    fn on_sensors(&mut self, s: Sensors) -> Result<(), BusError> {
+        match self.intake.admit(s) {
+            Intake::Step(s) => {
+                let estimate = self.intake.step(&s);
+                self.rate.tick();
+                self.estimates.put(&estimate)
             }
+            Intake::Republish(e) => self.estimates.put(&e),
+            Intake::Drop => Ok(()),
         }
-        while let Some(request) = self.stats_q.try_next() {
-            request.reply(&self.stats())?;
-        }
-        while let Some(request) = self.reset_q.try_next() {
-            let outcome = match self.reset_q.decode::<ResetRequest>(&request) {
-                Some(Err(e)) => Err(RequestError::request(e.to_string())),
-                decoded => {
-                    self.intake
-                        .reset(decoded.and_then(Result::ok).map(|r| r.header.epoch));
-                    Ok(())
-                }
-            };
-            request.reply(&Ack::of(Header::new(0, 0), outcome))?;
-        }
-        Ok(())
     }
 
-    fn stats(&self) -> NodeStats {
+    fn serve(
+        &mut self,
+        index: usize,
+        request: &Request,
+        requests: &mut Requests,
+    ) -> Result<(), BusError> {
+        match index {
+            0 => match self.intake.latest() {
+                Some(e) => request.reply(e),
+                None => request.reply_error("no estimate yet: no sensor sample received"),
+            },
+            1 => request.reply(&self.stats(requests.bad_requests())),
+            _ => {
+                let outcome = match requests.decode::<ResetRequest>(request) {
+                    Some(Err(e)) => Err(RequestError::request(e.to_string())),
+                    decoded => {
+                        self.intake
+                            .reset(decoded.and_then(Result::ok).map(|r| r.header.epoch));
+                        Ok(())
+                    }
+                };
+                request.reply(&Ack::of(Header::new(0, 0), outcome))
+            }
+        }
+    }
+
+    fn stats(&self, bad_requests: u64) -> NodeStats {
         let o = self.intake.observer().stats();
         let order = self.intake.order();
         NodeStats {
@@ -122,15 +140,21 @@ impl ObserverNode {
             uptime_s: self.rate.uptime_s(),
             steps: o.samples,
             step_rate_hz: self.rate.rate_hz(),
-            decode_errors: self.sensors.decode_errors(),
+            decode_errors: self
+                .sensors
+                .as_ref()
+                .map_or(0, StreamCounters::decode_errors),
             stale_samples: self.intake.stale,
             overruns: 0,
             latency_p50_us: 0.0,
             latency_p99_us: 0.0,
             latency_max_us: 0.0,
-            bad_requests: self.reset_q.bad_requests(),
+            bad_requests,
             realtime: panto_bus::realtime::applied(),
-            injected: injected_counters(&[self.sensors.injected()]),
+            injected: injected_counters(&[self
+                .sensors
+                .as_ref()
+                .and_then(StreamCounters::injected)]),
             counters: NodeCounters::Observer(ObserverCounters {
                 skipped: o.skipped,
                 rejected: o.rejected,
