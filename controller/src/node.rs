@@ -133,7 +133,7 @@ pub fn run(
         }
     }
     let node = ControllerNode {
-        config: config.clone(),
+        config: *config,
         stepping,
         controller: Controller::from_config(config, mode)?,
         commands: bus.publisher(&keys::command(robot), StreamQos::Control)?,
