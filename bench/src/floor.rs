@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::process::{Command as Process, Stdio};
 use std::time::Duration;
 
-use panto_bus::process::{free_endpoint, ChildGuard};
+use panto_bus::process::{local_endpoint, ChildGuard, LocalTransport};
 use panto_bus::BusOptions;
 use panto_model::Config;
 use panto_plant_sim::Plant;
@@ -55,10 +55,15 @@ fn peer(options: &BenchOptions, args: &[String]) -> Process {
     cmd
 }
 
-/// One round of the floor: `warmup`, then round trips for `window`.
-pub fn floor(options: &BenchOptions, warmup: Duration, window: Duration) -> Result<Floor, String> {
+/// One round of the floor over `transport`: `warmup`, then round trips for `window`.
+pub fn floor(
+    options: &BenchOptions,
+    warmup: Duration,
+    window: Duration,
+    transport: LocalTransport,
+) -> Result<Floor, String> {
     let (request_bytes, reply_bytes) = payload_sizes()?;
-    let endpoint = free_endpoint().map_err(|e| format!("no free loopback port: {e}"))?;
+    let endpoint = local_endpoint(transport).map_err(|e| format!("no free local endpoint: {e}"))?;
     let tag = format!("p{}", std::process::id());
     let common = |role: &str| {
         vec![

@@ -6,11 +6,14 @@
 //!    Zenoh configuration file, QoS and `ZENOH_RUNTIME`).
 //! 2. **Lockstep** across processes (plant-sim, observer, controller; d = 1 and d = 0): steps
 //!    per second, and its ratio to the floor's round trips per second. Floor and lockstep
-//!    alternate in rounds (5, or 2 with `--quick`) and the medians are reported.
+//!    alternate in rounds (5, or 2 with `--quick`) and the medians are reported. Each round
+//!    also runs the floor and lockstep d = 1 with the nodes on Unix domain sockets.
 //! 3. **Realtime** at 1 kHz, then at higher rates until one is not sustained: overrun
 //!    fraction, command latency (plant publishes Sensors(k) → Command(k) arrives at the
 //!    plant), and the age of the estimate the controller used.
-//! 4. **In-process** closed loop, each of the paper's four cases, on one thread.
+//! 4. **In-process** closed loop, each of the paper's four cases, on one thread; and the
+//!    instructions per closed-loop step under callgrind (when valgrind is installed), the
+//!    shipped truth integration beside its textbook form.
 //! 5. **Scale**: 1, 2, 4, 8 robots (one plant, observer and controller each) on one bus, in
 //!    lockstep: aggregate and per-robot steps per second.
 //!
@@ -35,11 +38,14 @@ use panto_protocol::{Node, NodeStats, Stepping};
 use serde::{Deserialize, Serialize};
 
 pub mod floor;
+pub mod instructions;
 pub mod local;
 pub mod table;
 
 pub use floor::{payload_sizes, run_peer, PeerOptions, PingReport};
+pub use instructions::{instructions, Instructions};
 pub use local::{in_process, timer_floor};
+pub use panto_bus::process::LocalTransport;
 pub use table::table;
 
 /// What to run.
@@ -183,6 +189,22 @@ pub fn realtime_options() -> panto_model::RealtimeParams {
     }
 }
 
+/// Floor and lockstep d = 1 with the nodes on one local transport, in the same rounds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OneHost {
+    /// `tcp` (loopback) or `unix` (Unix domain sockets).
+    pub transport: String,
+    /// Medians of the rounds.
+    pub floor_round_trips_per_s: f64,
+    pub lockstep_steps_per_s: f64,
+    /// Median over the rounds of lockstep over the same round's floor on this transport.
+    pub ratio_to_floor: f64,
+    /// Lockstep over TCP's lockstep, median over the rounds.
+    pub ratio_to_tcp: f64,
+    pub floor_rounds: Vec<f64>,
+    pub lockstep_rounds: Vec<f64>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InProcess {
     pub case: String,
@@ -211,6 +233,12 @@ pub struct BenchReport {
     /// The highest rate of `realtime` that was sustained (None: not even 1 kHz).
     pub highest_sustained_hz: Option<f64>,
     pub in_process: Vec<InProcess>,
+    /// Instructions per closed-loop step (None: valgrind not installed, or `--quick`).
+    #[serde(default)]
+    pub instructions: Option<Instructions>,
+    /// Lockstep d = 1 on each local transport.
+    #[serde(default)]
+    pub one_host: Vec<OneHost>,
     pub scale: Vec<Scale>,
 }
 
@@ -228,11 +256,13 @@ pub trait Deployment {
 
 /// Starts deployments: `robots` robots on one bus with `config`, stepped as `stepping`.
 pub trait Launch {
+    /// The nodes reach each other over `transport` (the supervisor's hub stays on TCP).
     fn launch(
         &self,
         config: &Config,
         stepping: Stepping,
         robots: usize,
+        transport: LocalTransport,
     ) -> Result<Box<dyn Deployment>, String>;
 }
 
@@ -250,16 +280,32 @@ pub fn run(
         progress(&format!("starting the nodes for lockstep, d = {d}"));
         let mut config = Config::default_config().map_err(|e| e.to_string())?;
         config.control.estimate_delay_steps = d;
-        deployments.push((d, launcher.launch(&config, Stepping::Lockstep, 1)?));
+        deployments.push((
+            d,
+            launcher.launch(&config, Stepping::Lockstep, 1, LocalTransport::Tcp)?,
+        ));
     }
+    progress("starting the nodes for lockstep, d = 1, on Unix domain sockets");
+    let unix = launcher.launch(
+        &Config::default_config().map_err(|e| e.to_string())?,
+        Stepping::Lockstep,
+        1,
+        LocalTransport::Unix,
+    )?;
     let mut floors: Vec<Floor> = Vec::new();
     let mut rates: Vec<Vec<f64>> = vec![Vec::new(); deployments.len()];
+    let (mut unix_floors, mut unix_rates) = (Vec::new(), Vec::new());
     for round in 1..=w.rounds {
         progress(&format!(
-            "round {round}/{}: zenoh ping-pong, then lockstep d = 1 and d = 0",
+            "round {round}/{}: zenoh ping-pong, then lockstep d = 1 and d = 0; the same d = 1 on Unix sockets",
             w.rounds
         ));
-        floors.push(floor::floor(options, w.warmup, w.floor)?);
+        floors.push(floor::floor(
+            options,
+            w.warmup,
+            w.floor,
+            LocalTransport::Tcp,
+        )?);
         for (i, (_, deployment)) in deployments.iter().enumerate() {
             rates[i].push(
                 lockstep_rates(deployment.as_ref(), w.warmup, w.lockstep)?
@@ -268,7 +314,17 @@ pub fn run(
             );
             deployment.stop()?;
         }
+        unix_floors.push(
+            floor::floor(options, w.warmup, w.floor, LocalTransport::Unix)?.round_trips_per_s,
+        );
+        unix_rates.push(
+            lockstep_rates(unix.as_ref(), w.warmup, w.lockstep)?
+                .iter()
+                .sum::<f64>(),
+        );
+        unix.stop()?;
     }
+    drop(unix);
     let floor_rates: Vec<f64> = floors.iter().map(|f| f.round_trips_per_s).collect();
     let median_floor = median(&floor_rates);
     let mut floor = floors
@@ -283,6 +339,7 @@ pub fn run(
     floor.round_trips_per_s = median_floor;
     floor.rounds = floor_rates.clone();
     let mut lockstep = Vec::new();
+    let tcp_rates = rates[0].clone();
     for ((d, deployment), rounds) in deployments.iter().zip(rates) {
         let missing = deployment
             .stats(0, Node::Controller)
@@ -302,6 +359,22 @@ pub fn run(
         });
     }
     drop(deployments);
+    let ratios = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x / y).collect::<Vec<_>>();
+    let one_host = [
+        (LocalTransport::Tcp, floor_rates.clone(), tcp_rates.clone()),
+        (LocalTransport::Unix, unix_floors, unix_rates),
+    ]
+    .into_iter()
+    .map(|(transport, floor_rounds, lockstep_rounds)| OneHost {
+        transport: transport.name().to_string(),
+        floor_round_trips_per_s: median(&floor_rounds),
+        lockstep_steps_per_s: median(&lockstep_rounds),
+        ratio_to_floor: median(&ratios(&lockstep_rounds, &floor_rounds)),
+        ratio_to_tcp: median(&ratios(&lockstep_rounds, &tcp_rates)),
+        floor_rounds,
+        lockstep_rounds,
+    })
+    .collect();
     let mut realtime = Vec::new();
     for (i, rate) in std::iter::once(1000.0).chain(LADDER_HZ).enumerate() {
         let window = if i == 0 {
@@ -337,11 +410,18 @@ pub fn run(
         .into_iter()
         .map(|case| local::in_process(case, w.in_process))
         .collect::<Result<Vec<_>, _>>()?;
+    let instructions = if options.quick {
+        None
+    } else {
+        progress("instructions per closed-loop step under callgrind, shipped and textbook truth");
+        instructions::instructions(&options.peer_program)?
+    };
     let mut scale: Vec<Scale> = Vec::new();
     for &robots in &options.scale {
         progress(&format!("scale: {robots} robot(s) in lockstep on one bus"));
         let config = Config::default_config().map_err(|e| e.to_string())?;
-        let deployment = launcher.launch(&config, Stepping::Lockstep, robots)?;
+        let deployment =
+            launcher.launch(&config, Stepping::Lockstep, robots, LocalTransport::Tcp)?;
         let per_robot = lockstep_rates(deployment.as_ref(), w.warmup, w.scale)?;
         scale.push(Scale {
             robots,
@@ -366,6 +446,8 @@ pub fn run(
         realtime,
         highest_sustained_hz,
         in_process,
+        instructions,
+        one_host,
         scale,
     })
 }
@@ -478,7 +560,7 @@ fn realtime_run(
 ) -> Result<Realtime, String> {
     let mut config = realtime_config(rate_hz)?;
     config.realtime = options;
-    let deployment = launcher.launch(&config, Stepping::Realtime, 1)?;
+    let deployment = launcher.launch(&config, Stepping::Realtime, 1, LocalTransport::Tcp)?;
     let stats = |node: Node| deployment.stats(0, node);
     deployment.start(long_circle(&config))?;
     let before = stats(Node::Plant)?;

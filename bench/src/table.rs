@@ -56,6 +56,18 @@ pub fn table(r: &BenchReport) -> String {
             rounds(&l.rounds)
         );
     }
+    for h in &r.one_host {
+        let _ = writeln!(
+            out,
+            "{:<46} {:>7.0} steps/s  {:.2} of its floor ({:.0} rt/s), ×{:.2} TCP's; rounds: {}",
+            format!("one host, lockstep d = 1, {}", h.transport),
+            h.lockstep_steps_per_s,
+            h.ratio_to_floor,
+            h.floor_round_trips_per_s,
+            h.ratio_to_tcp,
+            rounds(&h.lockstep_rounds)
+        );
+    }
     for rt in &r.realtime {
         let _ = writeln!(
             out,
@@ -98,6 +110,30 @@ pub fn table(r: &BenchReport) -> String {
             p.steps_per_s,
             p.control_steps_per_s
         );
+    }
+    match &r.instructions {
+        Some(i) => {
+            let _ = writeln!(
+                out,
+                "{:<46} {:>7.0} instructions per step, textbook truth {:.0}: ×{:.2}{}",
+                "in-process task-dob, callgrind",
+                i.per_step,
+                i.textbook_per_step,
+                i.ratio_to_textbook,
+                if i.same_table {
+                    ", same table"
+                } else {
+                    ", TABLES DIFFER"
+                }
+            );
+        }
+        None => {
+            let _ = writeln!(
+                out,
+                "{:<46} not counted (--quick, or valgrind not installed)",
+                "in-process task-dob, callgrind"
+            );
+        }
     }
     for s in &r.scale {
         let low = s

@@ -127,6 +127,56 @@ pub fn wait_until<T>(within: Duration, mut ready: impl FnMut() -> Option<T>) -> 
     }
 }
 
+/// How the processes of one host reach each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LocalTransport {
+    /// Loopback TCP (what a client on another host also speaks).
+    #[default]
+    Tcp,
+    /// Unix domain sockets (zenoh's `unixsock-stream`): no TCP stack, same host only.
+    Unix,
+}
+
+impl LocalTransport {
+    pub fn name(self) -> &'static str {
+        match self {
+            LocalTransport::Tcp => "tcp",
+            LocalTransport::Unix => "unix",
+        }
+    }
+}
+
+impl std::str::FromStr for LocalTransport {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "tcp" => Ok(LocalTransport::Tcp),
+            "unix" => Ok(LocalTransport::Unix),
+            other => Err(format!("{other:?}: expected tcp or unix")),
+        }
+    }
+}
+
+/// An endpoint to listen on for `transport`: [`free_endpoint`], or a fresh socket path in
+/// the temporary folder (`unixsock-stream/<path>`; zenoh removes it when the listener
+/// closes).
+pub fn local_endpoint(transport: LocalTransport) -> std::io::Result<String> {
+    match transport {
+        LocalTransport::Tcp => free_endpoint(),
+        LocalTransport::Unix => {
+            static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+            let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let path = std::env::temp_dir().join(format!(
+                "pantograph-{}-{n}-{:x}.sock",
+                std::process::id(),
+                port_seed() & 0xffff_ffff
+            ));
+            Ok(format!("unixsock-stream/{}", path.display()))
+        }
+    }
+}
+
 /// A loopback TCP endpoint on a port that was free a moment ago.
 ///
 /// The port is drawn at random *below* the kernel's ephemeral range: a port from that range

@@ -132,28 +132,6 @@ impl Inbox {
         }
     }
 
-    /// Realtime: of the samples queued, the newest to answer (the others count as stale).
-    pub fn newest(
-        &mut self,
-        queued: impl IntoIterator<Item = Sensors>,
-    ) -> Option<(Sensors, Admit)> {
-        let mut newest: Option<(Sensors, Admit)> = None;
-        for s in queued {
-            let admit = self.admit(&s);
-            if let Admit::Use { restarted } = admit {
-                // A restart seen on an earlier sample of the batch still applies.
-                let restarted = restarted.or(match newest {
-                    Some((_, Admit::Use { restarted })) => restarted,
-                    _ => None,
-                });
-                if newest.replace((s, Admit::Use { restarted })).is_some() {
-                    self.stale += 1;
-                }
-            }
-        }
-        newest
-    }
-
     /// Keeps an estimate that is next in its stream; a late or repeated one is dropped.
     pub fn remember(&mut self, e: Estimate) {
         if !matches!(
@@ -407,13 +385,15 @@ mod tests {
     }
 
     #[test]
-    fn realtime_answers_the_newest_sample_with_the_newest_estimate() {
+    fn realtime_answers_each_sample_in_order_with_the_newest_estimate() {
         let mut inbox = Inbox::new(1);
-        let (s, admit) = inbox
-            .newest([sensors(4, 0), sensors(4, 2), sensors(4, 1)])
-            .unwrap();
-        assert_eq!((s.header.seq, admit), (2, use_()));
-        assert_eq!(inbox.stale, 1, "0 replaced by 2; 1 came late");
+        assert_eq!(inbox.admit(&sensors(4, 0)), use_());
+        assert_eq!(inbox.admit(&sensors(4, 2)), use_());
+        assert_eq!(
+            inbox.admit(&sensors(4, 1)),
+            Admit::Drop,
+            "1 came after 2: late"
+        );
         inbox.remember(estimate(4, 0));
         inbox.remember(estimate(4, 1));
         assert_eq!(inbox.newest_estimate(), Some(estimate(4, 1)));

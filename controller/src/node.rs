@@ -9,9 +9,14 @@
 //! starts the controller afresh, its trajectory stopped. At start the node refuses to run when
 //! another controller of the robot is alive.
 //!
+//! Steps run on zenoh's receive thread ([`Bus::subscribe_inline`]): Sensors(k) is answered
+//! where it was read, with no hand-off to another thread, as zenoh's own `z_pong` answers. The
+//! node's thread serves the requests ([`Bus::requests`]) and ends a wait for an estimate that
+//! ran out; both share the node's state behind one lock that nothing holds across a wait.
+//!
 //! Lockstep: the controller answers only while a trajectory is moving or holding, so the
-//! plant's simulated time stands still when the robot is stopped or a circle has ended; it
-//! waits (bounded) for Estimate(k − d) in DOB mode. Realtime: it answers every sample, with the
+//! plant's simulated time stands still when the robot is stopped or a circle has ended; in DOB
+//! mode a step waits (bounded) for Estimate(k − d), and is taken when it arrives. Realtime: it answers every sample, with the
 //! newest estimate (the controller's own freshness check fades stale ones out).
 
 use std::sync::atomic::AtomicBool;

@@ -127,7 +127,9 @@ impl Dynamics {
     /// and the COM Jacobians as matrices, M = Σ m Jvᵀ Jv + I Jθᵀ Jθ, b = Σ m Jvᵀ a_vp +
     /// I Jθᵀ θ̈_vp) is the test module's reference, which this matches to rounding. The truth
     /// evaluates it four times per sub-step, the observer and controller once or twice a step.
-    #[inline]
+    /// Always inlined: the truth's sub-steps are most of a closed-loop step, and a call (with
+    /// its terms returned through memory) costs them a tenth more instructions.
+    #[inline(always)]
     pub fn evaluate_at(&self, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
         let robot = &self.robot;
         let l = &robot.links;

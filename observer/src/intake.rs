@@ -70,19 +70,6 @@ impl ObserverIntake {
         }
     }
 
-    /// Realtime: of the samples queued, the newest one to step on (the others count as stale).
-    pub fn newest(&mut self, queued: impl IntoIterator<Item = Sensors>) -> Option<Sensors> {
-        let mut newest = None;
-        for s in queued {
-            if let Intake::Step(s) = self.admit(s) {
-                if newest.replace(s).is_some() {
-                    self.stale += 1;
-                }
-            }
-        }
-        newest
-    }
-
     /// One observer step on an admitted sample.
     pub fn step(&mut self, s: &Sensors) -> Estimate {
         let estimate = self.observer.step(s);
@@ -177,13 +164,5 @@ mod tests {
         i.reset(Some(7));
         assert_eq!(i.admit(sample(5, 0)), Intake::Drop);
         assert!(matches!(i.admit(sample(7, 0)), Intake::Step(_)));
-    }
-
-    #[test]
-    fn realtime_steps_on_the_newest_queued_sample() {
-        let mut i = intake();
-        let newest = i.newest([sample(5, 0), sample(5, 1), sample(5, 2)]);
-        assert_eq!(newest.map(|s| s.header.seq), Some(2));
-        assert_eq!(i.stale, 2);
     }
 }

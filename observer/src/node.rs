@@ -2,7 +2,8 @@
 //!
 //! Takes Sensors(k), publishes Estimate(k), serves the newest estimate as a queryable
 //! (postcard, or JSON with `format=json`), `stats` and `reset`, and holds a liveliness token.
-//! Which samples are stepped on is the intake's decision; this loop only moves bytes.
+//! Which samples are stepped on is the intake's decision. Each is stepped on zenoh's receive
+//! thread as it is read ([`Bus::subscribe_inline`]); the node's thread serves the requests.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};

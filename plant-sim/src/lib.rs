@@ -17,7 +17,7 @@ pub mod node;
 pub mod safety;
 
 use nalgebra::Vector2;
-use panto_model::dynamics::Dynamics;
+use panto_model::dynamics::{self, Dynamics};
 use panto_model::kinematics::{
     self, close_loop, forward, rotate_unit, FkBranch, KinematicsError, Pose,
 };
@@ -55,9 +55,22 @@ pub struct PlantStats {
     pub braked_steps: u64,
 }
 
+/// How the truth is integrated: the same RK4 on the same sub-steps either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Integrator {
+    /// The loop closed from unit vectors rotated by each stage's increment (no trigonometry
+    /// inside a period), the model from [`Dynamics`], M q̈ = rhs by Cramer's rule.
+    #[default]
+    Fast,
+    /// The textbook form, the reference the fast one is checked and measured against:
+    /// `sin_cos` at every stage, the model's free functions and a matrix inverse.
+    Textbook,
+}
+
 /// The simulated robot.
 #[derive(Debug, Clone)]
 pub struct Plant {
+    integrator: Integrator,
     robot: RobotParams,
     /// The truth's model, constants computed once.
     dynamics: Dynamics,
@@ -94,6 +107,7 @@ impl Plant {
         let noise =
             Normal::new(0.0, sensor.psd_noise_m).map_err(|e| PlantError::Noise(e.to_string()))?;
         let mut plant = Plant {
+            integrator: Integrator::Fast,
             robot,
             dynamics: Dynamics::new(&robot),
             sensor,
@@ -140,6 +154,11 @@ impl Plant {
             q0,
             seed,
         )
+    }
+
+    /// Integrates the truth with `integrator` from now on.
+    pub fn set_integrator(&mut self, integrator: Integrator) {
+        self.integrator = integrator;
     }
 
     /// Stamps `epoch` on every sample from now on (the run a reset started).
@@ -223,9 +242,10 @@ impl Plant {
         let start = (self.q, self.qd);
         let mut units = self.pose.map(|p| (p.e_q1, p.e_q4));
         for _ in 0..self.substeps {
-            let stepped = match units {
-                Some(u) => self.rk4(h, torque, u),
-                None => Err(KinematicsError::LoopOpen {
+            let stepped = match (units, self.integrator) {
+                (_, Integrator::Textbook) => self.rk4_textbook(h, torque),
+                (Some(u), Integrator::Fast) => self.rk4(h, torque, u),
+                (None, Integrator::Fast) => Err(KinematicsError::LoopOpen {
                     q1: self.q[0],
                     q4: self.q[1],
                 }),
@@ -317,6 +337,39 @@ impl Plant {
         Ok((q_next, v_next))
     }
 
+    /// One RK4 sub-step as a textbook writes it ([`Integrator::Textbook`]). Never inlined:
+    /// the fast path's code stays as it is without it.
+    #[inline(never)]
+    fn rk4_textbook(
+        &self,
+        h: f64,
+        torque: Vector2<f64>,
+    ) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError> {
+        let robot = &self.robot;
+        let accel = |q: Vector2<f64>, qd: Vector2<f64>| {
+            let t = dynamics::evaluate(robot, q, qd)?;
+            let inverse = t.mass.try_inverse().ok_or(KinematicsError::Singular {
+                measure: "det M",
+                value: t.mass.determinant(),
+            })?;
+            Ok::<_, KinematicsError>(
+                inverse * (torque - t.bias - t.gravity - dynamics::friction(robot, qd)),
+            )
+        };
+        let (q, v) = (self.q, self.qd);
+        let a1 = accel(q, v)?;
+        let v2 = v + 0.5 * h * a1;
+        let a2 = accel(q + 0.5 * h * v, v2)?;
+        let v3 = v + 0.5 * h * a2;
+        let a3 = accel(q + 0.5 * h * v2, v3)?;
+        let v4 = v + h * a3;
+        let a4 = accel(q + h * v3, v4)?;
+        Ok((
+            q + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4),
+            v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
+        ))
+    }
+
     /// Samples the encoder and the PSD at the current state.
     fn sample(&mut self) {
         let per_count = self.sensor.rad_per_count();
@@ -348,7 +401,7 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use panto_model::dynamics::{self, friction, kinetic_energy, potential_energy};
+    use panto_model::dynamics::{self, kinetic_energy, potential_energy};
     use panto_model::params::Plane;
 
     fn config() -> Config {
@@ -413,37 +466,22 @@ mod tests {
         let mut c = config();
         c.robot.plane = Plane::Vertical;
         let mut plant = Plant::from_config(&c, [0.015, 0.065], 1).unwrap();
-        let robot = plant.robot;
-        let accel = |q: Vector2<f64>, qd: Vector2<f64>, tau: Vector2<f64>| {
-            let t = dynamics::evaluate(&robot, q, qd).unwrap();
-            t.mass.try_inverse().unwrap() * (tau - t.bias - t.gravity - friction(&robot, qd))
-        };
-        let (mut q, mut v) = plant.state();
-        let h = plant.period_s / f64::from(plant.substeps);
+        let mut textbook = plant.clone();
+        textbook.set_integrator(Integrator::Textbook);
         for k in 0..400 {
             let current = [0.2 * (f64::from(k) * 0.05).sin(), -0.15];
-            let tau = robot.gear_ratio * robot.torque_constant_nm_per_a * Vector2::from(current);
             plant.step(&command(current));
-            for _ in 0..plant.substeps {
-                let a1 = accel(q, v, tau);
-                let a2 = accel(q + 0.5 * h * v, v + 0.5 * h * a1, tau);
-                let v2 = v + 0.5 * h * a1;
-                let v3 = v + 0.5 * h * a2;
-                let a3 = accel(q + 0.5 * h * v2, v3, tau);
-                let v4 = v + h * a3;
-                let a4 = accel(q + h * v3, v4, tau);
-                q += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4);
-                v += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
-            }
-            let (pq, pv) = plant.state();
+            textbook.step(&command(current));
+            let ((pq, pv), (q, v)) = (plant.state(), textbook.state());
             assert!((pq - q).amax() < 1e-12, "step {k}: q {pq} vs {q}");
             assert!(
                 (pv - v).amax() < 1e-9 * v.amax().max(1.0),
                 "step {k}: q̇ {pv} vs {v}"
             );
         }
-        assert!(v.amax() > 1.0, "the joints barely moved: {v}");
+        assert!(textbook.state().1.amax() > 1.0, "the joints barely moved");
         assert_eq!(plant.stats().refused_steps, 0);
+        assert_eq!(textbook.stats().refused_steps, 0);
     }
 
     #[test]

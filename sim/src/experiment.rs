@@ -7,6 +7,7 @@ use nalgebra::Vector2;
 use panto_controller::{Case, Circle, Trajectory};
 use panto_model::units::parse_length_m;
 use panto_model::Config;
+use panto_plant_sim::Integrator;
 use serde::Serialize;
 
 use crate::closed_loop::{ClosedLoop, LoopError, StepRecord};
@@ -126,11 +127,25 @@ pub fn run_case_with(
     case: Case,
     spec: &CircleSpec,
     seed: u64,
+    on_step: impl FnMut(&StepRecord),
+) -> Result<CaseResult, LoopError> {
+    run_case_on(config, case, spec, seed, Integrator::Fast, on_step)
+}
+
+/// As [`run_case_with`], the truth integrated with `integrator` (the textbook form is the
+/// reference the fast one is measured against: same results to rounding).
+pub fn run_case_on(
+    config: &Config,
+    case: Case,
+    spec: &CircleSpec,
+    seed: u64,
+    integrator: Integrator,
     mut on_step: impl FnMut(&StepRecord),
 ) -> Result<CaseResult, LoopError> {
     let circle = circle(config, spec.radius_m);
     let trajectory = Trajectory::Circle(circle);
     let mut sim = ClosedLoop::new(config, case.mode(), trajectory, seed)?;
+    sim.plant.set_integrator(integrator);
     let mut scorer = Scorer::new(circle, config.control.period_s());
     let steps = scorer.steps;
     for k in 0..steps {

@@ -11,7 +11,7 @@ use panto_protocol::{Node, NodeStats, Stepping, TrajectoryCommand};
 
 use crate::client::{BusOptions, Client};
 use crate::distributed::start_circle;
-use crate::launcher::{free_endpoint, LaunchOptions, NodeSet, Programs};
+use crate::launcher::{free_endpoint, LaunchOptions, LocalTransport, NodeSet, Programs};
 
 /// Starts the nodes with `programs` and the Zenoh configuration `zenoh`.
 pub struct Launcher {
@@ -39,6 +39,7 @@ impl Launch for Launcher {
         config: &Config,
         stepping: Stepping,
         robots: usize,
+        transport: LocalTransport,
     ) -> Result<Box<dyn Deployment>, String> {
         self.programs.check()?;
         let dir = std::env::temp_dir().join(format!(
@@ -76,6 +77,7 @@ impl Launch for Launcher {
                 config: Some(config_path.clone()),
                 zenoh: Some(self.zenoh.clone()),
                 hub: hub.clone(),
+                transport,
                 plant_args: vec![],
                 controller_args: vec!["--case".into(), Case::TaskDob.name().into()],
                 observer_args: vec![],

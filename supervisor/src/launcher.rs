@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-pub use panto_bus::process::{free_endpoint, SMALL_RUNTIME};
+pub use panto_bus::process::{free_endpoint, local_endpoint, LocalTransport, SMALL_RUNTIME};
 use panto_bus::process::{stop_within, terminate};
 use panto_protocol::{Node, Stepping};
 
@@ -24,6 +24,8 @@ pub struct LaunchOptions {
     pub zenoh: Option<PathBuf>,
     /// The endpoint every node connects to (the supervisor's own session listens there).
     pub hub: String,
+    /// How the nodes reach each other (their own listeners; the hub's is `hub`).
+    pub transport: LocalTransport,
     /// Extra arguments for plant-sim (e.g. `--seed 3`), the controller (`--case task-pd`)
     /// and the observer.
     pub plant_args: Vec<String>,
@@ -100,7 +102,8 @@ impl NodeSet {
         let mut endpoints = vec![options.hub.clone()];
         options.programs.check()?;
         for node in Node::ALL {
-            let listen = free_endpoint().map_err(|e| format!("no free loopback port: {e}"))?;
+            let listen = local_endpoint(options.transport)
+                .map_err(|e| format!("no free loopback port: {e}"))?;
             let mut cmd = options.programs.command(node);
             cmd.arg("--robot")
                 .arg(&options.robot)

@@ -80,6 +80,7 @@ pub fn start_with(tag: &str, config: &Config, stepping: Stepping, flags: &Flags)
         config: Some(path.clone()),
         zenoh: None,
         hub: hub.clone(),
+        transport: Default::default(),
         plant_args: flags.plant.clone(),
         controller_args: flags.controller.clone(),
         observer_args: flags.observer.clone(),

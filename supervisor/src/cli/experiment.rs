@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use panto_controller::Case;
 use panto_model::Config;
+use panto_plant_sim::Integrator;
 use panto_recording::output;
-use panto_sim::experiment::{run_case_with, CaseResult, CircleSpec, DEFAULT_CIRCLES};
+use panto_sim::experiment::{run_case_on, CaseResult, CircleSpec, DEFAULT_CIRCLES};
 use panto_sim::report;
 
 use super::{parse_case, parse_circle, CaseArg, Common};
@@ -31,6 +32,11 @@ pub struct Args {
     /// Only the table: no recordings or figures.
     #[arg(long)]
     no_out: bool,
+    /// Integrate the truth in its textbook form (sin_cos and a matrix inverse at every RK4
+    /// stage), the reference the shipped form is measured against (`pantograph bench`): the
+    /// same table to its printed digits. With --no-out.
+    #[arg(long, requires = "no_out")]
+    textbook_truth: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -41,6 +47,7 @@ pub fn run(args: Args) -> Result<()> {
         turns,
         out,
         no_out,
+        textbook_truth,
     } = args;
     let mut config = common.config()?;
     if let Some(turns) = turns {
@@ -50,7 +57,17 @@ pub fn run(args: Args) -> Result<()> {
     let cases: Vec<Case> = cases.into_iter().map(|c| c.0).collect();
     let (results, written) = if no_out {
         (
-            experiment_table_only(&config, &cases, &circles, common.seed)?,
+            experiment_table_only(
+                &config,
+                &cases,
+                &circles,
+                common.seed,
+                if textbook_truth {
+                    Integrator::Textbook
+                } else {
+                    Integrator::Fast
+                },
+            )?,
             vec![],
         )
     } else {
@@ -82,6 +99,7 @@ fn experiment_table_only(
     cases: &[Case],
     circles: &[CircleSpec],
     seed: u64,
+    integrator: Integrator,
 ) -> Result<Vec<CaseResult>> {
     let mut results = Vec::new();
     for spec in circles {
@@ -89,7 +107,7 @@ fn experiment_table_only(
             let steps = panto_sim::experiment::circle(config, spec.radius_m).duration_s()
                 * config.control.rate_hz;
             let bar = output::progress_bar(steps.round() as u64, case.name());
-            let result = run_case_with(config, case, spec, seed, |r| {
+            let result = run_case_on(config, case, spec, seed, integrator, |r| {
                 let k = r.sensors.header.seq;
                 if k % 4096 == 0 {
                     bar.set_position(k);

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context, Result};
+use panto_bus::process::LocalTransport;
 use panto_bus::BusOptions;
 use panto_controller::Case;
 use panto_model::units::parse_frequency_hz;
@@ -99,6 +100,10 @@ pub struct LaunchArgs {
     /// Zenoh configuration (JSON5) for the supervisor and every node; endpoints are chosen here.
     #[arg(long, value_name = "FILE")]
     pub zenoh: Option<PathBuf>,
+    /// How the nodes reach each other on this host: tcp (loopback) or unix (Unix domain
+    /// sockets); clients still connect over TCP at the listening endpoint.
+    #[arg(long, default_value = "tcp", value_name = "TRANSPORT")]
+    pub transport: LocalTransport,
 }
 
 /// Starts the three nodes wired to a hub that the supervisor's own session (a router) listens
@@ -128,6 +133,7 @@ pub fn launch(
         config: args.config.clone(),
         zenoh: args.zenoh.clone(),
         hub: hub.to_string(),
+        transport: args.transport,
         plant_args,
         controller_args,
         observer_args: vec![],

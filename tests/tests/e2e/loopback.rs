@@ -32,6 +32,7 @@ fn start_nodes(config: &std::path::Path) -> (Client, NodeSet) {
         config: Some(config.to_path_buf()),
         zenoh: None,
         hub,
+        transport: Default::default(),
         plant_args: vec![],
         controller_args: vec![],
         observer_args: vec![],

@@ -1,0 +1,123 @@
+//! Instructions per closed-loop step, counted by callgrind: a figure that does not move with
+//! the host's clock or its neighbours, unlike steps per second.
+//!
+//! The command is `pantograph experiment --cases task-dob --circles d100um --turns 1 --no-out`
+//! (start-up and scoring included), run twice: with the shipped truth integration and with
+//! its textbook form (`--textbook-truth`: `sin_cos` and a matrix inverse at every RK4 stage).
+//! Both must print the same table.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use panto_model::Config;
+use panto_sim::experiment::{circle, Scorer};
+use serde::{Deserialize, Serialize};
+
+/// The experiment callgrind runs (after the program).
+pub const COMMAND: [&str; 8] = [
+    "experiment",
+    "--cases",
+    "task-dob",
+    "--circles",
+    "d100um",
+    "--turns",
+    "1",
+    "--no-out",
+];
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Instructions {
+    /// Closed-loop steps the command takes.
+    pub steps: u64,
+    /// Instructions of the whole command, over `steps`.
+    pub per_step: f64,
+    /// The same with the textbook truth integration.
+    pub textbook_per_step: f64,
+    /// `per_step / textbook_per_step`.
+    pub ratio_to_textbook: f64,
+    /// Both printed the same table.
+    pub same_table: bool,
+}
+
+/// Both counts, or None when valgrind is not installed.
+pub fn instructions(program: &Path) -> Result<Option<Instructions>, String> {
+    let Some(fast) = count(program, false)? else {
+        return Ok(None);
+    };
+    let Some(textbook) = count(program, true)? else {
+        return Ok(None);
+    };
+    let steps = steps()?;
+    let per_step = fast.0 as f64 / steps as f64;
+    let textbook_per_step = textbook.0 as f64 / steps as f64;
+    Ok(Some(Instructions {
+        steps,
+        per_step,
+        textbook_per_step,
+        ratio_to_textbook: per_step / textbook_per_step,
+        same_table: fast.1 == textbook.1,
+    }))
+}
+
+/// The steps of the command: its circle's, one turn, at the configured rate.
+fn steps() -> Result<u64, String> {
+    let mut config = Config::default_config().map_err(|e| e.to_string())?;
+    config.trajectory.turns = 1.0;
+    Ok(Scorer::new(circle(&config, 50e-6), config.control.period_s()).steps)
+}
+
+/// (instructions, the table's lines) of one run under callgrind.
+fn count(program: &Path, textbook: bool) -> Result<Option<(u64, Vec<String>)>, String> {
+    let mut cmd = Command::new("valgrind");
+    cmd.args(["--tool=callgrind", "--callgrind-out-file=/dev/null"])
+        .arg(program)
+        .args(COMMAND)
+        .stdin(Stdio::null());
+    if textbook {
+        cmd.arg("--textbook-truth");
+    }
+    let out = match cmd.output() {
+        Ok(out) => out,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(format!("valgrind: {e}")),
+    };
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() {
+        return Err(format!(
+            "valgrind {} {}: {} ({})",
+            program.display(),
+            COMMAND.join(" "),
+            out.status,
+            stderr.lines().last().unwrap_or("")
+        ));
+    }
+    let collected = collected(&stderr)
+        .ok_or_else(|| format!("callgrind printed no instruction count: {stderr:?}"))?;
+    let table = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter(|l| l.starts_with("d100um"))
+        .map(str::to_string)
+        .collect();
+    Ok(Some((collected, table)))
+}
+
+/// The count of callgrind's `==pid== Collected : N` line.
+fn collected(stderr: &str) -> Option<u64> {
+    stderr
+        .lines()
+        .find_map(|l| l.split_once("Collected :"))
+        .and_then(|(_, n)| n.trim().replace(',', "").parse().ok())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn callgrind_counts_are_read_and_steps_are_the_circles() {
+        let stderr = "==12== Events    : Ir\n==12== Collected : 498959233\n==12==\n";
+        assert_eq!(collected(stderr), Some(498_959_233));
+        assert_eq!(collected("no count"), None);
+        assert_eq!(steps().unwrap(), 25_001);
+    }
+}
