@@ -166,43 +166,52 @@ impl Dynamics {
         let t3dd = r.dot(&e2) * inv_l3 * inv_s32;
         let pdd = -l1 * w1s * e1 + l2 * (t2dd * ep2 - t2s * e2);
 
-        // Columns of the distal links' COM Jacobians, and their velocity-product accelerations
-        // (the proximal links rotate about fixed axes and contribute none).
+        // The entries as dot products of unit vectors, which are the sines and cosines above
+        // (e⊥a·e⊥b = ea·eb, e⊥a·eb = ea × eb): the distal links' COM Jacobian columns are
+        // v2 = [l1 e⊥1 + ½l2 Jθ2₁ e⊥2, ½l2 Jθ2₄ e⊥2], v3 = [½l3 Jθ3₁ e⊥3, l4 e⊥4 + ½l3 Jθ3₄ e⊥3],
+        // the payload's j1 = −k1 e⊥3, j4 = k4 e⊥2; their velocity-product accelerations
+        // a2 = −l1 ω1² e1 + ½l2 (θ̈2 e⊥2 − θ̇2² e2), a3 likewise, and p̈.
         let (half2, half3) = (0.5 * l2, 0.5 * l3);
-        let v2 = [l1 * ep1 + half2 * jt2[0] * ep2, half2 * jt2[1] * ep2];
-        let v3 = [half3 * jt3[0] * ep3, l4 * ep4 + half3 * jt3[1] * ep3];
-        let a2 = -l1 * w1s * e1 + half2 * (t2dd * ep2 - t2s * e2);
-        let a3 = -l4 * w4s * e4 + half3 * (t3dd * ep3 - t3s * e3);
-
         let (i2, i3) = (self.i2, self.i3);
-        let jp = [j1, j4];
-        let mass_entry = |a: usize, b: usize| {
-            m2 * v2[a].dot(&v2[b])
-                + i2 * jt2[a] * jt2[b]
-                + m3 * v3[a].dot(&v3[b])
-                + i3 * jt3[a] * jt3[b]
-                + mp * jp[a].dot(&jp[b])
-        };
-        let m01 = mass_entry(0, 1);
-        let mass = Matrix2::new(
-            self.proximal[0] + mass_entry(0, 0),
-            m01,
-            m01,
-            self.proximal[1] + mass_entry(1, 1),
+        let (a1, b1) = (half2 * jt2[0], half2 * jt2[1]);
+        let (a3c, b3c) = (half3 * jt3[0], half3 * jt3[1]);
+        // v2₁·v2₁, v2₁·v2₄, v2₄·v2₄ and the same for v3.
+        let v2_00 = l1 * l1 + a1 * (2.0 * l1 * c21 + a1);
+        let v2_01 = b1 * (l1 * c21 + a1);
+        let v2_11 = b1 * b1;
+        let v3_00 = a3c * a3c;
+        let v3_01 = a3c * (l4 * c34 + b3c);
+        let v3_11 = l4 * l4 + b3c * (2.0 * l4 * c34 + b3c);
+        let m00 =
+            m2 * v2_00 + i2 * jt2[0] * jt2[0] + m3 * v3_00 + i3 * jt3[0] * jt3[0] + mp * k1 * k1;
+        let m01 = m2 * v2_01 + i2 * jt2[0] * jt2[1] + m3 * v3_01 + i3 * jt3[0] * jt3[1]
+            - mp * k1 * k4 * c32;
+        let m11 =
+            m2 * v2_11 + i2 * jt2[1] * jt2[1] + m3 * v3_11 + i3 * jt3[1] * jt3[1] + mp * k4 * k4;
+        let mass = Matrix2::new(self.proximal[0] + m00, m01, m01, self.proximal[1] + m11);
+        // e⊥2·a2 and e⊥3·a3, then the columns' products with the accelerations.
+        let p2 = l1 * w1s * s21 + half2 * t2dd;
+        let p3 = l4 * w4s * s34 + half3 * t3dd;
+        let v2a_0 = l1 * half2 * (t2dd * c21 - t2s * s21) + a1 * p2;
+        let v2a_1 = b1 * p2;
+        let v3a_0 = a3c * p3;
+        let v3a_1 = l4 * half3 * (t3dd * c34 - t3s * s34) + b3c * p3;
+        // e⊥3·p̈ and e⊥2·p̈ for the payload.
+        let s31 = cross(e3, e1);
+        let p3_pdd = -l1 * w1s * s31 + l2 * (t2dd * c32 + t2s * s32);
+        let p2_pdd = l1 * w1s * s21 + l2 * t2dd;
+        let bias = Vector2::new(
+            m2 * v2a_0 + i2 * jt2[0] * t2dd + m3 * v3a_0 + i3 * jt3[0] * t3dd - mp * k1 * p3_pdd,
+            m2 * v2a_1 + i2 * jt2[1] * t2dd + m3 * v3a_1 + i3 * jt3[1] * t3dd + mp * k4 * p2_pdd,
         );
-        let bias_entry = |a: usize| {
-            m2 * v2[a].dot(&a2)
-                + i2 * jt2[a] * t2dd
-                + m3 * v3[a].dot(&a3)
-                + i3 * jt3[a] * t3dd
-                + mp * jp[a].dot(&pdd)
-        };
-        let bias = Vector2::new(bias_entry(0), bias_entry(1));
-
         let gravity = match robot.plane {
             Plane::Horizontal => Vector2::zeros(),
             Plane::Vertical => {
-                let lift = |a: usize| m2 * v2[a][1] + m3 * v3[a][1] + mp * jp[a][1];
+                // The vertical components of the columns v2, v3, j1, j4.
+                let v2 = [l1 * ep1[1] + a1 * ep2[1], b1 * ep2[1]];
+                let v3 = [a3c * ep3[1], l4 * ep4[1] + b3c * ep3[1]];
+                let jp = [j1[1], j4[1]];
+                let lift = |a: usize| m2 * v2[a] + m3 * v3[a] + mp * jp[a];
                 GRAVITY_M_S2
                     * Vector2::new(
                         m1 * 0.5 * l1 * e1[0] + lift(0),
