@@ -138,6 +138,28 @@ fn quick_bench_reports_every_part_in_the_documented_shape() {
         .collect();
     assert_eq!(cases, ["joint-pd", "joint-dob", "task-pd", "task-dob"]);
 
+    // One host: lockstep d = 1 on TCP and on Unix sockets, each with its own floor, in the
+    // same rounds; TCP's entry is the lockstep part's d = 1.
+    let hosts = report["one_host"].as_array().unwrap();
+    let transports: Vec<&str> = hosts
+        .iter()
+        .map(|h| h["transport"].as_str().unwrap())
+        .collect();
+    assert_eq!(transports, ["tcp", "unix"]);
+    for h in hosts {
+        assert!(number(h, "lockstep_steps_per_s") > 10.0, "{h}");
+        assert!(number(h, "floor_round_trips_per_s") > 10.0, "{h}");
+        assert_eq!(h["lockstep_rounds"].as_array().unwrap().len(), 2, "{h}");
+        assert_eq!(h["floor_rounds"].as_array().unwrap().len(), 2, "{h}");
+    }
+    assert_eq!(number(&hosts[0], "ratio_to_tcp"), 1.0);
+    assert_eq!(
+        hosts[0]["lockstep_rounds"], report["lockstep"][0]["rounds"],
+        "TCP's rounds are the lockstep part's"
+    );
+    // Instructions are counted by a full run only (and by the test below).
+    assert_eq!(report["instructions"], Value::Null);
+
     // Scale: one entry per robot count, the aggregate the sum of the robots'.
     let scale = report["scale"].as_array().unwrap();
     assert_eq!(scale.len(), 2);
@@ -179,4 +201,26 @@ fn bench_refuses_bad_options_in_one_line() {
         assert!(stderr.contains(field), "{args:?}: {stderr}");
         assert_eq!(stderr.trim().lines().count(), 1, "{args:?}: {stderr}");
     }
+}
+
+/// The bench's instruction count on the real binary: callgrind counts the experiment with the
+/// shipped truth integration and with its textbook form, and both print the same table.
+#[test]
+fn callgrind_counts_both_truth_integrations_and_their_tables_agree() {
+    if std::process::Command::new("valgrind")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        panto_e2e::skip_or_fail("valgrind not found (apt-get install valgrind)");
+        return;
+    }
+    let counted = panto_bench::instructions(&panto_e2e::binary("pantograph"))
+        .unwrap()
+        .expect("valgrind is installed");
+    assert_eq!(counted.steps, 25_001);
+    assert!(counted.same_table, "{counted:?}");
+    assert!(counted.per_step > 1000.0, "{counted:?}");
+    // An instruction count, not a time: the shipped form does less work per step.
+    assert!(counted.ratio_to_textbook < 1.0, "{counted:?}");
 }
