@@ -3,10 +3,10 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
-use crate::BusOptions;
+use crate::{BusError, BusOptions};
 
 pub use panto_protocol::Stepping;
 
@@ -168,6 +168,52 @@ pub fn fresh_epoch() -> u32 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(1, |d| d.subsec_nanos().wrapping_add(d.as_secs() as u32) | 1)
+}
+
+/// A node's state, shared by the zenoh receive callbacks that step it
+/// ([`crate::Bus::subscribe_inline`]) and the node's own thread (requests, timeouts). A step
+/// that fails on a receive thread leaves its error here for the node's thread to return.
+pub struct Shared<N> {
+    state: Arc<Mutex<N>>,
+    failure: Arc<Mutex<Option<BusError>>>,
+}
+
+impl<N: Send + 'static> Shared<N> {
+    pub fn new(state: N) -> Self {
+        Shared {
+            state: Arc::new(Mutex::new(state)),
+            failure: Arc::new(Mutex::new(None)),
+        }
+    }
+
+    /// The state (after a panic elsewhere, as that left it).
+    pub fn lock(&self) -> MutexGuard<'_, N> {
+        lock(&self.state)
+    }
+
+    /// A callback for [`crate::Bus::subscribe_inline`] that runs `step` under the lock; the
+    /// first error it returns is kept for [`Self::take_failure`].
+    pub fn step_with<M: 'static>(
+        &self,
+        step: fn(&mut N, M) -> Result<(), BusError>,
+    ) -> impl Fn(M) + Send + Sync + 'static {
+        let (state, failure) = (Arc::clone(&self.state), Arc::clone(&self.failure));
+        move |message| {
+            let outcome = step(&mut lock(&state), message);
+            if let Err(e) = outcome {
+                lock(&failure).get_or_insert(e);
+            }
+        }
+    }
+
+    /// Why a step on a receive thread failed, if one did.
+    pub fn take_failure(&self) -> Option<BusError> {
+        lock(&self.failure).take()
+    }
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 pub fn is_set(flag: &AtomicBool) -> bool {

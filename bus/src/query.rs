@@ -199,14 +199,7 @@ impl Queryable {
     /// The request's payload (see [`Request::decode`]); one that does not decode is counted,
     /// with a rate-limited warning.
     pub fn decode<M: Message>(&mut self, request: &Request) -> Option<Result<M, DecodeError>> {
-        let decoded = request.decode::<M>();
-        if let Some(Err(e)) = &decoded {
-            self.bad_requests += 1;
-            if let Some(suppressed) = self.warn.allow() {
-                tracing::warn!(key = %self.key, bad_requests = self.bad_requests, suppressed, "refused a malformed request: {e}");
-            }
-        }
-        decoded
+        decode_counted(request, &mut self.bad_requests, &mut self.warn)
     }
 
     /// The next pending request, if any.
@@ -250,15 +243,25 @@ impl Requests {
 
     /// As [`Queryable::decode`].
     pub fn decode<M: Message>(&mut self, request: &Request) -> Option<Result<M, DecodeError>> {
-        let decoded = request.decode::<M>();
-        if let Some(Err(e)) = &decoded {
-            self.bad_requests += 1;
-            if let Some(suppressed) = self.warn.allow() {
-                tracing::warn!(key = %request.key, bad_requests = self.bad_requests, suppressed, "refused a malformed request: {e}");
-            }
-        }
-        decoded
+        decode_counted(request, &mut self.bad_requests, &mut self.warn)
     }
+}
+
+/// The request's payload; one that does not decode is counted in `bad_requests`, with a
+/// rate-limited warning naming the request's key.
+fn decode_counted<M: Message>(
+    request: &Request,
+    bad_requests: &mut u64,
+    warn: &mut RateLimit,
+) -> Option<Result<M, DecodeError>> {
+    let decoded = request.decode::<M>();
+    if let Some(Err(e)) = &decoded {
+        *bad_requests += 1;
+        if let Some(suppressed) = warn.allow() {
+            tracing::warn!(key = %request.key, bad_requests = *bad_requests, suppressed, "refused a malformed request: {e}");
+        }
+    }
+    decoded
 }
 
 /// Reply format chosen by the selector parameter `format`.

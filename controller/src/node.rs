@@ -16,14 +16,14 @@
 //!
 //! Lockstep: the controller answers only while a trajectory is moving or holding, so the
 //! plant's simulated time stands still when the robot is stopped or a circle has ended; in DOB
-//! mode a step waits (bounded) for Estimate(k − d), and is taken when it arrives. Realtime: it answers every sample, with the
-//! newest estimate (the controller's own freshness check fades stale ones out).
+//! mode a step waits (bounded) for Estimate(k − d), and is taken when it arrives. Realtime: it
+//! answers every sample, with the newest estimate (the controller's own freshness check fades
+//! stale ones out).
 
 use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
-use panto_bus::node::{injected_counters, is_set, LatencyHistogram, RateMeter, Stepping};
+use panto_bus::node::{injected_counters, is_set, LatencyHistogram, RateMeter, Shared, Stepping};
 use panto_bus::{
     Bus, BusError, Publisher, RateLimit, Request, Requests, StreamCounters, StreamQos,
 };
@@ -78,8 +78,6 @@ struct ControllerNode {
     /// Lockstep: the step that waits for Estimate(k − d), taken when it arrives or the wait
     /// runs out.
     waiting: Option<Waiting>,
-    /// Why a step taken on a receive thread failed: the node stops with it.
-    failure: Option<BusError>,
     last_command: Option<Command>,
     /// The newest sample not answered (lockstep, while stopped): answered as soon as a
     /// trajectory starts.
@@ -98,13 +96,6 @@ struct Waiting {
     sensors: Sensors,
     since: Instant,
     until: Instant,
-}
-
-/// The node's state, shared by the receive callbacks that step it and the thread that serves
-/// its requests. Nothing holding it waits on the bus (a put that blocks waits on the link,
-/// never on a receive thread).
-fn locked(node: &Mutex<ControllerNode>) -> MutexGuard<'_, ControllerNode> {
-    node.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// Runs until `shutdown` is raised.
@@ -151,7 +142,6 @@ pub fn run(
         estimates: None,
         inbox: Inbox::new(config.control.estimate_delay_steps),
         waiting: None,
-        failure: None,
         last_command: None,
         pending: None,
         last_seq: 0,
@@ -159,32 +149,24 @@ pub fn run(
         estimate_age: LatencyHistogram::new(),
         rate: RateMeter::new(),
     };
-    let node = Arc::new(Mutex::new(node));
-    locked(&node).fresh();
+    // Shared by the receive callbacks that step it and this thread; nothing holding it waits
+    // on a receive thread.
+    let node = Shared::new(node);
+    node.lock().fresh();
     // The program applied them before its session opened; a library caller gets them here.
     apply_realtime(config);
     // Steps run where the sample is read (no hand-off to this thread): Sensors(k) in, and
     // Command(k) out, on zenoh's receive thread, as zenoh's own ping-pong answers.
-    let sensors = bus.subscribe_inline(&keys::sensors(robot), {
-        let node = Arc::clone(&node);
-        move |s: Sensors| {
-            let mut n = locked(&node);
-            if let Err(e) = n.on_sensors(s) {
-                n.failure.get_or_insert(e);
-            }
-        }
-    })?;
-    let estimates = bus.subscribe_inline(&keys::estimate(robot), {
-        let node = Arc::clone(&node);
-        move |e: Estimate| {
-            let mut n = locked(&node);
-            if let Err(e) = n.on_estimate(e) {
-                n.failure.get_or_insert(e);
-            }
-        }
-    })?;
+    let sensors = bus.subscribe_inline(
+        &keys::sensors(robot),
+        node.step_with(ControllerNode::on_sensors),
+    )?;
+    let estimates = bus.subscribe_inline(
+        &keys::estimate(robot),
+        node.step_with(ControllerNode::on_estimate),
+    )?;
     {
-        let mut n = locked(&node);
+        let mut n = node.lock();
         n.sensors = Some(sensors.counters());
         n.estimates = Some(estimates.counters());
     }
@@ -201,15 +183,16 @@ pub fn run(
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "controller up");
     while !is_set(shutdown) {
         // Woken by a request, or when a step's wait for its estimate runs out.
-        let timeout = locked(&node)
+        let timeout = node
+            .lock()
             .waiting
             .map_or(POLL, |w| w.until.saturating_duration_since(Instant::now()))
             .min(POLL);
         let request = requests.next_timeout(timeout);
-        let mut n = locked(&node);
-        if let Some(e) = n.failure.take() {
+        if let Some(e) = node.take_failure() {
             return Err(e.into());
         }
+        let mut n = node.lock();
         if let Some((index, request)) = request {
             n.serve(index, &request, &mut requests)?;
         }
@@ -218,7 +201,7 @@ pub fn run(
     // The callbacks go first: nothing steps once the loop has ended.
     drop((sensors, estimates));
     tracing::info!(
-        steps = locked(&node).controller.stats().steps,
+        steps = node.lock().controller.stats().steps,
         "controller stopping"
     );
     Ok(())

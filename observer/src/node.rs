@@ -6,10 +6,9 @@
 //! thread as it is read ([`Bus::subscribe_inline`]); the node's thread serves the requests.
 
 use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Duration;
 
-use panto_bus::node::{injected_counters, is_set, RateMeter, Stepping};
+use panto_bus::node::{injected_counters, is_set, RateMeter, Shared, Stepping};
 use panto_bus::{Bus, BusError, Publisher, Request, Requests, StreamCounters, StreamQos};
 use panto_model::Config;
 use panto_protocol::{
@@ -29,29 +28,23 @@ pub fn run(
     stepping: Stepping,
     shutdown: &AtomicBool,
 ) -> Result<(), BusError> {
-    let node = Arc::new(Mutex::new(ObserverNode {
+    let node = Shared::new(ObserverNode {
         stepping,
         sensors: None,
         estimates: bus.publisher::<Estimate>(&keys::estimate(robot), StreamQos::Control)?,
         intake: ObserverIntake::new(config),
         rate: RateMeter::new(),
-        failure: None,
-    }));
+    });
     // The program applied them before its session opened; a library caller gets them here.
     apply_realtime(config);
     // Each sample is stepped where it is read, on zenoh's receive thread: Estimate(k) leaves
-    // without waking another thread. The intake drops what is late or of another run (in
+    // with no hand-off to a thread of ours. The intake drops what is late or of another run (in
     // realtime too: with no queue, the newest sample is the one just read).
-    let sensors = bus.subscribe_inline(&keys::sensors(robot), {
-        let node = Arc::clone(&node);
-        move |s: Sensors| {
-            let mut n = locked(&node);
-            if let Err(e) = n.on_sensors(s) {
-                n.failure.get_or_insert(e);
-            }
-        }
-    })?;
-    locked(&node).sensors = Some(sensors.counters());
+    let sensors = bus.subscribe_inline(
+        &keys::sensors(robot),
+        node.step_with(ObserverNode::on_sensors),
+    )?;
+    node.lock().sensors = Some(sensors.counters());
     let mut requests = bus.requests(&[
         keys::estimate(robot),
         keys::stats(robot, Node::Observer),
@@ -62,24 +55,18 @@ pub fn run(
     tracing::info!(robot, stepping = stepping.name(), zid = %bus.id(), "observer up");
     while !is_set(shutdown) {
         let request = requests.next_timeout(POLL);
-        let mut n = locked(&node);
-        if let Some(e) = n.failure.take() {
+        if let Some(e) = node.take_failure() {
             return Err(e);
         }
+        let mut n = node.lock();
         if let Some((index, request)) = request {
             n.serve(index, &request, &mut requests)?;
         }
     }
     drop(sensors);
-    let samples = locked(&node).intake.observer().stats().samples;
+    let samples = node.lock().intake.observer().stats().samples;
     tracing::info!(samples, "observer stopping");
     Ok(())
-}
-
-/// The node's state, shared by the receive callback that steps it and the thread that serves
-/// its requests.
-fn locked(node: &Mutex<ObserverNode>) -> MutexGuard<'_, ObserverNode> {
-    node.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 struct ObserverNode {
@@ -88,8 +75,6 @@ struct ObserverNode {
     estimates: Publisher<Estimate>,
     intake: ObserverIntake,
     rate: RateMeter,
-    /// Why a step taken on the receive thread failed: the node stops with it.
-    failure: Option<BusError>,
 }
 
 impl ObserverNode {
