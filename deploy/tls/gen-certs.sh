@@ -46,9 +46,9 @@ issue() {
 }
 
 issue router "$san" "serverAuth,clientAuth"
-for name in plant-sim controller observer supervisor; do
+for name in plant-sim controller observer supervisor agent; do
   issue "$name" "DNS:$name" "clientAuth"
 done
 rm -f "$out/ca.srl"
 chmod 644 "$out"/*.pem
-echo "certificates in $out: ca.pem, router.{pem,key} ($san), plant-sim, controller, observer, supervisor"
+echo "certificates in $out: ca.pem, router.{pem,key} ($san), plant-sim, controller, observer, supervisor, agent"

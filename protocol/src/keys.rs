@@ -4,21 +4,88 @@ use crate::Node;
 
 /// Why a robot id cannot be used in a key expression.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("robot id {0:?} must be 1-64 characters of [A-Za-z0-9_-]")]
+#[error("robot id {0:?} must be 1-64 characters of [A-Za-z0-9_-], and not \"agent\" (panto/agent/** is the host agents')")]
 pub struct RobotIdError(pub String);
 
-/// Checks that `robot` is a single, wildcard-free key chunk.
-pub fn validate_robot_id(robot: &str) -> Result<(), RobotIdError> {
-    let ok = !robot.is_empty()
-        && robot.len() <= 64
-        && robot
+/// Why a host name cannot be used in a key expression.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("host name {0:?} must be 1-64 characters of [A-Za-z0-9_-]")]
+pub struct HostNameError(pub String);
+
+/// A single, wildcard-free key chunk of at most 64 characters.
+fn is_chunk(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 64
+        && name
             .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
-    if ok {
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
+/// Checks that `robot` is a single, wildcard-free key chunk that is not the agents' root.
+pub fn validate_robot_id(robot: &str) -> Result<(), RobotIdError> {
+    if is_chunk(robot) && robot != AGENT_ROOT_CHUNK {
         Ok(())
     } else {
         Err(RobotIdError(robot.to_string()))
     }
+}
+
+/// Checks that `host` (a manifest's host, an agent's `--host`) is a single key chunk.
+pub fn validate_host_name(host: &str) -> Result<(), HostNameError> {
+    if is_chunk(host) {
+        Ok(())
+    } else {
+        Err(HostNameError(host.to_string()))
+    }
+}
+
+/// The chunk under `panto/` that the host agents own: no robot may be called so.
+const AGENT_ROOT_CHUNK: &str = "agent";
+
+/// What a host agent answers, each under `panto/agent/<host>/`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AgentService {
+    /// Start the host's part of a manifest (`AgentLaunch` → `AgentReply`).
+    Launch,
+    /// Stop some or all of its nodes (`AgentStop` → `AgentReply`).
+    Stop,
+    /// What runs (no payload → `AgentReply`).
+    Status,
+    /// A node's last log lines (`LogsRequest` → `LogsReply`).
+    Logs,
+}
+
+impl AgentService {
+    pub const ALL: [AgentService; 4] = [
+        AgentService::Launch,
+        AgentService::Stop,
+        AgentService::Status,
+        AgentService::Logs,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            AgentService::Launch => "launch",
+            AgentService::Stop => "stop",
+            AgentService::Status => "status",
+            AgentService::Logs => "logs",
+        }
+    }
+}
+
+/// One service of the agent of `host`: `panto/agent/<host>/<service>`.
+pub fn agent(host: &str, service: AgentService) -> String {
+    format!("panto/{AGENT_ROOT_CHUNK}/{host}/{}", service.name())
+}
+
+/// Everything the agent of `host` serves: `panto/agent/<host>/*`.
+pub fn agent_all(host: &str) -> String {
+    format!("panto/{AGENT_ROOT_CHUNK}/{host}/*")
+}
+
+/// Liveliness token of the agent of `host`: `panto/agent/<host>/alive`.
+pub fn agent_alive(host: &str) -> String {
+    format!("panto/{AGENT_ROOT_CHUNK}/{host}/alive")
 }
 
 /// Root of everything one robot publishes: `panto/<robot>`.
@@ -120,13 +187,21 @@ mod tests {
         assert_eq!(stats("r0", Node::Plant), "panto/r0/plant/stats");
         assert_eq!(alive("r0", Node::Observer), "panto/r0/alive/observer");
         assert_eq!(alive_all("r0"), "panto/r0/alive/*");
+        assert_eq!(agent("a", AgentService::Launch), "panto/agent/a/launch");
+        assert_eq!(agent("a", AgentService::Logs), "panto/agent/a/logs");
+        assert_eq!(agent_alive("robot-pc"), "panto/agent/robot-pc/alive");
     }
 
     #[test]
     fn robot_ids_are_single_chunks() {
         assert!(validate_robot_id("r0").is_ok());
-        for bad in ["", "a/b", "*", "r$", "r 0"] {
+        for bad in ["", "a/b", "*", "r$", "r 0", "agent"] {
             assert!(validate_robot_id(bad).is_err(), "{bad}");
+        }
+        assert!(validate_host_name("robot-pc").is_ok());
+        assert!(validate_host_name("agent").is_ok());
+        for bad in ["", "a/b", "**", "pc 1"] {
+            assert!(validate_host_name(bad).is_err(), "{bad}");
         }
     }
 }

@@ -5,7 +5,8 @@
 //! - message types: [`Header`], [`Sensors`], [`Truth`], [`Command`], [`Estimate`];
 //! - [`encode`] / [`decode`]: postcard, the only codec entry points; decode rejects trailing
 //!   bytes and any version other than [`PROTOCOL_VERSION`];
-//! - [`keys`]: key expressions as functions of the robot id;
+//! - [`keys`]: key expressions as functions of the robot id (and of the host, for the agents);
+//! - [`agent`]: the host agents' requests and replies;
 //! - [`StreamOrder`]: which received samples are next, repeated or late.
 //!
 //! Field and variant order is the wire format: append only (golden byte tests pin it).
@@ -14,11 +15,16 @@
 use schemars::JsonSchema;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
+pub mod agent;
 pub mod keys;
 pub mod node;
 pub mod order;
 pub mod requests;
 
+pub use agent::{
+    AgentLaunch, AgentReply, AgentStatus, AgentStop, BundleFile, LogsReply, LogsRequest, NodeRun,
+    RunState,
+};
 pub use node::{Node, Stepping};
 pub use order::{Arrival, Run, Runs, StreamOrder};
 pub use requests::*;
@@ -134,7 +140,12 @@ impl_message!(
     ControllerStatus,
     ResetRequest,
     NodeStats,
-    ControllerEvent
+    ControllerEvent,
+    AgentLaunch,
+    AgentStop,
+    AgentReply,
+    LogsRequest,
+    LogsReply
 );
 
 /// Why bytes could not be decoded.
@@ -150,7 +161,7 @@ pub enum DecodeError {
 
 /// Encodes a message; the only encoder call sites use.
 pub fn encode<M: Message>(message: &M) -> Vec<u8> {
-    // postcard into a Vec cannot fail for these types (no maps, no unsized sequences).
+    // postcard into a Vec cannot fail for these types (every sequence knows its length).
     postcard::to_allocvec(message).unwrap_or_default()
 }
 

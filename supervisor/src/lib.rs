@@ -12,13 +12,17 @@
 //! - [`health`]: why a running robot is degraded (`status`);
 //! - [`launcher`] and [`manifest`]: starting nodes on this machine, or this host's share of a
 //!   multi-host deployment; [`supervise`]: keeping them running (tokio);
+//! - [`agent`]: the host agent that starts, restarts and stops its host's nodes on request;
+//!   [`deployment`]: a whole manifest launched, stopped and asked through the agents;
 //! - [`probe`]: whether this machine holds a realtime rate, measured before `up` starts;
 //! - [`recorder`]: the live recorder on the bus;
 //! - [`bench_stack`]: the deployments `pantograph bench` measures;
 //! - [`view`]: the live view for Foxglove and Lichtblick (`pantograph view`).
 
+pub mod agent;
 pub mod bench_stack;
 pub mod client;
+pub mod deployment;
 pub mod distributed;
 pub mod health;
 pub mod launcher;

@@ -23,6 +23,14 @@ enum Command {
     /// Start plant-sim, observer and controller locally and keep them running (or, with
     /// --manifest and --host, this host's nodes of a multi-machine deployment).
     Up(cli::up::Args),
+    /// The host agent: starts, restarts and stops this host's nodes for `pantograph launch`
+    /// (one per host, a client of the router; deploy/systemd/panto-agent.service).
+    Agent(cli::agent::Args),
+    /// Launch a whole manifest through the host agents and wait until the robot is ready (or,
+    /// with --stop, stop it controller first; with --status, show what runs).
+    Launch(cli::launch::Args),
+    /// A node's log, as its host agent kept it (--follow: and what comes after).
+    Logs(cli::logs::Args),
     /// Command a circle (refused with a reason if it leaves the workspace or nears a singularity).
     Circle(cli::circle::Args),
     /// Hold the end effector at a point.
@@ -75,6 +83,9 @@ fn main() -> ExitCode {
         Command::Node(program) => return cli::node::run(program),
         Command::Demo(args) => cli::demo::run(args),
         Command::Up(args) => cli::up::run(args),
+        Command::Agent(args) => cli::agent::run(args),
+        Command::Launch(args) => cli::launch::run(args),
+        Command::Logs(args) => cli::logs::run(args),
         Command::Circle(args) => cli::circle::run(args),
         Command::Hold(args) => cli::hold::run(args),
         Command::Stop(args) => cli::stop::run(args),

@@ -5,12 +5,18 @@
 //! starts every node in that folder, so relative paths inside the Zenoh configurations (TLS
 //! certificates) resolve there too. In a `zenoh` path, `{node}` is replaced by the node's name,
 //! so that each node can have its own certificate.
+//!
+//! For the host agents (`pantograph launch`), [`Loaded::host_part`] cuts out one host's part
+//! with the configuration files it names, and [`Loaded::from_part`] is the agent's side: the
+//! same part checked and written into the agent's folder for that launch, whose
+//! [`Loaded::part_launches`] are the very processes `up --manifest --host` would start.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::{Component, Path, PathBuf};
 
-use panto_protocol::{Node, Stepping};
-use serde::Deserialize;
+use panto_protocol::{AgentLaunch, BundleFile, Header, Node, Stepping};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 
 /// The zenoh project's router, which a manifest may start beside the stack's three programs.
 pub const ROUTER: &str = "zenohd";
@@ -25,7 +31,7 @@ pub fn node_names() -> [&'static str; 4] {
     ]
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
     /// Robot id: keys are panto/<robot>/...
@@ -44,7 +50,7 @@ pub struct Manifest {
     pub hosts: BTreeMap<String, Host>,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Host {
     /// Nodes started on this host, in the order given (zenohd is always started first).
@@ -62,6 +68,73 @@ pub struct Host {
     pub router_zenoh: Option<PathBuf>,
     /// Overrides the manifest's robot_config on this host.
     pub robot_config: Option<PathBuf>,
+    /// What a host agent does when a node of this host dies, by node
+    /// (`[hosts.<name>.policy.<node>]`); a node not listed is never restarted. `up
+    /// --manifest` ignores it: there, one node's exit stops the host's others (systemd's
+    /// `Restart=` is the restart policy of that path).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub policy: BTreeMap<String, Policy>,
+}
+
+/// Whether a host agent starts a node again after it failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    /// Stays down, and the status table says how it ended.
+    #[default]
+    Never,
+    /// Started again after an exit other than a clean one (non-zero status, a signal).
+    OnFailure,
+}
+
+impl Restart {
+    pub fn name(self) -> &'static str {
+        match self {
+            Restart::Never => "never",
+            Restart::OnFailure => "on-failure",
+        }
+    }
+}
+
+/// One node's restart policy under a host agent.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Policy {
+    #[serde(default)]
+    pub restart: Restart,
+    /// Failures in a row after which it stays down (a run of at least
+    /// [`Policy::STABLE_S`] seconds starts the count again).
+    #[serde(default = "default_limit")]
+    pub limit: u32,
+    /// Wait before the first restart, in seconds; doubled for each failure in a row, up to
+    /// [`Policy::MAX_BACKOFF_S`].
+    #[serde(default = "default_backoff_s")]
+    pub backoff_s: f64,
+}
+
+impl Policy {
+    /// A node that ran this long before it failed is failing afresh.
+    pub const STABLE_S: f64 = 60.0;
+    /// The back-off never grows beyond this.
+    pub const MAX_BACKOFF_S: f64 = 30.0;
+}
+
+impl Default for Policy {
+    fn default() -> Policy {
+        Policy {
+            restart: Restart::Never,
+            limit: default_limit(),
+            backoff_s: default_backoff_s(),
+        }
+    }
+}
+
+fn default_limit() -> u32 {
+    5
+}
+
+fn default_backoff_s() -> f64 {
+    1.0
 }
 
 fn default_stepping() -> Stepping {
@@ -115,6 +188,40 @@ impl Loaded {
     /// Every problem of the manifest, one line each; empty when it can be launched.
     pub fn problems(&self) -> Vec<String> {
         let m = &self.manifest;
+        let mut problems = self.common_problems();
+        if m.hosts.is_empty() {
+            problems.push("hosts: no [hosts.<name>] table".into());
+        }
+        let mut placed: BTreeMap<&str, &str> = BTreeMap::new();
+        for (name, host) in &m.hosts {
+            problems.extend(self.host_problems(name, host));
+            for node in &host.nodes {
+                if node == ROUTER || Node::from_binary(node).is_none() {
+                    continue;
+                }
+                if let Some(other) = placed.get(node.as_str()) {
+                    if other != name {
+                        problems.push(format!(
+                            "hosts.{name}.nodes: duplicate node {node:?}, also on host {other:?} (one {node} per robot)"
+                        ));
+                    }
+                    continue;
+                }
+                placed.insert(node, name);
+            }
+        }
+        // The nodes of one robot: each must run exactly once across the manifest.
+        for node in Node::ALL.map(Node::binary) {
+            if !m.hosts.is_empty() && !placed.contains_key(node) {
+                problems.push(format!("hosts: no host runs {node}"));
+            }
+        }
+        problems
+    }
+
+    /// Problems of the manifest's own fields (robot, case, robot_config).
+    fn common_problems(&self) -> Vec<String> {
+        let m = &self.manifest;
         let mut problems = Vec::new();
         if let Err(e) = panto_protocol::keys::validate_robot_id(&m.robot) {
             problems.push(format!("robot: {e}"));
@@ -125,84 +232,87 @@ impl Loaded {
                 m.case
             ));
         }
-        if m.hosts.is_empty() {
-            problems.push("hosts: no [hosts.<name>] table".into());
-        }
         self.check_robot_config("robot_config", m.robot_config.as_deref(), &mut problems);
-        let mut placed: BTreeMap<&str, &str> = BTreeMap::new();
-        for (name, host) in &m.hosts {
-            let field = |f: &str| format!("hosts.{name}.{f}");
-            let mut here: Vec<&str> = Vec::new();
-            for node in &host.nodes {
-                if !node_names().contains(&node.as_str()) {
-                    problems.push(format!(
-                        "{}: unknown node {node:?}; one of {}",
-                        field("nodes"),
-                        node_names().join(", ")
-                    ));
-                    continue;
-                }
-                if here.contains(&node.as_str()) {
-                    problems.push(format!("{}: {node:?} listed twice", field("nodes")));
-                    continue;
-                }
-                here.push(node);
-                if node == "zenohd" {
-                    continue;
-                }
-                if let Some(other) = placed.insert(node, name) {
-                    problems.push(format!(
-                        "{}: duplicate node {node:?}, also on host {other:?} (one {node} per robot)",
-                        field("nodes")
-                    ));
-                }
-            }
-            for (kind, endpoints) in [("connect", &host.connect), ("listen", &host.listen)] {
-                for ep in endpoints {
-                    if let Err(reason) = panto_bus::check_endpoint(ep) {
-                        problems.push(format!("{}: bad endpoint {ep:?}: {reason}", field(kind)));
-                    }
-                }
-            }
-            let stack_nodes: Vec<&str> = here.iter().copied().filter(|n| *n != "zenohd").collect();
-            match &host.zenoh {
-                Some(pattern) => {
-                    for node in &stack_nodes {
-                        let path = self.resolve(Path::new(&pattern.replace("{node}", node)));
-                        self.check_zenoh(&field("zenoh"), &path, &mut problems);
-                    }
-                }
-                None if !stack_nodes.is_empty() && host.connect.is_empty() => problems.push(
-                    format!("hosts.{name}: nodes need a zenoh config or connect endpoints"),
-                ),
-                None => {}
-            }
-            match (&host.router_zenoh, here.contains(&"zenohd")) {
-                (Some(path), true) => {
-                    self.check_zenoh(&field("router_zenoh"), &self.resolve(path), &mut problems)
-                }
-                (None, true) => problems.push(format!(
-                    "{}: zenohd needs its configuration",
-                    field("router_zenoh")
-                )),
-                (Some(_), false) => problems.push(format!(
-                    "{}: set but zenohd is not one of the nodes",
-                    field("router_zenoh")
-                )),
-                (None, false) => {}
-            }
-            self.check_robot_config(
-                &field("robot_config"),
-                host.robot_config.as_deref(),
-                &mut problems,
-            );
+        problems
+    }
+
+    /// Problems of one host's table on its own (not where the other hosts put their nodes).
+    fn host_problems(&self, name: &str, host: &Host) -> Vec<String> {
+        let mut problems = Vec::new();
+        let field = |f: &str| format!("hosts.{name}.{f}");
+        if let Err(e) = panto_protocol::keys::validate_host_name(name) {
+            problems.push(format!("hosts.{name}: {e}"));
         }
-        // The nodes of one robot: each must run exactly once across the manifest.
-        for node in Node::ALL.map(Node::binary) {
-            if !m.hosts.is_empty() && !placed.contains_key(node) {
-                problems.push(format!("hosts: no host runs {node}"));
+        let mut here: Vec<&str> = Vec::new();
+        for node in &host.nodes {
+            if !node_names().contains(&node.as_str()) {
+                problems.push(format!(
+                    "{}: unknown node {node:?}; one of {}",
+                    field("nodes"),
+                    node_names().join(", ")
+                ));
+                continue;
+            }
+            if here.contains(&node.as_str()) {
+                problems.push(format!("{}: {node:?} listed twice", field("nodes")));
+                continue;
+            }
+            here.push(node);
+        }
+        for (kind, endpoints) in [("connect", &host.connect), ("listen", &host.listen)] {
+            for ep in endpoints {
+                if let Err(reason) = panto_bus::check_endpoint(ep) {
+                    problems.push(format!("{}: bad endpoint {ep:?}: {reason}", field(kind)));
+                }
             }
         }
+        let stack_nodes: Vec<&str> = here.iter().copied().filter(|n| *n != ROUTER).collect();
+        match &host.zenoh {
+            Some(pattern) => {
+                for node in &stack_nodes {
+                    let path = self.resolve(Path::new(&pattern.replace("{node}", node)));
+                    self.check_zenoh(&field("zenoh"), &path, &mut problems);
+                }
+            }
+            None if !stack_nodes.is_empty() && host.connect.is_empty() => problems.push(format!(
+                "hosts.{name}: nodes need a zenoh config or connect endpoints"
+            )),
+            None => {}
+        }
+        match (&host.router_zenoh, here.contains(&ROUTER)) {
+            (Some(path), true) => {
+                self.check_zenoh(&field("router_zenoh"), &self.resolve(path), &mut problems)
+            }
+            (None, true) => problems.push(format!(
+                "{}: zenohd needs its configuration",
+                field("router_zenoh")
+            )),
+            (Some(_), false) => problems.push(format!(
+                "{}: set but zenohd is not one of the nodes",
+                field("router_zenoh")
+            )),
+            (None, false) => {}
+        }
+        for (node, policy) in &host.policy {
+            let at = format!("{}.{node}", field("policy"));
+            if !stack_nodes.contains(&node.as_str()) {
+                problems.push(format!("{at}: {node:?} is not one of this host's nodes"));
+            }
+            if !(policy.backoff_s.is_finite()
+                && (0.0..=Policy::MAX_BACKOFF_S).contains(&policy.backoff_s))
+            {
+                problems.push(format!(
+                    "{at}.backoff_s: {} is not a wait of 0 to {} s",
+                    policy.backoff_s,
+                    Policy::MAX_BACKOFF_S
+                ));
+            }
+        }
+        self.check_robot_config(
+            &field("robot_config"),
+            host.robot_config.as_deref(),
+            &mut problems,
+        );
         problems
     }
 
@@ -224,21 +334,31 @@ impl Loaded {
         }
     }
 
+    /// The host's table, or an error naming the hosts there are.
+    fn host(&self, host: &str) -> Result<&Host, String> {
+        self.manifest.hosts.get(host).ok_or_else(|| {
+            let names: Vec<&str> = self.manifest.hosts.keys().map(String::as_str).collect();
+            format!(
+                "--host {host:?}: not in the manifest (hosts: {})",
+                names.join(", ")
+            )
+        })
+    }
+
     /// The processes `host` starts, zenohd first; an error when the host is not in the
     /// manifest or the manifest has problems.
     pub fn launches(&self, host: &str) -> Result<Vec<Launch>, String> {
-        let m = &self.manifest;
-        let Some(h) = m.hosts.get(host) else {
-            let names: Vec<&str> = m.hosts.keys().map(String::as_str).collect();
-            return Err(format!(
-                "--host {host:?}: not in the manifest (hosts: {})",
-                names.join(", ")
-            ));
-        };
+        let h = self.host(host)?;
         let problems = self.problems();
         if !problems.is_empty() {
             return Err(problems.join("\n"));
         }
+        Ok(self.launches_of(h))
+    }
+
+    /// The processes of one host's table, zenohd first.
+    fn launches_of(&self, h: &Host) -> Vec<Launch> {
+        let m = &self.manifest;
         let robot_config = h.robot_config.as_ref().or(m.robot_config.as_ref());
         let mut order: Vec<&String> = h.nodes.iter().filter(|n| *n == "zenohd").collect();
         order.extend(h.nodes.iter().filter(|n| *n != "zenohd"));
@@ -276,8 +396,177 @@ impl Loaded {
                 args,
             });
         }
-        Ok(launches)
+        launches
     }
+
+    /// `host`'s part for its agent: a manifest of that host alone, every file it names
+    /// carried along under a fixed relative path, hashed. zenohd is left out (an agent reaches
+    /// `launch` through the router, which runs as its own service); the other checks are the
+    /// manifest's own.
+    pub fn host_part(&self, host: &str) -> Result<AgentLaunch, String> {
+        let h = self.host(host)?;
+        let problems = self.problems();
+        if !problems.is_empty() {
+            return Err(problems.join("\n"));
+        }
+        let m = &self.manifest;
+        let read = |path: &Path| {
+            std::fs::read_to_string(self.resolve(path))
+                .map_err(|e| format!("{}: {e}", self.resolve(path).display()))
+        };
+        let mut files = Vec::new();
+        let robot_config = match h.robot_config.as_ref().or(m.robot_config.as_ref()) {
+            Some(path) => {
+                files.push(BundleFile {
+                    path: PART_ROBOT_CONFIG.into(),
+                    text: read(path)?,
+                });
+                Some(PathBuf::from(PART_ROBOT_CONFIG))
+            }
+            None => None,
+        };
+        let nodes: Vec<String> = h.nodes.iter().filter(|n| *n != ROUTER).cloned().collect();
+        if let Some(pattern) = &h.zenoh {
+            for node in &nodes {
+                files.push(BundleFile {
+                    path: PART_ZENOH.replace("{node}", node),
+                    text: read(Path::new(&pattern.replace("{node}", node)))?,
+                });
+            }
+        }
+        let part = Manifest {
+            robot: m.robot.clone(),
+            stepping: m.stepping,
+            robot_config,
+            case: m.case.clone(),
+            seed: m.seed,
+            hosts: BTreeMap::from([(
+                host.to_string(),
+                Host {
+                    nodes,
+                    zenoh: h.zenoh.as_ref().map(|_| PART_ZENOH.to_string()),
+                    connect: h.connect.clone(),
+                    listen: h.listen.clone(),
+                    router_zenoh: None,
+                    robot_config: None,
+                    policy: h.policy.clone(),
+                },
+            )]),
+        };
+        let manifest = toml::to_string(&part).map_err(|e| format!("writing {host}'s part: {e}"))?;
+        let hash = part_hash(&manifest, &files);
+        Ok(AgentLaunch {
+            header: Header::new(0, 0),
+            host: host.to_string(),
+            manifest,
+            files,
+            hash,
+        })
+    }
+
+    /// The agent's side of [`Loaded::host_part`]: checks that the part is for `host`, that
+    /// its hash is its content's, that its files stay inside their folder and that the
+    /// manifest it carries has no problem, then writes the files into `dir` (the folder of
+    /// this launch) and returns the part with its paths there. Each error is one line naming
+    /// the field.
+    pub fn from_part(part: &AgentLaunch, host: &str, dir: &Path) -> Result<Loaded, String> {
+        if part.host != host {
+            return Err(format!(
+                "host: the part is for host {:?}; this agent runs host {host:?}",
+                part.host
+            ));
+        }
+        let hash = part_hash(&part.manifest, &part.files);
+        if hash != part.hash {
+            return Err(format!(
+                "hash: the part's content hashes to {hash}, not {}",
+                part.hash
+            ));
+        }
+        let manifest: Manifest = toml::from_str(&part.manifest)
+            .map_err(|e| format!("manifest: {}", one_line(&e.to_string())))?;
+        let names: Vec<&String> = manifest.hosts.keys().collect();
+        if names != [host] {
+            return Err(format!(
+                "manifest: names the nodes of hosts {names:?}; an agent runs only its own host's ({host:?})"
+            ));
+        }
+        for file in &part.files {
+            let path = Path::new(&file.path);
+            let inside = !file.path.is_empty()
+                && path.components().all(|c| matches!(c, Component::Normal(_)));
+            if !inside {
+                return Err(format!(
+                    "files: {:?} is not a relative path inside the launch's folder",
+                    file.path
+                ));
+            }
+        }
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        for file in &part.files {
+            let path = dir.join(&file.path);
+            if let Some(parent) = path.parent() {
+                std::fs::create_dir_all(parent)
+                    .map_err(|e| format!("{}: {e}", parent.display()))?;
+            }
+            std::fs::write(&path, &file.text).map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+        let loaded = Loaded {
+            manifest,
+            dir: dir.to_path_buf(),
+        };
+        let mut problems = loaded.common_problems();
+        if let Some(h) = loaded.manifest.hosts.get(host) {
+            problems.extend(loaded.host_problems(host, h));
+            if h.nodes.iter().any(|n| n == ROUTER) {
+                problems.push(format!(
+                    "hosts.{host}.nodes: zenohd is not started by an agent (it runs as its own service)"
+                ));
+            }
+        }
+        if !problems.is_empty() {
+            return Err(problems.join("; "));
+        }
+        Ok(loaded)
+    }
+
+    /// The processes of a part that [`Loaded::from_part`] accepted, each with its policy.
+    pub fn part_launches(&self, host: &str) -> Result<Vec<(Launch, Policy)>, String> {
+        let h = self.host(host)?;
+        Ok(self
+            .launches_of(h)
+            .into_iter()
+            .map(|launch| {
+                let policy = h.policy.get(&launch.node).copied().unwrap_or_default();
+                (launch, policy)
+            })
+            .collect())
+    }
+}
+
+/// Where a part's robot configuration travels.
+const PART_ROBOT_CONFIG: &str = "robot.toml";
+/// Where each node's Zenoh configuration travels.
+const PART_ZENOH: &str = "zenoh/{node}.json5";
+
+/// SHA-256 (hex) of a part's manifest and files, each length-prefixed so that no two parts
+/// share a digest by moving bytes between fields.
+pub fn part_hash(manifest: &str, files: &[BundleFile]) -> String {
+    let mut hasher = Sha256::new();
+    let mut field = |bytes: &[u8]| {
+        hasher.update((bytes.len() as u64).to_le_bytes());
+        hasher.update(bytes);
+    };
+    field(manifest.as_bytes());
+    for file in files {
+        field(file.path.as_bytes());
+        field(file.text.as_bytes());
+    }
+    hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 fn path_arg(path: &Path) -> String {
@@ -448,5 +737,147 @@ listen = ["pigeon/x:1"]
                 .any(|p| p.starts_with("hosts.a.router_zenoh: ")),
             "{problems:#?}"
         );
+    }
+
+    /// GOOD with a robot configuration and a restart policy, in a folder of its own.
+    fn with_files(tag: &str) -> Loaded {
+        let dir = scratch(tag);
+        let config = panto_model::Config::default_config().unwrap();
+        write(&dir, "robot.toml", &toml::to_string(&config).unwrap());
+        let text = GOOD.replace(
+            "stepping = \"lockstep\"",
+            "stepping = \"lockstep\"\nrobot_config = \"robot.toml\"",
+        ) + "\n[hosts.a.policy.controller]\nrestart = \"on-failure\"\nlimit = 2\n";
+        Loaded::read(&write(&dir, "site.toml", &text)).unwrap()
+    }
+
+    #[test]
+    fn a_host_part_carries_its_files_and_the_agent_starts_what_up_would() {
+        let loaded = with_files("part");
+        assert_eq!(loaded.problems(), Vec::<String>::new());
+        let part = loaded.host_part("a").unwrap();
+        assert_eq!(part.host, "a");
+        assert_eq!(part.hash, part_hash(&part.manifest, &part.files));
+        assert_eq!(part.hash.len(), 64);
+        let paths: Vec<&str> = part.files.iter().map(|f| f.path.as_str()).collect();
+        assert_eq!(
+            paths,
+            [
+                "robot.toml",
+                "zenoh/plant-sim.json5",
+                "zenoh/controller.json5"
+            ]
+        );
+        assert!(!part.manifest.contains("zenohd"), "{}", part.manifest);
+        assert!(!part.manifest.contains("hosts.b"), "{}", part.manifest);
+
+        let there = scratch("part-agent");
+        let received = Loaded::from_part(&part, "a", &there).unwrap();
+        let launches = received.part_launches("a").unwrap();
+        let here: Vec<Launch> = loaded
+            .launches("a")
+            .unwrap()
+            .into_iter()
+            .filter(|l| l.node != ROUTER)
+            .collect();
+        assert_eq!(launches.len(), here.len());
+        for ((got, policy), want) in launches.iter().zip(&here) {
+            assert_eq!(got.node, want.node);
+            // The same flags, the files now in the launch's folder.
+            let dir = loaded.dir.display().to_string();
+            let moved = |args: &[String]| -> Vec<String> {
+                args.iter()
+                    .map(|a| {
+                        a.replace(&dir, "<dir>")
+                            .replace("zenoh/client.json5", &format!("zenoh/{}.json5", want.node))
+                    })
+                    .collect()
+            };
+            let got_args: Vec<String> = got
+                .args
+                .iter()
+                .map(|a| a.replace(&there.display().to_string(), "<dir>"))
+                .collect();
+            assert_eq!(got_args, moved(&want.args), "{}", want.node);
+            let restart = if got.node == "controller" {
+                Restart::OnFailure
+            } else {
+                Restart::Never
+            };
+            assert_eq!(policy.restart, restart, "{}", got.node);
+        }
+        assert_eq!(launches[1].1.limit, 2);
+        let written = std::fs::read_to_string(there.join("robot.toml")).unwrap();
+        assert_eq!(written, part.files[0].text);
+        // The same content gives the same hash: what runs is pinned by it.
+        assert_eq!(loaded.host_part("a").unwrap().hash, part.hash);
+        assert_ne!(loaded.host_part("b").unwrap().hash, part.hash);
+    }
+
+    #[test]
+    fn an_agent_refuses_another_hosts_part_a_wrong_hash_and_paths_outside_its_folder() {
+        let loaded = with_files("refuse");
+        let part = loaded.host_part("a").unwrap();
+        let there = scratch("refuse-agent");
+        let err = Loaded::from_part(&part, "b", &there).unwrap_err();
+        assert!(err.starts_with("host: the part is for host \"a\""), "{err}");
+
+        let mut tampered = part.clone();
+        tampered.files[0].text.push_str("\n# edited on the way\n");
+        let err = Loaded::from_part(&tampered, "a", &there).unwrap_err();
+        assert!(err.starts_with("hash: "), "{err}");
+
+        let rehash = |mut p: AgentLaunch| {
+            p.hash = part_hash(&p.manifest, &p.files);
+            p
+        };
+        let mut escape = part.clone();
+        escape.files.push(BundleFile {
+            path: "../../etc/cron.d/x".into(),
+            text: String::new(),
+        });
+        let err = Loaded::from_part(&rehash(escape), "a", &there).unwrap_err();
+        assert!(err.starts_with("files: "), "{err}");
+
+        let mut two_hosts = part.clone();
+        two_hosts
+            .manifest
+            .push_str("\n[hosts.b]\nnodes = [\"observer\"]\nconnect = [\"tcp/10.0.0.1:7447\"]\n");
+        let err = Loaded::from_part(&rehash(two_hosts), "a", &there).unwrap_err();
+        assert!(err.contains("an agent runs only its own host's"), "{err}");
+
+        let mut router = part.clone();
+        router.manifest = router
+            .manifest
+            .replace("nodes = [", "nodes = [\"zenohd\", ");
+        let err = Loaded::from_part(&rehash(router), "a", &there).unwrap_err();
+        assert!(err.contains("zenohd is not started by an agent"), "{err}");
+        assert!(!err.contains('\n'), "{err}");
+    }
+
+    #[test]
+    fn a_policy_names_a_node_of_its_host_and_a_sane_backoff() {
+        let dir = scratch("policy");
+        let text = GOOD.to_string()
+            + "\n[hosts.a.policy.observer]\nrestart = \"on-failure\"\n[hosts.a.policy.controller]\nrestart = \"on-failure\"\nbackoff_s = -1.0\n";
+        let problems = Loaded::read(&write(&dir, "p.toml", &text))
+            .unwrap()
+            .problems();
+        let has = |needle: &str| problems.iter().any(|p| p.contains(needle));
+        assert!(
+            has("hosts.a.policy.observer: \"observer\" is not one of this host's nodes"),
+            "{problems:#?}"
+        );
+        assert!(
+            has("hosts.a.policy.controller.backoff_s: -1 is not a wait"),
+            "{problems:#?}"
+        );
+        let err = Loaded::read(&write(
+            &dir,
+            "q.toml",
+            &(GOOD.to_string() + "\n[hosts.a.policy.controller]\nrestart = \"always\"\n"),
+        ))
+        .unwrap_err();
+        assert!(err.contains("restart") && !err.contains('\n'), "{err}");
     }
 }

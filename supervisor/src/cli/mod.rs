@@ -16,6 +16,7 @@ use panto_sim::experiment::CircleSpec;
 use panto_supervisor::client::Client;
 use panto_supervisor::launcher::{LaunchOptions, NodeSet, Programs};
 
+pub mod agent;
 pub mod bench;
 pub mod circle;
 pub mod demo;
@@ -23,6 +24,8 @@ pub mod dob;
 pub mod estimate;
 pub mod experiment;
 pub mod hold;
+pub mod launch;
+pub mod logs;
 pub mod mode;
 pub mod node;
 pub mod plot;
@@ -48,23 +51,21 @@ pub fn toml_of(config: &Config) -> Result<String> {
     toml::to_string(config).context("writing the effective configuration")
 }
 
-/// How a client subcommand reaches the nodes.
+/// How a client reaches the bus.
 #[derive(Debug, Clone, clap::Args)]
-pub struct BusArgs {
-    /// Endpoint of a running `pantograph up` (or any node), e.g. tcp/127.0.0.1:7447.
+pub struct SessionArgs {
+    /// Endpoint of a running `pantograph up` (or any node, or the router), e.g.
+    /// tcp/127.0.0.1:7447.
     #[arg(long, env = "PANTOGRAPH_CONNECT", value_name = "ENDPOINT")]
     connect: Vec<String>,
     /// Zenoh configuration (JSON5) instead of/in addition to --connect.
     #[arg(long, value_name = "FILE")]
     zenoh: Option<PathBuf>,
-    /// Robot id.
-    #[arg(long, default_value = "r0")]
-    robot: String,
 }
 
-impl BusArgs {
-    pub fn client(&self) -> Result<Client> {
-        panto_protocol::keys::validate_robot_id(&self.robot)?;
+impl SessionArgs {
+    /// The session's options: client mode unless a configuration file says otherwise.
+    pub fn options(&self) -> Result<BusOptions> {
         if self.connect.is_empty() && self.zenoh.is_none() {
             bail!("--connect: give the endpoint that `pantograph up` printed (or set PANTOGRAPH_CONNECT)");
         }
@@ -74,13 +75,34 @@ impl BusArgs {
         } else {
             None
         };
-        let options = BusOptions {
+        Ok(BusOptions {
             config_file: self.zenoh.clone(),
             mode,
             connect: self.connect.clone(),
             ..Default::default()
-        };
-        Ok(Client::connect(&options, &self.robot)?)
+        })
+    }
+
+    /// A client of `robot` on this session.
+    pub fn client(&self, robot: &str) -> Result<Client> {
+        panto_protocol::keys::validate_robot_id(robot)?;
+        Ok(Client::connect(&self.options()?, robot)?)
+    }
+}
+
+/// How a client subcommand reaches the nodes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusArgs {
+    #[command(flatten)]
+    session: SessionArgs,
+    /// Robot id.
+    #[arg(long, default_value = "r0")]
+    robot: String,
+}
+
+impl BusArgs {
+    pub fn client(&self) -> Result<Client> {
+        self.session.client(&self.robot)
     }
 }
 

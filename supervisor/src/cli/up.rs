@@ -115,19 +115,8 @@ fn keep_running(supervisor: &mut Supervisor, nodes: &mut NodeSet, which: &str) -
 /// `up --manifest`: checks the manifest, or starts the nodes it assigns to `--host` and keeps
 /// them running until SIGINT/SIGTERM (or until one exits).
 fn up_manifest(args: &Args, path: &Path) -> Result<()> {
-    let loaded = Loaded::read(path).map_err(|e| anyhow!(e))?;
     if args.check {
-        let problems = loaded.problems();
-        if !problems.is_empty() {
-            for p in &problems {
-                eprintln!("{}: {p}", path.display());
-            }
-            bail!(
-                "{}: {} problem(s); nothing started",
-                path.display(),
-                problems.len()
-            );
-        }
+        let loaded = load_checked(path)?;
         println!("{}: ok", path.display());
         for (name, host) in &loaded.manifest.hosts {
             let nodes = if host.nodes.is_empty() {
@@ -139,6 +128,7 @@ fn up_manifest(args: &Args, path: &Path) -> Result<()> {
         }
         return Ok(());
     }
+    let loaded = Loaded::read(path).map_err(|e| anyhow!(e))?;
     let Some(host) = &args.host else {
         bail!("--host: which host of {} is this machine?", path.display());
     };
@@ -165,4 +155,21 @@ fn up_manifest(args: &Args, path: &Path) -> Result<()> {
     }
     let _ = std::io::stdout().flush();
     keep_running(&mut supervisor, &mut nodes, &format!(" of host {host}"))
+}
+
+/// Reads a manifest and refuses it, one line per problem on stderr, unless it has none.
+pub fn load_checked(path: &Path) -> Result<Loaded> {
+    let loaded = Loaded::read(path).map_err(|e| anyhow!(e))?;
+    let problems = loaded.problems();
+    if !problems.is_empty() {
+        for p in &problems {
+            eprintln!("{}: {p}", path.display());
+        }
+        bail!(
+            "{}: {} problem(s); nothing started",
+            path.display(),
+            problems.len()
+        );
+    }
+    Ok(loaded)
 }

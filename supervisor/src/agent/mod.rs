@@ -1,0 +1,520 @@
+//! `pantograph agent`: one per host, a client of the router, that starts and stops its host's
+//! nodes for `pantograph launch` and keeps them running by their manifest policy.
+//!
+//! It serves four queryables under `panto/agent/<host>/` (launch, stop, status, logs; keys
+//! from [`panto_protocol::keys::agent`]) from one thread, which also starts every node (a
+//! node's `--exit-with-parent` ties it to that thread), reaps them and starts again the ones
+//! whose policy says so ([`slot::Slot`], sans-I/O). A launch carries the host's part of the
+//! manifest and the files it names ([`crate::manifest::Loaded::host_part`]); the agent writes
+//! them into a folder of that launch under its state folder and runs the nodes with the very
+//! arguments `up --manifest --host` would give them, in its working folder, where the
+//! certificates that the Zenoh configurations name are. Each node's output is kept in a ring
+//! ([`logs::LogRing`]) and appended to `<node>.log` in the launch's folder.
+//!
+//! Who may launch and stop is the router's access control (deploy/zenoh/acl/router.json5:
+//! only the supervisor's certificate may query `panto/agent/**`); the agent itself refuses a
+//! part for another host, a part whose hash is not its content's, and a second launch while
+//! another one runs.
+
+pub mod logs;
+pub mod slot;
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Write};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+use panto_bus::process::{stop_within, terminate, SMALL_RUNTIME};
+use panto_bus::{Bus, BusError, LivelinessToken, Request, Requests};
+use panto_protocol::keys::{self, AgentService};
+use panto_protocol::{
+    AgentLaunch, AgentReply, AgentStatus, AgentStop, Header, LogsReply, LogsRequest, Node,
+    RequestError, RunState,
+};
+
+use crate::launcher::Programs;
+use crate::manifest::{Launch, Loaded};
+use logs::LogRing;
+use slot::{Exit, Slot};
+
+/// How long the agent's thread waits for a request before it looks at its nodes again: a
+/// node that dies is seen (and, by its policy, started again) within this.
+const LOOK_EVERY: Duration = Duration::from_millis(100);
+
+/// Lines of a log a reply carries at most (a follower asks again for the rest).
+const LINES_PER_REPLY: usize = 500;
+
+/// Where and as what the agent runs.
+#[derive(Debug, Clone)]
+pub struct AgentOptions {
+    /// The manifest's name of this host.
+    pub host: String,
+    pub programs: Programs,
+    /// Each launch's files go into a folder of their own under this one.
+    pub state_dir: PathBuf,
+    /// The nodes' working folder: relative paths inside their Zenoh configurations (the
+    /// certificates) resolve here.
+    pub work_dir: PathBuf,
+    /// How long a node gets to stop after SIGTERM before it is killed.
+    pub grace: Duration,
+}
+
+/// The nodes of the launch an agent runs.
+struct Launched {
+    robot: String,
+    hash: String,
+    dir: PathBuf,
+    nodes: Vec<Managed>,
+}
+
+struct Managed {
+    launch: Launch,
+    slot: Slot,
+    child: Option<Child>,
+}
+
+type Rings = Arc<Mutex<BTreeMap<String, LogRing>>>;
+
+/// A host agent: its launch, its nodes and their logs.
+pub struct Agent {
+    options: AgentOptions,
+    launched: Option<Launched>,
+    logs: Rings,
+}
+
+/// The agent's presence on the bus: its queryables and liveliness token.
+pub struct Served {
+    requests: Requests,
+    _alive: LivelinessToken,
+}
+
+impl Agent {
+    pub fn new(options: AgentOptions) -> Agent {
+        Agent {
+            options,
+            launched: None,
+            logs: Arc::default(),
+        }
+    }
+
+    /// Declares the agent's queryables and its liveliness token: once this returns, a
+    /// launch routed to this host reaches it.
+    pub fn declare(&self, bus: &Bus) -> Result<Served, BusError> {
+        let host = &self.options.host;
+        let keys: Vec<String> = AgentService::ALL
+            .iter()
+            .map(|&s| keys::agent(host, s))
+            .collect();
+        let requests = bus.requests(&keys)?;
+        let token = bus.liveliness_token(&keys::agent_alive(host))?;
+        Ok(Served {
+            requests,
+            _alive: token,
+        })
+    }
+
+    /// Serves requests and keeps the nodes by their policies until `stop` is raised, then
+    /// stops every node (the controller first).
+    pub fn run(&mut self, served: &mut Served, stop: &AtomicBool) {
+        while !panto_bus::node::is_set(stop) {
+            let now = Instant::now();
+            let wait = self
+                .next_wake()
+                .map_or(LOOK_EVERY, |at| at.saturating_duration_since(now))
+                .min(LOOK_EVERY);
+            if let Some((index, request)) = served.requests.next_timeout(wait) {
+                self.serve(index, &request, &mut served.requests);
+            }
+            self.reap(Instant::now());
+            self.start_due(Instant::now());
+        }
+        let _ = self.stop(&[]);
+    }
+
+    /// What runs now.
+    pub fn status(&self) -> AgentStatus {
+        let (robot, hash, nodes) = match &self.launched {
+            Some(l) => (
+                l.robot.clone(),
+                l.hash.clone(),
+                l.nodes.iter().map(|m| m.slot.run()).collect(),
+            ),
+            None => (String::new(), String::new(), Vec::new()),
+        };
+        AgentStatus {
+            host: self.options.host.clone(),
+            robot,
+            hash,
+            nodes,
+        }
+    }
+
+    fn serve(&mut self, index: usize, request: &Request, requests: &mut Requests) {
+        let service = AgentService::ALL.get(index).copied();
+        let header = Header::new(0, 0);
+        let outcome = match service {
+            Some(AgentService::Launch) => match requests.decode::<AgentLaunch>(request) {
+                Some(Ok(part)) => self.launch(&part),
+                Some(Err(e)) => Err(RequestError::request(e.to_string())),
+                None => Err(RequestError::request("no launch in the query")),
+            },
+            Some(AgentService::Stop) => match requests.decode::<AgentStop>(request) {
+                Some(Ok(stop)) => self.stop(&stop.nodes),
+                Some(Err(e)) => Err(RequestError::request(e.to_string())),
+                None => self.stop(&[]),
+            },
+            Some(AgentService::Status) => Ok(()),
+            Some(AgentService::Logs) => {
+                let reply = match requests.decode::<LogsRequest>(request) {
+                    Some(Ok(asked)) => self.logs(&asked),
+                    Some(Err(e)) => refused_logs(RequestError::request(e.to_string())),
+                    None => refused_logs(RequestError::request("no logs request in the query")),
+                };
+                let _ = request.reply(&reply);
+                return;
+            }
+            None => Err(RequestError::request("unknown service")),
+        };
+        if let Err(e) = &outcome {
+            tracing::warn!(host = %self.options.host, selector = %request.selector(), "refused: {e}");
+        }
+        let (accepted, reason) = match outcome {
+            Ok(()) => (true, String::new()),
+            Err(e) => (false, e.to_string()),
+        };
+        let reply = AgentReply {
+            header,
+            accepted,
+            reason,
+            status: self.status(),
+        };
+        let _ = request.reply(&reply);
+    }
+
+    /// Takes a launch: the same part again starts whatever of it is down; another part is
+    /// refused while a node of the running one is up.
+    fn launch(&mut self, part: &AgentLaunch) -> Result<(), RequestError> {
+        let host = self.options.host.clone();
+        if let Some(running) = &mut self.launched {
+            if running.hash == part.hash {
+                for m in &mut running.nodes {
+                    if !m.slot.state().is_up() {
+                        m.slot.relaunch();
+                    }
+                }
+                self.start_due(Instant::now());
+                return Ok(());
+            }
+            if running.nodes.iter().any(|m| m.slot.state().is_up()) {
+                return Err(RequestError::new(
+                    "hash",
+                    format!(
+                        "host {host} runs launch {} of robot {}; stop it first (pantograph launch --stop)",
+                        short(&running.hash),
+                        running.robot
+                    ),
+                ));
+            }
+        }
+        let robot = toml_robot(&part.manifest);
+        let dir = self
+            .options
+            .state_dir
+            .join(format!("{robot}-{}", short(&part.hash)));
+        let loaded =
+            Loaded::from_part(part, &host, &dir).map_err(|e| RequestError::new("launch", e))?;
+        let launches = loaded
+            .part_launches(&host)
+            .map_err(|e| RequestError::new("launch", e))?;
+        tracing::info!(host = %host, hash = %short(&part.hash), "launching {} node(s) of robot {}", launches.len(), loaded.manifest.robot);
+        self.launched = Some(Launched {
+            robot: loaded.manifest.robot.clone(),
+            hash: part.hash.clone(),
+            dir,
+            nodes: launches
+                .into_iter()
+                .map(|(launch, policy)| Managed {
+                    slot: Slot::new(&launch.node, policy),
+                    launch,
+                    child: None,
+                })
+                .collect(),
+        });
+        self.start_due(Instant::now());
+        Ok(())
+    }
+
+    /// Stops `nodes` (all when empty): the controller first, so that the plant brakes on its
+    /// watchdog, then the others together; each gets the grace period before SIGKILL.
+    fn stop(&mut self, nodes: &[String]) -> Result<(), RequestError> {
+        let host = self.options.host.clone();
+        let grace = self.options.grace;
+        let Some(launched) = &mut self.launched else {
+            return Ok(());
+        };
+        for node in nodes {
+            if !launched.nodes.iter().any(|m| &m.launch.node == node) {
+                return Err(RequestError::new(
+                    "nodes",
+                    format!("{node:?} is not a node of host {host}"),
+                ));
+            }
+        }
+        let chosen = |m: &Managed| nodes.is_empty() || nodes.contains(&m.launch.node);
+        let controller = Node::Controller.binary();
+        for first in [true, false] {
+            let group: Vec<&mut Managed> = launched
+                .nodes
+                .iter_mut()
+                .filter(|m| chosen(m) && (m.launch.node == controller) == first)
+                .collect();
+            for m in &group {
+                if let Some(child) = &m.child {
+                    terminate(child);
+                }
+            }
+            let deadline = Instant::now() + grace;
+            for m in group {
+                if let Some(mut child) = m.child.take() {
+                    if stop_within(&mut child, deadline) {
+                        tracing::warn!(node = %m.launch.node, "did not stop within {grace:?}: killed");
+                    }
+                }
+                if m.slot.state() != RunState::Exited && m.slot.state() != RunState::GaveUp {
+                    m.slot.stopped();
+                }
+                note(&self.logs, &m.launch.node, "[agent] stopped on request");
+            }
+        }
+        Ok(())
+    }
+
+    fn logs(&self, asked: &LogsRequest) -> LogsReply {
+        let rings = self.logs.lock().unwrap_or_else(PoisonError::into_inner);
+        let Some(ring) = rings.get(&asked.node) else {
+            let known: Vec<&str> = rings.keys().map(String::as_str).collect();
+            return refused_logs(RequestError::new(
+                "node",
+                format!(
+                    "no log of {:?} on host {} (nodes with logs: {})",
+                    asked.node,
+                    self.options.host,
+                    if known.is_empty() {
+                        "none".to_string()
+                    } else {
+                        known.join(", ")
+                    }
+                ),
+            ));
+        };
+        let slice = ring.from(asked.from, LINES_PER_REPLY);
+        LogsReply {
+            header: Header::new(0, 0),
+            accepted: true,
+            reason: String::new(),
+            first: slice.first,
+            lines: slice.lines,
+            next: slice.next,
+            dropped: slice.dropped,
+        }
+    }
+
+    /// The earliest restart due.
+    fn next_wake(&self) -> Option<Instant> {
+        self.launched
+            .as_ref()?
+            .nodes
+            .iter()
+            .filter_map(|m| m.slot.wake_at())
+            .min()
+    }
+
+    /// Notes the nodes that ended by themselves.
+    fn reap(&mut self, now: Instant) {
+        let Some(launched) = &mut self.launched else {
+            return;
+        };
+        for m in &mut launched.nodes {
+            let Some(child) = &mut m.child else { continue };
+            let Ok(Some(status)) = child.try_wait() else {
+                continue;
+            };
+            m.child = None;
+            let exit = if status.success() {
+                Exit::Clean
+            } else {
+                Exit::Failed(status.to_string())
+            };
+            m.slot.ended(exit, now);
+            let then = match (m.slot.state(), m.slot.wake_at()) {
+                (RunState::Restarting, Some(at)) => format!(
+                    "restarting in {:.1} s",
+                    at.saturating_duration_since(now).as_secs_f64()
+                ),
+                (RunState::GaveUp, _) => format!(
+                    "failed {} times in a row: stays down",
+                    m.slot.policy.limit + 1
+                ),
+                _ => "stays down".to_string(),
+            };
+            tracing::warn!(node = %m.launch.node, "ended ({status}); {then}");
+            note(
+                &self.logs,
+                &m.launch.node,
+                &format!("[agent] ended ({status}); {then}"),
+            );
+        }
+    }
+
+    /// Starts every node that is due (first start, or restart after its back-off).
+    fn start_due(&mut self, now: Instant) {
+        let Some(launched) = &mut self.launched else {
+            return;
+        };
+        for m in &mut launched.nodes {
+            if m.child.is_some() || !m.slot.is_due(now) {
+                continue;
+            }
+            match spawn(&self.options, &launched.dir, &m.launch, &self.logs) {
+                Ok(child) => {
+                    note(
+                        &self.logs,
+                        &m.launch.node,
+                        &format!("[agent] started, pid {}", child.id()),
+                    );
+                    m.slot.started(child.id(), now);
+                    m.child = Some(child);
+                }
+                Err(e) => {
+                    tracing::warn!(node = %m.launch.node, "could not start: {e}");
+                    note(
+                        &self.logs,
+                        &m.launch.node,
+                        &format!("[agent] could not start: {e}"),
+                    );
+                    m.slot
+                        .ended(Exit::Failed(format!("could not start: {e}")), now);
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Agent {
+    fn drop(&mut self) {
+        let _ = self.stop(&[]);
+    }
+}
+
+/// Starts one node with its output going to its ring and its log file.
+fn spawn(
+    options: &AgentOptions,
+    dir: &std::path::Path,
+    launch: &Launch,
+    rings: &Rings,
+) -> std::io::Result<Child> {
+    let node = Node::from_binary(&launch.node).ok_or_else(|| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("{} is not a node", launch.node),
+        )
+    })?;
+    let mut cmd: Command = options.programs.command(node);
+    cmd.arg("--exit-with-parent")
+        .args(&launch.args)
+        .current_dir(&options.work_dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        cmd.env("ZENOH_RUNTIME", SMALL_RUNTIME);
+    }
+    let mut child = cmd.spawn()?;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join(format!("{}.log", launch.node)))
+        .ok()
+        .map(|f| Arc::new(Mutex::new(f)));
+    if let Some(out) = child.stdout.take() {
+        follow(out, &launch.node, rings, file.clone());
+    }
+    if let Some(err) = child.stderr.take() {
+        follow(err, &launch.node, rings, file);
+    }
+    Ok(child)
+}
+
+/// A thread that moves a node's output into its ring (and file) line by line, until the
+/// stream closes with the process.
+fn follow(
+    stream: impl std::io::Read + Send + 'static,
+    node: &str,
+    rings: &Rings,
+    file: Option<Arc<Mutex<std::fs::File>>>,
+) {
+    let name = node.to_string();
+    let rings = Arc::clone(rings);
+    let spawned = std::thread::Builder::new()
+        .name(format!("log-{node}"))
+        .spawn(move || {
+            let mut reader = BufReader::new(stream);
+            let mut buf = Vec::new();
+            loop {
+                buf.clear();
+                match reader.read_until(b'\n', &mut buf) {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) => {}
+                }
+                let line = String::from_utf8_lossy(&buf);
+                if let Some(file) = &file {
+                    let mut f = file.lock().unwrap_or_else(PoisonError::into_inner);
+                    let _ = f.write_all(line.as_bytes());
+                }
+                note(&rings, &name, &line);
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::warn!(node = %node, "no thread to read its output: {e}");
+    }
+}
+
+/// Appends one line to a node's ring.
+fn note(rings: &Rings, node: &str, line: &str) {
+    rings
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .entry(node.to_string())
+        .or_default()
+        .push(line);
+}
+
+fn refused_logs(e: RequestError) -> LogsReply {
+    LogsReply {
+        header: Header::new(0, 0),
+        accepted: false,
+        reason: e.to_string(),
+        first: 0,
+        lines: Vec::new(),
+        next: 0,
+        dropped: 0,
+    }
+}
+
+/// The first 12 hex digits of a hash, as tables show it.
+pub fn short(hash: &str) -> &str {
+    hash.get(..12).unwrap_or(hash)
+}
+
+/// The robot a part names (for its folder's name); "robot" when it does not parse, which
+/// [`Loaded::from_part`] then refuses with the reason.
+fn toml_robot(manifest: &str) -> String {
+    toml::from_str::<toml::Table>(manifest)
+        .ok()
+        .and_then(|t| t.get("robot")?.as_str().map(str::to_string))
+        .filter(|r| keys::validate_robot_id(r).is_ok())
+        .unwrap_or_else(|| "robot".to_string())
+}

@@ -1,0 +1,242 @@
+//! A whole deployment from one place, through the host agents (`pantograph agent` on every
+//! host): `launch` sends each host its part of the manifest and waits until the robot is
+//! ready, `launch --stop` stops it in a safe order, `launch --status` and `logs` ask the
+//! agents what runs and what their nodes printed.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use panto_bus::{Answer, Bus, BusError};
+use panto_protocol::keys::{self, AgentService};
+use panto_protocol::{
+    AgentLaunch, AgentReply, AgentStatus, AgentStop, Header, LogsReply, LogsRequest, Node,
+};
+
+use crate::agent::short;
+use crate::client::Client;
+use crate::manifest::{Loaded, ROUTER};
+
+/// Why an agent's answer is missing or negative.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error("host {host}: no agent answers on {key} within {timeout:?} (start `pantograph agent --host {host}` there)")]
+    NotServed {
+        host: String,
+        key: String,
+        timeout: Duration,
+    },
+    #[error("host {host}: the agent did not reply on {key} within {timeout:?}")]
+    NoReply {
+        host: String,
+        key: String,
+        timeout: Duration,
+    },
+    #[error("host {host}: {reason}")]
+    Refused { host: String, reason: String },
+    #[error(transparent)]
+    Bus(#[from] BusError),
+}
+
+/// The host agents, asked over one session.
+pub struct Agents {
+    pub bus: Arc<Bus>,
+    /// How long each request waits for its agent and its reply.
+    pub timeout: Duration,
+}
+
+impl Agents {
+    fn ask<Req: panto_protocol::Message, Rep: panto_protocol::Message>(
+        &self,
+        host: &str,
+        service: AgentService,
+        request: Option<&Req>,
+    ) -> Result<Rep, AgentError> {
+        let key = keys::agent(host, service);
+        let not_answered = |key: String| AgentError::NoReply {
+            host: host.to_string(),
+            key,
+            timeout: self.timeout,
+        };
+        match self.bus.get::<Req, Rep>(&key, request, self.timeout)? {
+            Answer::Unmatched => Err(AgentError::NotServed {
+                host: host.to_string(),
+                key,
+                timeout: self.timeout,
+            }),
+            Answer::Replies(replies) => match replies.into_iter().next() {
+                Some(Ok(reply)) => Ok(reply),
+                Some(Err(reason)) => Err(AgentError::Refused {
+                    host: host.to_string(),
+                    reason,
+                }),
+                None => Err(not_answered(key)),
+            },
+        }
+    }
+
+    /// A reply that refuses is an error naming the host and the reason.
+    fn accepted(host: &str, reply: AgentReply) -> Result<AgentStatus, AgentError> {
+        if reply.accepted {
+            Ok(reply.status)
+        } else {
+            Err(AgentError::Refused {
+                host: host.to_string(),
+                reason: reply.reason,
+            })
+        }
+    }
+
+    pub fn launch(&self, part: &AgentLaunch) -> Result<AgentStatus, AgentError> {
+        let reply =
+            self.ask::<AgentLaunch, AgentReply>(&part.host, AgentService::Launch, Some(part))?;
+        Agents::accepted(&part.host, reply)
+    }
+
+    pub fn stop(&self, host: &str, nodes: &[String]) -> Result<AgentStatus, AgentError> {
+        let request = AgentStop {
+            header: Header::new(0, 0),
+            nodes: nodes.to_vec(),
+        };
+        let reply = self.ask::<AgentStop, AgentReply>(host, AgentService::Stop, Some(&request))?;
+        Agents::accepted(host, reply)
+    }
+
+    pub fn status(&self, host: &str) -> Result<AgentStatus, AgentError> {
+        let reply = self.ask::<AgentStop, AgentReply>(host, AgentService::Status, None)?;
+        Agents::accepted(host, reply)
+    }
+
+    /// A node's kept log lines numbered `from` on.
+    pub fn logs(&self, host: &str, node: &str, from: u64) -> Result<LogsReply, AgentError> {
+        let request = LogsRequest {
+            header: Header::new(0, 0),
+            node: node.to_string(),
+            from,
+        };
+        let reply = self.ask::<LogsRequest, LogsReply>(host, AgentService::Logs, Some(&request))?;
+        if reply.accepted {
+            Ok(reply)
+        } else {
+            Err(AgentError::Refused {
+                host: host.to_string(),
+                reason: reply.reason,
+            })
+        }
+    }
+}
+
+/// The hosts of a manifest that run nodes an agent starts (zenohd is not one: it runs as its
+/// own service), in the manifest's order.
+pub fn agent_hosts(loaded: &Loaded) -> Vec<String> {
+    loaded
+        .manifest
+        .hosts
+        .iter()
+        .filter(|(_, h)| h.nodes.iter().any(|n| n != ROUTER))
+        .map(|(name, _)| name.clone())
+        .collect()
+}
+
+/// The host whose nodes include `node`.
+fn host_of(loaded: &Loaded, node: Node) -> Option<String> {
+    loaded
+        .manifest
+        .hosts
+        .iter()
+        .find(|(_, h)| h.nodes.iter().any(|n| n == node.binary()))
+        .map(|(name, _)| name.clone())
+}
+
+/// Sends every host its part, then waits until the robot is ready (every node alive and
+/// answering: [`Client::wait_ready`]); returns each agent's status. The parts are all checked
+/// and cut out before the first is sent: a manifest with a problem starts nothing.
+pub fn launch(
+    loaded: &Loaded,
+    agents: &Agents,
+    robot: &Client,
+    within: Duration,
+) -> Result<Vec<AgentStatus>, String> {
+    let deadline = Instant::now() + within;
+    let parts = agent_hosts(loaded)
+        .iter()
+        .map(|host| loaded.host_part(host))
+        .collect::<Result<Vec<_>, _>>()?;
+    for part in &parts {
+        agents.launch(part).map_err(|e| e.to_string())?;
+    }
+    let left = deadline.saturating_duration_since(Instant::now());
+    let ready = robot.wait_ready(&Node::ALL, left);
+    let statuses = status(loaded, agents)?;
+    match ready {
+        Ok(()) => Ok(statuses),
+        Err(e) => Err(format!(
+            "robot {} not ready within {within:?}: {e}\n{}",
+            loaded.manifest.robot,
+            table(&statuses)
+        )),
+    }
+}
+
+/// Stops the deployment: the controller first (the plant brakes on its watchdog), then every
+/// host's other nodes. Every agent is asked even when one fails; the errors come together.
+pub fn stop(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, String> {
+    let mut errors = Vec::new();
+    if let Some(host) = host_of(loaded, Node::Controller) {
+        if let Err(e) = agents.stop(&host, &[Node::Controller.binary().to_string()]) {
+            errors.push(e.to_string());
+        }
+    }
+    let mut statuses = Vec::new();
+    for host in agent_hosts(loaded) {
+        match agents.stop(&host, &[]) {
+            Ok(s) => statuses.push(s),
+            Err(e) => errors.push(e.to_string()),
+        }
+    }
+    match errors.is_empty() {
+        true => Ok(statuses),
+        false => Err(errors.join("\n")),
+    }
+}
+
+/// Every agent's status, in the manifest's order.
+pub fn status(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, String> {
+    agent_hosts(loaded)
+        .iter()
+        .map(|host| agents.status(host).map_err(|e| e.to_string()))
+        .collect()
+}
+
+/// One row per node: host, node, pid, state, restarts and policy, the launch's hash, how it
+/// last ended.
+pub fn table(statuses: &[AgentStatus]) -> String {
+    let mut out = format!(
+        "{:<14} {:<11} {:>8} {:<11} {:>8} {:<11} {:<12} {}\n",
+        "host", "node", "pid", "state", "restarts", "restart", "config", "last exit"
+    );
+    for s in statuses {
+        if s.nodes.is_empty() {
+            out.push_str(&format!("{:<14} (nothing launched)\n", s.host));
+        }
+        for n in &s.nodes {
+            let pid = n.pid.map_or("-".to_string(), |p| p.to_string());
+            let last = if n.last_exit.is_empty() {
+                "-"
+            } else {
+                &n.last_exit
+            };
+            out.push_str(&format!(
+                "{:<14} {:<11} {:>8} {:<11} {:>8} {:<11} {:<12} {}\n",
+                s.host,
+                n.node,
+                pid,
+                n.state.name(),
+                n.restarts,
+                n.restart,
+                short(&s.hash),
+                last
+            ));
+        }
+    }
+    out
+}
