@@ -25,7 +25,7 @@ pub enum AgentError {
         key: String,
         timeout: Duration,
     },
-    #[error("host {host}: the agent did not reply on {key} within {timeout:?}")]
+    #[error("host {host}: no reply on {key} within {timeout:?} (under access control, the router drops requests to the agents from any certificate but the supervisor's)")]
     NoReply {
         host: String,
         key: String,

@@ -115,9 +115,16 @@ impl Site {
         self.router = self.hosts.spawn(&a, &zenohd, &args, &self.dir, &[], &log);
     }
 
-    /// Writes the manifest for `config`, checks it, and starts host A's and B's nodes with
-    /// `pantograph up --manifest … --host`. Returns the indices of the two `up` processes.
-    fn launch(&mut self, config: &Config, stepping: &str, observer_connect: &str) -> [usize; 2] {
+    /// Writes the manifest of the three hosts (plant-sim and controller on A, the observer on
+    /// B, C the supervisor's) for `config`, with `extra` appended, and checks it with `up
+    /// --check`. Returns its path.
+    fn manifest(
+        &self,
+        config: &Config,
+        stepping: &str,
+        observer_connect: &str,
+        extra: &str,
+    ) -> String {
         std::fs::write(
             self.dir.join("robot.toml"),
             toml::to_string(config).unwrap(),
@@ -142,7 +149,7 @@ connect = ["{observer_connect}"]
 
 [hosts.c]
 connect = ["{c}"]
-"#,
+{extra}"#,
             client = client.display(),
             c = router_from_c(),
         );
@@ -158,6 +165,13 @@ connect = ["{c}"]
             "{}",
             String::from_utf8_lossy(&check.stderr)
         );
+        path
+    }
+
+    /// Writes the manifest for `config`, checks it, and starts host A's and B's nodes with
+    /// `pantograph up --manifest … --host`. Returns the indices of the two `up` processes.
+    fn launch(&mut self, config: &Config, stepping: &str, observer_connect: &str) -> [usize; 2] {
+        let path = self.manifest(config, stepping, observer_connect, "");
         let pg = binary("pantograph");
         let (a, b) = (self.hosts.a.clone(), self.hosts.b.clone());
         let up_a = self.hosts.spawn(
@@ -358,6 +372,189 @@ fn three_hosts_track_a_circle_and_survive_a_router_restart() {
     let second = site.supervisor(&circle, t);
     let max = second["cases"][0]["max_um"].as_f64().unwrap();
     assert!(max <= 2.0, "after the router restart: max {max} µm");
+}
+
+/// One node's row in `launch --json`'s output.
+fn node_run<'a>(launched: &'a serde_json::Value, node: &str) -> &'a serde_json::Value {
+    launched["hosts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|h| h["nodes"].as_array().unwrap())
+        .find(|n| n["node"] == node)
+        .unwrap_or_else(|| panic!("no {node} in {launched}"))
+}
+
+fn pid_of(launched: &serde_json::Value, node: &str) -> u32 {
+    let row = node_run(launched, node);
+    row["pid"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{node} has no pid: {row}")) as u32
+}
+
+/// Waits (bounded) for a ready line in an agent's log.
+fn wait_agent_ready(log: &Path) {
+    panto_e2e::wait_for(
+        &format!("the agent's ready line in {}", log.display()),
+        Duration::from_secs(30),
+        || std::fs::read_to_string(log).is_ok_and(|l| l.contains("ready on panto/agent/")),
+    );
+}
+
+#[test]
+fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_stop_everything() {
+    let _guard = panto_e2e::side_by_side();
+    let Some(mut site) = Site::new("ag") else {
+        return;
+    };
+    let path = site.manifest(
+        &config(3.0),
+        "lockstep",
+        &format!("tcp/{A_TO_B}:7447"),
+        "\n[hosts.a.policy.controller]\nrestart = \"on-failure\"\nbackoff_s = 0.5\n",
+    );
+    // An agent on every host, each a client of the router on A, started as a user would.
+    let pg = binary("pantograph");
+    let (a, b, c) = (
+        site.hosts.a.clone(),
+        site.hosts.b.clone(),
+        site.hosts.c.clone(),
+    );
+    let router_from_b = format!("tcp/{A_TO_B}:7447");
+    let mut logs = Vec::new();
+    for (name, ns, ep) in [
+        ("a", &a, "tcp/127.0.0.1:7447".to_string()),
+        ("b", &b, router_from_b),
+        ("c", &c, router_from_c()),
+    ] {
+        let state = site.dir.join(format!("state-{name}"));
+        let log = site.dir.join(format!("agent-{name}.log"));
+        site.hosts.spawn(
+            ns,
+            &pg,
+            &[
+                "agent",
+                "--host",
+                name,
+                "--connect",
+                &ep,
+                "--state-dir",
+                &state.display().to_string(),
+            ],
+            &site.dir,
+            &[],
+            &log,
+        );
+        logs.push(log);
+    }
+    for log in &logs {
+        wait_agent_ready(log);
+    }
+
+    // One launch from C: every node on its host, alive and ready when it returns.
+    let t = Duration::from_secs(300);
+    let launched = site.supervisor(&["launch", "--manifest", &path], t);
+    let mut pids = Vec::new();
+    for node in ["plant-sim", "controller", "observer"] {
+        assert_eq!(node_run(&launched, node)["state"], "running", "{launched}");
+        pids.push(pid_of(&launched, node));
+    }
+    let hashes: Vec<&str> = launched["hosts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| h["hash"].as_str().unwrap())
+        .collect();
+    assert!(hashes.iter().all(|h| h.len() == 64), "{launched}");
+    let circle = ["circle", "--diameter", "100um", "--turns", "1.25", "--wait"];
+    let first = site.supervisor(&circle, t);
+    let max = first["cases"][0]["max_um"].as_f64().unwrap();
+    assert!(max <= 2.0, "task-dob launched by the agents: max {max} µm");
+
+    // restart = "on-failure": a SIGKILLed controller is started again by its agent.
+    let status = ["launch", "--manifest", &path, "--status"];
+    let controller = pid_of(&launched, "controller");
+    let killed_at = Instant::now();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(controller as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    let mut restarted = serde_json::Value::Null;
+    panto_e2e::wait_for(
+        "the controller back under on-failure",
+        Duration::from_secs(10),
+        || {
+            restarted = site.supervisor(&status, t);
+            let row = node_run(&restarted, "controller");
+            row["state"] == "running" && row["restarts"] == 1
+        },
+    );
+    let back_in = killed_at.elapsed();
+    let row = node_run(&restarted, "controller");
+    assert_eq!(row["last_exit"], "signal: 9 (SIGKILL)", "{row}");
+    assert_ne!(pid_of(&restarted, "controller"), controller);
+    pids.push(pid_of(&restarted, "controller"));
+    site.wait_all_alive(Duration::from_secs(30));
+    let second = site.supervisor(&circle, t);
+    let max = second["cases"][0]["max_um"].as_f64().unwrap();
+    assert!(
+        max <= 2.0,
+        "after the controller's restart ({back_in:?}): max {max} µm"
+    );
+
+    // What the agent kept of the controller's life.
+    let out = site.hosts.run(
+        &c,
+        &pg,
+        &[
+            "logs",
+            "--host",
+            "a",
+            "--node",
+            "controller",
+            "--connect",
+            &router_from_c(),
+        ],
+        &site.dir,
+        Duration::from_secs(30),
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success()
+            && text.contains("[agent] ended (signal: 9 (SIGKILL)); restarting in 0.5 s"),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // restart = "never" (the default): a SIGKILLed observer stays down, and the table says so.
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(pid_of(&launched, "observer") as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    panto_e2e::wait_for("the observer's end seen", Duration::from_secs(10), || {
+        node_run(&site.supervisor(&status, t), "observer")["state"] == "exited"
+    });
+    // Longer than the controller's back-off: nothing starts it again.
+    panto_e2e::observation_window(Duration::from_millis(1500));
+    let down = site.supervisor(&status, t);
+    let row = node_run(&down, "observer");
+    assert_eq!(row["state"], "exited", "{row}");
+    assert!(row["pid"].is_null() && row["restarts"] == 0, "{row}");
+    assert_eq!(row["last_exit"], "signal: 9 (SIGKILL)", "{row}");
+
+    // launch --stop: controller first, then the rest; no process of the deployment is left.
+    let stopped = site.supervisor(&["launch", "--manifest", &path, "--stop"], t);
+    for node in ["plant-sim", "controller"] {
+        assert_eq!(node_run(&stopped, node)["state"], "stopped", "{stopped}");
+    }
+    for pid in &pids {
+        assert!(
+            !panto_e2e::process_exists(*pid),
+            "pid {pid} still runs after launch --stop"
+        );
+    }
 }
 
 #[test]
@@ -959,6 +1156,129 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     drop(router);
 }
 
+#[test]
+fn only_the_supervisors_certificate_may_launch_through_an_agent_and_a_refusal_is_logged() {
+    let _guard = panto_e2e::side_by_side();
+    let Some(zenohd) = zenohd() else {
+        skip_or_fail(panto_e2e::ZENOHD_MISSING);
+        return;
+    };
+    let dir = tls_folder("agent-acl");
+    let port = free_port();
+    let ep = format!("quic/localhost:{port}");
+    let listen = format!("quic/127.0.0.1:{port}");
+    let trace = [(
+        "RUST_LOG",
+        "warn,zenoh::net::routing::interceptor::access_control=trace",
+    )];
+    let _router = spawn_logged(
+        &zenohd,
+        &["-c", "zenoh/acl/router.json5", "-l", &listen],
+        &dir,
+        &trace,
+        "router-acl.log",
+    );
+    let state = dir.join("state");
+    let _agent = spawn_logged(
+        &binary("pantograph"),
+        &[
+            "agent",
+            "--host",
+            "robot-pc",
+            "--zenoh",
+            "zenoh/tls/agent.json5",
+            "--connect",
+            &ep,
+            "--state-dir",
+            &state.display().to_string(),
+        ],
+        &dir,
+        &[],
+        "agent.log",
+    );
+    wait_agent_ready(&dir.join("agent.log"));
+    std::fs::write(
+        dir.join("site.toml"),
+        format!(
+            r#"robot = "r0"
+stepping = "lockstep"
+
+[hosts.robot-pc]
+nodes = ["plant-sim", "controller", "observer"]
+zenoh = "zenoh/tls/{{node}}.json5"
+connect = ["{ep}"]
+"#
+        ),
+    )
+    .unwrap();
+    let launch = |session: &Path, extra: &[&str]| {
+        let session = session.display().to_string();
+        let mut args = vec![
+            "launch",
+            "--manifest",
+            "site.toml",
+            "--zenoh",
+            &session,
+            "--connect",
+            &ep,
+            "--json",
+        ];
+        args.extend(extra);
+        std::process::Command::new(binary("pantograph"))
+            .args(&args)
+            .current_dir(&dir)
+            .output()
+            .unwrap()
+    };
+
+    // A valid certificate of the deployment, but the observer's: the router drops the query.
+    let observer = session_config(&dir, "certs", "observer");
+    let out = launch(&observer, &["--timeout-s", "3"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("no reply on panto/agent/robot-pc/launch"),
+        "a launch with the observer's certificate: {stderr}"
+    );
+    panto_e2e::wait_for(
+        "the router's log shows the denied launch",
+        Duration::from_secs(20),
+        || {
+            std::fs::read_to_string(dir.join("router-acl.log"))
+                .unwrap_or_default()
+                .lines()
+                .any(|l| {
+                    l.contains("CertCommonName(observer)")
+                        && l.contains(
+                            "unauthorized to Query (ingress) on panto/agent/robot-pc/launch",
+                        )
+                })
+        },
+    );
+    let supervisor = session_config(&dir, "certs", "supervisor");
+    let nothing = json(&launch(&supervisor, &["--status"]));
+    assert_eq!(
+        nothing["hosts"][0]["nodes"].as_array().map(Vec::len),
+        Some(0),
+        "the refused launch started something: {nothing}"
+    );
+
+    // The supervisor's: launched over TLS under the ACL, ready, then stopped.
+    let launched = json(&launch(&supervisor, &[]));
+    let pids: Vec<u32> = ["plant-sim", "controller", "observer"]
+        .iter()
+        .map(|n| pid_of(&launched, n))
+        .collect();
+    let stopped = json(&launch(&supervisor, &["--stop"]));
+    assert_eq!(
+        node_run(&stopped, "observer")["state"],
+        "stopped",
+        "{stopped}"
+    );
+    for pid in pids {
+        assert!(!panto_e2e::process_exists(pid), "pid {pid} still runs");
+    }
+}
+
 /// The systemd units start the binaries with flags they accept: each ExecStart, with node.env
 /// substituted, is run with `--help` appended (clap rejects an unknown flag before the help).
 #[test]
@@ -976,6 +1296,7 @@ fn systemd_units_use_flags_the_binaries_accept() {
         "panto-plant-sim",
         "panto-controller",
         "panto-observer",
+        "panto-agent",
         "zenohd",
     ] {
         let text = std::fs::read_to_string(dir.join(format!("{unit}.service"))).unwrap();
@@ -1012,5 +1333,5 @@ fn systemd_units_use_flags_the_binaries_accept() {
         );
         checked += 1;
     }
-    assert!(checked >= 3);
+    assert!(checked >= 4);
 }
