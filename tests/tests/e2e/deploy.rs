@@ -942,32 +942,76 @@ fn plant_steps(session: &Path, endpoint: &str) -> u64 {
     s.steps - braked
 }
 
+/// Waits (bounded) until the ACL router's log in `dir` shows that the certificate `identity`
+/// was refused `what` (e.g. "Put (ingress) on panto/r0/controller/command"): the router logs
+/// each decision once per session and key.
+fn wait_denied(dir: &Path, identity: &str, what: &str) {
+    let subject = format!("CertCommonName({identity})");
+    let decision = format!("unauthorized to {what}");
+    panto_e2e::wait_for(
+        &format!("the router's log shows {identity} refused {what}"),
+        Duration::from_secs(20),
+        || {
+            std::fs::read_to_string(dir.join("router-acl.log"))
+                .unwrap_or_default()
+                .lines()
+                .any(|l| l.contains(&subject) && l.contains(&decision))
+        },
+    );
+}
+
+/// zenohd on a free QUIC port of loopback, in a [`tls_folder`]: its endpoint for clients and
+/// the one it listens on. None (after the skip message) without zenohd.
+struct TlsRouter {
+    zenohd: PathBuf,
+    dir: PathBuf,
+    ep: String,
+    listen: String,
+}
+
+impl TlsRouter {
+    fn new(tag: &str) -> Option<TlsRouter> {
+        let Some(zenohd) = zenohd() else {
+            skip_or_fail(panto_e2e::ZENOHD_MISSING);
+            return None;
+        };
+        let port = free_port();
+        Some(TlsRouter {
+            zenohd,
+            dir: tls_folder(tag),
+            ep: format!("quic/localhost:{port}"),
+            listen: format!("quic/127.0.0.1:{port}"),
+        })
+    }
+
+    /// The router with `config` (relative to the folder), logging to `log` with access-control
+    /// tracing (plus `extra_filter`).
+    fn start(&self, config: &str, log: &str, extra_filter: &str) -> Reaped {
+        let filter =
+            format!("warn,zenoh::net::routing::interceptor::access_control=trace{extra_filter}");
+        spawn_logged(
+            &self.zenohd,
+            &["-c", config, "-l", &self.listen],
+            &self.dir,
+            &[("RUST_LOG", &filter)],
+            log,
+        )
+    }
+}
+
 #[test]
 fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     let _guard = panto_e2e::side_by_side();
-    let Some(zenohd) = zenohd() else {
-        skip_or_fail(panto_e2e::ZENOHD_MISSING);
+    let Some(site) = TlsRouter::new("acl") else {
         return;
     };
-    let dir = tls_folder("acl");
-    let port = free_port();
-    let ep = format!("quic/localhost:{port}");
-    let listen = format!("quic/127.0.0.1:{port}");
+    let (dir, ep) = (site.dir.clone(), site.ep.clone());
     let supervisor = session_config(&dir, "certs", "supervisor");
-    let trace = [(
-        "RUST_LOG",
-        "warn,zenoh::net::routing::interceptor::access_control=trace,zenoh_link_quic=debug",
-    )];
+    let quic = ",zenoh_link_quic=debug";
 
     // First without access control (mutual TLS only): the rogue's torques reach the plant,
     // which is what the ACL below must prevent.
-    let router = spawn_logged(
-        &zenohd,
-        &["-c", "zenoh/tls/router.json5", "-l", &listen],
-        &dir,
-        &trace,
-        "router-tls.log",
-    );
+    let router = site.start("zenoh/tls/router.json5", "router-tls.log", quic);
     let mut nodes = Vec::new();
     for node in ["plant-sim", "observer", "controller"] {
         let config = format!("zenoh/tls/{node}.json5");
@@ -1026,13 +1070,7 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     drop(router);
 
     // The same nodes, now through the access-controlled router on the same endpoint.
-    let router = spawn_logged(
-        &zenohd,
-        &["-c", "zenoh/acl/router.json5", "-l", &listen],
-        &dir,
-        &trace,
-        "router-acl.log",
-    );
+    let router = site.start("zenoh/acl/router.json5", "router-acl.log", quic);
     let s = status(&dir);
     assert!(
         s["stats"].as_array().unwrap().len() == 3,
@@ -1040,22 +1078,12 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
     );
     let before = plant_steps(&supervisor, &ep);
     rogue_commands(&supervisor, &ep, 20);
-    // The rogue's puts reached the router, which refused them (it logs the decision once per
-    // session and key); the rest followed on the same link.
-    panto_e2e::wait_for(
-        "the router's log shows the denied put",
-        Duration::from_secs(20),
-        || {
-            std::fs::read_to_string(dir.join("router-acl.log"))
-                .unwrap_or_default()
-                .lines()
-                .any(|l| {
-                    l.contains("CertCommonName(supervisor)")
-                        && l.contains(
-                            "unauthorized to Put (ingress) on panto/r0/controller/command",
-                        )
-                })
-        },
+    // The rogue's puts reached the router, which refused them; the rest followed on the same
+    // link.
+    wait_denied(
+        &dir,
+        "supervisor",
+        "Put (ingress) on panto/r0/controller/command",
     );
     // Without the ACL the same commands stepped the plant within this window.
     panto_e2e::observation_window(Duration::from_millis(500));
@@ -1159,25 +1187,11 @@ fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
 #[test]
 fn only_the_supervisors_certificate_may_launch_through_an_agent_and_a_refusal_is_logged() {
     let _guard = panto_e2e::side_by_side();
-    let Some(zenohd) = zenohd() else {
-        skip_or_fail(panto_e2e::ZENOHD_MISSING);
+    let Some(site) = TlsRouter::new("agent-acl") else {
         return;
     };
-    let dir = tls_folder("agent-acl");
-    let port = free_port();
-    let ep = format!("quic/localhost:{port}");
-    let listen = format!("quic/127.0.0.1:{port}");
-    let trace = [(
-        "RUST_LOG",
-        "warn,zenoh::net::routing::interceptor::access_control=trace",
-    )];
-    let _router = spawn_logged(
-        &zenohd,
-        &["-c", "zenoh/acl/router.json5", "-l", &listen],
-        &dir,
-        &trace,
-        "router-acl.log",
-    );
+    let (dir, ep) = (site.dir.clone(), site.ep.clone());
+    let _router = site.start("zenoh/acl/router.json5", "router-acl.log", "");
     let state = dir.join("state");
     let _agent = spawn_logged(
         &binary("pantograph"),
@@ -1239,20 +1253,10 @@ connect = ["{ep}"]
         !out.status.success() && stderr.contains("no reply on panto/agent/robot-pc/launch"),
         "a launch with the observer's certificate: {stderr}"
     );
-    panto_e2e::wait_for(
-        "the router's log shows the denied launch",
-        Duration::from_secs(20),
-        || {
-            std::fs::read_to_string(dir.join("router-acl.log"))
-                .unwrap_or_default()
-                .lines()
-                .any(|l| {
-                    l.contains("CertCommonName(observer)")
-                        && l.contains(
-                            "unauthorized to Query (ingress) on panto/agent/robot-pc/launch",
-                        )
-                })
-        },
+    wait_denied(
+        &dir,
+        "observer",
+        "Query (ingress) on panto/agent/robot-pc/launch",
     );
     let supervisor = session_config(&dir, "certs", "supervisor");
     let nothing = json(&launch(&supervisor, &["--status"]));
