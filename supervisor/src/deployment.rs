@@ -161,8 +161,20 @@ pub fn launch(
         .iter()
         .map(|host| loaded.host_part(host))
         .collect::<Result<Vec<_>, _>>()?;
+    let mut started = Vec::new();
     for part in &parts {
-        agents.launch(part).map_err(|e| e.to_string())?;
+        match agents.launch(part) {
+            Ok(status) => started.push(status),
+            // Nothing is taken back: a host may have run this launch before (the same part is
+            // a no-op there), and stopping it is the user's call. They see what runs.
+            Err(e) if started.is_empty() => return Err(e.to_string()),
+            Err(e) => {
+                return Err(format!(
+                    "{e}\nlaunched before that (`launch --stop` stops them):\n{}",
+                    table(&started)
+                ))
+            }
+        }
     }
     let left = deadline.saturating_duration_since(Instant::now());
     let ready = robot.wait_ready(&Node::ALL, left);
@@ -193,9 +205,14 @@ pub fn stop(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, String
             Err(e) => errors.push(e.to_string()),
         }
     }
-    match errors.is_empty() {
-        true => Ok(statuses),
-        false => Err(errors.join("\n")),
+    match (errors.is_empty(), statuses.is_empty()) {
+        (true, _) => Ok(statuses),
+        (false, true) => Err(errors.join("\n")),
+        (false, false) => Err(format!(
+            "{}\nthe hosts that answered:\n{}",
+            errors.join("\n"),
+            table(&statuses)
+        )),
     }
 }
 
