@@ -48,6 +48,7 @@ impl NodeArgs {
             connect: self.connect.clone(),
             listen: self.listen.clone(),
             faults: self.inject_faults.clone(),
+            wait_for_router: false,
         }
     }
 }

@@ -20,6 +20,10 @@ pub struct BusOptions {
     pub listen: Vec<String>,
     /// Loss and reordering injected on every subscriber of this session (fault tests only).
     pub faults: Option<inject::Faults>,
+    /// Without a configuration file: wait at open for the endpoints to answer, however long,
+    /// and reconnect when they go away (a daemon that may start before its router, as
+    /// deploy/zenoh/client.json5 does for the nodes). A file says this itself.
+    pub wait_for_router: bool,
 }
 
 impl BusOptions {
@@ -61,6 +65,18 @@ impl BusOptions {
         }
         if self.mode.as_deref() == Some("router") {
             router_never_blocks(&mut config)?;
+        }
+        if self.wait_for_router && self.config_file.is_none() {
+            for (key, value) in [
+                ("connect/timeout_ms", "-1"),
+                ("connect/exit_on_failure", "false"),
+                (
+                    "connect/retry",
+                    "{ period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2 }",
+                ),
+            ] {
+                config.insert_json5(key, value).map_err(cfg_err(key))?;
+            }
         }
         if !self.connect.is_empty() {
             config
@@ -247,6 +263,15 @@ mod tests {
         };
         let qos = router.to_config().unwrap().get_json("qos/network").unwrap();
         assert!(qos.contains("\"drop\"") && qos.contains("egress"), "{qos}");
+        let daemon = BusOptions {
+            mode: Some("client".into()),
+            wait_for_router: true,
+            ..Default::default()
+        }
+        .to_config()
+        .unwrap();
+        assert_eq!(daemon.get_json("connect/timeout_ms").unwrap(), "-1");
+        assert_eq!(daemon.get_json("connect/exit_on_failure").unwrap(), "false");
     }
 
     /// The shipped router configurations carry the same rule as a router opened from flags.

@@ -56,6 +56,8 @@ pub struct AgentStatus {
     /// The launch's [`AgentLaunch::hash`]; empty when none was launched.
     pub hash: String,
     pub nodes: Vec<NodeRun>,
+    /// Requests to this agent whose payload did not decode, since it started.
+    pub bad_requests: u64,
 }
 
 /// One node under an agent.

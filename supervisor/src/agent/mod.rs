@@ -83,6 +83,8 @@ pub struct Agent {
     options: AgentOptions,
     launched: Option<Launched>,
     logs: Rings,
+    /// Requests whose payload did not decode (each also a rate-limited warning).
+    bad_requests: u64,
 }
 
 /// The agent's presence on the bus: its queryables and liveliness token.
@@ -97,6 +99,7 @@ impl Agent {
             options,
             launched: None,
             logs: Arc::default(),
+            bad_requests: 0,
         }
     }
 
@@ -149,6 +152,7 @@ impl Agent {
             robot,
             hash,
             nodes,
+            bad_requests: self.bad_requests,
         }
     }
 
@@ -173,11 +177,13 @@ impl Agent {
                     Some(Err(e)) => refused_logs(RequestError::request(e.to_string())),
                     None => refused_logs(RequestError::request("no logs request in the query")),
                 };
+                self.bad_requests = requests.bad_requests();
                 let _ = request.reply(&reply);
                 return;
             }
             None => Err(RequestError::request("unknown service")),
         };
+        self.bad_requests = requests.bad_requests();
         if let Err(e) = &outcome {
             tracing::warn!(host = %self.options.host, selector = %request.selector(), "refused: {e}");
         }

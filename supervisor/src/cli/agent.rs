@@ -1,5 +1,6 @@
 //! `pantograph agent --host NAME`: this host's agent for `pantograph launch` (see
-//! [`panto_supervisor::agent`]).
+//! [`panto_supervisor::agent`]). It waits for the router at start, and prints its ready line
+//! once a launch can reach it.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -46,7 +47,12 @@ pub fn run(args: Args) -> Result<()> {
         grace,
     };
     options.programs.check().map_err(|e| anyhow!(e))?;
-    let bus = panto_bus::Bus::open(&args.session.options()?).context("opening the session")?;
+    // A daemon: it may start before the router (machines boot in any order) and waits for it.
+    let session = panto_bus::BusOptions {
+        wait_for_router: true,
+        ..args.session.options()?
+    };
+    let bus = panto_bus::Bus::open(&session).context("opening the session")?;
     let mut agent = Agent::new(options.clone());
     let mut served = agent.declare(&bus)?;
     println!(

@@ -471,7 +471,26 @@ fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_sto
     let max = first["cases"][0]["max_um"].as_f64().unwrap();
     assert!(max <= 2.0, "task-dob launched by the agents: max {max} µm");
 
-    // restart = "on-failure": a SIGKILLed controller is started again by its agent.
+    // restart = "on-failure": a SIGKILLed controller is started again by its agent, which a
+    // follower of its log on C sees as it happens.
+    let follow_log = site.dir.join("logs-follow.log");
+    let follower = site.hosts.spawn(
+        &c,
+        &pg,
+        &[
+            "logs",
+            "--host",
+            "a",
+            "--node",
+            "controller",
+            "--follow",
+            "--connect",
+            &router_from_c(),
+        ],
+        &site.dir,
+        &[],
+        &follow_log,
+    );
     let status = ["launch", "--manifest", &path, "--status"];
     let controller = pid_of(&launched, "controller");
     let killed_at = Instant::now();
@@ -495,6 +514,18 @@ fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_sto
     assert_eq!(row["last_exit"], "signal: 9 (SIGKILL)", "{row}");
     assert_ne!(pid_of(&restarted, "controller"), controller);
     pids.push(pid_of(&restarted, "controller"));
+    let started = format!("[agent] started, pid {}", pid_of(&restarted, "controller"));
+    panto_e2e::wait_for(
+        "logs --follow prints the restart",
+        Duration::from_secs(10),
+        || {
+            std::fs::read_to_string(&follow_log).is_ok_and(|l| {
+                l.contains("[agent] ended (signal: 9 (SIGKILL)); restarting in 0.5 s")
+                    && l.contains(&started)
+            })
+        },
+    );
+    site.hosts.kill(follower);
     site.wait_all_alive(Duration::from_secs(30));
     let second = site.supervisor(&circle, t);
     let max = second["cases"][0]["max_um"].as_f64().unwrap();
@@ -1259,12 +1290,34 @@ connect = ["{ep}"]
         "Query (ingress) on panto/agent/robot-pc/launch",
     );
     let supervisor = session_config(&dir, "certs", "supervisor");
+    // From the supervisor, a launch that does not decode: refused with the reason, counted.
+    let bus = panto_bus::Bus::open(&panto_bus::BusOptions {
+        config_file: Some(supervisor.clone()),
+        connect: vec![ep.clone()],
+        ..Default::default()
+    })
+    .unwrap();
+    let key = panto_protocol::keys::agent("robot-pc", panto_protocol::keys::AgentService::Launch);
+    let replies = bus
+        .get_raw(&key, Some(vec![4, 0, 0xff, 0xff]), Duration::from_secs(10))
+        .unwrap();
+    let payload = replies
+        .first()
+        .and_then(|r| r.as_ref().ok())
+        .unwrap_or_else(|| panic!("a reply, not {replies:?}"));
+    let reply: panto_protocol::AgentReply = panto_protocol::decode(payload).unwrap();
+    assert!(
+        !reply.accepted && reply.reason.starts_with("request: "),
+        "{reply:?}"
+    );
+    drop(bus);
     let nothing = json(&launch(&supervisor, &["--status"]));
     assert_eq!(
         nothing["hosts"][0]["nodes"].as_array().map(Vec::len),
         Some(0),
-        "the refused launch started something: {nothing}"
+        "the refused launches started something: {nothing}"
     );
+    assert_eq!(nothing["hosts"][0]["bad_requests"], 1, "{nothing}");
 
     // The supervisor's: launched over TLS under the ACL, ready, then stopped.
     let launched = json(&launch(&supervisor, &[]));
