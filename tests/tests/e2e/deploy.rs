@@ -473,20 +473,21 @@ fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_sto
 
     // restart = "on-failure": a SIGKILLed controller is started again by its agent, which a
     // follower of its log on C sees as it happens.
+    let from_c = router_from_c();
+    let controller_log = [
+        "logs",
+        "--host",
+        "a",
+        "--node",
+        "controller",
+        "--connect",
+        &from_c,
+    ];
     let follow_log = site.dir.join("logs-follow.log");
     let follower = site.hosts.spawn(
         &c,
         &pg,
-        &[
-            "logs",
-            "--host",
-            "a",
-            "--node",
-            "controller",
-            "--follow",
-            "--connect",
-            &router_from_c(),
-        ],
+        &[&controller_log[..], &["--follow"]].concat(),
         &site.dir,
         &[],
         &follow_log,
@@ -535,21 +536,9 @@ fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_sto
     );
 
     // What the agent kept of the controller's life.
-    let out = site.hosts.run(
-        &c,
-        &pg,
-        &[
-            "logs",
-            "--host",
-            "a",
-            "--node",
-            "controller",
-            "--connect",
-            &router_from_c(),
-        ],
-        &site.dir,
-        Duration::from_secs(30),
-    );
+    let out = site
+        .hosts
+        .run(&c, &pg, &controller_log, &site.dir, Duration::from_secs(30));
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success()
