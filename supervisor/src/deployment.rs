@@ -14,7 +14,7 @@ use panto_protocol::{
 
 use crate::agent::short;
 use crate::client::Client;
-use crate::manifest::{Loaded, ROUTER};
+use crate::manifest::Loaded;
 
 /// Why an agent's answer is missing or negative.
 #[derive(Debug, thiserror::Error)]
@@ -125,18 +125,6 @@ impl Agents {
     }
 }
 
-/// The hosts of a manifest that run nodes an agent starts (zenohd is not one: it runs as its
-/// own service), in the manifest's order.
-pub fn agent_hosts(loaded: &Loaded) -> Vec<String> {
-    loaded
-        .manifest
-        .hosts
-        .iter()
-        .filter(|(_, h)| h.nodes.iter().any(|n| n != ROUTER))
-        .map(|(name, _)| name.clone())
-        .collect()
-}
-
 /// The host whose nodes include `node`.
 fn host_of(loaded: &Loaded, node: Node) -> Option<String> {
     loaded
@@ -157,10 +145,7 @@ pub fn launch(
     within: Duration,
 ) -> Result<Vec<AgentStatus>, String> {
     let deadline = Instant::now() + within;
-    let parts = agent_hosts(loaded)
-        .iter()
-        .map(|host| loaded.host_part(host))
-        .collect::<Result<Vec<_>, _>>()?;
+    let parts = loaded.host_parts()?;
     let mut started = Vec::new();
     for part in &parts {
         match agents.launch(part) {
@@ -199,7 +184,7 @@ pub fn stop(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, String
         }
     }
     let mut statuses = Vec::new();
-    for host in agent_hosts(loaded) {
+    for host in loaded.agent_hosts() {
         match agents.stop(&host, &[]) {
             Ok(s) => statuses.push(s),
             Err(e) => errors.push(e.to_string()),
@@ -218,7 +203,8 @@ pub fn stop(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, String
 
 /// Every agent's status, in the manifest's order.
 pub fn status(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, String> {
-    agent_hosts(loaded)
+    loaded
+        .agent_hosts()
         .iter()
         .map(|host| agents.status(host).map_err(|e| e.to_string()))
         .collect()

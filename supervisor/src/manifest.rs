@@ -6,7 +6,7 @@
 //! certificates) resolve there too. In a `zenoh` path, `{node}` is replaced by the node's name,
 //! so that each node can have its own certificate.
 //!
-//! For the host agents (`pantograph launch`), [`Loaded::host_part`] cuts out one host's part
+//! For the host agents (`pantograph launch`), [`Loaded::host_parts`] cuts out each host's part
 //! with the configuration files it names, and [`Loaded::from_part`] is the agent's side: the
 //! same part checked and written into the agent's folder for that launch, whose
 //! [`Loaded::part_launches`] are the very processes `up --manifest --host` would start.
@@ -399,16 +399,35 @@ impl Loaded {
         launches
     }
 
-    /// `host`'s part for its agent: a manifest of that host alone, every file it names
-    /// carried along under a fixed relative path, hashed. zenohd is left out (an agent reaches
-    /// `launch` through the router, which runs as its own service); the other checks are the
-    /// manifest's own.
-    pub fn host_part(&self, host: &str) -> Result<AgentLaunch, String> {
-        let h = self.host(host)?;
+    /// The hosts that run nodes an agent starts (zenohd is not one: it runs as its own
+    /// service), in the manifest's order.
+    pub fn agent_hosts(&self) -> Vec<String> {
+        self.manifest
+            .hosts
+            .iter()
+            .filter(|(_, h)| h.nodes.iter().any(|n| n != ROUTER))
+            .map(|(name, _)| name.clone())
+            .collect()
+    }
+
+    /// Every [`Loaded::agent_hosts`] host's part for its agent, once the manifest has no
+    /// problem: each a manifest of that host alone, every file it names carried along under
+    /// a fixed relative path, hashed. zenohd is left out (an agent reaches `launch` through
+    /// the router, which runs as its own service).
+    pub fn host_parts(&self) -> Result<Vec<AgentLaunch>, String> {
         let problems = self.problems();
         if !problems.is_empty() {
             return Err(problems.join("\n"));
         }
+        self.agent_hosts()
+            .iter()
+            .map(|host| self.host_part(host))
+            .collect()
+    }
+
+    /// One host's part (see [`Loaded::host_parts`], which checks the manifest first).
+    fn host_part(&self, host: &str) -> Result<AgentLaunch, String> {
+        let h = self.host(host)?;
         let m = &self.manifest;
         let read = |path: &Path| {
             std::fs::read_to_string(self.resolve(path))
@@ -464,12 +483,12 @@ impl Loaded {
         })
     }
 
-    /// The agent's side of [`Loaded::host_part`]: checks that the part is for `host`, that
+    /// The agent's side of [`Loaded::host_parts`]: checks that the part is for `host`, that
     /// its hash is its content's, that its files stay inside their folder and that the
-    /// manifest it carries has no problem, then writes the files into `dir` (the folder of
-    /// this launch) and returns the part with its paths there. Each error is one line naming
-    /// the field.
-    pub fn from_part(part: &AgentLaunch, host: &str, dir: &Path) -> Result<Loaded, String> {
+    /// manifest it carries has no problem, then writes the files into the folder of this
+    /// launch, `<state_dir>/<robot>-<hash, 12 digits>`, and returns the part with its paths
+    /// there. Each error is one line naming the field.
+    pub fn from_part(part: &AgentLaunch, host: &str, state_dir: &Path) -> Result<Loaded, String> {
         if part.host != host {
             return Err(format!(
                 "host: the part is for host {:?}; this agent runs host {host:?}",
@@ -502,7 +521,15 @@ impl Loaded {
                 ));
             }
         }
-        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        // The robot id names the folder: a single key chunk, so a plain folder name.
+        panto_protocol::keys::validate_robot_id(&manifest.robot)
+            .map_err(|e| format!("robot: {e}"))?;
+        let dir = state_dir.join(format!(
+            "{}-{}",
+            manifest.robot,
+            hash.get(..12).unwrap_or(&hash)
+        ));
+        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         for file in &part.files {
             let path = dir.join(&file.path);
             if let Some(parent) = path.parent() {
@@ -511,10 +538,7 @@ impl Loaded {
             }
             std::fs::write(&path, &file.text).map_err(|e| format!("{}: {e}", path.display()))?;
         }
-        let loaded = Loaded {
-            manifest,
-            dir: dir.to_path_buf(),
-        };
+        let loaded = Loaded { manifest, dir };
         let mut problems = loaded.common_problems();
         if let Some(h) = loaded.manifest.hosts.get(host) {
             problems.extend(loaded.host_problems(host, h));
@@ -739,6 +763,12 @@ listen = ["pigeon/x:1"]
         );
     }
 
+    /// The part of `host` among the manifest's parts.
+    fn part_of(loaded: &Loaded, host: &str) -> AgentLaunch {
+        let parts = loaded.host_parts().unwrap();
+        parts.into_iter().find(|p| p.host == host).unwrap()
+    }
+
     /// GOOD with a robot configuration and a restart policy, in a folder of its own.
     fn with_files(tag: &str) -> Loaded {
         let dir = scratch(tag);
@@ -755,7 +785,8 @@ listen = ["pigeon/x:1"]
     fn a_host_part_carries_its_files_and_the_agent_starts_what_up_would() {
         let loaded = with_files("part");
         assert_eq!(loaded.problems(), Vec::<String>::new());
-        let part = loaded.host_part("a").unwrap();
+        assert_eq!(loaded.agent_hosts(), ["a", "b"], "c runs no node");
+        let part = part_of(&loaded, "a");
         assert_eq!(part.host, "a");
         assert_eq!(part.hash, part_hash(&part.manifest, &part.files));
         assert_eq!(part.hash.len(), 64);
@@ -771,8 +802,10 @@ listen = ["pigeon/x:1"]
         assert!(!part.manifest.contains("zenohd"), "{}", part.manifest);
         assert!(!part.manifest.contains("hosts.b"), "{}", part.manifest);
 
-        let there = scratch("part-agent");
-        let received = Loaded::from_part(&part, "a", &there).unwrap();
+        let state = scratch("part-agent");
+        let received = Loaded::from_part(&part, "a", &state).unwrap();
+        let there = state.join(format!("r0-{}", &part.hash[..12]));
+        assert_eq!(received.dir, there);
         let launches = received.part_launches("a").unwrap();
         let here: Vec<Launch> = loaded
             .launches("a")
@@ -810,14 +843,14 @@ listen = ["pigeon/x:1"]
         let written = std::fs::read_to_string(there.join("robot.toml")).unwrap();
         assert_eq!(written, part.files[0].text);
         // The same content gives the same hash: what runs is pinned by it.
-        assert_eq!(loaded.host_part("a").unwrap().hash, part.hash);
-        assert_ne!(loaded.host_part("b").unwrap().hash, part.hash);
+        assert_eq!(part_of(&loaded, "a").hash, part.hash);
+        assert_ne!(part_of(&loaded, "b").hash, part.hash);
     }
 
     #[test]
     fn an_agent_refuses_another_hosts_part_a_wrong_hash_and_paths_outside_its_folder() {
         let loaded = with_files("refuse");
-        let part = loaded.host_part("a").unwrap();
+        let part = part_of(&loaded, "a");
         let there = scratch("refuse-agent");
         let err = Loaded::from_part(&part, "b", &there).unwrap_err();
         assert!(err.starts_with("host: the part is for host \"a\""), "{err}");

@@ -5,7 +5,7 @@
 //! from [`panto_protocol::keys::agent`]) from one thread, which also starts every node (a
 //! node's `--exit-with-parent` ties it to that thread), reaps them and starts again the ones
 //! whose policy says so ([`slot::Slot`], sans-I/O). A launch carries the host's part of the
-//! manifest and the files it names ([`crate::manifest::Loaded::host_part`]); the agent writes
+//! manifest and the files it names ([`crate::manifest::Loaded::host_parts`]); the agent writes
 //! them into a folder of that launch under its state folder and runs the nodes with the very
 //! arguments `up --manifest --host` would give them, in its working folder, where the
 //! certificates that the Zenoh configurations name are. Each node's output is kept in a ring
@@ -83,8 +83,6 @@ pub struct Agent {
     options: AgentOptions,
     launched: Option<Launched>,
     logs: Rings,
-    /// Requests whose payload did not decode (each also a rate-limited warning).
-    bad_requests: u64,
 }
 
 /// The agent's presence on the bus: its queryables and liveliness token.
@@ -99,7 +97,6 @@ impl Agent {
             options,
             launched: None,
             logs: Arc::default(),
-            bad_requests: 0,
         }
     }
 
@@ -137,8 +134,8 @@ impl Agent {
         let _ = self.stop(&[]);
     }
 
-    /// What runs now.
-    pub fn status(&self) -> AgentStatus {
+    /// What runs now; `bad_requests` is what [`Requests::bad_requests`] counted.
+    pub fn status(&self, bad_requests: u64) -> AgentStatus {
         let (robot, hash, nodes) = match &self.launched {
             Some(l) => (
                 l.robot.clone(),
@@ -152,7 +149,7 @@ impl Agent {
             robot,
             hash,
             nodes,
-            bad_requests: self.bad_requests,
+            bad_requests,
         }
     }
 
@@ -177,13 +174,11 @@ impl Agent {
                     Some(Err(e)) => refused_logs(RequestError::request(e.to_string())),
                     None => refused_logs(RequestError::request("no logs request in the query")),
                 };
-                self.bad_requests = requests.bad_requests();
                 let _ = request.reply(&reply);
                 return;
             }
             None => Err(RequestError::request("unknown service")),
         };
-        self.bad_requests = requests.bad_requests();
         if let Err(e) = &outcome {
             tracing::warn!(host = %self.options.host, selector = %request.selector(), "refused: {e}");
         }
@@ -195,7 +190,7 @@ impl Agent {
             header,
             accepted,
             reason,
-            status: self.status(),
+            status: self.status(requests.bad_requests()),
         };
         let _ = request.reply(&reply);
     }
@@ -225,21 +220,16 @@ impl Agent {
                 ));
             }
         }
-        let robot = toml_robot(&part.manifest);
-        let dir = self
-            .options
-            .state_dir
-            .join(format!("{robot}-{}", short(&part.hash)));
-        let loaded =
-            Loaded::from_part(part, &host, &dir).map_err(|e| RequestError::new("launch", e))?;
+        let loaded = Loaded::from_part(part, &host, &self.options.state_dir)
+            .map_err(|e| RequestError::new("launch", e))?;
         let launches = loaded
             .part_launches(&host)
             .map_err(|e| RequestError::new("launch", e))?;
         tracing::info!(host = %host, hash = %short(&part.hash), "launching {} node(s) of robot {}", launches.len(), loaded.manifest.robot);
         self.launched = Some(Launched {
             robot: loaded.manifest.robot.clone(),
+            dir: loaded.dir.clone(),
             hash: part.hash.clone(),
-            dir,
             nodes: launches
                 .into_iter()
                 .map(|(launch, policy)| Managed {
@@ -289,9 +279,7 @@ impl Agent {
                         tracing::warn!(node = %m.launch.node, "did not stop within {grace:?}: killed");
                     }
                 }
-                if m.slot.state() != RunState::Exited && m.slot.state() != RunState::GaveUp {
-                    m.slot.stopped();
-                }
+                m.slot.stopped();
                 note(&self.logs, &m.launch.node, "[agent] stopped on request");
             }
         }
@@ -513,14 +501,4 @@ fn refused_logs(e: RequestError) -> LogsReply {
 /// The first 12 hex digits of a hash, as tables show it.
 pub fn short(hash: &str) -> &str {
     hash.get(..12).unwrap_or(hash)
-}
-
-/// The robot a part names (for its folder's name); "robot" when it does not parse, which
-/// [`Loaded::from_part`] then refuses with the reason.
-fn toml_robot(manifest: &str) -> String {
-    toml::from_str::<toml::Table>(manifest)
-        .ok()
-        .and_then(|t| t.get("robot")?.as_str().map(str::to_string))
-        .filter(|r| keys::validate_robot_id(r).is_ok())
-        .unwrap_or_else(|| "robot".to_string())
 }

@@ -107,9 +107,12 @@ impl Slot {
         Duration::from_secs_f64(s.clamp(0.0, Policy::MAX_BACKOFF_S))
     }
 
-    /// Stopped on request (its process is gone).
+    /// Stopped on request (its process is gone). A node that had already ended for good
+    /// keeps saying how ([`RunState::Exited`], [`RunState::GaveUp`]).
     pub fn stopped(&mut self) {
-        self.state = RunState::Stopped;
+        if !matches!(self.state, RunState::Exited | RunState::GaveUp) {
+            self.state = RunState::Stopped;
+        }
         self.pid = None;
         self.due = None;
     }
@@ -190,6 +193,9 @@ mod tests {
         let mut slot = Slot::new("observer", Policy::default());
         slot.started(7, t0);
         slot.ended(killed(), ms(t0, 500));
+        assert_eq!(slot.state(), RunState::Exited);
+        // A stop afterwards does not hide how it ended.
+        slot.stopped();
         assert_eq!(slot.state(), RunState::Exited);
         assert!(!slot.is_due(ms(t0, 3_600_000)));
         assert_eq!(slot.wake_at(), None);
