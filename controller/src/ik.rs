@@ -7,7 +7,7 @@
 //! equivalent joint position q_x, in which the kinematic error cancels (eq. 18).
 
 use nalgebra::Vector2;
-use panto_model::kinematics::{forward, inverse, KinematicsError, Pose};
+use panto_model::kinematics::{forward, inverse, CarriedPose, KinematicsError, Pose};
 use panto_model::Links;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,6 +19,8 @@ pub struct IkIntegrator {
     /// The loop closed at `q`, once asked for: the controller's pose this step is the next
     /// update's starting point.
     pose: Option<Pose>,
+    /// Closes the loop at each update's `q` from the last one's unit vectors.
+    carried: CarriedPose,
 }
 
 impl IkIntegrator {
@@ -35,6 +37,7 @@ impl IkIntegrator {
             q,
             x_prev: x0,
             pose: None,
+            carried: CarriedPose::default(),
         })
     }
 
@@ -56,12 +59,13 @@ impl IkIntegrator {
         Ok(q)
     }
 
-    /// The loop closed at [`Self::joints`] (nominal links), computed once per update.
+    /// The loop closed at [`Self::joints`] (nominal links), computed once per update by a
+    /// [`CarriedPose`] (equal to `forward` to rounding).
     pub fn pose(&mut self) -> Result<Pose, KinematicsError> {
         if let Some(pose) = self.pose {
             return Ok(pose);
         }
-        let pose = forward(&self.links, self.q)?;
+        let pose = self.carried.at(&self.links, self.q)?;
         self.pose = Some(pose);
         Ok(pose)
     }
@@ -106,14 +110,32 @@ mod tests {
     fn pose_is_the_loop_closed_at_the_current_joints() {
         let links = Links::PAPER;
         let mut ik = IkIntegrator::new(links, 0.3, Vector2::new(0.015, 0.065)).unwrap();
-        for k in 0..5 {
-            let x = Vector2::new(0.015 + 1e-6 * f64::from(k), 0.065);
+        let mut worst = [0.0f64; 2];
+        for k in 0..1_000 {
+            let t = f64::from(k) * 1e-4;
+            let x = Vector2::new(
+                0.015 + 50e-6 * (30.0 * t).cos(),
+                0.065 + 50e-6 * (30.0 * t).sin(),
+            );
             let q = ik.update(x).unwrap();
             let expect = forward(&links, q).unwrap();
-            assert_eq!(ik.pose().unwrap(), expect);
+            let pose = ik.pose().unwrap();
             // Asked twice, the same (cached) pose.
-            assert_eq!(ik.pose().unwrap(), expect);
+            assert_eq!(ik.pose().unwrap(), pose);
+            assert_eq!(pose.q, q);
+            let units = [
+                (pose.e_q1 - expect.e_q1).amax(),
+                (pose.e_q4 - expect.e_q4).amax(),
+                (pose.e_theta2 - expect.e_theta2).amax(),
+                (pose.e_theta3 - expect.e_theta3).amax(),
+            ];
+            worst[0] = units.into_iter().fold(worst[0], f64::max);
+            worst[1] = worst[1].max((pose.position_m - expect.position_m).amax());
         }
+        // What the carried unit vectors gather between two fresh starts (about 2e-15 here, a
+        // random walk of a rounding per update) stays within a few dozen units in the last place.
+        // CarriedPose's own test checks the fresh starts.
+        assert!(worst[0] < 5e-15 && worst[1] < 2e-16, "{worst:?}");
     }
 
     #[test]

@@ -31,7 +31,7 @@ pub mod trajectory;
 use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::Dynamics;
 use panto_model::filter::PseudoDerivative;
-use panto_model::kinematics::{forward, KinematicsError, Pose};
+use panto_model::kinematics::{forward, CarriedPose, KinematicsError, Pose};
 use panto_model::{Config, ControlParams, RobotParams, SensorParams};
 use panto_observer::{encoder_angles, psd_position};
 pub use panto_protocol::Measurement;
@@ -136,6 +136,8 @@ pub struct Controller {
     mode: Mode,
     active: Option<Active>,
     measured_ik: Option<IkIntegrator>,
+    /// The loop closed at the encoder angles (joint measurement), from the last step's.
+    encoder_pose: CarriedPose,
     encoder_velocity: PseudoDerivative,
     psd_joint_velocity: PseudoDerivative,
     psd_velocity: PseudoDerivative,
@@ -177,6 +179,7 @@ impl Controller {
             mode,
             active: None,
             measured_ik: None,
+            encoder_pose: CarriedPose::default(),
             encoder_velocity: velocity(),
             psd_joint_velocity: velocity(),
             psd_velocity: velocity(),
@@ -432,7 +435,7 @@ impl Controller {
         let (kp, kv) = (self.control.kp_per_s2, self.control.kv_per_s);
         let pose = match m.pose {
             Some(pose) => pose,
-            None => forward(&links, m.q)?,
+            None => self.encoder_pose.at(&links, m.q)?,
         };
         let w = self.dob_weight;
         let torque = match (self.mode.measurement, self.mode.dob) {

@@ -109,16 +109,18 @@ impl Dynamics {
         Ok(self.evaluate_at(&pose, qd))
     }
 
-    /// Friction as [`friction`] (by the inverse of the smoothing rate: equal to rounding).
+    /// Friction as [`friction`], equal to rounding: by the inverse of the smoothing rate, and
+    /// both joints' tanh at once ([`tanh_pair`]).
     #[inline]
     pub fn friction(&self, qd: Vector2<f64>) -> Vector2<f64> {
         let r = &self.robot;
         let n = r.gear_ratio;
-        qd.map(|w| {
-            let motor = n * w;
-            n * (r.coulomb_friction_nm * tanh(motor * self.inv_friction_smoothing)
-                + r.viscous_friction_nm_s_per_rad * motor)
-        })
+        let motor = [n * qd[0], n * qd[1]];
+        let smooth = tanh_pair(motor.map(|m| m * self.inv_friction_smoothing));
+        Vector2::new(
+            n * (r.coulomb_friction_nm * smooth[0] + r.viscous_friction_nm_s_per_rad * motor[0]),
+            n * (r.coulomb_friction_nm * smooth[1] + r.viscous_friction_nm_s_per_rad * motor[1]),
+        )
     }
 
     /// As [`evaluate_at`].
@@ -279,6 +281,55 @@ fn tanh(x: f64) -> f64 {
         (1.0 - t) / (1.0 + t)
     };
     magnitude.copysign(x)
+}
+
+/// [`tanh`] of two arguments, with e^(−2|x|) from a polynomial instead of `exp`: the same
+/// operations on both lanes, which the compiler packs two to a register, and no call. The
+/// truth's sub-steps take it four times each.
+///
+/// e^y for y = −2|x| ∈ [−40, 0]: y = k ln 2 + r with k the nearest integer to y/ln 2 (so that
+/// |r| ≤ ½ ln 2), ln 2 in two parts (Cody and Waite: k·LN2_HI is exact), e^r by its Taylor
+/// series to r¹³ (the rest is under 5e-18 of it), times 2^k built from its exponent bits.
+/// Beyond |x| = 20 the argument is held at 20, where the quotient is 1 as in [`tanh`].
+#[inline(never)]
+fn tanh_pair(x: [f64; 2]) -> [f64; 2] {
+    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // Added and taken away again, rounds y/ln 2 to the nearest integer, which it leaves in the
+    // low bits of the sum.
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    // Vector2 arithmetic on both lanes at once, which the compiler packs.
+    let x = Vector2::from(x);
+    // Held at 20, NaN kept (a comparison with NaN is false).
+    let y = -2.0 * x.map(|x| if x.abs() > 20.0 { 20.0 } else { x.abs() });
+    let shifted = y * std::f64::consts::LOG2_E + Vector2::repeat(SHIFT);
+    let k = shifted - Vector2::repeat(SHIFT);
+    let r = (y - k * LN2_HI) - k * LN2_LO;
+    let mut p = [1.0 / 6_227_020_800.0; 2];
+    for c in [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = [p[0] * r[0] + c, p[1] * r[1] + c];
+    }
+    let p = Vector2::from(p);
+    // 2^k: k + 1023 in the exponent field; k ≥ −58 here, a normal number.
+    let scale = shifted.map(|s| f64::from_bits(s.to_bits().wrapping_add(1023) << 52));
+    let t = p.component_mul(&scale);
+    let ones = Vector2::repeat(1.0);
+    let m = (ones - t).component_div(&(ones + t));
+    [m[0].copysign(x[0]), m[1].copysign(x[1])]
 }
 
 /// Kinetic energy ½ q̇ᵀ M q̇ (J).
@@ -520,6 +571,51 @@ mod tests {
         assert_eq!(tanh(1e300), 1.0);
         assert_eq!(tanh(-f64::INFINITY), -1.0);
         assert!(tanh(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn paired_tanh_matches_the_standard_library() {
+        for i in -4000..=4000 {
+            let x = f64::from(i) * 6e-3 + 1.3e-4;
+            let [a, b] = tanh_pair([x, -0.37 * x]);
+            assert!(
+                (a - x.tanh()).abs() < 4.5e-16,
+                "tanh({x}): {}",
+                a - x.tanh()
+            );
+            let y = -0.37 * x;
+            assert!(
+                (b - y.tanh()).abs() < 4.5e-16,
+                "tanh({y}): {}",
+                b - y.tanh()
+            );
+            assert!(
+                (a - tanh(x)).abs() <= 2.0 * f64::EPSILON,
+                "tanh({x}) by exp"
+            );
+        }
+        assert_eq!(tanh_pair([0.0, -0.0]), [0.0, -0.0]);
+        assert_eq!(tanh_pair([1e300, -f64::INFINITY]), [1.0, -1.0]);
+        assert_eq!(tanh_pair([20.0, 19.9]), [tanh(20.0), tanh(19.9)]);
+        let [nan, one] = tanh_pair([f64::NAN, 40.0]);
+        assert!(nan.is_nan());
+        assert_eq!(one, 1.0);
+    }
+
+    #[test]
+    fn friction_of_the_model_is_the_free_function_to_rounding() {
+        let mut r = nominal();
+        r.coulomb_friction_nm = 1e-4;
+        r.viscous_friction_nm_s_per_rad = 1e-7;
+        let model = Dynamics::new(&r);
+        for i in -300..=300 {
+            let qd = Vector2::new(f64::from(i) * 1e-3, f64::from(i) * -2.9e-4);
+            let (a, b) = (model.friction(qd), friction(&r, qd));
+            assert!(
+                (a - b).amax() <= 4.0 * f64::EPSILON * b.amax(),
+                "{qd}: {a} vs {b}"
+            );
+        }
     }
 
     #[test]

@@ -31,6 +31,39 @@ pub fn rotate_unit(e_t: Vector2<f64>, delta: f64) -> Vector2<f64> {
     Vector2::new(e_t[0] * c - e_t[1] * s, e_t[1] * c + e_t[0] * s)
 }
 
+/// A loop that carries e(q1), e(q4) from step to step by [`rotate_unit`] recomputes them from
+/// `sin_cos` this often (the plant's sample, [`CarriedPose`]): each rotation adds a rounding
+/// error, and starting afresh bounds what they gather far below 1e-14.
+pub const RESYNC_STEPS: u64 = 256;
+
+/// [`forward`] for joint angles that move a little from one call to the next (a sensor read
+/// each period, an integrator's state): the unit vectors of the last pose rotated by the change
+/// instead of `sin_cos`, every [`RESYNC_STEPS`]th call from `sin_cos` again. Equal to `forward`
+/// to rounding; any change of angle is allowed (a large one takes `sin_cos` in the rotation).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CarriedPose {
+    last: Option<Pose>,
+    calls: u64,
+}
+
+impl CarriedPose {
+    /// The loop closed at `q` on the paper's branch.
+    #[inline]
+    pub fn at(&mut self, links: &Links, q: Vector2<f64>) -> Result<Pose, KinematicsError> {
+        self.calls += 1;
+        let pose = match self.last {
+            Some(last) if self.calls % RESYNC_STEPS != 0 && q.iter().all(|v| v.is_finite()) => {
+                let e_q1 = rotate_unit(last.e_q1, q[0] - last.q[0]);
+                let e_q4 = rotate_unit(last.e_q4, q[1] - last.q[1]);
+                close_loop(links, q, e_q1, e_q4, FkBranch::Left)
+            }
+            _ => forward(links, q),
+        };
+        self.last = pose.as_ref().ok().copied();
+        pose
+    }
+}
+
 /// Why a kinematic computation has no answer.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum KinematicsError {
@@ -211,35 +244,88 @@ pub fn inverse_branch(
     p: Vector2<f64>,
     branch: IkBranch,
 ) -> Result<Vector2<f64>, KinematicsError> {
-    if !(p[0].is_finite() && p[1].is_finite()) {
-        return Err(KinematicsError::NonFinite);
-    }
-    let (x, y) = (p[0], p[1]);
-    let (l1, l2, l3, l4) = (links.l1_m, links.l2_m, links.l3_m, links.l4_m);
-    let r1 = (x * x + y * y).sqrt();
-    let r4 = ((x - links.l0_m).powi(2) + y * y).sqrt();
-    let unreachable = |leg| KinematicsError::Unreachable { x, y, leg };
-    if r1 < 1e-12 {
-        return Err(unreachable("leg 1"));
-    }
-    if r4 < 1e-12 {
-        return Err(unreachable("leg 4"));
-    }
-    let c1 = (l1 * l1 + r1 * r1 - l2 * l2) / (2.0 * l1 * r1);
-    let c4 = (l4 * l4 + r4 * r4 - l3 * l3) / (2.0 * l4 * r4);
-    if !(-1.0..=1.0).contains(&c1) {
-        return Err(unreachable("leg 1"));
-    }
-    if !(-1.0..=1.0).contains(&c4) {
-        return Err(unreachable("leg 4"));
-    }
+    let legs = Legs::reaching(links, p)?;
     let sign = match branch {
         IkBranch::ElbowsOut => 1.0,
         IkBranch::ElbowsIn => -1.0,
     };
-    let q1 = y.atan2(x) + sign * c1.acos();
-    let q4 = y.atan2(x - links.l0_m) - sign * c4.acos();
+    let q1 = legs.to_p1[1].atan2(legs.to_p1[0]) + sign * legs.cos1.acos();
+    let q4 = legs.to_p4[1].atan2(legs.to_p4[0]) - sign * legs.cos4.acos();
     Ok(Vector2::new(q1, q4))
+}
+
+/// The closed loop at end-effector position `p` on the paper's branches (elbows out, which
+/// [`forward`] closes again at the same P): [`inverse`] then [`forward`] without their acos
+/// and `sin_cos`. Each elbow's unit vector is the direction to P turned by the leg's angle,
+/// whose cosine the triangle gives and whose sine is its root; q from those unit vectors
+/// (atan2, in (−π, π]). Equal to rounding to `forward(inverse(p))`, P itself exactly.
+#[inline]
+pub fn inverse_pose(links: &Links, p: Vector2<f64>) -> Result<Pose, KinematicsError> {
+    let legs = Legs::reaching(links, p)?;
+    let u1 = legs.to_p1 / legs.r1;
+    let u4 = legs.to_p4 / legs.r4;
+    let sin1 = ((1.0 - legs.cos1) * (1.0 + legs.cos1)).sqrt();
+    let sin4 = ((1.0 - legs.cos4) * (1.0 + legs.cos4)).sqrt();
+    // Elbows out: leg 1 turned counter-clockwise from its direction to P, leg 4 clockwise.
+    let e_q1 = legs.cos1 * u1 + sin1 * perp(&u1);
+    let e_q4 = legs.cos4 * u4 - sin4 * perp(&u4);
+    Ok(Pose {
+        q: Vector2::new(e_q1[1].atan2(e_q1[0]), e_q4[1].atan2(e_q4[0])),
+        position_m: p,
+        e_q1,
+        e_q4,
+        e_theta2: (p - links.l1_m * e_q1) / links.l2_m,
+        e_theta3: (legs.to_p4 - links.l4_m * e_q4) / links.l3_m,
+    })
+}
+
+/// Each leg's triangle (base, elbow, P) for a point P: the vectors and distances from A1 and A4
+/// to P and the cosine of the angle at each base between the proximal link and the line to P.
+struct Legs {
+    to_p1: Vector2<f64>,
+    to_p4: Vector2<f64>,
+    r1: f64,
+    r4: f64,
+    cos1: f64,
+    cos4: f64,
+}
+
+impl Legs {
+    /// An error when P is not finite, on a base, or out of a leg's reach.
+    #[inline]
+    fn reaching(links: &Links, p: Vector2<f64>) -> Result<Legs, KinematicsError> {
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            return Err(KinematicsError::NonFinite);
+        }
+        let (x, y) = (p[0], p[1]);
+        let (l1, l2, l3, l4) = (links.l1_m, links.l2_m, links.l3_m, links.l4_m);
+        let to_p4 = Vector2::new(x - links.l0_m, y);
+        let r1 = (x * x + y * y).sqrt();
+        let r4 = (to_p4[0].powi(2) + y * y).sqrt();
+        let unreachable = |leg| KinematicsError::Unreachable { x, y, leg };
+        if r1 < 1e-12 {
+            return Err(unreachable("leg 1"));
+        }
+        if r4 < 1e-12 {
+            return Err(unreachable("leg 4"));
+        }
+        let cos1 = (l1 * l1 + r1 * r1 - l2 * l2) / (2.0 * l1 * r1);
+        let cos4 = (l4 * l4 + r4 * r4 - l3 * l3) / (2.0 * l4 * r4);
+        if !(-1.0..=1.0).contains(&cos1) {
+            return Err(unreachable("leg 1"));
+        }
+        if !(-1.0..=1.0).contains(&cos4) {
+            return Err(unreachable("leg 4"));
+        }
+        Ok(Legs {
+            to_p1: p,
+            to_p4,
+            r1,
+            r4,
+            cos1,
+            cos4,
+        })
+    }
 }
 
 /// Condition number σmax/σmin of a 2×2 matrix (∞ when singular).
@@ -484,6 +570,41 @@ mod tests {
     }
 
     #[test]
+    fn carried_pose_is_forward_to_rounding_and_starts_afresh() {
+        let mut carried = CarriedPose::default();
+        let q0 = inverse(&L, Vector2::from(PC)).unwrap();
+        let mut worst = 0.0f64;
+        for call in 1..=3 * RESYNC_STEPS {
+            let t = call as f64 * 1e-4;
+            let q = q0 + Vector2::new(0.01 * (7.0 * t).sin(), -0.02 * (5.0 * t).sin());
+            let pose = carried.at(&L, q).unwrap();
+            let expect = forward(&L, q).unwrap();
+            if call == 1 || call % RESYNC_STEPS == 0 {
+                assert_eq!(pose, expect, "call {call} closes the loop from sin_cos");
+            }
+            assert_eq!(pose.q, q);
+            for (a, b) in [
+                (pose.e_q1, expect.e_q1),
+                (pose.e_q4, expect.e_q4),
+                (pose.e_theta2, expect.e_theta2),
+                (pose.e_theta3, expect.e_theta3),
+            ] {
+                worst = worst.max((a - b).amax());
+            }
+        }
+        assert!(worst < 5e-15, "{worst:e}");
+        // A jump is a rotation by sin_cos; a non-finite angle is refused as by forward.
+        let far = q0 + Vector2::new(0.05, -0.04);
+        let jumped = carried.at(&L, far).unwrap();
+        assert!((jumped.e_q1 - e(far[0])).amax() < 1e-15);
+        assert_eq!(
+            carried.at(&L, Vector2::new(f64::NAN, 1.0)),
+            Err(KinematicsError::NonFinite)
+        );
+        assert!(carried.at(&L, q0).is_ok());
+    }
+
+    #[test]
     fn branches_differ() {
         let q = Vector2::new(1.9, 1.2);
         let left = forward_branch(&L, q, FkBranch::Left).unwrap();
@@ -514,6 +635,23 @@ mod tests {
             prop_assert!((pose.position_m - p).norm() < 1e-12);
             let q2 = inverse(&L, pose.position_m).unwrap();
             prop_assert!((q2 - q).norm() < 1e-9);
+        }
+
+        #[test]
+        fn inverse_pose_is_forward_of_inverse_to_rounding(p in workspace_point()) {
+            let expect = forward(&L, inverse(&L, p).unwrap()).unwrap();
+            let pose = inverse_pose(&L, p).unwrap();
+            prop_assert_eq!(pose.position_m, p);
+            prop_assert!((pose.position_m - expect.position_m).amax() < 1e-16);
+            prop_assert!((pose.q - expect.q).amax() < 1e-14, "{} vs {}", pose.q, expect.q);
+            for (a, b) in [
+                (pose.e_q1, expect.e_q1),
+                (pose.e_q4, expect.e_q4),
+                (pose.e_theta2, expect.e_theta2),
+                (pose.e_theta3, expect.e_theta3),
+            ] {
+                prop_assert!((a - b).amax() < 1e-14, "{} vs {}", a, b);
+            }
         }
 
         #[test]

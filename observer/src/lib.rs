@@ -19,7 +19,7 @@ pub mod node;
 use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::{self, Dynamics};
 use panto_model::filter::PseudoDerivative;
-use panto_model::kinematics::{forward, inverse};
+use panto_model::kinematics::{inverse_pose, CarriedPose};
 use panto_model::{Config, ControlParams, RobotParams, SensorParams};
 use panto_protocol::{Estimate, Header, Sensors};
 
@@ -94,6 +94,8 @@ pub struct Observer {
     sensor: SensorParams,
     joint_velocity: PseudoDerivative,
     task_velocity: PseudoDerivative,
+    /// The loop closed at the encoder angles, from the last sample's unit vectors.
+    encoder_pose: CarriedPose,
     joint: DobFilter,
     task: DobFilter,
     last_seq: Option<u64>,
@@ -110,6 +112,7 @@ impl Observer {
             sensor,
             joint_velocity: PseudoDerivative::new(control.velocity_filter_rad_s, ts),
             task_velocity: PseudoDerivative::new(control.velocity_filter_rad_s, ts),
+            encoder_pose: CarriedPose::default(),
             joint: DobFilter::new(control.dob_gain_rad_s, ts),
             task: DobFilter::new(control.dob_gain_rad_s, ts),
             last_seq: None,
@@ -198,7 +201,7 @@ impl Observer {
         // Joint space, on the encoder angles.
         let q = encoder_angles(&self.sensor, robot.gear_ratio, sensors.encoder_counts);
         let qd = self.joint_velocity.update(q);
-        let pose = forward(&robot.links, q).ok()?;
+        let pose = self.encoder_pose.at(&robot.links, q).ok()?;
         let terms = self.dynamics.evaluate_at(&pose, qd);
         self.joint
             .update(torque - terms.bias - terms.gravity, &terms.mass, qd);
@@ -206,8 +209,7 @@ impl Observer {
         // Task space, on the PSD reading; the nominal configuration of the measured point gives J.
         let x = psd_position(&self.sensor, sensors.psd_counts);
         let xd = self.task_velocity.update(x);
-        let qx = inverse(&robot.links, x).ok()?;
-        let pose_x = forward(&robot.links, qx).ok()?;
+        let pose_x = inverse_pose(&robot.links, x).ok()?;
         let j_inv = pose_x.jacobian_inverse(&robot.links).ok()?;
         let terms_x = self.dynamics.evaluate_at(&pose_x, j_inv * xd);
         let task = terms_x.task_space_with(j_inv);

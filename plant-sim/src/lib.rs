@@ -19,7 +19,7 @@ pub mod safety;
 use nalgebra::Vector2;
 use panto_model::dynamics::{self, Dynamics};
 use panto_model::kinematics::{
-    self, close_loop, forward, rotate_unit, FkBranch, KinematicsError, Pose,
+    self, close_loop, forward, rotate_unit, FkBranch, KinematicsError, Pose, RESYNC_STEPS,
 };
 use panto_model::params::PlantParams;
 use panto_model::{Config, RobotParams, SensorParams};
@@ -79,8 +79,8 @@ pub struct Plant {
     substeps: u32,
     q: Vector2<f64>,
     qd: Vector2<f64>,
-    /// The loop closed at `q` (with `sin_cos`), None if it cannot close there; the sub-steps
-    /// of the next period start from its unit vectors.
+    /// The loop closed at `q`, None if it cannot close there; the sub-steps of the next period
+    /// start from its unit vectors.
     pose: Option<Pose>,
     k: u64,
     applied_current_a: Vector2<f64>,
@@ -132,7 +132,7 @@ impl Plant {
             stats: PlantStats::default(),
             epoch: 0,
         };
-        plant.sample();
+        plant.sample(None);
         Ok(plant)
     }
 
@@ -271,6 +271,7 @@ impl Plant {
                     self.flags |= sensor_flags::STEP_REFUSED;
                     self.q = start.0;
                     self.qd = Vector2::zeros();
+                    units = None;
                     break;
                 }
             }
@@ -279,7 +280,7 @@ impl Plant {
         self.applied_torque_nm = torque;
         self.k += 1;
         self.stats.steps += 1;
-        self.sample();
+        self.sample(units);
     }
 
     /// q̈ of the truth at (q, q̇) under joint torque τ; `units` are e(q1), e(q4).
@@ -370,13 +371,21 @@ impl Plant {
         ))
     }
 
-    /// Samples the encoder and the PSD at the current state.
-    fn sample(&mut self) {
+    /// Samples the encoder and the PSD at the current state; `units` are e(q1), e(q4) as the
+    /// sub-steps carried them to it (used but every [`RESYNC_STEPS`]th step), None to close the
+    /// loop from `sin_cos`.
+    fn sample(&mut self, units: Option<(Vector2<f64>, Vector2<f64>)>) {
         let per_count = self.sensor.rad_per_count();
         let n = self.robot.gear_ratio;
         let offset = self.sensor.encoder_homing_offset_counts;
         let encoder = [0, 1].map(|i| (n * self.q[i] / per_count).floor() as i64 + offset[i]);
-        self.pose = forward(&self.robot.links, self.q).ok();
+        let links = &self.robot.links;
+        self.pose = match units {
+            Some((e1, e4)) if self.k % RESYNC_STEPS != 0 => {
+                close_loop(links, self.q, e1, e4, FkBranch::Left).ok()
+            }
+            _ => forward(links, self.q).ok(),
+        };
         let position = self.pose.map_or(Vector2::zeros(), |p| p.position_m);
         let res = self.sensor.psd_resolution_m;
         let psd = [0, 1].map(|i| {
