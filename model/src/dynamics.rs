@@ -268,8 +268,8 @@ pub fn friction(robot: &RobotParams, qd: Vector2<f64>) -> Vector2<f64> {
 
 /// tanh by one `exp`: (1 − e^(−2|x|)) / (1 + e^(−2|x|)) with the sign of x. Within 4.5e-16 of
 /// `f64::tanh` (four units in the last place of 1) in absolute terms; the relative error grows
-/// as |x| → 0, where friction is nil. Cheaper than `f64::tanh` (its `expm1`); the truth
-/// evaluates it eight times per sub-step.
+/// as |x| → 0, where friction is nil. Cheaper than `f64::tanh` (its `expm1`); the free
+/// [`friction`] takes it, the truth's sub-steps take [`tanh_pair`].
 #[inline]
 fn tanh(x: f64) -> f64 {
     let a = x.abs();
@@ -283,9 +283,10 @@ fn tanh(x: f64) -> f64 {
     magnitude.copysign(x)
 }
 
-/// [`tanh`] of two arguments, with e^(−2|x|) from a polynomial instead of `exp`: the same
-/// operations on both lanes, which the compiler packs two to a register, and no call. The
-/// truth's sub-steps take it four times each.
+/// [`tanh`] of two arguments (both joints' friction), with e^(−2|x|) from a polynomial instead
+/// of two `exp` calls: the same operations on both lanes, which the compiler packs two to a
+/// register. Never inlined: inside the truth's large sub-step the compiler leaves the two lanes
+/// unpacked (measured: 670 more instructions per closed-loop step).
 ///
 /// e^y for y = −2|x| ∈ [−40, 0]: y = k ln 2 + r with k the nearest integer to y/ln 2 (so that
 /// |r| ≤ ½ ln 2), ln 2 in two parts (Cody and Waite: k·LN2_HI is exact), e^r by its Taylor
@@ -298,15 +299,7 @@ fn tanh_pair(x: [f64; 2]) -> [f64; 2] {
     // Added and taken away again, rounds y/ln 2 to the nearest integer, which it leaves in the
     // low bits of the sum.
     const SHIFT: f64 = 6_755_399_441_055_744.0;
-    // Vector2 arithmetic on both lanes at once, which the compiler packs.
-    let x = Vector2::from(x);
-    // Held at 20, NaN kept (a comparison with NaN is false).
-    let y = -2.0 * x.map(|x| if x.abs() > 20.0 { 20.0 } else { x.abs() });
-    let shifted = y * std::f64::consts::LOG2_E + Vector2::repeat(SHIFT);
-    let k = shifted - Vector2::repeat(SHIFT);
-    let r = (y - k * LN2_HI) - k * LN2_LO;
-    let mut p = [1.0 / 6_227_020_800.0; 2];
-    for c in [
+    const TAYLOR: [f64; 13] = [
         1.0 / 479_001_600.0,
         1.0 / 39_916_800.0,
         1.0 / 3_628_800.0,
@@ -320,16 +313,22 @@ fn tanh_pair(x: [f64; 2]) -> [f64; 2] {
         0.5,
         1.0,
         1.0,
-    ] {
-        p = [p[0] * r[0] + c, p[1] * r[1] + c];
+    ];
+    let x = Vector2::from(x);
+    // Held at 20, NaN kept (a comparison with NaN is false).
+    let y = x.map(|x| -2.0 * if x.abs() > 20.0 { 20.0 } else { x.abs() });
+    let shifted = (y * std::f64::consts::LOG2_E).add_scalar(SHIFT);
+    let k = shifted.add_scalar(-SHIFT);
+    let r = (y - k * LN2_HI) - k * LN2_LO;
+    let mut p = Vector2::repeat(1.0 / 6_227_020_800.0);
+    for c in TAYLOR {
+        p = p.component_mul(&r).add_scalar(c);
     }
-    let p = Vector2::from(p);
     // 2^k: k + 1023 in the exponent field; k ≥ −58 here, a normal number.
     let scale = shifted.map(|s| f64::from_bits(s.to_bits().wrapping_add(1023) << 52));
     let t = p.component_mul(&scale);
-    let ones = Vector2::repeat(1.0);
-    let m = (ones - t).component_div(&(ones + t));
-    [m[0].copysign(x[0]), m[1].copysign(x[1])]
+    let quotient = t.map(|t| 1.0 - t).component_div(&t.add_scalar(1.0));
+    [quotient[0].copysign(x[0]), quotient[1].copysign(x[1])]
 }
 
 /// Kinetic energy ½ q̇ᵀ M q̇ (J).

@@ -59,7 +59,8 @@ pub struct PlantStats {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Integrator {
     /// The loop closed from unit vectors rotated by each stage's increment (no trigonometry
-    /// inside a period), the model from [`Dynamics`], M q̈ = rhs by Cramer's rule.
+    /// but in every [`RESYNC_STEPS`]th period's sample), the model from [`Dynamics`], M q̈ = rhs
+    /// by Cramer's rule.
     #[default]
     Fast,
     /// The textbook form, the reference the fast one is checked and measured against:
@@ -280,7 +281,8 @@ impl Plant {
         self.applied_torque_nm = torque;
         self.k += 1;
         self.stats.steps += 1;
-        self.sample(units);
+        // The textbook form samples from sin_cos too.
+        self.sample(units.filter(|_| self.integrator == Integrator::Fast));
     }
 
     /// q̈ of the truth at (q, q̇) under joint torque τ; `units` are e(q1), e(q4).
