@@ -294,8 +294,9 @@ fn tanh(x: f64) -> f64 {
 /// Beyond |x| = 20 the argument is held at 20, where the quotient is 1 as in [`tanh`].
 #[inline(never)]
 fn tanh_pair(x: [f64; 2]) -> [f64; 2] {
-    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // ln 2 with its low 21 bits cleared, and the rest (fdlibm's ln2_hi and ln2_lo).
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
     // Added and taken away again, rounds y/ln 2 to the nearest integer, which it leaves in the
     // low bits of the sum.
     const SHIFT: f64 = 6_755_399_441_055_744.0;
