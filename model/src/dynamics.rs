@@ -127,11 +127,11 @@ impl Dynamics {
     ///
     /// Written out in scalars from the unit vectors of the pose, the two legs' mirror-image
     /// terms side by side in the lanes of a `Vector2` (which the compiler packs two to a
-    /// register: 1 400 fewer instructions per closed-loop step than one scalar at a time): the
+    /// register: 1 400 fewer instructions per closed-loop step than one scalar at a time). The
     /// matrix form (J, Jθ2, Jθ3 and the COM Jacobians as matrices, M = Σ m Jvᵀ Jv + I Jθᵀ Jθ,
     /// b = Σ m Jvᵀ a_vp + I Jθᵀ θ̈_vp) is the test module's reference, which this matches to
-    /// rounding. The truth
-    /// evaluates it four times per sub-step, the observer and controller once or twice a step.
+    /// rounding. The truth evaluates it four times per sub-step, the observer and controller
+    /// once or twice a step.
     /// Always inlined: the truth's sub-steps are most of a closed-loop step, and a call (with
     /// its terms returned through memory) costs them a tenth more instructions.
     #[inline(always)]
