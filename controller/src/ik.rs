@@ -16,10 +16,8 @@ pub struct IkIntegrator {
     gain_per_step: f64,
     q: Vector2<f64>,
     x_prev: Vector2<f64>,
-    /// The loop closed at `q`, once asked for: the controller's pose this step is the next
-    /// update's starting point.
-    pose: Option<Pose>,
-    /// Closes the loop at each update's `q` from the last one's unit vectors.
+    /// Closes the loop at each update's `q` from the last one's unit vectors, once per `q`:
+    /// the controller's pose this step is the next update's starting point.
     carried: CarriedPose,
 }
 
@@ -36,7 +34,6 @@ impl IkIntegrator {
             gain_per_step,
             q,
             x_prev: x0,
-            pose: None,
             carried: CarriedPose::default(),
         })
     }
@@ -55,19 +52,13 @@ impl IkIntegrator {
         }
         self.q = q;
         self.x_prev = x;
-        self.pose = None;
         Ok(q)
     }
 
     /// The loop closed at [`Self::joints`] (nominal links), computed once per update by a
     /// [`CarriedPose`] (equal to `forward` to rounding).
     pub fn pose(&mut self) -> Result<Pose, KinematicsError> {
-        if let Some(pose) = self.pose {
-            return Ok(pose);
-        }
-        let pose = self.carried.at(&self.links, self.q)?;
-        self.pose = Some(pose);
-        Ok(pose)
+        self.carried.at(&self.links, self.q)
     }
 
     pub fn joints(&self) -> Vector2<f64> {

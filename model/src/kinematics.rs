@@ -38,8 +38,9 @@ pub const RESYNC_STEPS: u64 = 256;
 
 /// [`forward`] for joint angles that move a little from one call to the next (a sensor read
 /// each period, an integrator's state): the unit vectors of the last pose rotated by the change
-/// instead of `sin_cos`, every [`RESYNC_STEPS`]th call from `sin_cos` again. Equal to `forward`
-/// to rounding; any change of angle is allowed (a large one takes `sin_cos` in the rotation).
+/// instead of `sin_cos`, every [`RESYNC_STEPS`]th new angle from `sin_cos` again; the same
+/// angles as the last call give the last pose again. Equal to `forward` to rounding; any change
+/// of angle is allowed (a large one takes `sin_cos` in the rotation).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CarriedPose {
     last: Option<Pose>,
@@ -50,6 +51,9 @@ impl CarriedPose {
     /// The loop closed at `q` on the paper's branch.
     #[inline]
     pub fn at(&mut self, links: &Links, q: Vector2<f64>) -> Result<Pose, KinematicsError> {
+        if let Some(last) = self.last.filter(|last| last.q == q) {
+            return Ok(last);
+        }
         self.calls += 1;
         let pose = match self.last {
             Some(last) if self.calls % RESYNC_STEPS != 0 && q.iter().all(|v| v.is_finite()) => {
@@ -578,6 +582,8 @@ mod tests {
             let t = call as f64 * 1e-4;
             let q = q0 + Vector2::new(0.01 * (7.0 * t).sin(), -0.02 * (5.0 * t).sin());
             let pose = carried.at(&L, q).unwrap();
+            // Asked again at the same angles: the same pose, and no new call counted.
+            assert_eq!(carried.at(&L, q).unwrap(), pose);
             let expect = forward(&L, q).unwrap();
             if call == 1 || call % RESYNC_STEPS == 0 {
                 assert_eq!(pose, expect, "call {call} closes the loop from sin_cos");

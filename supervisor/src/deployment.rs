@@ -12,9 +12,8 @@ use panto_protocol::{
     AgentLaunch, AgentReply, AgentStatus, AgentStop, Header, LogsReply, LogsRequest, Node,
 };
 
-use crate::agent::short;
 use crate::client::Client;
-use crate::manifest::Loaded;
+use crate::manifest::{short, Loaded};
 
 /// Why an agent's answer is missing or negative.
 #[derive(Debug, thiserror::Error)]

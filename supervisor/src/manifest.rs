@@ -524,11 +524,7 @@ impl Loaded {
         // The robot id names the folder: a single key chunk, so a plain folder name.
         panto_protocol::keys::validate_robot_id(&manifest.robot)
             .map_err(|e| format!("robot: {e}"))?;
-        let dir = state_dir.join(format!(
-            "{}-{}",
-            manifest.robot,
-            hash.get(..12).unwrap_or(&hash)
-        ));
+        let dir = state_dir.join(format!("{}-{}", manifest.robot, short(&hash)));
         std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         for file in &part.files {
             let path = dir.join(&file.path);
@@ -572,6 +568,11 @@ impl Loaded {
 const PART_ROBOT_CONFIG: &str = "robot.toml";
 /// Where each node's Zenoh configuration travels.
 const PART_ZENOH: &str = "zenoh/{node}.json5";
+
+/// The first 12 hex digits of a part's hash, as the agents' folders and tables show it.
+pub fn short(hash: &str) -> &str {
+    hash.get(..12).unwrap_or(hash)
+}
 
 /// SHA-256 (hex) of a part's manifest and files, each length-prefixed so that no two parts
 /// share a digest by moving bytes between fields.

@@ -36,7 +36,7 @@ use panto_protocol::{
 };
 
 use crate::launcher::Programs;
-use crate::manifest::{Launch, Loaded};
+use crate::manifest::{short, Launch, Loaded};
 use logs::LogRing;
 use slot::{Exit, Slot};
 
@@ -496,9 +496,4 @@ fn refused_logs(e: RequestError) -> LogsReply {
         next: 0,
         dropped: 0,
     }
-}
-
-/// The first 12 hex digits of a hash, as tables show it.
-pub fn short(hash: &str) -> &str {
-    hash.get(..12).unwrap_or(hash)
 }
