@@ -234,6 +234,12 @@ pub struct RealtimeParams {
     pub plant_cpus: CpuSet,
     pub controller_cpus: CpuSet,
     pub observer_cpus: CpuSet,
+    /// The observer's threads at SCHED_IDLE (instead of SCHED_FIFO): they run only on a CPU
+    /// the loop leaves idle, so on a host shared with the plant and the controller the
+    /// observer never delays their step (it is off the loop's path for d ≥ 1). Left out of
+    /// older files: off.
+    #[serde(default)]
+    pub observer_idle: bool,
 }
 
 /// A set of CPUs 0..64, written as a list (`[1]`, `[0, 1]`).

@@ -156,9 +156,12 @@ impl ObserverNode {
 /// called from the loop's thread before the session opens, they hold for zenoh's threads too.
 pub fn apply_realtime(config: &Config) -> panto_protocol::RealtimeApplied {
     let rt = &config.realtime;
-    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
-        rt.fifo_priority,
-        rt.lock_memory,
-        rt.observer_cpus.cpus(),
-    ))
+    panto_bus::realtime::apply(
+        &panto_bus::realtime::RealtimeRequest::new(
+            rt.fifo_priority,
+            rt.lock_memory,
+            rt.observer_cpus.cpus(),
+        )
+        .idle(rt.observer_idle),
+    )
 }

@@ -30,7 +30,7 @@ pub use order::{Arrival, Run, Runs, StreamOrder};
 pub use requests::*;
 
 /// Version stamped on every message; decode refuses any other.
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;
 
 /// Carried first by every message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -227,7 +227,7 @@ mod tests {
         assert_eq!(
             hex,
             concat!(
-                "04",
+                "05",
                 "00",
                 "07",
                 "e0dc2a", // version, epoch, // version, seq, stamp_ns (varints)
@@ -250,10 +250,10 @@ mod tests {
             estimate_seq: Some(0),
         };
         let hex: String = encode(&c).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(hex, "04000102000000000000f03f000000000000f0bf0100");
+        assert_eq!(hex, "05000102000000000000f03f000000000000f0bf0100");
     }
 
-    /// The typed stats (version 4): node and stepping as enum indices, the counters as the
+    /// The typed stats (version 5): node and stepping as enum indices, the counters as the
     /// node's variant with its fields in order.
     #[test]
     fn golden_bytes_stats() {
@@ -274,6 +274,7 @@ mod tests {
             injected: None,
             realtime: RealtimeApplied {
                 fifo_priority: Some(80),
+                idle: false,
                 cpus: vec![1],
                 memory_locked: true,
                 refused: vec![],
@@ -288,7 +289,7 @@ mod tests {
         assert_eq!(
             hex,
             concat!(
-                "04000506",         // header
+                "05000506",         // header
                 "00",               // node: plant
                 "01",               // stepping: realtime
                 "000000000000e03f", // uptime 0.5 s
@@ -301,6 +302,7 @@ mod tests {
                 "04",               // bad requests
                 "00",               // injected: none
                 "0150",             // SCHED_FIFO 80
+                "00",               // not SCHED_IDLE
                 "0101",             // CPUs [1]
                 "01",               // memory locked
                 "00",               // refused: none
@@ -328,7 +330,7 @@ mod tests {
                 expected: PROTOCOL_VERSION
             }
         );
-        assert!(err.to_string().contains('9') && err.to_string().contains('4'));
+        assert!(err.to_string().contains('9') && err.to_string().contains('5'));
     }
 
     #[test]
@@ -360,7 +362,7 @@ mod tests {
         };
         let text = String::from_utf8(encode_json(&e)).unwrap();
         assert!(
-            text.starts_with("{\"header\":{\"version\":4,\"epoch\":0,\"seq\":4"),
+            text.starts_with("{\"header\":{\"version\":5,\"epoch\":0,\"seq\":4"),
             "{text}"
         );
         assert!(
@@ -368,15 +370,15 @@ mod tests {
             "{text}"
         );
         assert_eq!(decode_json::<Estimate>(text.as_bytes()).unwrap(), e);
-        let wrong = text.replace("\"version\":4", "\"version\":1");
+        let wrong = text.replace("\"version\":5", "\"version\":1");
         assert!(matches!(
             decode_json::<Estimate>(wrong.as_bytes()),
             Err(DecodeError::Version { found: 1, .. })
         ));
-        let req = r#"{"header":{"version":4,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
+        let req = r#"{"header":{"version":5,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
         let parsed: TrajectoryRequest = decode_json(req.as_bytes()).unwrap();
         assert!(matches!(parsed.command, TrajectoryCommand::Circle(c) if c.radius_m == 5e-5));
-        let stop = r#"{"header":{"version":4,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
+        let stop = r#"{"header":{"version":5,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
         assert_eq!(
             decode_json::<TrajectoryRequest>(stop.as_bytes())
                 .unwrap()

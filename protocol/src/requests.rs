@@ -211,8 +211,12 @@ pub struct NodeStats {
 /// The real-time options a node asked for and what the operating system granted.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RealtimeApplied {
-    /// SCHED_FIFO priority of the loop thread; None: the normal scheduler.
+    /// SCHED_FIFO priority of the loop thread; None: the normal scheduler (or SCHED_IDLE).
     pub fifo_priority: Option<u8>,
+    /// Every thread at SCHED_IDLE: runs only on a CPU the others leave idle (the observer's
+    /// `[realtime] observer_idle`).
+    #[serde(default)]
+    pub idle: bool,
     /// CPUs the process is pinned to; empty: any.
     pub cpus: Vec<u16>,
     /// Memory locked (mlockall): no page faults in the loop.
@@ -224,9 +228,10 @@ pub struct RealtimeApplied {
 impl RealtimeApplied {
     /// One line for `status`: what runs, and what was refused.
     pub fn describe(&self) -> String {
-        let mut parts = vec![match self.fifo_priority {
-            Some(p) => format!("SCHED_FIFO {p}"),
-            None => "normal scheduling".to_string(),
+        let mut parts = vec![match (self.fifo_priority, self.idle) {
+            (Some(p), _) => format!("SCHED_FIFO {p}"),
+            (None, true) => "SCHED_IDLE".to_string(),
+            (None, false) => "normal scheduling".to_string(),
         }];
         if !self.cpus.is_empty() {
             let cpus: Vec<String> = self.cpus.iter().map(u16::to_string).collect();
