@@ -7,8 +7,9 @@ use std::process::{Command as Process, Stdio};
 use std::time::Duration;
 
 use panto_bus::process::{local_endpoint, ChildGuard, LocalTransport};
+use panto_bus::realtime;
 use panto_bus::BusOptions;
-use panto_model::Config;
+use panto_model::{Config, CpuSet, RealtimeParams};
 use panto_plant_sim::Plant;
 use panto_protocol::{encode, Command, Header};
 use serde::{Deserialize, Serialize};
@@ -55,18 +56,21 @@ fn peer(options: &BenchOptions, args: &[String]) -> Process {
     cmd
 }
 
-/// One round of the floor over `transport`: `warmup`, then round trips for `window`.
+/// One round of the floor over `transport`: `warmup`, then round trips for `window`. With a
+/// `placement`, the ping runs where it puts the plant and the pong where it puts the
+/// controller (the two ends of the loop's round trip).
 pub fn floor(
     options: &BenchOptions,
     warmup: Duration,
     window: Duration,
     transport: LocalTransport,
+    placement: Option<&RealtimeParams>,
 ) -> Result<Floor, String> {
     let (request_bytes, reply_bytes) = payload_sizes()?;
     let endpoint = local_endpoint(transport).map_err(|e| format!("no free local endpoint: {e}"))?;
     let tag = format!("p{}", std::process::id());
-    let common = |role: &str| {
-        vec![
+    let common = |role: &str, cpus: Option<CpuSet>| {
+        let mut args = vec![
             role.to_string(),
             "--tag".into(),
             tag.clone(),
@@ -74,9 +78,14 @@ pub fn floor(
             request_bytes.to_string(),
             "--reply-bytes".into(),
             reply_bytes.to_string(),
-        ]
+        ];
+        if let Some(cpus) = cpus.filter(|c| !c.is_empty()) {
+            let list: Vec<String> = cpus.cpus().iter().map(u16::to_string).collect();
+            args.extend(["--cpus".into(), list.join(",")]);
+        }
+        args
     };
-    let mut pong_args = common("pong");
+    let mut pong_args = common("pong", placement.map(|p| p.controller_cpus));
     pong_args.extend(["--listen".into(), endpoint.clone()]);
     let start = |args: &[String], stdout: Stdio| {
         peer(options, args)
@@ -86,7 +95,7 @@ pub fn floor(
             .map_err(|e| format!("starting {}: {e}", options.peer_program.display()))
     };
     let mut pong = start(&pong_args, Stdio::null())?;
-    let mut ping_args = common("ping");
+    let mut ping_args = common("ping", placement.map(|p| p.plant_cpus));
     ping_args.extend([
         "--connect".into(),
         endpoint,
@@ -148,6 +157,8 @@ pub struct PeerOptions {
     pub reply_bytes: usize,
     pub warmup: Duration,
     pub duration: Duration,
+    /// CPUs the peer's threads are pinned to before its session opens; empty: any.
+    pub cpus: Vec<u16>,
 }
 
 /// Runs one end; the ping returns its report.
@@ -155,6 +166,17 @@ pub fn run_peer(
     options: &PeerOptions,
     shutdown: &std::sync::atomic::AtomicBool,
 ) -> Result<Option<PingReport>, String> {
+    if !options.cpus.is_empty() {
+        // Before the session opens, so that zenoh's threads are pinned too (as a node's).
+        let applied = realtime::apply(&realtime::RealtimeRequest::new(
+            0,
+            false,
+            options.cpus.clone(),
+        ));
+        if !applied.refused.is_empty() {
+            return Err(format!("pinning the peer: {}", applied.refused.join("; ")));
+        }
+    }
     let bus = panto_bus::Bus::open(&BusOptions {
         config_file: options.zenoh.clone(),
         listen: options.listen.clone(),

@@ -189,11 +189,103 @@ pub fn realtime_options() -> panto_model::RealtimeParams {
     }
 }
 
+/// Where the bench's placed setups run the nodes, from the CPUs this process may use: the
+/// plant on the first, the controller on the second, and the observer at SCHED_IDLE on a third
+/// or, with two, beside the controller (which waits while the plant integrates, when the
+/// observer steps at d = 1; SCHED_IDLE lets the controller's step take the CPU from it at once).
+/// None with fewer than two CPUs.
+pub fn placement(cpus: &[u16]) -> Option<panto_model::RealtimeParams> {
+    let cpu = |c: u16| panto_model::CpuSet::of(&[c]).ok();
+    let (plant, controller) = (cpu(*cpus.first()?)?, cpu(*cpus.get(1)?)?);
+    let observer = match cpus.get(2) {
+        Some(&c) => cpu(c)?,
+        None => controller,
+    };
+    Some(panto_model::RealtimeParams {
+        plant_cpus: plant,
+        controller_cpus: controller,
+        observer_cpus: observer,
+        observer_idle: true,
+        ..Default::default()
+    })
+}
+
+/// A placement as the report says it.
+pub fn describe_placement(p: &panto_model::RealtimeParams) -> String {
+    let cpus = |set: panto_model::CpuSet| {
+        let list: Vec<String> = set.cpus().iter().map(u16::to_string).collect();
+        format!("CPU {}", list.join(","))
+    };
+    format!(
+        "plant {}, controller {}, observer {}{}",
+        cpus(p.plant_cpus),
+        cpus(p.controller_cpus),
+        cpus(p.observer_cpus),
+        if p.observer_idle {
+            " at SCHED_IDLE"
+        } else {
+            ""
+        }
+    )
+}
+
+/// Checks that every node of a placed deployment got its placement (a figure of nodes the
+/// system did not place would be reported as placed).
+fn granted(deployment: &dyn Deployment) -> Result<(), String> {
+    for node in Node::ALL {
+        let realtime = deployment.stats(0, node)?.realtime;
+        if !realtime.refused.is_empty() {
+            return Err(format!(
+                "placing the {node}: refused {}",
+                realtime.refused.join("; ")
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// One one-host setup while the rounds run.
+struct Setup {
+    transport: LocalTransport,
+    placement: Option<panto_model::RealtimeParams>,
+    deployment: Option<Box<dyn Deployment>>,
+    floors: Vec<f64>,
+    rates: Vec<f64>,
+}
+
+impl Setup {
+    fn name(&self) -> String {
+        match self.placement {
+            None => format!("on {}", self.transport.name()),
+            Some(_) => format!("on {}, placed", self.transport.name()),
+        }
+    }
+
+    /// Medians of the rounds, ratios against its own floor and TCP's lockstep round by round.
+    fn report(self, tcp_rates: &[f64]) -> OneHost {
+        let ratios = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x / y).collect::<Vec<_>>();
+        OneHost {
+            transport: self.transport.name().to_string(),
+            placement: self.placement.as_ref().map(describe_placement),
+            floor_round_trips_per_s: median(&self.floors),
+            lockstep_steps_per_s: median(&self.rates),
+            ratio_to_floor: median(&ratios(&self.rates, &self.floors)),
+            ratio_to_tcp: median(&ratios(&self.rates, tcp_rates)),
+            floor_rounds: self.floors,
+            lockstep_rounds: self.rates,
+        }
+    }
+}
+
 /// Floor and lockstep d = 1 with the nodes on one local transport, in the same rounds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OneHost {
     /// `tcp` (loopback) or `unix` (Unix domain sockets).
     pub transport: String,
+    /// Where the nodes ran, and the floor's ping and pong with the plant and the controller
+    /// (see [`placement`]); None: wherever the scheduler put them.
+    #[serde(default)]
+    pub placement: Option<String>,
     /// Medians of the rounds.
     pub floor_round_trips_per_s: f64,
     pub lockstep_steps_per_s: f64,
@@ -285,26 +377,60 @@ pub fn run(
             launcher.launch(&config, Stepping::Lockstep, 1, LocalTransport::Tcp)?,
         ));
     }
-    progress("starting the nodes for lockstep, d = 1, on Unix domain sockets");
-    let unix = launcher.launch(
-        &Config::default_config().map_err(|e| e.to_string())?,
-        Stepping::Lockstep,
-        1,
-        LocalTransport::Unix,
-    )?;
+    // The other one-host setups of lockstep d = 1, each beside its own floor in every round:
+    // Unix sockets, and both transports with the nodes placed on CPUs.
+    let placed = placement(&panto_bus::realtime::allowed_cpus());
+    let mut wanted = vec![(LocalTransport::Unix, None)];
+    if let Some(p) = placed {
+        wanted.extend([
+            (LocalTransport::Tcp, Some(p)),
+            (LocalTransport::Unix, Some(p)),
+        ]);
+    }
+    let mut setups = Vec::new();
+    for (transport, placement) in wanted {
+        let mut config = Config::default_config().map_err(|e| e.to_string())?;
+        if let Some(p) = placement {
+            config.realtime = p;
+        }
+        let setup = Setup {
+            transport,
+            placement,
+            deployment: None,
+            floors: Vec::new(),
+            rates: Vec::new(),
+        };
+        progress(&format!(
+            "starting the nodes for lockstep, d = 1, {}",
+            setup.name()
+        ));
+        let deployment = launcher.launch(&config, Stepping::Lockstep, 1, transport)?;
+        if placement.is_some() {
+            granted(deployment.as_ref())?;
+        }
+        setups.push(Setup {
+            deployment: Some(deployment),
+            ..setup
+        });
+    }
     let mut floors: Vec<Floor> = Vec::new();
     let mut rates: Vec<Vec<f64>> = vec![Vec::new(); deployments.len()];
-    let (mut unix_floors, mut unix_rates) = (Vec::new(), Vec::new());
     for round in 1..=w.rounds {
         progress(&format!(
-            "round {round}/{}: zenoh ping-pong, then lockstep d = 1 and d = 0; the same d = 1 on Unix sockets",
-            w.rounds
+            "round {round}/{}: zenoh ping-pong, then lockstep d = 1 and d = 0; the same d = 1 {}",
+            w.rounds,
+            setups
+                .iter()
+                .map(Setup::name)
+                .collect::<Vec<_>>()
+                .join("; ")
         ));
         floors.push(floor::floor(
             options,
             w.warmup,
             w.floor,
             LocalTransport::Tcp,
+            None,
         )?);
         for (i, (_, deployment)) in deployments.iter().enumerate() {
             rates[i].push(
@@ -314,17 +440,31 @@ pub fn run(
             );
             deployment.stop()?;
         }
-        unix_floors.push(
-            floor::floor(options, w.warmup, w.floor, LocalTransport::Unix)?.round_trips_per_s,
-        );
-        unix_rates.push(
-            lockstep_rates(unix.as_ref(), w.warmup, w.lockstep)?
-                .iter()
-                .sum::<f64>(),
-        );
-        unix.stop()?;
+        for setup in &mut setups {
+            let Some(deployment) = setup.deployment.as_deref() else {
+                continue;
+            };
+            setup.floors.push(
+                floor::floor(
+                    options,
+                    w.warmup,
+                    w.floor,
+                    setup.transport,
+                    setup.placement.as_ref(),
+                )?
+                .round_trips_per_s,
+            );
+            setup.rates.push(
+                lockstep_rates(deployment, w.warmup, w.lockstep)?
+                    .iter()
+                    .sum::<f64>(),
+            );
+            deployment.stop()?;
+        }
     }
-    drop(unix);
+    for setup in &mut setups {
+        setup.deployment = None;
+    }
     let floor_rates: Vec<f64> = floors.iter().map(|f| f.round_trips_per_s).collect();
     let median_floor = median(&floor_rates);
     let mut floor = floors
@@ -359,22 +499,17 @@ pub fn run(
         });
     }
     drop(deployments);
-    let ratios = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x / y).collect::<Vec<_>>();
-    let one_host = [
-        (LocalTransport::Tcp, floor_rates.clone(), tcp_rates.clone()),
-        (LocalTransport::Unix, unix_floors, unix_rates),
-    ]
-    .into_iter()
-    .map(|(transport, floor_rounds, lockstep_rounds)| OneHost {
-        transport: transport.name().to_string(),
-        floor_round_trips_per_s: median(&floor_rounds),
-        lockstep_steps_per_s: median(&lockstep_rounds),
-        ratio_to_floor: median(&ratios(&lockstep_rounds, &floor_rounds)),
-        ratio_to_tcp: median(&ratios(&lockstep_rounds, &tcp_rates)),
-        floor_rounds,
-        lockstep_rounds,
-    })
-    .collect();
+    let tcp = Setup {
+        transport: LocalTransport::Tcp,
+        placement: None,
+        deployment: None,
+        floors: floor_rates.clone(),
+        rates: tcp_rates.clone(),
+    };
+    let one_host = std::iter::once(tcp)
+        .chain(setups)
+        .map(|setup| setup.report(&tcp_rates))
+        .collect();
     let mut realtime = Vec::new();
     for (i, rate) in std::iter::once(1000.0).chain(LADDER_HZ).enumerate() {
         let window = if i == 0 {

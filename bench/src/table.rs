@@ -60,12 +60,27 @@ pub fn table(r: &BenchReport) -> String {
         let _ = writeln!(
             out,
             "{:<46} {:>7.0} steps/s  {:.2} of its floor ({:.0} rt/s), ×{:.2} TCP's; rounds: {}",
-            format!("one host, lockstep d = 1, {}", h.transport),
+            format!(
+                "one host, lockstep d = 1, {}{}",
+                h.transport,
+                if h.placement.is_some() {
+                    ", placed"
+                } else {
+                    ""
+                }
+            ),
             h.lockstep_steps_per_s,
             h.ratio_to_floor,
             h.floor_round_trips_per_s,
             h.ratio_to_tcp,
             rounds(&h.lockstep_rounds)
+        );
+    }
+    if let Some(placement) = r.one_host.iter().find_map(|h| h.placement.as_ref()) {
+        let _ = writeln!(
+            out,
+            "{:<46} {placement}; the floor's ping and pong as the plant and the controller",
+            "  placed:"
         );
     }
     for rt in &r.realtime {
@@ -217,15 +232,28 @@ mod tests {
                 ratio_to_textbook: 0.816,
                 same_table: true,
             }),
-            one_host: vec![OneHost {
-                transport: "unix".into(),
-                floor_round_trips_per_s: 4100.0,
-                lockstep_steps_per_s: 3500.0,
-                ratio_to_floor: 0.86,
-                ratio_to_tcp: 1.03,
-                floor_rounds: vec![4000.0, 4200.0],
-                lockstep_rounds: vec![3400.0, 3600.0],
-            }],
+            one_host: vec![
+                OneHost {
+                    transport: "unix".into(),
+                    placement: None,
+                    floor_round_trips_per_s: 4100.0,
+                    lockstep_steps_per_s: 3500.0,
+                    ratio_to_floor: 0.86,
+                    ratio_to_tcp: 1.03,
+                    floor_rounds: vec![4000.0, 4200.0],
+                    lockstep_rounds: vec![3400.0, 3600.0],
+                },
+                OneHost {
+                    transport: "tcp".into(),
+                    placement: placement(&[0, 1]).as_ref().map(describe_placement),
+                    floor_round_trips_per_s: 4200.0,
+                    lockstep_steps_per_s: 4000.0,
+                    ratio_to_floor: 0.95,
+                    ratio_to_tcp: 1.18,
+                    floor_rounds: vec![4100.0, 4300.0],
+                    lockstep_rounds: vec![3900.0, 4100.0],
+                },
+            ],
             scale: vec![Scale {
                 robots: 4,
                 aggregate_steps_per_s: 9000.0,
@@ -251,6 +279,9 @@ mod tests {
             "(observer + controller alone 1000000 steps/s)",
             "one host, lockstep d = 1, unix",
             "0.86 of its floor (4100 rt/s), ×1.03 TCP's; rounds: 3400 3600",
+            "one host, lockstep d = 1, tcp, placed",
+            "0.95 of its floor (4200 rt/s), ×1.18 TCP's; rounds: 3900 4100",
+            "plant CPU 0, controller CPU 1, observer CPU 1 at SCHED_IDLE; the floor's ping and pong as the plant and the controller",
             "18850 instructions per step, textbook truth 23100: ×0.82, same table",
             "scale: 4 robot(s), lockstep, aggregate",
             "(no 1-robot run); per robot 2000–2500",
@@ -258,6 +289,21 @@ mod tests {
         ] {
             assert!(t.contains(text), "{text:?} missing from\n{t}");
         }
+    }
+
+    #[test]
+    fn placements_follow_the_cpus_there_are() {
+        assert_eq!(placement(&[3]), None, "one CPU: nothing to place");
+        let two = placement(&[2, 5]).map(|p| describe_placement(&p));
+        assert_eq!(
+            two.as_deref(),
+            Some("plant CPU 2, controller CPU 5, observer CPU 5 at SCHED_IDLE")
+        );
+        let three = placement(&[0, 1, 2]).map(|p| describe_placement(&p));
+        assert_eq!(
+            three.as_deref(),
+            Some("plant CPU 0, controller CPU 1, observer CPU 2 at SCHED_IDLE")
+        );
     }
 
     #[test]

@@ -79,7 +79,9 @@ fn apply_now(request: &RealtimeRequest) -> RealtimeApplied {
     if request.idle {
         // Lowering one's own priority needs no privilege; refused only where there is no
         // SCHED_IDLE.
-        match set_policy(ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle)) {
+        match set_policy(ThreadSchedulePolicy::Normal(
+            NormalThreadSchedulePolicy::Idle,
+        )) {
             Ok(()) => applied.idle = true,
             Err(e) => refuse(format!("SCHED_IDLE: {e}")),
         }
@@ -180,7 +182,10 @@ mod tests {
             panic!("a thread of the test panicked");
         };
         assert!(got.idle, "{got:?}");
-        assert_eq!(got.fifo_priority, None, "SCHED_IDLE replaces SCHED_FIFO: {got:?}");
+        assert_eq!(
+            got.fifo_priority, None,
+            "SCHED_IDLE replaces SCHED_FIFO: {got:?}"
+        );
         assert!(got.refused.is_empty(), "{got:?}");
         let idle = ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle);
         assert_eq!(own.ok(), Some(idle));

@@ -98,6 +98,9 @@ pub struct PeerArgs {
     warmup: f64,
     #[arg(long, default_value = "10s", value_parser = parse_time_s)]
     duration: f64,
+    /// CPUs to pin this peer to (every thread), comma-separated; default any.
+    #[arg(long, value_delimiter = ',')]
+    cpus: Vec<u16>,
 }
 
 pub fn run_peer(args: PeerArgs) -> Result<()> {
@@ -112,6 +115,7 @@ pub fn run_peer(args: PeerArgs) -> Result<()> {
         reply_bytes: args.reply_bytes,
         warmup: Duration::from_secs_f64(args.warmup),
         duration: Duration::from_secs_f64(args.duration),
+        cpus: args.cpus,
     };
     if let Some(report) = bench::run_peer(&options, &shutdown).map_err(|e| anyhow!(e))? {
         println!("{}", serde_json::to_string(&report)?);
