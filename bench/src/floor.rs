@@ -80,8 +80,7 @@ pub fn floor(
             reply_bytes.to_string(),
         ];
         if let Some(cpus) = cpus.filter(|c| !c.is_empty()) {
-            let list: Vec<String> = cpus.cpus().iter().map(u16::to_string).collect();
-            args.extend(["--cpus".into(), list.join(",")]);
+            args.extend(["--cpus".into(), cpus.to_string()]);
         }
         args
     };

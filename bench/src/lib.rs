@@ -7,7 +7,9 @@
 //! 2. **Lockstep** across processes (plant-sim, observer, controller; d = 1 and d = 0): steps
 //!    per second, and its ratio to the floor's round trips per second. Floor and lockstep
 //!    alternate in rounds (5, or 2 with `--quick`) and the medians are reported. Each round
-//!    also runs the floor and lockstep d = 1 with the nodes on Unix domain sockets.
+//!    also runs the floor and lockstep d = 1 with the nodes on Unix domain sockets, and on
+//!    both transports with the nodes placed on CPUs ([`placement`]) and the floor's two ends
+//!    pinned where the plant and the controller run.
 //! 3. **Realtime** at 1 kHz, then at higher rates until one is not sustained: overrun
 //!    fraction, command latency (plant publishes Sensors(k) → Command(k) arrives at the
 //!    plant), and the age of the estimate the controller used.
@@ -212,15 +214,11 @@ pub fn placement(cpus: &[u16]) -> Option<panto_model::RealtimeParams> {
 
 /// A placement as the report says it.
 pub fn describe_placement(p: &panto_model::RealtimeParams) -> String {
-    let cpus = |set: panto_model::CpuSet| {
-        let list: Vec<String> = set.cpus().iter().map(u16::to_string).collect();
-        format!("CPU {}", list.join(","))
-    };
     format!(
-        "plant {}, controller {}, observer {}{}",
-        cpus(p.plant_cpus),
-        cpus(p.controller_cpus),
-        cpus(p.observer_cpus),
+        "plant CPU {}, controller CPU {}, observer CPU {}{}",
+        p.plant_cpus,
+        p.controller_cpus,
+        p.observer_cpus,
         if p.observer_idle {
             " at SCHED_IDLE"
         } else {
@@ -244,11 +242,10 @@ fn granted(deployment: &dyn Deployment) -> Result<(), String> {
     Ok(())
 }
 
-/// One one-host setup while the rounds run.
+/// One one-host setup and its figures, round by round.
 struct Setup {
     transport: LocalTransport,
     placement: Option<panto_model::RealtimeParams>,
-    deployment: Option<Box<dyn Deployment>>,
     floors: Vec<f64>,
     rates: Vec<f64>,
 }
@@ -387,16 +384,11 @@ pub fn run(
             (LocalTransport::Unix, Some(p)),
         ]);
     }
-    let mut setups = Vec::new();
+    let mut running = Vec::new();
     for (transport, placement) in wanted {
-        let mut config = Config::default_config().map_err(|e| e.to_string())?;
-        if let Some(p) = placement {
-            config.realtime = p;
-        }
         let setup = Setup {
             transport,
             placement,
-            deployment: None,
             floors: Vec::new(),
             rates: Vec::new(),
         };
@@ -404,14 +396,13 @@ pub fn run(
             "starting the nodes for lockstep, d = 1, {}",
             setup.name()
         ));
+        let mut config = Config::default_config().map_err(|e| e.to_string())?;
+        config.realtime = placement.unwrap_or_default();
         let deployment = launcher.launch(&config, Stepping::Lockstep, 1, transport)?;
         if placement.is_some() {
             granted(deployment.as_ref())?;
         }
-        setups.push(Setup {
-            deployment: Some(deployment),
-            ..setup
-        });
+        running.push((setup, deployment));
     }
     let mut floors: Vec<Floor> = Vec::new();
     let mut rates: Vec<Vec<f64>> = vec![Vec::new(); deployments.len()];
@@ -419,9 +410,9 @@ pub fn run(
         progress(&format!(
             "round {round}/{}: zenoh ping-pong, then lockstep d = 1 and d = 0; the same d = 1 {}",
             w.rounds,
-            setups
+            running
                 .iter()
-                .map(Setup::name)
+                .map(|(setup, _)| setup.name())
                 .collect::<Vec<_>>()
                 .join("; ")
         ));
@@ -440,10 +431,7 @@ pub fn run(
             );
             deployment.stop()?;
         }
-        for setup in &mut setups {
-            let Some(deployment) = setup.deployment.as_deref() else {
-                continue;
-            };
+        for (setup, deployment) in &mut running {
             setup.floors.push(
                 floor::floor(
                     options,
@@ -455,16 +443,15 @@ pub fn run(
                 .round_trips_per_s,
             );
             setup.rates.push(
-                lockstep_rates(deployment, w.warmup, w.lockstep)?
+                lockstep_rates(deployment.as_ref(), w.warmup, w.lockstep)?
                     .iter()
                     .sum::<f64>(),
             );
             deployment.stop()?;
         }
     }
-    for setup in &mut setups {
-        setup.deployment = None;
-    }
+    // The nodes stop here; the setups keep their figures.
+    let setups: Vec<Setup> = running.into_iter().map(|(setup, _)| setup).collect();
     let floor_rates: Vec<f64> = floors.iter().map(|f| f.round_trips_per_s).collect();
     let median_floor = median(&floor_rates);
     let mut floor = floors
@@ -502,7 +489,6 @@ pub fn run(
     let tcp = Setup {
         transport: LocalTransport::Tcp,
         placement: None,
-        deployment: None,
         floors: floor_rates.clone(),
         rates: tcp_rates.clone(),
     };

@@ -79,9 +79,7 @@ fn apply_now(request: &RealtimeRequest) -> RealtimeApplied {
     if request.idle {
         // Lowering one's own priority needs no privilege; refused only where there is no
         // SCHED_IDLE.
-        match set_policy(ThreadSchedulePolicy::Normal(
-            NormalThreadSchedulePolicy::Idle,
-        )) {
+        match idle() {
             Ok(()) => applied.idle = true,
             Err(e) => refuse(format!("SCHED_IDLE: {e}")),
         }
@@ -128,7 +126,8 @@ pub fn allowed_cpus() -> Vec<u16> {
         .unwrap_or_default()
 }
 
-/// The highest CPU number [`allowed_cpus`] looks at (the configuration's `CpuSet` holds 64).
+/// How many CPU numbers [`allowed_cpus`] looks at: as many as the configuration's `CpuSet`
+/// holds (`panto_model`, which this crate does not depend on).
 const CPU_LIMIT: u16 = 64;
 
 /// SCHED_FIFO at `priority` for the calling thread.
@@ -142,10 +141,14 @@ fn fifo(priority: u8) -> Result<(), String> {
     .map_err(os_error)
 }
 
-/// `policy`, one of the normal ones, for the calling thread (nice 0).
-fn set_policy(policy: ThreadSchedulePolicy) -> Result<(), String> {
-    set_thread_priority_and_policy(thread_native_id(), ThreadPriority::Min, policy)
-        .map_err(os_error)
+/// SCHED_IDLE for the calling thread.
+fn idle() -> Result<(), String> {
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Idle),
+    )
+    .map_err(os_error)
 }
 
 fn os_error(e: thread_priority::Error) -> String {

@@ -266,6 +266,14 @@ impl CpuSet {
     }
 }
 
+/// The CPUs as a comma-separated list (`0,1`), as `taskset -c` and `--cpus` take them.
+impl std::fmt::Display for CpuSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let list: Vec<String> = self.cpus().iter().map(u16::to_string).collect();
+        f.write_str(&list.join(","))
+    }
+}
+
 impl Serialize for CpuSet {
     fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         self.cpus().serialize(serializer)
