@@ -138,28 +138,25 @@ fn quick_bench_reports_every_part_in_the_documented_shape() {
         .collect();
     assert_eq!(cases, ["joint-pd", "joint-dob", "task-pd", "task-dob"]);
 
-    // One host: lockstep d = 1 on TCP and on Unix sockets, then both with the nodes placed on
-    // CPUs (CI has two), each with its own floor, in the same rounds; TCP's entry is the
-    // lockstep part's d = 1.
+    // One host: lockstep d = 1 on TCP and on Unix sockets, then, with two CPUs or more to use
+    // (CI has two), both with the nodes placed on CPUs; each with its own floor, in the same
+    // rounds; TCP's entry is the lockstep part's d = 1.
     let hosts = report["one_host"].as_array().unwrap();
     let setups: Vec<(&str, bool)> = hosts
         .iter()
         .map(|h| (h["transport"].as_str().unwrap(), h["placement"].is_string()))
         .collect();
-    assert_eq!(
-        setups,
-        [
-            ("tcp", false),
-            ("unix", false),
-            ("tcp", true),
-            ("unix", true)
-        ]
-    );
-    let placed = hosts[2]["placement"].as_str().unwrap();
-    assert!(
-        placed.starts_with("plant CPU ") && placed.ends_with(" at SCHED_IDLE"),
-        "{placed}"
-    );
+    let mut expected = vec![("tcp", false), ("unix", false)];
+    if panto_bus::realtime::allowed_cpus().len() >= 2 {
+        expected.extend([("tcp", true), ("unix", true)]);
+    }
+    assert_eq!(setups, expected);
+    for placed in hosts.iter().filter_map(|h| h["placement"].as_str()) {
+        assert!(
+            placed.starts_with("plant CPU ") && placed.ends_with(" at SCHED_IDLE"),
+            "{placed}"
+        );
+    }
     for h in hosts {
         assert!(number(h, "lockstep_steps_per_s") > 10.0, "{h}");
         assert!(number(h, "floor_round_trips_per_s") > 10.0, "{h}");
