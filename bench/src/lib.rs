@@ -260,7 +260,6 @@ impl Setup {
 
     /// Medians of the rounds, ratios against its own floor and TCP's lockstep round by round.
     fn report(self, tcp_rates: &[f64]) -> OneHost {
-        let ratios = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x / y).collect::<Vec<_>>();
         OneHost {
             transport: self.transport.name().to_string(),
             placement: self.placement.as_ref().map(describe_placement),
@@ -472,15 +471,10 @@ pub fn run(
             .stats(0, Node::Controller)
             .map(|s| s.controller().map_or(0, |c| c.estimates_missing))
             .unwrap_or(0);
-        let ratios: Vec<f64> = rounds
-            .iter()
-            .zip(&floor_rates)
-            .map(|(steps, trips)| steps / trips)
-            .collect();
         lockstep.push(Lockstep {
             d: *d,
             steps_per_s: median(&rounds),
-            ratio_to_floor: median(&ratios),
+            ratio_to_floor: median(&ratios(&rounds, &floor_rates)),
             estimates_missing: missing,
             rounds,
         });
@@ -596,6 +590,11 @@ fn machine(options: &BenchOptions) -> Machine {
 /// The ZENOH_RUNTIME the nodes get: the user's, else one worker per pool.
 pub fn zenoh_runtime() -> String {
     std::env::var("ZENOH_RUNTIME").unwrap_or_else(|_| panto_bus::process::SMALL_RUNTIME.to_string())
+}
+
+/// Round by round, `a` over `b` (rates of the same rounds).
+fn ratios(a: &[f64], b: &[f64]) -> Vec<f64> {
+    a.iter().zip(b).map(|(x, y)| x / y).collect()
 }
 
 /// The median (the mean of the middle two for an even count); 0 when empty.
