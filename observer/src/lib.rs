@@ -19,8 +19,8 @@ pub mod node;
 use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::{self, Dynamics};
 use panto_model::filter::PseudoDerivative;
-use panto_model::kinematics::{inverse_pose, CarriedPose};
-use panto_model::{Config, ControlParams, RobotParams, SensorParams};
+use panto_model::kinematics::{inverse_pose, CarriedPose, Pose};
+use panto_model::{Config, ControlParams, Links, RobotParams, SensorParams};
 use panto_protocol::{Estimate, Header, Sensors};
 
 /// One DOB channel: z_k = (z_{k−1} + g·Ts·(u_{k−1} + g·Mn·v_k)) / (1 + g·Ts), d̂_k = z_k − g·Mn·v_k.
@@ -74,6 +74,61 @@ impl DobFilter {
     }
 }
 
+/// How many PSD readings [`ReadingMaps`] keeps.
+pub const READING_MAPS: usize = 4;
+
+/// The nominal loop closed at each of the last [`READING_MAPS`] PSD readings, with its J⁻¹.
+///
+/// The PSD reports whole counts (1 µm): the noise flips a slow motion between a few neighbouring
+/// readings, and the same reading maps to the same pose. On the 100 µm circle of the experiments
+/// 92 % of the readings are one of the last four, 76 % on a 1 mm circle. A reading not kept is
+/// mapped afresh ([`inverse_pose`] and [`Pose::jacobian_inverse`]), in place of the oldest;
+/// a kept one gives exactly what mapping it again would.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReadingMaps {
+    entries: [Option<MappedReading>; READING_MAPS],
+    next: usize,
+    mapped: u64,
+}
+
+/// One PSD reading, the loop closed there and J⁻¹.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct MappedReading {
+    counts: [i64; 2],
+    pose: Pose,
+    j_inv: Matrix2<f64>,
+}
+
+impl ReadingMaps {
+    /// The loop closed at the PSD reading `counts` and its J⁻¹; None where the nominal robot
+    /// cannot reach the reading or is singular there (not kept).
+    pub fn at(
+        &mut self,
+        links: &Links,
+        sensor: &SensorParams,
+        counts: [i64; 2],
+    ) -> Option<(Pose, Matrix2<f64>)> {
+        if let Some(kept) = self.entries.iter().flatten().find(|e| e.counts == counts) {
+            return Some((kept.pose, kept.j_inv));
+        }
+        let pose = inverse_pose(links, psd_position(sensor, counts)).ok()?;
+        let j_inv = pose.jacobian_inverse(links).ok()?;
+        self.mapped += 1;
+        self.entries[self.next] = Some(MappedReading {
+            counts,
+            pose,
+            j_inv,
+        });
+        self.next = (self.next + 1) % READING_MAPS;
+        Some((pose, j_inv))
+    }
+
+    /// Readings mapped afresh so far.
+    pub fn mapped(&self) -> u64 {
+        self.mapped
+    }
+}
+
 /// Counters the observer keeps about its input.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ObserverStats {
@@ -96,6 +151,7 @@ pub struct Observer {
     task_velocity: PseudoDerivative,
     /// The loop closed at the encoder angles, from the last sample's unit vectors.
     encoder_pose: CarriedPose,
+    reading_maps: ReadingMaps,
     joint: DobFilter,
     task: DobFilter,
     last_seq: Option<u64>,
@@ -113,6 +169,7 @@ impl Observer {
             joint_velocity: PseudoDerivative::new(control.velocity_filter_rad_s, ts),
             task_velocity: PseudoDerivative::new(control.velocity_filter_rad_s, ts),
             encoder_pose: CarriedPose::default(),
+            reading_maps: ReadingMaps::default(),
             joint: DobFilter::new(control.dob_gain_rad_s, ts),
             task: DobFilter::new(control.dob_gain_rad_s, ts),
             last_seq: None,
@@ -209,8 +266,9 @@ impl Observer {
         // Task space, on the PSD reading; the nominal configuration of the measured point gives J.
         let x = psd_position(&self.sensor, sensors.psd_counts);
         let xd = self.task_velocity.update(x);
-        let pose_x = inverse_pose(&robot.links, x).ok()?;
-        let j_inv = pose_x.jacobian_inverse(&robot.links).ok()?;
+        let (pose_x, j_inv) =
+            self.reading_maps
+                .at(&robot.links, &self.sensor, sensors.psd_counts)?;
         let terms_x = self.dynamics.evaluate_at(&pose_x, j_inv * xd);
         let task = terms_x.task_space_with(j_inv);
         let force = task.jacobian_inverse.transpose() * torque;
@@ -265,6 +323,37 @@ mod tests {
             (est + d_true).norm() < 0.02 * d_true.norm(),
             "d̂ = {est}, d = {d_true}"
         );
+    }
+
+    #[test]
+    fn reading_maps_give_what_mapping_afresh_gives() {
+        let cfg = Config::default_config().unwrap();
+        let (links, sensor) = (cfg.robot.links, cfg.sensors);
+        let fresh = |counts: [i64; 2]| {
+            let pose = inverse_pose(&links, psd_position(&sensor, counts)).unwrap();
+            (pose, pose.jacobian_inverse(&links).unwrap())
+        };
+        let mut maps = ReadingMaps::default();
+        // Five readings around the work point, then the first four again, then the first.
+        let readings: Vec<[i64; 2]> = (0..5).map(|i| [15_000 + i, 65_000 - i]).collect();
+        for (k, &counts) in readings.iter().enumerate() {
+            assert_eq!(maps.at(&links, &sensor, counts), Some(fresh(counts)));
+            assert_eq!(maps.mapped(), k as u64 + 1);
+        }
+        // The fifth took the first one's place: the next four are kept, the first is not.
+        for &counts in &readings[1..] {
+            assert_eq!(maps.at(&links, &sensor, counts), Some(fresh(counts)));
+        }
+        assert_eq!(maps.mapped(), 5);
+        assert_eq!(
+            maps.at(&links, &sensor, readings[0]),
+            Some(fresh(readings[0]))
+        );
+        assert_eq!(maps.mapped(), 6);
+        // Out of reach: None, and nothing kept.
+        assert_eq!(maps.at(&links, &sensor, [10_000_000, 0]), None);
+        assert_eq!(maps.at(&links, &sensor, [10_000_000, 0]), None);
+        assert_eq!(maps.mapped(), 6);
     }
 
     #[test]
