@@ -65,14 +65,30 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dynamics {
     robot: RobotParams,
-    inv_l2: f64,
-    inv_l3: f64,
-    /// Rod inertias about their COMs, I = m l²/12, of the distal links.
-    i2: f64,
-    i3: f64,
     /// Inertia of each proximal link about its axis plus the reflected rotor, N² Jm.
     proximal: [f64; 2],
     inv_friction_smoothing: f64,
+    /// The legs' constants side by side as [`Self::evaluate_at`] takes them (lane 0 leg 1,
+    /// lane 1 leg 4), so that they are loaded, not assembled, at each evaluation.
+    lanes: LegLanes,
+}
+
+/// Per-leg constants in the lanes of a `Vector2`: proximal and distal lengths, the distal
+/// links' masses and inertias, and the products the terms take of them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LegLanes {
+    /// [l1, l4] and [l2, l3].
+    prox: Vector2<f64>,
+    dist: Vector2<f64>,
+    inv_dist: Vector2<f64>,
+    /// Half the distal lengths: the COM of each distal link.
+    half: Vector2<f64>,
+    /// [m2, m3], and the rod inertias about their COMs [I2, I3], I = m l²/12.
+    mass: Vector2<f64>,
+    inertia: Vector2<f64>,
+    /// prox², prox·half.
+    prox_sq: Vector2<f64>,
+    prox_half: Vector2<f64>,
 }
 
 impl Dynamics {
@@ -80,17 +96,25 @@ impl Dynamics {
         let l = &robot.links;
         let [m1, m2, m3, m4] = robot.link_mass_kg;
         let rotor = robot.gear_ratio * robot.gear_ratio * robot.rotor_inertia_kgm2;
+        let (prox, dist) = (Vector2::new(l.l1_m, l.l4_m), Vector2::new(l.l2_m, l.l3_m));
+        let half = 0.5 * dist;
         Dynamics {
             robot: *robot,
-            inv_l2: 1.0 / l.l2_m,
-            inv_l3: 1.0 / l.l3_m,
-            i2: m2 * l.l2_m * l.l2_m / 12.0,
-            i3: m3 * l.l3_m * l.l3_m / 12.0,
             proximal: [
                 m1 * l.l1_m * l.l1_m / 3.0 + rotor,
                 m4 * l.l4_m * l.l4_m / 3.0 + rotor,
             ],
             inv_friction_smoothing: 1.0 / robot.friction_smoothing_rad_s,
+            lanes: LegLanes {
+                prox,
+                dist,
+                inv_dist: Vector2::new(1.0 / l.l2_m, 1.0 / l.l3_m),
+                half,
+                mass: Vector2::new(m2, m3),
+                inertia: Vector2::new(m2 * l.l2_m * l.l2_m / 12.0, m3 * l.l3_m * l.l3_m / 12.0),
+                prox_sq: prox.component_mul(&prox),
+                prox_half: prox.component_mul(&half),
+            },
         }
     }
 
@@ -138,7 +162,7 @@ impl Dynamics {
     pub fn evaluate_at(&self, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
         let robot = &self.robot;
         let l = &robot.links;
-        let (l1, l2, l3, l4) = (l.l1_m, l.l2_m, l.l3_m, l.l4_m);
+        let (l1, l2, l4) = (l.l1_m, l.l2_m, l.l4_m);
         let [m1, m2, m3, m4] = robot.link_mass_kg;
         let mp = robot.payload_kg;
         let (e1, e4) = (pose.e_q1, pose.e_q4);
@@ -152,10 +176,16 @@ impl Dynamics {
         // lane 1 leg 4); `swap` takes the other leg's term.
         let lanes = |a: f64, b: f64| Vector2::new(a, b);
         let swap = |v: Vector2<f64>| Vector2::new(v[1], v[0]);
-        let (prox, dist) = (lanes(l1, l4), lanes(l2, l3));
-        let inv_dist = lanes(self.inv_l2, self.inv_l3);
-        let half = 0.5 * dist;
-        let (md, id) = (lanes(m2, m3), lanes(self.i2, self.i3));
+        let LegLanes {
+            prox,
+            dist,
+            inv_dist,
+            half,
+            mass: md,
+            inertia: id,
+            prox_sq,
+            prox_half,
+        } = self.lanes;
 
         // sin and cos of θ2 − q1 and θ3 − q4 (lanes), and of θ3 − θ2.
         let (ax, ay) = (lanes(e1[0], e4[0]), lanes(e1[1], e4[1]));
@@ -196,7 +226,7 @@ impl Dynamics {
         // a2 = −l1 ω1² e1 + ½l2 (θ̈2 e⊥2 − θ̇2² e2), a3 likewise, and p̈. By lanes: [v2₁·v2₁,
         // v3₄·v3₄], [v2₁·v2₄, v3₁·v3₄] and [v2₄·v2₄, v3₁·v3₁].
         let (h_own, h_other) = (half.component_mul(&own), half.component_mul(&other));
-        let v_own = prox.component_mul(&prox) + h_own.component_mul(&(2.0 * pc + h_own));
+        let v_own = prox_sq + h_own.component_mul(&(2.0 * pc + h_own));
         let v_mix = h_other.component_mul(&(pc + h_own));
         let v_other = h_other.component_mul(&h_other);
         let diag_own = md.component_mul(&v_own) + id.component_mul(&own.component_mul(&own));
@@ -213,9 +243,7 @@ impl Dynamics {
         );
         // e⊥2·a2 and e⊥3·a3 (lanes), then the columns' products with the accelerations.
         let p = pw.component_mul(&sin) + half.component_mul(&t_dd);
-        let va_own = prox
-            .component_mul(&half)
-            .component_mul(&(t_dd.component_mul(&cos) - t_s.component_mul(&sin)))
+        let va_own = prox_half.component_mul(&(t_dd.component_mul(&cos) - t_s.component_mul(&sin)))
             + h_own.component_mul(&p);
         let va_other = h_other.component_mul(&p);
         // e⊥3·p̈ and e⊥2·p̈ for the payload.

@@ -16,10 +16,15 @@ pub fn e(t: f64) -> Vector2<f64> {
 }
 
 /// e(t + δ) from e(t): a rotation by δ, by its Taylor series for the small δ of an integration
-/// stage (exact to rounding for |δ| < 0.01 rad) and by `sin_cos` beyond.
+/// stage (exact to rounding for |δ| < 0.01 rad) and by `sin_cos` beyond. Below 1e-5 rad (an
+/// RK4 stage of the truth turns a joint by 1e-7 on the experiments' circles) the series stops at
+/// δ³ and δ²: the next terms are under 1e-22 of the first.
 #[inline]
 pub fn rotate_unit(e_t: Vector2<f64>, delta: f64) -> Vector2<f64> {
-    let (s, c) = if delta.abs() < 0.01 {
+    let (s, c) = if delta.abs() < 1e-5 {
+        let d2 = delta * delta;
+        (delta * (1.0 + d2 * (-1.0 / 6.0)), 1.0 + d2 * -0.5)
+    } else if delta.abs() < 0.01 {
         let d2 = delta * delta;
         (
             delta * (1.0 + d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0)))),
@@ -558,6 +563,9 @@ mod tests {
     #[test]
     fn rotated_unit_vector_matches_the_angle_sum() {
         for (t, delta) in [
+            (2.0, 1e-8),
+            (0.4, -3e-6),
+            (1.1, 9.99e-6),
             (1.9, 2.5e-4),
             (0.7, -3e-3),
             (2.4, 0.0099),
@@ -569,6 +577,13 @@ mod tests {
             assert!(
                 (r - exact).amax() < 4e-16,
                 "t = {t}, δ = {delta}: {r} vs {exact}"
+            );
+            // The rotation by δ's own sine and cosine, without the rounding of t + δ.
+            let (s, c) = delta.sin_cos();
+            let rotated = Vector2::new(e(t)[0] * c - e(t)[1] * s, e(t)[1] * c + e(t)[0] * s);
+            assert!(
+                (r - rotated).amax() <= f64::EPSILON,
+                "t = {t}, δ = {delta}: {r} vs {rotated}"
             );
         }
     }

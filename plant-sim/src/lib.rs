@@ -257,12 +257,7 @@ impl Plant {
                         && qd.amax() <= MAX_JOINT_RATE_RAD_S
                         && (q - self.q).amax() <= MAX_JOINT_RATE_RAD_S * h =>
                 {
-                    units = units.map(|(e1, e4)| {
-                        (
-                            rotate_unit(e1, q[0] - self.q[0]),
-                            rotate_unit(e4, q[1] - self.q[1]),
-                        )
-                    });
+                    units = units.map(|u| rotate_units(u, q - self.q));
                     self.q = q;
                     self.qd = qd;
                 }
@@ -286,6 +281,7 @@ impl Plant {
     }
 
     /// q̈ of the truth at (q, q̇) under joint torque τ; `units` are e(q1), e(q4).
+    #[inline(always)]
     fn acceleration(
         &self,
         q: Vector2<f64>,
@@ -315,6 +311,7 @@ impl Plant {
     /// One RK4 sub-step from the current state, whose e(q1), e(q4) are `units`. The stages'
     /// unit vectors are those rotated by the stage's angle increment (exact by Sterbenz's
     /// lemma for nearby angles): no trigonometry inside the sub-step.
+    #[inline(never)]
     fn rk4(
         &self,
         h: f64,
@@ -322,12 +319,7 @@ impl Plant {
         units: (Vector2<f64>, Vector2<f64>),
     ) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError> {
         let (q, v) = (self.q, self.qd);
-        let at = |qs: Vector2<f64>| {
-            (
-                rotate_unit(units.0, qs[0] - q[0]),
-                rotate_unit(units.1, qs[1] - q[1]),
-            )
-        };
+        let at = |qs: Vector2<f64>| rotate_units(units, qs - q);
         let a1 = self.acceleration(q, units, v, torque)?;
         let (q2, v2) = (q + 0.5 * h * v, v + 0.5 * h * a1);
         let a2 = self.acceleration(q2, at(q2), v2, torque)?;
@@ -407,6 +399,19 @@ impl Plant {
             flags: self.flags,
         };
     }
+}
+
+/// e(q1), e(q4) turned by the joints' increments `delta` ([`rotate_unit`]). Always inlined: a
+/// call per RK4 stage costs the sub-step more than the rotations.
+#[inline(always)]
+fn rotate_units(
+    units: (Vector2<f64>, Vector2<f64>),
+    delta: Vector2<f64>,
+) -> (Vector2<f64>, Vector2<f64>) {
+    (
+        rotate_unit(units.0, delta[0]),
+        rotate_unit(units.1, delta[1]),
+    )
 }
 
 #[cfg(test)]
