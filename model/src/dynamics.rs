@@ -335,7 +335,8 @@ fn tanh(x: f64) -> f64 {
 /// [`tanh`] of two arguments (both joints' friction), with e^(−2|x|) from a polynomial instead
 /// of two `exp` calls: the same operations on both lanes, which the compiler packs two to a
 /// register. Never inlined: inside the truth's large sub-step the compiler leaves the two lanes
-/// unpacked (measured: 670 more instructions per closed-loop step).
+/// unpacked (measured: 670 more instructions per closed-loop step; 76 more once the sub-step
+/// became a function of its own).
 ///
 /// e^y for y = −2|x| ∈ [−40, 0]: y = k ln 2 + r with k the nearest integer to y/ln 2 (so that
 /// |r| ≤ ½ ln 2), ln 2 in two parts (Cody and Waite: k·LN2_HI is exact), e^r by its Taylor

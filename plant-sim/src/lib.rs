@@ -280,7 +280,9 @@ impl Plant {
         self.sample(units.filter(|_| self.integrator == Integrator::Fast));
     }
 
-    /// q̈ of the truth at (q, q̇) under joint torque τ; `units` are e(q1), e(q4).
+    /// q̈ of the truth at (q, q̇) under joint torque τ; `units` are e(q1), e(q4). Always
+    /// inlined in [`Self::rk4`]: a call per stage passes the state through memory (measured:
+    /// 580 more instructions per closed-loop step).
     #[inline(always)]
     fn acceleration(
         &self,
@@ -310,7 +312,9 @@ impl Plant {
 
     /// One RK4 sub-step from the current state, whose e(q1), e(q4) are `units`. The stages'
     /// unit vectors are those rotated by the stage's angle increment (exact by Sterbenz's
-    /// lemma for nearby angles): no trigonometry inside the sub-step.
+    /// lemma for nearby angles): no trigonometry inside the sub-step. Never inlined: inside
+    /// `advance` the four stages leave fewer registers to the compiler (measured: 330 more
+    /// instructions per closed-loop step).
     #[inline(never)]
     fn rk4(
         &self,
