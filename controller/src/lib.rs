@@ -412,6 +412,28 @@ impl Controller {
         let t = seq.saturating_sub(start) as f64 * self.control.period_s();
         let r = active.trajectory.sample(t);
         let links = self.nominal.links;
+        let (kp, kv) = (self.control.kp_per_s2, self.control.kv_per_s);
+        let pose = match m.pose {
+            Some(pose) => pose,
+            None => self.encoder_pose.at(&links, m.q)?,
+        };
+        let w = self.dob_weight;
+        if self.mode.measurement == Measurement::Task && self.mode.dob {
+            // Task-space law on the PSD reading, against the task-space reference itself: no
+            // joint reference (its integrator starts afresh if a joint law takes over). J at
+            // the equivalent joint position q_x.
+            active.reference_ik = None;
+            let j_inv = pose.jacobian_inverse(&links)?;
+            let terms = self.dynamics.evaluate_at(&pose, j_inv * m.xd);
+            let task = terms.task_space_with(j_inv);
+            let xdd_ref =
+                r.acceleration_m_s2 + kp * (r.position_m - m.x) + kv * (r.velocity_m_s - m.xd);
+            let force = task.bias + task.gravity + w * self.task_disturbance + task.mass * xdd_ref;
+            return Ok(Some(terms.jacobian.transpose() * force));
+        }
+
+        // The joint laws: reference joint angles, rates and accelerations through the nominal
+        // kinematics at q_d.
         let q_d = match active.reference_ik.as_mut() {
             Some(ik) => ik.update(r.position_m)?,
             None => {
@@ -420,7 +442,6 @@ impl Controller {
                 ik.joints()
             }
         };
-        // Reference joint rates and accelerations through the nominal kinematics at q_d.
         let pose_d = match active.reference_ik.as_mut() {
             Some(ik) => ik.pose()?,
             None => forward(&links, q_d)?,
@@ -431,37 +452,15 @@ impl Controller {
             .rates(&links, &pose_d.jacobian(&links), qd_d)
             .position_ddot_vp;
         let qdd_d = j_inv_d * (r.acceleration_m_s2 - jdot_qdot_d);
-
-        let (kp, kv) = (self.control.kp_per_s2, self.control.kv_per_s);
-        let pose = match m.pose {
-            Some(pose) => pose,
-            None => self.encoder_pose.at(&links, m.q)?,
-        };
-        let w = self.dob_weight;
-        let torque = match (self.mode.measurement, self.mode.dob) {
-            (_, false) => {
-                let terms = self.dynamics.evaluate_at(&pose, m.qd);
-                let qdd_ref = qdd_d + kp * (q_d - m.q) + kv * (qd_d - m.qd);
-                diagonal(&terms.mass).component_mul(&qdd_ref)
-            }
-            (Measurement::Joint, true) => {
-                let terms = self.dynamics.evaluate_at(&pose, m.qd);
-                let qdd_ref = qdd_d + kp * (q_d - m.q) + kv * (qd_d - m.qd);
-                terms.bias + terms.gravity + w * self.joint_disturbance + terms.mass * qdd_ref
-            }
-            (Measurement::Task, true) => {
-                // Task-space law on the PSD reading; J at the equivalent joint position q_x.
-                let j_inv = pose.jacobian_inverse(&links)?;
-                let terms = self.dynamics.evaluate_at(&pose, j_inv * m.xd);
-                let task = terms.task_space_with(j_inv);
-                let xdd_ref =
-                    r.acceleration_m_s2 + kp * (r.position_m - m.x) + kv * (r.velocity_m_s - m.xd);
-                let force =
-                    task.bias + task.gravity + w * self.task_disturbance + task.mass * xdd_ref;
-                terms.jacobian.transpose() * force
-            }
-        };
-        Ok(Some(torque))
+        let qdd_ref = qdd_d + kp * (q_d - m.q) + kv * (qd_d - m.qd);
+        let terms = self.dynamics.evaluate_at(&pose, m.qd);
+        Ok(Some(if self.mode.dob {
+            // Joint measurement: feedback linearisation and the joint DOB.
+            terms.bias + terms.gravity + w * self.joint_disturbance + terms.mass * qdd_ref
+        } else {
+            // Independent joint PD on the nominal inertias.
+            diagonal(&terms.mass).component_mul(&qdd_ref)
+        }))
     }
 
     fn current_for(&mut self, torque: Vector2<f64>) -> Vector2<f64> {

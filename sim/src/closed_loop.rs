@@ -110,3 +110,40 @@ impl ClosedLoop {
         Vector2::from(self.plant.truth().position_m)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::circle;
+    use panto_controller::Case;
+
+    /// The task DOB keeps no joint reference; a joint law that takes over mid-circle starts
+    /// one at the reference point and tracks from there, without a jump.
+    #[test]
+    fn a_joint_law_taking_over_from_the_task_dob_tracks_at_once() {
+        let config = Config::default_config().unwrap();
+        let trajectory = Trajectory::Circle(circle(&config, 50e-6));
+        let mut sim = ClosedLoop::new(&config, Case::TaskDob.mode(), trajectory, 1).unwrap();
+        let ts = config.control.period_s();
+        let worst = |sim: &mut ClosedLoop, steps: u64| {
+            let mut worst = 0.0f64;
+            for _ in 0..steps {
+                let record = sim.step();
+                let t = record.sensors.header.seq as f64 * ts;
+                let reference = Vector2::from(trajectory.sample(t).position_m);
+                worst = worst.max((Vector2::from(record.truth.position_m) - reference).norm());
+            }
+            worst
+        };
+        worst(&mut sim, 7_000);
+        let task_dob = worst(&mut sim, 1_000);
+        sim.controller.set_mode(Case::TaskPd.mode()).unwrap();
+        let first = worst(&mut sim, 100);
+        let later = worst(&mut sim, 2_000);
+        assert_eq!(sim.controller.stats().faults, 0);
+        assert!(task_dob < 1e-6, "task DOB {task_dob:e} m");
+        // 0.33, 1.6 and 8.3 µm: the PD's error grows as the DOB's compensation fades out.
+        assert!(first < 3e-6, "first 10 ms of task PD {first:e} m");
+        assert!(later < 15e-6, "task PD {later:e} m");
+    }
+}
