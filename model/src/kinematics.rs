@@ -18,7 +18,7 @@ pub fn e(t: f64) -> Vector2<f64> {
 /// e(t + δ) from e(t): a rotation by δ, by its Taylor series for the small δ of an integration
 /// stage (exact to rounding for |δ| < 0.01 rad) and by `sin_cos` beyond. Below 1e-5 rad (an
 /// RK4 stage of the truth turns a joint by 1e-7 on the experiments' circles) the series stops at
-/// δ³ and δ²: the next terms are under 1e-22 of the first.
+/// δ³ and δ²: the next terms are under 5e-22 of the first.
 #[inline]
 pub fn rotate_unit(e_t: Vector2<f64>, delta: f64) -> Vector2<f64> {
     let (s, c) = if delta.abs() < 1e-5 {

@@ -334,7 +334,7 @@ mod tests {
             (pose, pose.jacobian_inverse(&links).unwrap())
         };
         let mut maps = ReadingMaps::default();
-        // Five readings around the work point, then the first four again, then the first.
+        // Five readings around the work point, then the last four again, then the first.
         let readings: Vec<[i64; 2]> = (0..5).map(|i| [15_000 + i, 65_000 - i]).collect();
         for (k, &counts) in readings.iter().enumerate() {
             assert_eq!(maps.at(&links, &sensor, counts), Some(fresh(counts)));
