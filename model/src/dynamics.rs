@@ -65,7 +65,9 @@ pub fn evaluate_at(robot: &RobotParams, pose: &Pose, qd: Vector2<f64>) -> Dynami
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dynamics {
     robot: RobotParams,
-    /// Inertia of each proximal link about its axis plus the reflected rotor, N² Jm.
+    /// Inertia of each proximal link about its axis plus the reflected rotor, N² Jm. Two
+    /// scalars rather than a lane of [`LegLanes`]: as a `Vector2` the truth's sub-step took 196
+    /// more instructions per closed-loop step (the same sums).
     proximal: [f64; 2],
     inv_friction_smoothing: f64,
     /// The legs' constants side by side as [`Self::evaluate_at`] takes them (lane 0 leg 1,
