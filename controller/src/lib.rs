@@ -31,6 +31,7 @@ pub mod trajectory;
 use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::Dynamics;
 use panto_model::filter::PseudoDerivative;
+use panto_model::isa::Isa;
 use panto_model::kinematics::{forward, CarriedPose, KinematicsError, Pose};
 use panto_model::{Config, ControlParams, RobotParams, SensorParams};
 use panto_observer::{encoder_angles, psd_position};
@@ -145,6 +146,8 @@ pub struct Controller {
     joint_disturbance: Vector2<f64>,
     task_disturbance: Vector2<f64>,
     stats: ControllerStats,
+    /// What the laws run compiled for.
+    isa: Isa,
 }
 
 /// Everything the laws need at one step.
@@ -187,6 +190,7 @@ impl Controller {
             joint_disturbance: Vector2::zeros(),
             task_disturbance: Vector2::zeros(),
             stats: ControllerStats::default(),
+            isa: Isa::detect(),
         })
     }
 
@@ -307,20 +311,8 @@ impl Controller {
         self.stats.steps += 1;
         let seq = sensors.header.seq;
         self.update_disturbance(seq, estimate);
-        let current = match self.measure(sensors) {
-            Ok(measured) => match self.effort(seq, &measured) {
-                Ok(Some(torque)) => self.current_for(torque),
-                Ok(None) => Vector2::zeros(),
-                Err(_) => {
-                    self.stats.faults += 1;
-                    Vector2::zeros()
-                }
-            },
-            Err(_) => {
-                self.stats.faults += 1;
-                Vector2::zeros()
-            }
-        };
+        let isa = self.isa;
+        let current = isa.run(|| self.current(seq, sensors));
         Command {
             header: Header::new(seq, sensors.header.stamp_ns).in_epoch(sensors.header.epoch),
             current_a: current.into(),
@@ -353,6 +345,27 @@ impl Controller {
         self.dob_weight = (self.dob_weight - step).max(0.0);
     }
 
+    /// The current for this step, zero on a fault or when stopped. Always inlined, as what it
+    /// calls here, into [`Isa::run`]'s copy.
+    #[inline(always)]
+    fn current(&mut self, seq: u64, sensors: &Sensors) -> Vector2<f64> {
+        match self.measure(sensors) {
+            Ok(measured) => match self.effort(seq, &measured) {
+                Ok(Some(torque)) => self.current_for(torque),
+                Ok(None) => Vector2::zeros(),
+                Err(_) => {
+                    self.stats.faults += 1;
+                    Vector2::zeros()
+                }
+            },
+            Err(_) => {
+                self.stats.faults += 1;
+                Vector2::zeros()
+            }
+        }
+    }
+
+    #[inline(always)]
     fn measure(&mut self, sensors: &Sensors) -> Result<Measured, KinematicsError> {
         let q_enc = encoder_angles(
             &self.sensor,
@@ -404,6 +417,7 @@ impl Controller {
     }
 
     /// Joint torque for this step, or None when stopped.
+    #[inline(always)]
     fn effort(&mut self, seq: u64, m: &Measured) -> Result<Option<Vector2<f64>>, KinematicsError> {
         let Some(active) = self.active.as_mut() else {
             return Ok(None);
@@ -463,6 +477,7 @@ impl Controller {
         }))
     }
 
+    #[inline(always)]
     fn current_for(&mut self, torque: Vector2<f64>) -> Vector2<f64> {
         let per_amp = self.nominal.gear_ratio * self.nominal.torque_constant_nm_per_a;
         let limit = self.nominal.current_limit_a;

@@ -25,6 +25,7 @@ impl PseudoDerivative {
     }
 
     /// Feeds sample x_k and returns v_k. The first sample after a reset gives zero velocity.
+    #[inline]
     pub fn update(&mut self, x: Vector2<f64>) -> Vector2<f64> {
         if let Some(prev) = self.previous {
             self.velocity = self.a * self.velocity + self.b * (x - prev);

@@ -7,12 +7,14 @@
 //!   passive-joint rates and velocity-product accelerations, singularity measures.
 //! - [`dynamics`]: inertia matrix M(q), Coriolis/centripetal b(q, q̇), gravity g(q), friction.
 //! - [`filter`]: the pseudo-derivative velocity filter shared by controller and observer.
+//! - [`isa`]: the instruction set the step code runs compiled for, picked at run time.
 //! - [`units`]: parsing of quantities with units (`100um`, `2s`, `10kHz`).
 //!
 //! Everything is SI: metres, radians, seconds, newton-metres, kilograms, amperes.
 
 pub mod dynamics;
 pub mod filter;
+pub mod isa;
 pub mod kinematics;
 pub mod params;
 pub mod units;

@@ -19,6 +19,7 @@ pub mod node;
 use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::{self, Dynamics};
 use panto_model::filter::PseudoDerivative;
+use panto_model::isa::Isa;
 use panto_model::kinematics::{inverse_pose, CarriedPose, Pose};
 use panto_model::{Config, ControlParams, Links, RobotParams, SensorParams};
 use panto_protocol::{Estimate, Header, Sensors};
@@ -157,6 +158,8 @@ pub struct Observer {
     last_seq: Option<u64>,
     warm: bool,
     stats: ObserverStats,
+    /// What the model evaluations run compiled for.
+    isa: Isa,
 }
 
 impl Observer {
@@ -175,6 +178,7 @@ impl Observer {
             last_seq: None,
             warm: false,
             stats: ObserverStats::default(),
+            isa: Isa::detect(),
         }
     }
 
@@ -199,7 +203,8 @@ impl Observer {
         }
         self.last_seq = Some(seq);
 
-        let result = self.update(sensors);
+        let isa = self.isa;
+        let result = isa.run(|| self.update(sensors));
         let valid = match result {
             Some(()) => {
                 let ok = self
@@ -246,6 +251,8 @@ impl Observer {
         self.last_seq = None;
     }
 
+    /// Always inlined, into [`Isa::run`]'s copy.
+    #[inline(always)]
     fn update(&mut self, sensors: &Sensors) -> Option<()> {
         let robot = &self.nominal;
         let n = robot.gear_ratio;

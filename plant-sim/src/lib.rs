@@ -21,6 +21,7 @@ use panto_model::dynamics::{self, Dynamics};
 use panto_model::kinematics::{
     self, close_loop, forward, rotate_unit, FkBranch, KinematicsError, Pose, RESYNC_STEPS,
 };
+use panto_model::isa::Isa;
 use panto_model::params::PlantParams;
 use panto_model::{Config, RobotParams, SensorParams};
 use panto_protocol::{sensor_flags, Command, Header, Sensors, Truth};
@@ -72,6 +73,8 @@ pub enum Integrator {
 #[derive(Debug, Clone)]
 pub struct Plant {
     integrator: Integrator,
+    /// What the sub-steps run compiled for.
+    isa: Isa,
     robot: RobotParams,
     /// The truth's model, constants computed once.
     dynamics: Dynamics,
@@ -109,6 +112,7 @@ impl Plant {
             Normal::new(0.0, sensor.psd_noise_m).map_err(|e| PlantError::Noise(e.to_string()))?;
         let mut plant = Plant {
             integrator: Integrator::Fast,
+            isa: Isa::detect(),
             robot,
             dynamics: Dynamics::new(&robot),
             sensor,
@@ -245,18 +249,23 @@ impl Plant {
         for _ in 0..self.substeps {
             let stepped = match (units, self.integrator) {
                 (_, Integrator::Textbook) => self.rk4_textbook(h, torque),
-                (Some(u), Integrator::Fast) => self.rk4(h, torque, u),
+                (Some(u), Integrator::Fast) if self.isa.is_baseline() => {
+                    self.rk4_outlined(h, torque, u)
+                }
+                (Some(u), Integrator::Fast) => self.isa.run(|| self.rk4(h, torque, u)),
                 (None, Integrator::Fast) => Err(KinematicsError::LoopOpen {
                     q1: self.q[0],
                     q4: self.q[1],
                 }),
             };
+            // Finite, not a blow-up, and a plausible change of angle: by comparisons alone, which
+            // are false on NaN and ∞ (`self.q` is finite: it only takes states that pass here).
+            let max_turn = MAX_JOINT_RATE_RAD_S * h;
+            let plausible = |q: Vector2<f64>, qd: Vector2<f64>, last: Vector2<f64>| {
+                (0..2).all(|i| qd[i].abs() <= MAX_JOINT_RATE_RAD_S && (q[i] - last[i]).abs() <= max_turn)
+            };
             match stepped {
-                Ok((q, qd))
-                    if q.iter().chain(qd.iter()).all(|v| v.is_finite())
-                        && qd.amax() <= MAX_JOINT_RATE_RAD_S
-                        && (q - self.q).amax() <= MAX_JOINT_RATE_RAD_S * h =>
-                {
+                Ok((q, qd)) if plausible(q, qd, self.q) => {
                     units = units.map(|u| rotate_units(u, q - self.q));
                     self.q = q;
                     self.qd = qd;
@@ -297,25 +306,39 @@ impl Plant {
         // M q̈ = rhs by Cramer's rule: M is 2×2 and positive definite wherever the loop closes.
         let m = &t.mass;
         let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
-        if !(det > 0.0 && det.is_finite()) {
+        let inv_det = 1.0 / det;
+        // det > 0 and finite, by two comparisons: 1/det is 0 at det = ∞. (`is_finite` compiles to
+        // a bit test in the integer registers: 25 instructions a stage, 400 a closed-loop step.)
+        if !(det > 0.0 && inv_det > 0.0) {
             return Err(KinematicsError::Singular {
                 measure: "det M",
                 value: det,
             });
         }
-        let inv_det = 1.0 / det;
         Ok(Vector2::new(
             (m[(1, 1)] * rhs[0] - m[(0, 1)] * rhs[1]) * inv_det,
             (m[(0, 0)] * rhs[1] - m[(1, 0)] * rhs[0]) * inv_det,
         ))
     }
 
+    /// [`Self::rk4`] in a function of its own, for the baseline: inside `advance` the four
+    /// stages leave fewer registers to the compiler (measured: 330 more instructions per
+    /// closed-loop step).
+    #[inline(never)]
+    fn rk4_outlined(
+        &self,
+        h: f64,
+        torque: Vector2<f64>,
+        units: (Vector2<f64>, Vector2<f64>),
+    ) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError> {
+        self.rk4(h, torque, units)
+    }
+
     /// One RK4 sub-step from the current state, whose e(q1), e(q4) are `units`. The stages'
     /// unit vectors are those rotated by the stage's angle increment (exact by Sterbenz's
-    /// lemma for nearby angles): no trigonometry inside the sub-step. Never inlined: inside
-    /// `advance` the four stages leave fewer registers to the compiler (measured: 330 more
-    /// instructions per closed-loop step).
-    #[inline(never)]
+    /// lemma for nearby angles): no trigonometry inside the sub-step. Always inlined, into
+    /// [`Self::rk4_outlined`] or the [`Isa`]'s copy.
+    #[inline(always)]
     fn rk4(
         &self,
         h: f64,
