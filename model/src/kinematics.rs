@@ -36,6 +36,34 @@ pub fn rotate_unit(e_t: Vector2<f64>, delta: f64) -> Vector2<f64> {
     Vector2::new(e_t[0] * c - e_t[1] * s, e_t[1] * c + e_t[0] * s)
 }
 
+/// e(q1), e(q4) turned by the joints' increments `delta`, as [`rotate_unit`] turns each, to the
+/// bit. When both increments are in its first tier (|δ| < 1e-5: every RK4 stage of the truth)
+/// the two rotations run side by side in the lanes of a `Vector2`, x and y components apart.
+#[inline(always)]
+pub fn rotate_units(
+    e_q1: Vector2<f64>,
+    e_q4: Vector2<f64>,
+    delta: Vector2<f64>,
+) -> (Vector2<f64>, Vector2<f64>) {
+    if delta.abs().iter().all(|d| *d < 1e-5) {
+        let d2 = delta.component_mul(&delta);
+        let s = delta.component_mul(&(d2 * (-1.0 / 6.0)).add_scalar(1.0));
+        let c = (d2 * -0.5).add_scalar(1.0);
+        let (x, y) = (
+            Vector2::new(e_q1[0], e_q4[0]),
+            Vector2::new(e_q1[1], e_q4[1]),
+        );
+        let x_new = x.component_mul(&c) - y.component_mul(&s);
+        let y_new = y.component_mul(&c) + x.component_mul(&s);
+        (
+            Vector2::new(x_new[0], y_new[0]),
+            Vector2::new(x_new[1], y_new[1]),
+        )
+    } else {
+        (rotate_unit(e_q1, delta[0]), rotate_unit(e_q4, delta[1]))
+    }
+}
+
 /// A loop that carries e(q1), e(q4) from step to step by [`rotate_unit`] recomputes them from
 /// `sin_cos` this often (the plant's sample, [`CarriedPose`]): each rotation adds a rounding
 /// error, and starting afresh bounds what they gather far below 1e-14.

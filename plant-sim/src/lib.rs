@@ -19,7 +19,7 @@ pub mod safety;
 use nalgebra::Vector2;
 use panto_model::dynamics::{self, Dynamics};
 use panto_model::kinematics::{
-    self, close_loop, forward, rotate_unit, FkBranch, KinematicsError, Pose, RESYNC_STEPS,
+    self, close_loop, forward, rotate_units, FkBranch, KinematicsError, Pose, RESYNC_STEPS,
 };
 use panto_model::isa::Isa;
 use panto_model::params::PlantParams;
@@ -266,7 +266,7 @@ impl Plant {
             };
             match stepped {
                 Ok((q, qd)) if plausible(q, qd, self.q) => {
-                    units = units.map(|u| rotate_units(u, q - self.q));
+                    units = units.map(|u| rotate_units(u.0, u.1, q - self.q));
                     self.q = q;
                     self.qd = qd;
                 }
@@ -346,7 +346,7 @@ impl Plant {
         units: (Vector2<f64>, Vector2<f64>),
     ) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError> {
         let (q, v) = (self.q, self.qd);
-        let at = |qs: Vector2<f64>| rotate_units(units, qs - q);
+        let at = |qs: Vector2<f64>| rotate_units(units.0, units.1, qs - q);
         let a1 = self.acceleration(q, units, v, torque)?;
         let (q2, v2) = (q + 0.5 * h * v, v + 0.5 * h * a1);
         let a2 = self.acceleration(q2, at(q2), v2, torque)?;
@@ -426,19 +426,6 @@ impl Plant {
             flags: self.flags,
         };
     }
-}
-
-/// e(q1), e(q4) turned by the joints' increments `delta` ([`rotate_unit`]). Always inlined: a
-/// call per RK4 stage costs the sub-step more than the rotations.
-#[inline(always)]
-fn rotate_units(
-    units: (Vector2<f64>, Vector2<f64>),
-    delta: Vector2<f64>,
-) -> (Vector2<f64>, Vector2<f64>) {
-    (
-        rotate_unit(units.0, delta[0]),
-        rotate_unit(units.1, delta[1]),
-    )
 }
 
 #[cfg(test)]
