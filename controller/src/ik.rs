@@ -38,7 +38,9 @@ impl IkIntegrator {
         })
     }
 
-    /// Joint angles for the next sample `x`. On error the state is unchanged.
+    /// Joint angles for the next sample `x`. On error the state is unchanged. Always inlined,
+    /// as [`Self::pose`]: into the controller's [`panto_model::isa::Isa`] copy.
+    #[inline(always)]
     pub fn update(&mut self, x: Vector2<f64>) -> Result<Vector2<f64>, KinematicsError> {
         if !(x[0].is_finite() && x[1].is_finite()) {
             return Err(KinematicsError::NonFinite);
@@ -57,6 +59,7 @@ impl IkIntegrator {
 
     /// The loop closed at [`Self::joints`] (nominal links), computed once per update by a
     /// [`CarriedPose`] (equal to `forward` to rounding).
+    #[inline(always)]
     pub fn pose(&mut self) -> Result<Pose, KinematicsError> {
         self.carried.at(&self.links, self.q)
     }

@@ -37,31 +37,45 @@ pub fn rotate_unit(e_t: Vector2<f64>, delta: f64) -> Vector2<f64> {
 }
 
 /// e(q1), e(q4) turned by the joints' increments `delta`, as [`rotate_unit`] turns each, to the
-/// bit. When both increments are in its first tier (|δ| < 1e-5: every RK4 stage of the truth)
-/// the two rotations run side by side in the lanes of a `Vector2`, x and y components apart.
+/// bit. When both increments are in the same tier of its series (|δ| < 1e-5: every RK4 stage
+/// of the truth; |δ| < 0.01: a control period's) the two rotations run side by side in the
+/// lanes of a `Vector2`, x and y components apart: the same operations in the same order.
 #[inline(always)]
 pub fn rotate_units(
     e_q1: Vector2<f64>,
     e_q4: Vector2<f64>,
     delta: Vector2<f64>,
 ) -> (Vector2<f64>, Vector2<f64>) {
-    if delta.abs().iter().all(|d| *d < 1e-5) {
+    let within = |bound: f64| delta.iter().all(|d| d.abs() < bound);
+    let (s, c) = if within(1e-5) {
         let d2 = delta.component_mul(&delta);
-        let s = delta.component_mul(&(d2 * (-1.0 / 6.0)).add_scalar(1.0));
-        let c = (d2 * -0.5).add_scalar(1.0);
-        let (x, y) = (
-            Vector2::new(e_q1[0], e_q4[0]),
-            Vector2::new(e_q1[1], e_q4[1]),
-        );
-        let x_new = x.component_mul(&c) - y.component_mul(&s);
-        let y_new = y.component_mul(&c) + x.component_mul(&s);
         (
-            Vector2::new(x_new[0], y_new[0]),
-            Vector2::new(x_new[1], y_new[1]),
+            delta.component_mul(&(d2 * (-1.0 / 6.0)).add_scalar(1.0)),
+            (d2 * -0.5).add_scalar(1.0),
+        )
+    } else if within(0.01) {
+        let d2 = delta.component_mul(&delta);
+        let s = Vector2::repeat(1.0 / 120.0) - d2 * (1.0 / 5040.0);
+        let s = d2.component_mul(&s).add_scalar(-1.0 / 6.0);
+        let c = d2.component_mul(&(d2 * (1.0 / 40320.0)).add_scalar(-1.0 / 720.0));
+        let c = d2.component_mul(&c.add_scalar(1.0 / 24.0)).add_scalar(-0.5);
+        (
+            delta.component_mul(&d2.component_mul(&s).add_scalar(1.0)),
+            d2.component_mul(&c).add_scalar(1.0),
         )
     } else {
-        (rotate_unit(e_q1, delta[0]), rotate_unit(e_q4, delta[1]))
-    }
+        return (rotate_unit(e_q1, delta[0]), rotate_unit(e_q4, delta[1]));
+    };
+    let (x, y) = (
+        Vector2::new(e_q1[0], e_q4[0]),
+        Vector2::new(e_q1[1], e_q4[1]),
+    );
+    let x_new = x.component_mul(&c) - y.component_mul(&s);
+    let y_new = y.component_mul(&c) + x.component_mul(&s);
+    (
+        Vector2::new(x_new[0], y_new[0]),
+        Vector2::new(x_new[1], y_new[1]),
+    )
 }
 
 /// A loop that carries e(q1), e(q4) from step to step by [`rotate_unit`] recomputes them from
@@ -81,8 +95,9 @@ pub struct CarriedPose {
 }
 
 impl CarriedPose {
-    /// The loop closed at `q` on the paper's branch.
-    #[inline]
+    /// The loop closed at `q` on the paper's branch. Always inlined: into the observer's and
+    /// the controller's [`crate::isa::Isa`] copies.
+    #[inline(always)]
     pub fn at(&mut self, links: &Links, q: Vector2<f64>) -> Result<Pose, KinematicsError> {
         if let Some(last) = self.last.filter(|last| last.q == q) {
             return Ok(last);
@@ -90,8 +105,7 @@ impl CarriedPose {
         self.calls += 1;
         let pose = match self.last {
             Some(last) if self.calls % RESYNC_STEPS != 0 && q.iter().all(|v| v.is_finite()) => {
-                let e_q1 = rotate_unit(last.e_q1, q[0] - last.q[0]);
-                let e_q4 = rotate_unit(last.e_q4, q[1] - last.q[1]);
+                let (e_q1, e_q4) = rotate_units(last.e_q1, last.e_q4, q - last.q);
                 close_loop(links, q, e_q1, e_q4, FkBranch::Left)
             }
             _ => forward(links, q),
