@@ -32,7 +32,7 @@ use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::Dynamics;
 use panto_model::filter::PseudoDerivative;
 use panto_model::isa::Isa;
-use panto_model::kinematics::{forward, CarriedPose, KinematicsError, Pose};
+use panto_model::kinematics::{forward, CarriedPose, CarriedUnit, KinematicsError, Pose};
 use panto_model::{Config, ControlParams, RobotParams, SensorParams};
 use panto_observer::{encoder_angles, psd_position};
 pub use panto_protocol::Measurement;
@@ -124,6 +124,8 @@ struct Active {
     trajectory: Trajectory,
     start_seq: Option<u64>,
     reference_ik: Option<IkIntegrator>,
+    /// The reference's e(φ), carried from step to step.
+    phase: CarriedUnit,
 }
 
 /// One controller for one robot.
@@ -254,6 +256,7 @@ impl Controller {
             trajectory,
             start_seq: None,
             reference_ik: None,
+            phase: CarriedUnit::default(),
         });
         Ok(())
     }
@@ -424,7 +427,7 @@ impl Controller {
         };
         let start = *active.start_seq.get_or_insert(seq);
         let t = seq.saturating_sub(start) as f64 * self.control.period_s();
-        let r = active.trajectory.sample(t);
+        let r = active.trajectory.sample_carried(t, &mut active.phase);
         let links = self.nominal.links;
         let (kp, kv) = (self.control.kp_per_s2, self.control.kv_per_s);
         let pose = match m.pose {

@@ -8,7 +8,7 @@ use std::f64::consts::TAU;
 
 use nalgebra::Vector2;
 use panto_model::dynamics::{evaluate, friction};
-use panto_model::kinematics::{condition_number, forward, inverse};
+use panto_model::kinematics::{condition_number, e, forward, inverse, CarriedUnit};
 use panto_model::{ControlParams, Links, RobotParams};
 use serde::{Deserialize, Serialize};
 
@@ -123,9 +123,22 @@ impl Circle {
 
     pub fn sample(&self, t: f64) -> Reference {
         let (phi, phid, phidd) = self.phase(t);
+        self.reference(e(phi), phid, phidd)
+    }
+
+    /// As [`Self::sample`], the unit vector of the phase carried by `carried` from the last
+    /// call's (equal to rounding, no `sin_cos` at most steps).
+    #[inline]
+    pub fn sample_carried(&self, t: f64, carried: &mut CarriedUnit) -> Reference {
+        let (phi, phid, phidd) = self.phase(t);
+        self.reference(carried.at(phi), phid, phidd)
+    }
+
+    /// The reference at phase rate `phid` and acceleration `phidd`, `radial` = e(φ).
+    #[inline]
+    fn reference(&self, radial: Vector2<f64>, phid: f64, phidd: f64) -> Reference {
         let r = self.radius_m;
-        let radial = Vector2::new(phi.cos(), phi.sin());
-        let tangent = Vector2::new(-phi.sin(), phi.cos());
+        let tangent = Vector2::new(-radial[1], radial[0]);
         Reference {
             position_m: Vector2::from(self.center_m) + r * radial,
             velocity_m_s: r * phid * tangent,
@@ -297,8 +310,15 @@ impl Trajectory {
 
     /// Reference at time t after the trajectory started.
     pub fn sample(&self, t: f64) -> Reference {
+        self.sample_carried(t, &mut CarriedUnit::default())
+    }
+
+    /// As [`Self::sample`], a circle's phase carried by `carried` from the last call
+    /// ([`Circle::sample_carried`]): for a loop that samples one trajectory step by step.
+    #[inline]
+    pub fn sample_carried(&self, t: f64, carried: &mut CarriedUnit) -> Reference {
         match self {
-            Trajectory::Circle(c) => c.sample(t),
+            Trajectory::Circle(c) => c.sample_carried(t, carried),
             Trajectory::Hold { position_m } => Reference {
                 position_m: Vector2::from(*position_m),
                 velocity_m_s: Vector2::zeros(),

@@ -83,6 +83,35 @@ pub fn rotate_units(
 /// error, and starting afresh bounds what they gather far below 1e-14.
 pub const RESYNC_STEPS: u64 = 256;
 
+/// [`e`] for an angle that moves a little from one call to the next (a reference's phase): the
+/// last unit vector rotated by the change ([`rotate_unit`]), every [`RESYNC_STEPS`]th new angle
+/// from `sin_cos` again; the same angle as the last call gives the last vector again. Equal to
+/// `e` to rounding.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CarriedUnit {
+    last: Option<(f64, Vector2<f64>)>,
+    calls: u64,
+}
+
+impl CarriedUnit {
+    #[inline]
+    pub fn at(&mut self, angle: f64) -> Vector2<f64> {
+        match self.last {
+            Some((last, unit)) if last == angle => return unit,
+            _ => {}
+        }
+        self.calls += 1;
+        let unit = match self.last {
+            Some((last, unit)) if self.calls % RESYNC_STEPS != 0 && angle.is_finite() => {
+                rotate_unit(unit, angle - last)
+            }
+            _ => e(angle),
+        };
+        self.last = Some((angle, unit));
+        unit
+    }
+}
+
 /// [`forward`] for joint angles that move a little from one call to the next (a sensor read
 /// each period, an integrator's state): the unit vectors of the last pose rotated by the change
 /// instead of `sin_cos`, every [`RESYNC_STEPS`]th new angle from `sin_cos` again; the same
