@@ -244,27 +244,49 @@ impl Plant {
     fn advance(&mut self, current_a: Vector2<f64>) {
         let torque = self.robot.gear_ratio * self.robot.torque_constant_nm_per_a * current_a;
         let h = self.period_s / f64::from(self.substeps);
+        // What the sample of step k + 1 reports.
+        self.applied_current_a = current_a;
+        self.applied_torque_nm = torque;
+        self.k += 1;
+        self.stats.steps += 1;
+        let isa = self.isa;
+        match self.integrator {
+            Integrator::Textbook => self.integrate(h, |plant, _| plant.rk4_textbook(h, torque)),
+            Integrator::Fast if isa.is_baseline() => {
+                self.integrate(h, |plant, units| plant.rk4_outlined(h, torque, units?))
+            }
+            Integrator::Fast => {
+                isa.run(|| self.integrate(h, |plant, units| plant.rk4(h, torque, units?)))
+            }
+        }
+    }
+
+    /// The period's sub-steps of length `h` by `sub_step` (given e(q1), e(q4) carried along,
+    /// or the error that the loop could not close at the start), then the sample. Always
+    /// inlined: into [`Isa::run`]'s copy with [`Self::rk4`].
+    #[inline(always)]
+    fn integrate(
+        &mut self,
+        h: f64,
+        sub_step: impl Fn(
+            &Plant,
+            Result<(Vector2<f64>, Vector2<f64>), KinematicsError>,
+        ) -> Result<(Vector2<f64>, Vector2<f64>), KinematicsError>,
+    ) {
         let start = (self.q, self.qd);
         let mut units = self.pose.map(|p| (p.e_q1, p.e_q4));
+        // Finite, not a blow-up, and a plausible change of angle: by comparisons alone, which
+        // are false on NaN and ∞ (`self.q` is finite: it only takes states that pass here).
+        let max_turn = MAX_JOINT_RATE_RAD_S * h;
+        let plausible = |q: Vector2<f64>, qd: Vector2<f64>, last: Vector2<f64>| {
+            (0..2).all(|i| qd[i].abs() <= MAX_JOINT_RATE_RAD_S && (q[i] - last[i]).abs() <= max_turn)
+        };
         for _ in 0..self.substeps {
-            let stepped = match (units, self.integrator) {
-                (_, Integrator::Textbook) => self.rk4_textbook(h, torque),
-                (Some(u), Integrator::Fast) if self.isa.is_baseline() => {
-                    self.rk4_outlined(h, torque, u)
-                }
-                (Some(u), Integrator::Fast) => self.isa.run(|| self.rk4(h, torque, u)),
-                (None, Integrator::Fast) => Err(KinematicsError::LoopOpen {
-                    q1: self.q[0],
-                    q4: self.q[1],
-                }),
+            let open = KinematicsError::LoopOpen {
+                q1: self.q[0],
+                q4: self.q[1],
             };
-            // Finite, not a blow-up, and a plausible change of angle: by comparisons alone, which
-            // are false on NaN and ∞ (`self.q` is finite: it only takes states that pass here).
-            let max_turn = MAX_JOINT_RATE_RAD_S * h;
-            let plausible = |q: Vector2<f64>, qd: Vector2<f64>, last: Vector2<f64>| {
-                (0..2).all(|i| qd[i].abs() <= MAX_JOINT_RATE_RAD_S && (q[i] - last[i]).abs() <= max_turn)
-            };
-            match stepped {
+            match sub_step(self, units.ok_or(open)) {
                 Ok((q, qd)) if plausible(q, qd, self.q) => {
                     units = units.map(|u| rotate_units(u.0, u.1, q - self.q));
                     self.q = q;
@@ -281,10 +303,6 @@ impl Plant {
                 }
             }
         }
-        self.applied_current_a = current_a;
-        self.applied_torque_nm = torque;
-        self.k += 1;
-        self.stats.steps += 1;
         // The textbook form samples from sin_cos too.
         self.sample(units.filter(|_| self.integrator == Integrator::Fast));
     }
@@ -395,6 +413,7 @@ impl Plant {
     /// Samples the encoder and the PSD at the current state; `units` are e(q1), e(q4) as the
     /// sub-steps carried them to it (used but every [`RESYNC_STEPS`]th step), None to close the
     /// loop from `sin_cos`.
+    #[inline(always)]
     fn sample(&mut self, units: Option<(Vector2<f64>, Vector2<f64>)>) {
         let per_count = self.sensor.rad_per_count();
         let n = self.robot.gear_ratio;
