@@ -313,9 +313,11 @@ impl Controller {
     pub fn step(&mut self, sensors: &Sensors, estimate: Option<&Estimate>) -> Command {
         self.stats.steps += 1;
         let seq = sensors.header.seq;
-        self.update_disturbance(seq, estimate);
         let isa = self.isa;
-        let current = isa.run(|| self.current(seq, sensors));
+        let current = isa.run(|| {
+            self.update_disturbance(seq, estimate);
+            self.current(seq, sensors)
+        });
         Command {
             header: Header::new(seq, sensors.header.stamp_ns).in_epoch(sensors.header.epoch),
             current_a: current.into(),
@@ -324,6 +326,7 @@ impl Controller {
     }
 
     /// Ramps the compensation weight and keeps the newest fresh estimate.
+    #[inline(always)]
     fn update_disturbance(&mut self, seq: u64, estimate: Option<&Estimate>) {
         let max_age = (self.control.max_estimate_age_s * self.control.rate_hz).round() as u64;
         let fresh =
