@@ -2,13 +2,15 @@
 //! the host's clock or its neighbours, unlike steps per second.
 //!
 //! The command is `pantograph experiment --cases task-dob --circles d100um --turns 1 --no-out`
-//! (start-up and scoring included), run twice: with the shipped truth integration and with
-//! its textbook form (`--textbook-truth`: `sin_cos` and a matrix inverse at every RK4 stage).
-//! Both must print the same table.
+//! (start-up and scoring included), run three times: as shipped, with the step code compiled
+//! for the instruction set this CPU has ([`panto_model::isa`]); the same on the x86-64
+//! baseline (`PANTO_ISA=baseline`); and the textbook form on the baseline (`--textbook-truth`:
+//! `sin_cos` and a matrix inverse at every RK4 stage). All three must print the same table.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
 
+use panto_model::isa::{Isa, BASELINE};
 use panto_model::Config;
 use panto_sim::experiment::{circle, Scorer};
 use serde::{Deserialize, Serialize};
@@ -29,22 +31,29 @@ pub const COMMAND: [&str; 8] = [
 pub struct Instructions {
     /// Closed-loop steps the command takes.
     pub steps: u64,
+    /// The instruction set the shipped count ran on (`x86-64-v3`, or `baseline`).
+    pub isa: String,
     /// Instructions of the whole command, over `steps`.
     pub per_step: f64,
-    /// The same with the textbook truth integration.
+    /// The same on the baseline instruction set.
+    pub baseline_per_step: f64,
+    /// The textbook truth integration on the baseline.
     pub textbook_per_step: f64,
     /// `per_step / textbook_per_step`.
     pub ratio_to_textbook: f64,
-    /// Both printed the same table.
+    /// All three printed the same table.
     pub same_table: bool,
 }
 
 /// Both counts, or None when valgrind is not installed.
 pub fn instructions(program: &Path) -> Result<Option<Instructions>, String> {
-    let Some(fast) = count(program, false)? else {
+    let Some(fast) = count(program, false, false)? else {
         return Ok(None);
     };
-    let Some(textbook) = count(program, true)? else {
+    let Some(baseline) = count(program, false, true)? else {
+        return Ok(None);
+    };
+    let Some(textbook) = count(program, true, true)? else {
         return Ok(None);
     };
     let steps = steps()?;
@@ -52,10 +61,12 @@ pub fn instructions(program: &Path) -> Result<Option<Instructions>, String> {
     let textbook_per_step = textbook.0 as f64 / steps as f64;
     Ok(Some(Instructions {
         steps,
+        isa: Isa::detect().name().to_string(),
         per_step,
+        baseline_per_step: baseline.0 as f64 / steps as f64,
         textbook_per_step,
         ratio_to_textbook: per_step / textbook_per_step,
-        same_table: fast.1 == textbook.1,
+        same_table: fast.1 == baseline.1 && fast.1 == textbook.1,
     }))
 }
 
@@ -67,7 +78,11 @@ fn steps() -> Result<u64, String> {
 }
 
 /// (instructions, the table's lines) of one run under callgrind.
-fn count(program: &Path, textbook: bool) -> Result<Option<(u64, Vec<String>)>, String> {
+fn count(
+    program: &Path,
+    textbook: bool,
+    baseline: bool,
+) -> Result<Option<(u64, Vec<String>)>, String> {
     let mut cmd = Command::new("valgrind");
     cmd.args(["--tool=callgrind", "--callgrind-out-file=/dev/null"])
         .arg(program)
@@ -75,6 +90,11 @@ fn count(program: &Path, textbook: bool) -> Result<Option<(u64, Vec<String>)>, S
         .stdin(Stdio::null());
     if textbook {
         cmd.arg("--textbook-truth");
+    }
+    if baseline {
+        cmd.env("PANTO_ISA", BASELINE);
+    } else {
+        cmd.env_remove("PANTO_ISA");
     }
     let out = match cmd.output() {
         Ok(out) => out,

@@ -130,9 +130,11 @@ pub fn table(r: &BenchReport) -> String {
         Some(i) => {
             let _ = writeln!(
                 out,
-                "{:<46} {:>7.0} instructions per step, textbook truth {:.0}: ×{:.2}{}",
+                "{:<46} {:>7.0} instructions per step ({}; baseline {:.0}), textbook truth {:.0}: ×{:.2}{}",
                 "in-process task-dob, callgrind",
                 i.per_step,
+                i.isa,
+                i.baseline_per_step,
                 i.textbook_per_step,
                 i.ratio_to_textbook,
                 if i.same_table {
@@ -227,7 +229,9 @@ mod tests {
             }],
             instructions: Some(Instructions {
                 steps: 25_001,
+                isa: "x86-64-v3".into(),
                 per_step: 18_850.0,
+                baseline_per_step: 20_000.0,
                 textbook_per_step: 23_100.0,
                 ratio_to_textbook: 0.816,
                 same_table: true,
@@ -282,7 +286,7 @@ mod tests {
             "one host, lockstep d = 1, tcp, placed",
             "0.95 of its floor (4200 rt/s), ×1.18 TCP's; rounds: 3900 4100",
             "plant CPU 0, controller CPU 1, observer CPU 1 at SCHED_IDLE; the floor's ping and pong as the plant and the controller",
-            "18850 instructions per step, textbook truth 23100: ×0.82, same table",
+            "18850 instructions per step (x86-64-v3; baseline 20000), textbook truth 23100: ×0.82, same table",
             "scale: 4 robot(s), lockstep, aggregate",
             "(no 1-robot run); per robot 2000–2500",
             "--quick",

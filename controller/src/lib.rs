@@ -240,6 +240,11 @@ impl Controller {
         Ok(())
     }
 
+    /// Runs the laws compiled for `isa` from now on (the detected one by default).
+    pub fn set_isa(&mut self, isa: Isa) {
+        self.isa = isa;
+    }
+
     pub fn stats(&self) -> ControllerStats {
         self.stats
     }

@@ -102,7 +102,8 @@ impl CarriedUnit {
         }
         self.calls += 1;
         let unit = match self.last {
-            Some((last, unit)) if self.calls % RESYNC_STEPS != 0 && angle.is_finite() => {
+            // Not from or to a non-finite angle.
+            Some((last, unit)) if self.calls % RESYNC_STEPS != 0 && (angle - last).is_finite() => {
                 rotate_unit(unit, angle - last)
             }
             _ => e(angle),
@@ -657,6 +658,56 @@ mod tests {
                 "t = {t}, δ = {delta}: {r} vs {rotated}"
             );
         }
+    }
+
+    #[test]
+    fn both_units_turn_to_the_bit_as_each_alone() {
+        let increments = [
+            (1e-8, -3e-6),
+            (9.99e-6, 1e-5),
+            (2.5e-4, -3e-3),
+            (0.0099, 1e-7),
+            (-0.5, 0.02),
+            (0.0, 0.0),
+            (f64::NAN, 1e-6),
+        ];
+        let (e1, e4) = (e(1.9), e(0.7));
+        for (d1, d4) in increments {
+            let (r1, r4) = rotate_units(e1, e4, Vector2::new(d1, d4));
+            let (s1, s4) = (rotate_unit(e1, d1), rotate_unit(e4, d4));
+            for (a, b) in [(r1, s1), (r4, s4)] {
+                assert!(
+                    a.iter()
+                        .zip(b.iter())
+                        .all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "δ = ({d1}, {d4}): {a} vs {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_carried_unit_is_e_to_rounding_and_starts_afresh() {
+        let mut carried = CarriedUnit::default();
+        let mut worst = 0.0f64;
+        for call in 1..=3 * RESYNC_STEPS {
+            // A phase that speeds up as a ramp does, by 3e-4 rad a call at most.
+            let t = call as f64 / (3 * RESYNC_STEPS) as f64;
+            let angle = 0.8 + 0.25 * t * t;
+            let unit = carried.at(angle);
+            assert_eq!(carried.at(angle), unit, "the same angle, the same vector");
+            if call == 1 || call % RESYNC_STEPS == 0 {
+                assert_eq!(unit, e(angle), "call {call} starts from sin_cos");
+            }
+            worst = worst.max((unit - e(angle)).amax());
+        }
+        assert!(worst < 2e-15, "{worst:e}");
+        assert!(
+            (carried.at(2.5) - e(2.5)).amax() < 1e-15,
+            "a jump: a rotation by sin_cos"
+        );
+        assert!(carried.at(f64::NAN).iter().all(|v| v.is_nan()));
+        assert_eq!(carried.at(0.3), e(0.3), "after a non-finite angle, sin_cos");
     }
 
     #[test]

@@ -186,6 +186,11 @@ impl Observer {
         Observer::new(config.robot, config.sensors, &config.control)
     }
 
+    /// Runs the model evaluations compiled for `isa` from now on (the detected one by default).
+    pub fn set_isa(&mut self, isa: Isa) {
+        self.isa = isa;
+    }
+
     pub fn stats(&self) -> ObserverStats {
         self.stats
     }

@@ -18,10 +18,10 @@ pub mod safety;
 
 use nalgebra::Vector2;
 use panto_model::dynamics::{self, Dynamics};
+use panto_model::isa::Isa;
 use panto_model::kinematics::{
     self, close_loop, forward, rotate_units, FkBranch, KinematicsError, Pose, RESYNC_STEPS,
 };
-use panto_model::isa::Isa;
 use panto_model::params::PlantParams;
 use panto_model::{Config, RobotParams, SensorParams};
 use panto_protocol::{sensor_flags, Command, Header, Sensors, Truth};
@@ -166,6 +166,11 @@ impl Plant {
         self.integrator = integrator;
     }
 
+    /// Runs the sub-steps compiled for `isa` from now on (the detected one by default).
+    pub fn set_isa(&mut self, isa: Isa) {
+        self.isa = isa;
+    }
+
     /// Stamps `epoch` on every sample from now on (the run a reset started).
     pub fn set_epoch(&mut self, epoch: u32) {
         self.epoch = epoch;
@@ -279,7 +284,8 @@ impl Plant {
         // are false on NaN and ∞ (`self.q` is finite: it only takes states that pass here).
         let max_turn = MAX_JOINT_RATE_RAD_S * h;
         let plausible = |q: Vector2<f64>, qd: Vector2<f64>, last: Vector2<f64>| {
-            (0..2).all(|i| qd[i].abs() <= MAX_JOINT_RATE_RAD_S && (q[i] - last[i]).abs() <= max_turn)
+            (0..2)
+                .all(|i| qd[i].abs() <= MAX_JOINT_RATE_RAD_S && (q[i] - last[i]).abs() <= max_turn)
         };
         for _ in 0..self.substeps {
             let open = KinematicsError::LoopOpen {

@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 
 use nalgebra::Vector2;
 use panto_controller::{Controller, Mode, StabilityError, Trajectory, TrajectoryError};
+use panto_model::isa::Isa;
 use panto_model::Config;
 use panto_observer::Observer;
 use panto_plant_sim::{Plant, PlantError};
@@ -105,6 +106,13 @@ impl ClosedLoop {
         }
     }
 
+    /// Runs the step code of all three compiled for `isa` ([`panto_model::isa`]).
+    pub fn set_isa(&mut self, isa: Isa) {
+        self.plant.set_isa(isa);
+        self.observer.set_isa(isa);
+        self.controller.set_isa(isa);
+    }
+
     /// True end-effector position at the current step.
     pub fn position_m(&self) -> Vector2<f64> {
         Vector2::from(self.plant.truth().position_m)
@@ -116,6 +124,31 @@ mod tests {
     use super::*;
     use crate::experiment::circle;
     use panto_controller::Case;
+
+    /// The copies compiled for the instruction set detected here (AVX2 on most x86-64) and for
+    /// the baseline give the same bits, step by step, for both measurements. On a CPU without
+    /// AVX2 both are the baseline and this compares it with itself.
+    #[test]
+    fn the_detected_instruction_set_and_the_baseline_give_the_same_bits() {
+        let config = Config::default_config().unwrap();
+        let trajectory = Trajectory::Circle(circle(&config, 50e-6));
+        for case in [Case::JointDob, Case::TaskDob] {
+            let detected = Isa::detect();
+            let mut fast = ClosedLoop::new(&config, case.mode(), trajectory, 1).unwrap();
+            fast.set_isa(detected);
+            let mut baseline = fast.clone();
+            baseline.set_isa(Isa::baseline());
+            for k in 0..3_000 {
+                let (a, b) = (fast.step(), baseline.step());
+                assert!(
+                    format!("{a:?}") == format!("{b:?}"),
+                    "{} on {}, step {k}: {a:?} vs {b:?}",
+                    case.name(),
+                    detected.name()
+                );
+            }
+        }
+    }
 
     /// The task DOB keeps no joint reference; a joint law that takes over mid-circle starts
     /// one at the reference point and tracks from there, without a jump.
