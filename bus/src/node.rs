@@ -271,6 +271,15 @@ impl LatencyHistogram {
         self.count
     }
 
+    /// Adds `other`'s latencies to these, as if each had been pushed here.
+    pub fn merge(&mut self, other: &LatencyHistogram) {
+        for (mine, theirs) in self.bins.iter_mut().zip(other.bins.iter()) {
+            *mine += theirs;
+        }
+        self.count += other.count;
+        self.max_ns = self.max_ns.max(other.max_ns);
+    }
+
     pub fn clear(&mut self) {
         self.bins.fill(0);
         self.count = 0;
@@ -414,6 +423,22 @@ mod tests {
         h.push(Duration::from_secs(1 << 20));
         assert_eq!(h.count(), 4);
         assert!(h.quantile_us(1.0) > 1e9);
+    }
+
+    #[test]
+    fn merged_histograms_are_one_histogram_of_both() {
+        let mut odd = LatencyHistogram::new();
+        let mut even = LatencyHistogram::new();
+        let mut all = LatencyHistogram::new();
+        for i in 1..=2_000u64 {
+            let h = if i % 2 == 1 { &mut odd } else { &mut even };
+            h.push(Duration::from_micros(i));
+            all.push(Duration::from_micros(i));
+        }
+        odd.merge(&even);
+        assert_eq!(odd.count(), all.count());
+        assert_eq!(odd.percentiles(), all.percentiles());
+        assert_eq!(odd.quantile_us(0.9), all.quantile_us(0.9));
     }
 
     #[test]

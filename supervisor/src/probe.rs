@@ -3,8 +3,15 @@
 //! a loop sleeping to absolute deadlines wakes; the bus: one Zenoh round trip with the nodes'
 //! settings, as Sensors(k) out and Command(k) back), and the rate they leave room for.
 //!
-//! The verdict is pure ([`Probe::check`]), so the rule is unit-tested on made-up figures; the
-//! measurement ([`measure`]) takes about half a second.
+//! A quarter second of each is enough on a quiet machine, but a virtual machine's host can
+//! stall it a few times in a row: one window that would refuse the rate is not the verdict.
+//! The probe then looks longer, pooling windows until the pooled figures hold the rate or a
+//! second of each has been measured, so a burst is diluted and a machine that cannot hold the
+//! rate is still refused.
+//!
+//! The verdict is pure ([`Probe::check`], [`look_longer`]), so the rule is unit-tested on
+//! made-up figures; the measurement ([`measure`]) takes about half a second, two when it has to
+//! look longer.
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -24,7 +31,12 @@ pub struct Probe {
     pub lateness: LatencyHistogram,
     /// Ticks of that loop a whole period late (the plant's overrun rule).
     pub overruns: u64,
+    /// Windows pooled into these figures.
+    pub windows: u32,
 }
+
+/// Most windows pooled before the verdict stands: a second of timer and of round trips.
+pub const MAX_WINDOWS: u32 = 4;
 
 /// Most overruns of the timer alone, per tick, at a rate that is held.
 pub const MAX_OVERRUN_FRACTION: f64 = 0.02;
@@ -85,13 +97,38 @@ impl Probe {
     /// One line for the log.
     pub fn summary(&self) -> String {
         format!(
-            "round trip p90 {:.0} µs, timer late p90 {:.0} µs, {:.2} % overruns: holds about {:.0} Hz",
+            "round trip p90 {:.0} µs, timer late p90 {:.0} µs, {:.2} % overruns ({} window{}): \
+             holds about {:.0} Hz",
             self.round_trip.quantile_us(0.9),
             self.lateness.quantile_us(0.9),
             100.0 * self.overrun_fraction(),
+            self.windows,
+            if self.windows == 1 { "" } else { "s" },
             self.holdable_hz()
         )
     }
+
+    /// Adds another window's figures to these.
+    fn pool(&mut self, other: &Probe) {
+        self.round_trip.merge(&other.round_trip);
+        self.lateness.merge(&other.lateness);
+        self.overruns += other.overruns;
+        self.windows += other.windows;
+    }
+}
+
+/// Measures windows with `window` and pools them until the pooled figures hold `rate_hz` or
+/// [`MAX_WINDOWS`] have been pooled; the pooled figures are returned either way, for
+/// [`Probe::check`] to give the verdict.
+pub fn look_longer(
+    rate_hz: f64,
+    mut window: impl FnMut() -> Result<Probe, String>,
+) -> Result<Probe, String> {
+    let mut pooled = window()?;
+    while pooled.check(rate_hz).is_err() && pooled.windows < MAX_WINDOWS {
+        pooled.pool(&window()?);
+    }
+    Ok(pooled)
 }
 
 fn round_down_2(x: f64) -> f64 {
@@ -162,14 +199,18 @@ fn round_trips(window: Duration) -> Result<LatencyHistogram, String> {
     Ok(measured.map_err(|e| e.to_string())?.rtt)
 }
 
-/// Measures the timer at `rate_hz` and the bus's round trip, about a quarter second each.
+/// Measures the timer at `rate_hz` and the bus's round trip, about a quarter second each, and
+/// up to [`MAX_WINDOWS`] times that while the figures refuse the rate ([`look_longer`]).
 pub fn measure(rate_hz: f64) -> Result<Probe, String> {
     let window = Duration::from_millis(250);
-    let (lateness, overruns) = timer_lateness(rate_hz, window);
-    Ok(Probe {
-        lateness,
-        overruns,
-        round_trip: round_trips(window)?,
+    look_longer(rate_hz, || {
+        let (lateness, overruns) = timer_lateness(rate_hz, window);
+        Ok(Probe {
+            lateness,
+            overruns,
+            round_trip: round_trips(window)?,
+            windows: 1,
+        })
     })
 }
 
@@ -182,6 +223,7 @@ mod tests {
             round_trip: LatencyHistogram::new(),
             lateness: LatencyHistogram::new(),
             overruns: 0,
+            windows: 1,
         };
         for _ in 0..100 {
             p.round_trip.push(Duration::from_micros(round_trip_us));
@@ -214,6 +256,55 @@ mod tests {
         let refused = p.check(1000.0).unwrap_err();
         assert_eq!(refused.holdable_hz, 900.0);
         assert!(refused.to_string().contains("5.0 %"), "{refused}");
+    }
+
+    #[test]
+    fn a_burst_of_overruns_in_one_window_is_diluted_by_looking_longer() {
+        // 100 ticks a window: 5 overruns refuse 1 kHz alone (the CI host's 2.5 % was six).
+        let mut overruns = [5, 0, 0, 0].into_iter();
+        let mut measured = 0;
+        let pooled = look_longer(1000.0, || {
+            measured += 1;
+            let mut p = probe(150, 60);
+            p.overruns = overruns.next().unwrap_or(0);
+            Ok(p)
+        })
+        .unwrap();
+        // 5 of 300 ticks: held after the third window, and no more windows measured.
+        assert_eq!((measured, pooled.windows), (3, 3));
+        assert_eq!(pooled.lateness.count(), 300);
+        assert_eq!(pooled.check(1000.0), Ok(()));
+        assert!(
+            pooled.summary().contains("(3 windows)"),
+            "{}",
+            pooled.summary()
+        );
+    }
+
+    #[test]
+    fn a_machine_that_overruns_in_every_window_is_refused_after_a_second() {
+        let mut measured = 0;
+        let pooled = look_longer(1000.0, || {
+            measured += 1;
+            let mut p = probe(150, 60);
+            p.overruns = 3;
+            Ok(p)
+        })
+        .unwrap();
+        assert_eq!((measured, pooled.windows), (MAX_WINDOWS, MAX_WINDOWS));
+        let refused = pooled.check(1000.0).unwrap_err();
+        assert!(refused.to_string().contains("3.0 %"), "{refused}");
+        // A held rate takes one window; a failed measurement is the error, not a verdict.
+        let mut measured = 0;
+        let held = look_longer(1000.0, || {
+            measured += 1;
+            Ok(probe(150, 60))
+        });
+        assert_eq!((measured, held.map(|p| p.windows)), (1, Ok(1)));
+        assert_eq!(
+            look_longer(1000.0, || Err("no free loopback port".into())).map(|p| p.windows),
+            Err("no free loopback port".to_string())
+        );
     }
 
     #[test]
