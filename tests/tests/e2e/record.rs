@@ -208,7 +208,8 @@ fn replay_ok(file: &Path) -> String {
 
 #[test]
 fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_bit() {
-    let _guard = panto_e2e::side_by_side();
+    // Alone: "0 sequence gaps" needs a recorder that gets the CPU to keep up.
+    let _guard = panto_e2e::alone();
     let mut config = Config::default_config().unwrap();
     config.trajectory.turns = 0.5;
     let dir = scratch("ls");
