@@ -587,7 +587,7 @@ fn machine(options: &BenchOptions) -> Machine {
     }
 }
 
-/// The ZENOH_RUNTIME the nodes get: the user's, else one worker per pool.
+/// The ZENOH_RUNTIME the nodes get: the user's, else [`panto_bus::process::SMALL_RUNTIME`].
 pub fn zenoh_runtime() -> String {
     std::env::var("ZENOH_RUNTIME").unwrap_or_else(|_| panto_bus::process::SMALL_RUNTIME.to_string())
 }

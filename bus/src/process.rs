@@ -12,10 +12,15 @@ use nix::unistd::Pid;
 pub const POLL: Duration = Duration::from_millis(20);
 
 /// ZENOH_RUNTIME for nodes started by the launcher and the bench (see zenoh-runtime): one
-/// worker per pool. Three processes share two cores, and idle pool threads only add context
-/// switches to the loop.
+/// worker per pool, and the pools that make links (`acc` accepts, `net` connects) handed over
+/// to the receive pool. Three processes share two cores, and idle pool threads only add context
+/// switches to the loop. A socket is polled by the runtime that made it: with links made on
+/// their own pools, every received sample woke that pool's thread first, which then woke the
+/// receive thread; handed over, the receive thread is woken by the socket itself. On the
+/// 2-core AMD VM that took lockstep d = 1 from 4 322-4 792 to 5 778-6 674 steps/s and the
+/// floor's ping-pong from 6 854-7 470 to 7 222-9 170 round trips/s (three quick benches each).
 pub const SMALL_RUNTIME: &str =
-    "(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (max_blocking_threads: 1), rx: (worker_threads: 1), net: (worker_threads: 1))";
+    "(app: (worker_threads: 1), acc: (handover: rx), tx: (max_blocking_threads: 1), rx: (worker_threads: 1), net: (handover: rx))";
 
 /// A child process that is stopped and reaped when dropped (a failing caller leaves nothing
 /// behind): SIGTERM first, so that a node brakes and a `pantograph up` stops its own nodes,
