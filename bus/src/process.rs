@@ -17,8 +17,9 @@ pub const POLL: Duration = Duration::from_millis(20);
 /// switches to the loop. A socket is polled by the runtime that made it: with links made on
 /// their own pools, every received sample woke that pool's thread first, which then woke the
 /// receive thread; handed over, the receive thread is woken by the socket itself. On the
-/// 2-core AMD VM that took lockstep d = 1 from 4 322-4 792 to 5 778-6 674 steps/s and the
-/// floor's ping-pong from 6 854-7 470 to 7 222-9 170 round trips/s (three quick benches each).
+/// 2-core AMD VM that took lockstep d = 1 from 4 683-5 212 to 6 216-8 048 steps/s and the
+/// floor's ping-pong from 7 094-8 193 to 9 503-11 623 round trips/s (three full benches each,
+/// README's performance section).
 pub const SMALL_RUNTIME: &str =
     "(app: (worker_threads: 1), acc: (handover: rx), tx: (max_blocking_threads: 1), rx: (worker_threads: 1), net: (handover: rx))";
 
