@@ -60,9 +60,3 @@ impl Isa {
         }
     }
 }
-
-impl Default for Isa {
-    fn default() -> Isa {
-        Isa::detect()
-    }
-}

@@ -83,8 +83,9 @@ pub fn run(args: Args) -> Result<()> {
     keep_running(&mut supervisor, &mut nodes, "")
 }
 
-/// Realtime: probes the timer and the bus (half a second, up to two when the first look refuses)
-/// and refuses a rate this machine cannot hold, unless forced.
+/// Realtime: probes the timer and the bus (a look is a quarter second of each; while the pooled
+/// looks refuse, up to four of them, two seconds in all) and refuses a rate this machine cannot
+/// hold, unless forced.
 fn check_realtime_rate(rate_hz: f64, force: bool) -> Result<()> {
     let probe = probe::measure(rate_hz).map_err(|e| anyhow!("realtime probe: {e}"))?;
     match probe.check(rate_hz) {
