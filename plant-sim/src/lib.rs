@@ -239,6 +239,13 @@ impl Plant {
         }
     }
 
+    /// Advances one period at zero current, as commanded: a controller's `stop` while the
+    /// mechanism moves (lockstep: the plant coasts to rest on the controller's behalf).
+    pub fn coast(&mut self) {
+        self.flags = 0;
+        self.advance(Vector2::zeros());
+    }
+
     /// Advances one period with zero torque (the watchdog's brake) and flags it.
     pub fn brake(&mut self) {
         self.stats.braked_steps += 1;

@@ -7,7 +7,9 @@
 //! watchdog brakes when no fresh command came within `plant.watchdog_periods`.
 //!
 //! Each start is a new run (an epoch drawn from the clock), so the other nodes tell a restarted
-//! plant from a late sample. The plant watches the controllers' liveliness: while more than one
+//! plant from a late sample. In lockstep, a controller that falls silent while the mechanism
+//! moves is asked whether it ended its motion (`stop` mid-circle): then the plant coasts to rest
+//! at zero current, what `stop` means; else the step timeout brakes. The plant watches the controllers' liveliness: while more than one
 //! controller of its robot is alive it follows neither, brakes and flags
 //! `CONTROLLER_CONFLICT` in Sensors. Every one of these rules is decided by [`Safety`]; this
 //! loop reads the clock, moves bytes and acts.
@@ -19,15 +21,16 @@ use panto_bus::node::{
     fresh_epoch, injected_counters, is_set, LatencyHistogram, RateMeter, Stepping,
 };
 use panto_bus::{
-    Bus, BusError, LivelinessWatch, Publisher, Queryable, RateLimit, StreamQos, Subscriber, Waited,
+    Answer, Bus, BusError, LivelinessWatch, Publisher, Queryable, RateLimit, StreamQos, Subscriber,
+    Waited,
 };
 use panto_model::Config;
 use panto_protocol::{
-    keys, sensor_flags, Ack, BrakeReason, Command, Header, Node, NodeCounters, NodeStats,
-    PlantCounters, RequestError, ResetRequest, Sensors, Truth,
+    keys, sensor_flags, Ack, BrakeReason, Command, ControllerStatus, Header, Node, NodeCounters,
+    NodeStats, PlantCounters, RequestError, ResetRequest, Sensors, Truth,
 };
 
-use crate::safety::{Action, Conflict, Deadlines, Safety};
+use crate::safety::{ended_motion, Action, Conflict, Deadlines, Safety, Silence};
 use crate::{Plant, PlantError};
 
 /// Why the node stopped.
@@ -52,10 +55,14 @@ pub struct PlantNodeOptions {
 
 pub use crate::REPUBLISH;
 const POLL: Duration = Duration::from_millis(20);
+/// How long the lockstep plant waits for the controller's status when it asks whether the
+/// motion was ended on purpose.
+const STATUS_WAIT: Duration = Duration::from_millis(200);
 /// Publish instants remembered for latency, by step index modulo this.
 const HISTORY: usize = 1024;
 
 struct PlantNode<'a> {
+    bus: &'a Bus,
     options: &'a PlantNodeOptions,
     plant: Plant,
     sensors: Publisher<Sensors>,
@@ -81,6 +88,7 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
     let mut plant = Plant::from_config(&options.config, options.start_position_m, options.seed)?;
     plant.set_epoch(fresh_epoch());
     let mut node = PlantNode {
+        bus,
         options,
         plant,
         sensors: bus.publisher(&keys::sensors(robot), StreamQos::Control)?,
@@ -176,14 +184,17 @@ impl PlantNode<'_> {
                 }
                 Waited::Ahead(_) => self.stale += 1,
                 Waited::TimedOut => {
-                    // At rest, a silent controller has ended its motion (simulated time stands
-                    // still meanwhile); moving, it is gone or hung: the robot is braked.
                     let alive = self.controllers.alive().len();
-                    if let Some(reason) =
-                        self.safety
-                            .step_timed_out(Instant::now(), self.plant.is_moving(), alive)
-                    {
-                        self.brake_to_rest(reason, shutdown)?;
+                    let moving = self.plant.is_moving();
+                    match self.safety.silence(Instant::now(), k, moving, alive) {
+                        Silence::Wait => {}
+                        Silence::Ask | Silence::Brake(BrakeReason::ControllerSilent)
+                            if self.controller_ended_motion() =>
+                        {
+                            self.coast_to_rest(shutdown)?;
+                        }
+                        Silence::Ask => {}
+                        Silence::Brake(reason) => self.brake_to_rest(reason, shutdown)?,
                     }
                     if self.last_publish.elapsed() >= REPUBLISH {
                         self.publish()?;
@@ -191,6 +202,42 @@ impl PlantNode<'_> {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Lockstep, moving, no command: whether the controller says it ended its motion (stopped,
+    /// or at its circle's end). No answer within [`STATUS_WAIT`] (hung, stopped with SIGSTOP) or
+    /// a reply that does not decode is a no.
+    fn controller_ended_motion(&self) -> bool {
+        let key = keys::status(&self.options.robot);
+        match self
+            .bus
+            .get::<Ack, ControllerStatus>(&key, None, STATUS_WAIT)
+        {
+            Ok(Answer::Replies(replies)) => replies
+                .iter()
+                .any(|r| r.as_ref().is_ok_and(|s| ended_motion(s.motion))),
+            Ok(Answer::Unmatched) => false,
+            Err(e) => {
+                tracing::debug!("asking the controller's status: {e}");
+                false
+            }
+        }
+    }
+
+    /// Lockstep: the controller ended its motion while the mechanism moves (`stop` mid-circle
+    /// means zero current): the plant steps at zero current on its behalf, publishing each step,
+    /// until the mechanism is at rest, for at most `BRAKE_LIMIT_S` of simulated time. No trip:
+    /// the controller asked for it.
+    fn coast_to_rest(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
+        let k = self.plant.step_index();
+        let steps = self.step_to_rest(Plant::coast, shutdown)?;
+        tracing::info!(
+            step = k,
+            coasted_steps = steps,
+            at_rest = !self.plant.is_moving(),
+            "the controller ended its motion while the mechanism moved: coasted to rest at zero current"
+        );
         Ok(())
     }
 
@@ -210,10 +257,28 @@ impl PlantNode<'_> {
             reason.describe()
         );
         self.safety.braking_to_rest(k, reason);
+        let steps = self.step_to_rest(Plant::brake, shutdown)?;
+        tracing::warn!(
+            step = self.plant.step_index(),
+            braked_steps = steps,
+            at_rest = !self.plant.is_moving(),
+            "braked; waiting for a controller"
+        );
+        Ok(())
+    }
+
+    /// Steps alone with `step` (zero current: a brake or a coast), publishing each step, until
+    /// the mechanism is at rest or `BRAKE_LIMIT_S` of simulated time has passed; the step
+    /// timeout counts from the end. Returns the steps taken.
+    fn step_to_rest(
+        &mut self,
+        step: fn(&mut Plant),
+        shutdown: &AtomicBool,
+    ) -> Result<u64, NodeError> {
         let limit = self.safety.brake_limit_steps();
         let mut steps = 0;
         while self.plant.is_moving() && steps < limit && !is_set(shutdown) {
-            self.plant.brake();
+            step(&mut self.plant);
             self.publish()?;
             steps += 1;
             if steps % 256 == 0 {
@@ -221,14 +286,8 @@ impl PlantNode<'_> {
                 self.serve()?;
             }
         }
-        tracing::warn!(
-            step = self.plant.step_index(),
-            braked_steps = steps,
-            at_rest = !self.plant.is_moving(),
-            "braked; waiting for a controller"
-        );
         self.safety.braked_to_rest(Instant::now());
-        Ok(())
+        Ok(steps)
     }
 
     fn realtime(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {

@@ -14,12 +14,17 @@
 //!   mechanism moves: brake to rest, for at most [`BRAKE_LIMIT_S`] of simulated time, whether
 //!   the controller is gone or alive but silent (hung, stopped with SIGSTOP, starved of
 //!   estimates). A healthy run never waits that long for a command, so it stays deterministic.
+//! - **A motion ended on purpose** (lockstep): a controller that stops answering while the
+//!   mechanism still moves may have been told to (`stop` mid-circle, whose meaning is zero
+//!   current). The plant asks it ([`Silence::Ask`], at the first poll without a command and
+//!   again before a brake); one that says it ended its motion gets what it asked for: the
+//!   plant coasts to rest at zero current, which is no fault and counts no trip.
 //! - **Conflict**: more than one controller alive: follow neither, brake to rest.
 
 use std::time::{Duration, Instant};
 
 use panto_model::Config;
-use panto_protocol::{Arrival, Brake, BrakeReason, Command, StreamOrder};
+use panto_protocol::{Arrival, Brake, BrakeReason, Command, MotionState, StreamOrder};
 
 /// Longest the plant brakes on its own in lockstep, in simulated seconds.
 pub const BRAKE_LIMIT_S: f64 = 5.0;
@@ -31,6 +36,26 @@ pub enum Action {
     Step(Command),
     /// Zero torque; `tripped` when this step starts a watchdog trip (to be reported).
     Brake { tripped: bool },
+}
+
+/// What the lockstep plant does when a poll found no command for its step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Silence {
+    /// Wait on: a command may still come, or the mechanism is at rest (a silent controller
+    /// has ended its motion, and simulated time stands still).
+    Wait,
+    /// Moving, a controller alive: ask it whether it ended its motion ([`ended_motion`]);
+    /// if it did, coast to rest, else wait on. Once per step.
+    Ask,
+    /// Brake to rest (a trip). For [`BrakeReason::ControllerSilent`] the node asks once more
+    /// first, in case the motion was ended after the first question.
+    Brake(BrakeReason),
+}
+
+/// True when the controller's motion state means it answers no more Sensors in lockstep:
+/// stopped (zero current) or at the end of its circle.
+pub fn ended_motion(motion: MotionState) -> bool {
+    matches!(motion, MotionState::Stopped | MotionState::Done)
 }
 
 /// A change in how many controllers are alive.
@@ -53,6 +78,8 @@ pub struct Safety {
     braking: bool,
     conflict: bool,
     last_step: Instant,
+    /// The step whose silent controller was asked whether it ended its motion.
+    asked: Option<u64>,
     /// Times the watchdog (realtime) or the step timeout (lockstep) cut the torque.
     pub watchdog_trips: u64,
     /// Times a second controller appeared.
@@ -74,6 +101,7 @@ impl Safety {
             braking: false,
             conflict: false,
             last_step: now,
+            asked: None,
             watchdog_trips: 0,
             controller_conflicts: 0,
             stale: 0,
@@ -86,6 +114,7 @@ impl Safety {
         self.held = None;
         self.braking = false;
         self.last_step = now;
+        self.asked = None;
         self.order.forget();
     }
 
@@ -141,20 +170,29 @@ impl Safety {
         self.last_step = now;
     }
 
-    /// Lockstep, no command yet: why the plant must brake to rest, if it must (no command for
-    /// the step timeout while moving). At rest, a silent controller has ended its motion and
-    /// simulated time stands still; moving, it is treated like a dead one.
-    pub fn step_timed_out(
-        &self,
+    /// Lockstep, a poll found no command for step `k`: what to do about it. At rest, a silent
+    /// controller has ended its motion and simulated time stands still. Moving, a controller
+    /// alive is asked (once per step) whether it ended its motion on purpose; no command for the
+    /// step timeout brakes to rest, a live but silent controller treated like a dead one.
+    pub fn silence(
+        &mut self,
         now: Instant,
+        k: u64,
         moving: bool,
         controllers_alive: usize,
-    ) -> Option<BrakeReason> {
+    ) -> Silence {
+        if !moving {
+            return Silence::Wait;
+        }
+        if controllers_alive > 0 && self.asked != Some(k) {
+            self.asked = Some(k);
+            return Silence::Ask;
+        }
         let timed_out = now.saturating_duration_since(self.last_step) >= self.step_timeout;
-        match (timed_out && moving, controllers_alive) {
-            (false, _) => None,
-            (true, 0) => Some(BrakeReason::ControllerGone),
-            (true, _) => Some(BrakeReason::ControllerSilent),
+        match (timed_out, controllers_alive) {
+            (false, _) => Silence::Wait,
+            (true, 0) => Silence::Brake(BrakeReason::ControllerGone),
+            (true, _) => Silence::Brake(BrakeReason::ControllerSilent),
         }
     }
 
@@ -164,7 +202,7 @@ impl Safety {
         self.last_brake = Some(Brake { step: k, reason });
     }
 
-    /// Lockstep: the brake to rest ended at `now`; the step timeout counts from here.
+    /// Lockstep: a brake or a coast to rest ended at `now`; the step timeout counts from here.
     pub fn braked_to_rest(&mut self, now: Instant) {
         self.last_step = now;
     }
@@ -327,28 +365,34 @@ mod tests {
         let mut s = Safety::new(&config(), t0);
         s.stepped(t0 + ms(100));
         assert_eq!(
-            s.step_timed_out(t0 + ms(599), true, 0),
-            None,
+            s.silence(t0 + ms(599), 7, true, 0),
+            Silence::Wait,
             "not yet 0.5 s"
         );
         assert_eq!(
-            s.step_timed_out(t0 + ms(600), true, 0),
-            Some(BrakeReason::ControllerGone)
+            s.silence(t0 + ms(600), 7, true, 0),
+            Silence::Brake(BrakeReason::ControllerGone),
+            "no controller to ask"
         );
         assert_eq!(
-            s.step_timed_out(t0 + ms(600), false, 0),
-            None,
+            s.silence(t0 + ms(600), 7, false, 0),
+            Silence::Wait,
             "at rest: nothing to brake"
         );
         assert_eq!(
-            s.step_timed_out(t0 + ms(600), false, 1),
-            None,
+            s.silence(t0 + ms(600), 7, false, 1),
+            Silence::Wait,
             "at rest, a live controller ended its motion"
         );
         assert_eq!(
-            s.step_timed_out(t0 + ms(600), true, 1),
-            Some(BrakeReason::ControllerSilent),
-            "moving, a live but silent controller is treated like a dead one"
+            s.silence(t0 + ms(600), 7, true, 1),
+            Silence::Ask,
+            "moving, a live controller is asked first"
+        );
+        assert_eq!(
+            s.silence(t0 + ms(600), 7, true, 1),
+            Silence::Brake(BrakeReason::ControllerSilent),
+            "asked once: then a live but silent controller is treated like a dead one"
         );
         s.braking_to_rest(42, BrakeReason::ControllerSilent);
         s.braked_to_rest(t0 + ms(700));
@@ -361,14 +405,37 @@ mod tests {
             })
         );
         assert_eq!(
-            s.step_timed_out(t0 + ms(1100), true, 0),
-            None,
+            s.silence(t0 + ms(1100), 60, true, 0),
+            Silence::Wait,
             "counts from the brake's end"
         );
-        assert!(s.step_timed_out(t0 + ms(1200), true, 0).is_some());
-        // A reset restarts the timeout.
+        assert!(matches!(
+            s.silence(t0 + ms(1200), 60, true, 0),
+            Silence::Brake(_)
+        ));
+        // A reset restarts the timeout, and a step of the new run is asked about afresh.
         s.reset(t0 + ms(1200));
-        assert_eq!(s.step_timed_out(t0 + ms(1300), true, 0), None);
+        assert_eq!(s.silence(t0 + ms(1300), 60, true, 0), Silence::Wait);
+        assert_eq!(s.silence(t0 + ms(1300), 7, true, 1), Silence::Ask);
+    }
+
+    #[test]
+    fn a_controller_that_ended_its_motion_is_asked_once_per_step_and_coasting_is_no_trip() {
+        let t0 = Instant::now();
+        let mut s = Safety::new(&config(), t0);
+        s.stepped(t0);
+        // The first poll of step 5 without a command asks; the next ones wait on.
+        assert_eq!(s.silence(t0 + ms(20), 5, true, 1), Silence::Ask);
+        assert_eq!(s.silence(t0 + ms(40), 5, true, 1), Silence::Wait);
+        // The answer said it ended its motion: the node coasts to rest (steps 5..90), which
+        // counts no trip, and the step timeout counts from the coast's end.
+        assert!(ended_motion(MotionState::Stopped) && ended_motion(MotionState::Done));
+        assert!(!ended_motion(MotionState::Moving) && !ended_motion(MotionState::Holding));
+        s.braked_to_rest(t0 + ms(60));
+        assert_eq!(s.silence(t0 + ms(80), 90, false, 1), Silence::Wait);
+        assert_eq!((s.watchdog_trips, s.last_brake), (0, None));
+        // Moving again at a new step: asked again.
+        assert_eq!(s.silence(t0 + ms(100), 91, true, 1), Silence::Ask);
     }
 
     #[test]

@@ -35,7 +35,7 @@ enum Command {
     Circle(cli::circle::Args),
     /// Hold the end effector at a point.
     Hold(cli::hold::Args),
-    /// Stop: zero current (in lockstep the simulation pauses).
+    /// Stop: zero current (in lockstep the plant coasts to rest, then the simulation pauses).
     Stop(cli::BusArgs),
     /// Measurement mode: joint (encoders) or task (PSD).
     Mode(cli::mode::Args),

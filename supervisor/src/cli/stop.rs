@@ -1,4 +1,5 @@
-//! `pantograph stop`: zero current (in lockstep the simulation pauses).
+//! `pantograph stop`: zero current (in lockstep the plant coasts to rest, then the simulation
+//! pauses).
 
 use anyhow::{bail, Result};
 use panto_protocol::TrajectoryCommand;

@@ -161,8 +161,9 @@ fn controller_killed_in_realtime_the_watchdog_cuts_the_torque_and_the_robot_stop
 
 /// A controller that hangs keeps its liveliness token: the plant must not wait for it
 /// forever. Stopped with SIGSTOP while moving, it is treated like a dead one after the step
-/// timeout (and `status` says why); continued, it rejoins and the next circle tracks; killed,
-/// the same brake.
+/// timeout (and `status` says why); continued, it rejoins and the next circle tracks; told to
+/// `stop` mid-circle, it is silent on purpose: the plant coasts to rest at once, no trip;
+/// killed, the same brake as a hung one.
 #[test]
 fn controller_stopped_or_killed_in_lockstep_the_plant_brakes_to_rest_after_its_step_timeout() {
     let _guard = panto_e2e::side_by_side();
@@ -219,9 +220,42 @@ fn controller_stopped_or_killed_in_lockstep_the_plant_brakes_to_rest_after_its_s
         "no trip while controlled again"
     );
 
+    // `stop` mid-circle means zero current. The silent controller says it stopped, so the
+    // plant coasts to rest on its behalf, long before the step timeout, and counts no trip.
+    let at_circle = stack.stats(Node::Plant).steps;
+    circle(&stack, "3");
+    stack.wait_plant(
+        "the circle under way again",
+        Duration::from_secs(180),
+        |s| s.steps > at_circle + 8000,
+    );
+    let mut truth = stack.truth();
+    let before = stack.plant();
+    let out = stack.cli(&["stop"]).output().unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let stopped = Instant::now();
+    let rest = panto_bus::process::wait_until(Duration::from_secs(20), || {
+        is_at_rest(&newest(&mut truth)).then_some(stopped.elapsed())
+    });
+    let rest = rest.expect("at rest after the stop");
+    // An undrained subscriber's full queue would hold up this client's receive thread.
+    drop(truth);
+    let after = stack.plant();
+    assert_eq!(
+        (after.watchdog_trips, after.braked_steps, after.last_brake),
+        (
+            before.watchdog_trips,
+            before.braked_steps,
+            before.last_brake
+        ),
+        "a stop is no trip (at rest {rest:?} after it)"
+    );
+    eprintln!("lockstep stop mid-circle: at rest {rest:?} after it (step timeout {timeout:?})");
+
+    let at_next = stack.stats(Node::Plant).steps;
     circle(&stack, "3");
     stack.wait_plant("the next circle under way", Duration::from_secs(180), |s| {
-        s.steps > at_brake + 30_000
+        s.steps > at_next + 8000
     });
     stack.sigkill(Node::Controller);
     stack.wait_plant(
