@@ -8,7 +8,7 @@
 //!
 //! Each start is a new run (an epoch drawn from the clock), so the other nodes tell a restarted
 //! plant from a late sample. In lockstep, a controller that falls silent while the mechanism
-//! moves is asked whether it ended its motion (`stop` mid-circle): then the plant coasts to rest
+//! moves is asked whether it stopped (`stop` mid-circle): then the plant coasts to rest
 //! at zero current, what `stop` means; else the step timeout brakes. The plant watches the controllers' liveliness: while more than one
 //! controller of its robot is alive it follows neither, brakes and flags
 //! `CONTROLLER_CONFLICT` in Sensors. Every one of these rules is decided by [`Safety`]; this
@@ -30,7 +30,7 @@ use panto_protocol::{
     NodeStats, PlantCounters, RequestError, ResetRequest, Sensors, Truth,
 };
 
-use crate::safety::{ended_motion, Action, Conflict, Deadlines, Safety, Silence};
+use crate::safety::{asks_for_zero_current, Action, Conflict, Deadlines, Safety, Silence};
 use crate::{Plant, PlantError};
 
 /// Why the node stopped.
@@ -189,7 +189,7 @@ impl PlantNode<'_> {
                     match self.safety.silence(Instant::now(), k, moving, alive) {
                         Silence::Wait => {}
                         Silence::Ask | Silence::Brake(BrakeReason::ControllerSilent)
-                            if self.controller_ended_motion() =>
+                            if self.controller_asks_for_zero_current() =>
                         {
                             self.coast_to_rest(shutdown)?;
                         }
@@ -205,10 +205,10 @@ impl PlantNode<'_> {
         Ok(())
     }
 
-    /// Lockstep, moving, no command: whether the controller says it ended its motion (stopped,
-    /// or at its circle's end). No answer within [`STATUS_WAIT`] (hung, stopped with SIGSTOP) or
-    /// a reply that does not decode is a no.
-    fn controller_ended_motion(&self) -> bool {
+    /// Lockstep, moving, no command: whether the controller says it stopped (zero current, see
+    /// [`asks_for_zero_current`]). No answer within [`STATUS_WAIT`] (hung, stopped with SIGSTOP) or a
+    /// reply that does not decode is a no.
+    fn controller_asks_for_zero_current(&self) -> bool {
         let key = keys::status(&self.options.robot);
         match self
             .bus
@@ -216,7 +216,7 @@ impl PlantNode<'_> {
         {
             Ok(Answer::Replies(replies)) => replies
                 .iter()
-                .any(|r| r.as_ref().is_ok_and(|s| ended_motion(s.motion))),
+                .any(|r| r.as_ref().is_ok_and(|s| asks_for_zero_current(s.motion))),
             Ok(Answer::Unmatched) => false,
             Err(e) => {
                 tracing::debug!("asking the controller's status: {e}");
@@ -225,7 +225,7 @@ impl PlantNode<'_> {
         }
     }
 
-    /// Lockstep: the controller ended its motion while the mechanism moves (`stop` mid-circle
+    /// Lockstep: the controller stopped while the mechanism moves (`stop` mid-circle
     /// means zero current): the plant steps at zero current on its behalf, publishing each step,
     /// until the mechanism is at rest, for at most `BRAKE_LIMIT_S` of simulated time. No trip:
     /// the controller asked for it.
@@ -236,7 +236,7 @@ impl PlantNode<'_> {
             step = k,
             coasted_steps = steps,
             at_rest = !self.plant.is_moving(),
-            "the controller ended its motion while the mechanism moved: coasted to rest at zero current"
+            "the controller stopped while the mechanism moved: coasted to rest at zero current"
         );
         Ok(())
     }

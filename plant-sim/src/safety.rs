@@ -14,10 +14,10 @@
 //!   mechanism moves: brake to rest, for at most [`BRAKE_LIMIT_S`] of simulated time, whether
 //!   the controller is gone or alive but silent (hung, stopped with SIGSTOP, starved of
 //!   estimates). A healthy run never waits that long for a command, so it stays deterministic.
-//! - **A motion ended on purpose** (lockstep): a controller that stops answering while the
+//! - **A stop while moving** (lockstep): a controller that stops answering while the
 //!   mechanism still moves may have been told to (`stop` mid-circle, whose meaning is zero
 //!   current). The plant asks it ([`Silence::Ask`], at the first poll without a command and
-//!   again before a brake); one that says it ended its motion gets what it asked for: the
+//!   again before a brake); one that says it stopped gets what it asked for: the
 //!   plant coasts to rest at zero current, which is no fault and counts no trip.
 //! - **Conflict**: more than one controller alive: follow neither, brake to rest.
 
@@ -44,18 +44,19 @@ pub enum Silence {
     /// Wait on: a command may still come, or the mechanism is at rest (a silent controller
     /// has ended its motion, and simulated time stands still).
     Wait,
-    /// Moving, a controller alive: ask it whether it ended its motion ([`ended_motion`]);
-    /// if it did, coast to rest, else wait on. Once per step.
+    /// Moving, a controller alive: ask it whether it stopped ([`asks_for_zero_current`]); if it did,
+    /// coast to rest at zero current, else wait on. Once per step.
     Ask,
     /// Brake to rest (a trip). For [`BrakeReason::ControllerSilent`] the node asks once more
     /// first, in case the motion was ended after the first question.
     Brake(BrakeReason),
 }
 
-/// True when the controller's motion state means it answers no more Sensors in lockstep:
-/// stopped (zero current) or at the end of its circle.
-pub fn ended_motion(motion: MotionState) -> bool {
-    matches!(motion, MotionState::Stopped | MotionState::Done)
+/// True when the controller's motion state asks for zero current: stopped. At a circle's end
+/// (`Done`) it holds its last point instead (realtime: its PD answers every sample), so a
+/// plant still moving then is not coasted on its behalf; lockstep time stands still.
+pub fn asks_for_zero_current(motion: MotionState) -> bool {
+    matches!(motion, MotionState::Stopped)
 }
 
 /// A change in how many controllers are alive.
@@ -78,7 +79,7 @@ pub struct Safety {
     braking: bool,
     conflict: bool,
     last_step: Instant,
-    /// The step whose silent controller was asked whether it ended its motion.
+    /// The step whose silent controller was asked whether it stopped.
     asked: Option<u64>,
     /// Times the watchdog (realtime) or the step timeout (lockstep) cut the torque.
     pub watchdog_trips: u64,
@@ -172,7 +173,7 @@ impl Safety {
 
     /// Lockstep, a poll found no command for step `k`: what to do about it. At rest, a silent
     /// controller has ended its motion and simulated time stands still. Moving, a controller
-    /// alive is asked (once per step) whether it ended its motion on purpose; no command for the
+    /// alive is asked (once per step) whether it stopped on purpose; no command for the
     /// step timeout brakes to rest, a live but silent controller treated like a dead one.
     pub fn silence(
         &mut self,
@@ -420,17 +421,22 @@ mod tests {
     }
 
     #[test]
-    fn a_controller_that_ended_its_motion_is_asked_once_per_step_and_coasting_is_no_trip() {
+    fn a_stopped_controller_is_asked_once_per_step_and_coasting_is_no_trip() {
         let t0 = Instant::now();
         let mut s = Safety::new(&config(), t0);
         s.stepped(t0);
         // The first poll of step 5 without a command asks; the next ones wait on.
         assert_eq!(s.silence(t0 + ms(20), 5, true, 1), Silence::Ask);
         assert_eq!(s.silence(t0 + ms(40), 5, true, 1), Silence::Wait);
-        // The answer said it ended its motion: the node coasts to rest (steps 5..90), which
+        // The answer said it stopped: the node coasts to rest (steps 5..90), which
         // counts no trip, and the step timeout counts from the coast's end.
-        assert!(ended_motion(MotionState::Stopped) && ended_motion(MotionState::Done));
-        assert!(!ended_motion(MotionState::Moving) && !ended_motion(MotionState::Holding));
+        assert!(asks_for_zero_current(MotionState::Stopped));
+        for holds in [MotionState::Moving, MotionState::Holding, MotionState::Done] {
+            assert!(
+                !asks_for_zero_current(holds),
+                "{holds:?} is no zero current"
+            );
+        }
         s.braked_to_rest(t0 + ms(60));
         assert_eq!(s.silence(t0 + ms(80), 90, false, 1), Silence::Wait);
         assert_eq!((s.watchdog_trips, s.last_brake), (0, None));
