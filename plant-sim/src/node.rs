@@ -8,9 +8,10 @@
 //!
 //! Each start is a new run (an epoch drawn from the clock), so the other nodes tell a restarted
 //! plant from a late sample. In lockstep, a controller that falls silent while the mechanism
-//! moves is asked whether it stopped (`stop` mid-circle): then the plant coasts to rest
-//! at zero current, what `stop` means; else the step timeout brakes. The plant watches the controllers' liveliness: while more than one
-//! controller of its robot is alive it follows neither, brakes and flags
+//! moves is asked whether it stopped (`stop` mid-circle): then the plant coasts to rest at zero
+//! current, which is what `stop` means; else the step timeout brakes. The plant watches the
+//! controllers' liveliness: while more than one controller of its robot is alive it follows
+//! neither, brakes and flags
 //! `CONTROLLER_CONFLICT` in Sensors. Every one of these rules is decided by [`Safety`]; this
 //! loop reads the clock, moves bytes and acts.
 
@@ -56,7 +57,7 @@ pub struct PlantNodeOptions {
 pub use crate::REPUBLISH;
 const POLL: Duration = Duration::from_millis(20);
 /// How long the lockstep plant waits for the controller's status when it asks whether the
-/// motion was ended on purpose.
+/// controller stopped on purpose.
 const STATUS_WAIT: Duration = Duration::from_millis(200);
 /// Publish instants remembered for latency, by step index modulo this.
 const HISTORY: usize = 1024;
@@ -206,8 +207,8 @@ impl PlantNode<'_> {
     }
 
     /// Lockstep, moving, no command: whether the controller says it stopped (zero current, see
-    /// [`asks_for_zero_current`]). No answer within [`STATUS_WAIT`] (hung, stopped with SIGSTOP) or a
-    /// reply that does not decode is a no.
+    /// [`asks_for_zero_current`]). No answer within [`STATUS_WAIT`] (hung, stopped with
+    /// SIGSTOP) or a reply that does not decode is a no.
     fn controller_asks_for_zero_current(&self) -> bool {
         let key = keys::status(&self.options.robot);
         match self
@@ -225,10 +226,10 @@ impl PlantNode<'_> {
         }
     }
 
-    /// Lockstep: the controller stopped while the mechanism moves (`stop` mid-circle
-    /// means zero current): the plant steps at zero current on its behalf, publishing each step,
-    /// until the mechanism is at rest, for at most `BRAKE_LIMIT_S` of simulated time. No trip:
-    /// the controller asked for it.
+    /// Lockstep: the controller stopped while the mechanism moves (`stop` mid-circle means zero
+    /// current): the plant steps at zero current on its behalf, publishing each step, until the
+    /// mechanism is at rest, for at most `BRAKE_LIMIT_S` of simulated time. No trip: the
+    /// controller asked for it.
     fn coast_to_rest(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
         let k = self.plant.step_index();
         let steps = self.step_to_rest(Plant::coast, shutdown)?;

@@ -17,8 +17,8 @@
 //! - **A stop while moving** (lockstep): a controller that stops answering while the
 //!   mechanism still moves may have been told to (`stop` mid-circle, whose meaning is zero
 //!   current). The plant asks it ([`Silence::Ask`], at the first poll without a command and
-//!   again before a brake); one that says it stopped gets what it asked for: the
-//!   plant coasts to rest at zero current, which is no fault and counts no trip.
+//!   again before a brake); one that says it stopped gets what it asked for: the plant coasts
+//!   to rest at zero current, which is no fault and counts no trip.
 //! - **Conflict**: more than one controller alive: follow neither, brake to rest.
 
 use std::time::{Duration, Instant};
@@ -44,11 +44,11 @@ pub enum Silence {
     /// Wait on: a command may still come, or the mechanism is at rest (a silent controller
     /// has ended its motion, and simulated time stands still).
     Wait,
-    /// Moving, a controller alive: ask it whether it stopped ([`asks_for_zero_current`]); if it did,
-    /// coast to rest at zero current, else wait on. Once per step.
+    /// Moving, a controller alive: ask it whether it stopped ([`asks_for_zero_current`]); if
+    /// it did, coast to rest at zero current, else wait on. Once per step.
     Ask,
     /// Brake to rest (a trip). For [`BrakeReason::ControllerSilent`] the node asks once more
-    /// first, in case the motion was ended after the first question.
+    /// first, in case the controller was stopped after the first question.
     Brake(BrakeReason),
 }
 
