@@ -35,8 +35,10 @@ pub use pubsub::{
     InlineSubscriber, Publisher, RawSample, RawSubscriber, StreamCounters, StreamQos, Subscriber,
     Waited,
 };
-pub use query::{Answer, Format, Queryable, Request, Requests};
-pub use session::{check_config_file, check_endpoint, Bus, BusOptions};
+pub use query::{Answer, Format, NotTaken, Queryable, Request, Requests};
+pub use session::{
+    check_config_file, check_endpoint, check_network_endpoint, Bus, BusOptions, TlsIdentity,
+};
 
 /// A bus error, with what was being done.
 #[derive(Debug, thiserror::Error)]

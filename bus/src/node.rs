@@ -25,6 +25,18 @@ pub struct NodeArgs {
     /// Zenoh endpoint to listen on (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
+    /// Session mode: peer (on one machine, the nodes' full mesh) or client (of a router across
+    /// machines: waits for it at start and reconnects when it restarts). Default: the Zenoh
+    /// file's, else peer.
+    #[arg(long, value_name = "MODE", value_parser = ["peer", "client"])]
+    pub mode: Option<String>,
+    /// Mutual TLS with the certificates of this folder (as `pantograph certs` writes one per
+    /// host): ca.pem, and the identity's .pem and .key.
+    #[arg(long, value_name = "DIR")]
+    pub tls: Option<PathBuf>,
+    /// The identity of --tls to present (default: <robot>-<program>, e.g. r0-plant-sim).
+    #[arg(long, value_name = "NAME", requires = "tls")]
+    pub identity: Option<String>,
     /// Robot id: keys are panto/<robot>/...
     #[arg(long, default_value = "r0")]
     pub robot: String,
@@ -41,16 +53,32 @@ pub struct NodeArgs {
 }
 
 impl NodeArgs {
-    pub fn bus_options(&self) -> BusOptions {
+    /// The session of `program` (plant-sim, observer, controller) with these flags.
+    pub fn bus_options(&self, program: &str) -> BusOptions {
+        let client = self.mode.as_deref() == Some("client");
         BusOptions {
             config_file: self.zenoh.clone(),
-            mode: None,
+            mode: self.mode.clone(),
             connect: self.connect.clone(),
             listen: self.listen.clone(),
             faults: self.inject_faults.clone(),
-            wait_for_router: false,
+            wait_for_router: client,
+            tls: self.tls.as_ref().map(|dir| crate::TlsIdentity {
+                dir: dir.clone(),
+                name: self
+                    .identity
+                    .clone()
+                    .unwrap_or_else(|| node_identity(&self.robot, program)),
+            }),
         }
     }
+}
+
+/// The identity a node presents on a secured deployment: `<robot>-<program>`, e.g.
+/// `r0-plant-sim` (the certificate's common name, which the router's access control grants
+/// that node's rights to, on that robot's keys only).
+pub fn node_identity(robot: &str, program: &str) -> String {
+    format!("{robot}-{program}")
 }
 
 /// Logs to stderr: `RUST_LOG` if set, else warnings of the stack and errors of zenoh, without
@@ -120,7 +148,7 @@ pub fn run_program<C, E: std::fmt::Display>(
         Ok(prepared) => prepared,
         Err(e) => return fail(&e),
     };
-    let (bus, shutdown) = match open_session(args) {
+    let (bus, shutdown) = match open_session(program, args) {
         Ok(opened) => opened,
         Err(e) => return fail(&e),
     };
@@ -136,8 +164,11 @@ pub fn run_program<C, E: std::fmt::Display>(
 /// Opens the node's session, then installs the shutdown flag (and `--exit-with-parent`).
 /// The handlers come after the session on purpose: a client still waiting for its router
 /// (the deploy configs retry forever) dies of SIGTERM like any program.
-pub fn open_session(args: &NodeArgs) -> Result<(crate::Bus, Arc<AtomicBool>), StartError> {
-    let bus = crate::Bus::open(&args.bus_options())?;
+pub fn open_session(
+    program: &str,
+    args: &NodeArgs,
+) -> Result<(crate::Bus, Arc<AtomicBool>), StartError> {
+    let bus = crate::Bus::open(&args.bus_options(program))?;
     let shutdown = shutdown_flag().map_err(|source| StartError::Io {
         what: "installing signal handlers",
         source,

@@ -4,7 +4,9 @@
 use std::sync::mpsc::{Receiver, TrySendError};
 use std::time::{Duration, Instant};
 
-use panto_protocol::{decode, decode_json, encode, encode_json, DecodeError, Message};
+use panto_protocol::{
+    admission, decode, decode_json, encode, encode_json, DecodeError, Message, RequestError,
+};
 use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::Query;
@@ -202,6 +204,12 @@ impl Queryable {
         decode_counted(request, &mut self.bad_requests, &mut self.warn)
     }
 
+    /// The request as a command (see [`Request::command`]); one that does not decode is
+    /// counted, with a rate-limited warning.
+    pub fn command<M: Message>(&mut self, request: &Request) -> Result<M, RequestError> {
+        command_counted(request, &mut self.bad_requests, &mut self.warn)
+    }
+
     /// The next pending request, if any.
     pub fn try_next(&self) -> Option<Request> {
         self.inner.try_recv().ok().flatten().map(|query| Request {
@@ -245,6 +253,44 @@ impl Requests {
     pub fn decode<M: Message>(&mut self, request: &Request) -> Option<Result<M, DecodeError>> {
         decode_counted(request, &mut self.bad_requests, &mut self.warn)
     }
+
+    /// As [`Queryable::command`].
+    pub fn command<M: Message>(&mut self, request: &Request) -> Result<M, RequestError> {
+        command_counted(request, &mut self.bad_requests, &mut self.warn)
+    }
+}
+
+/// The request as a command; a refusal by the admission rule (a wildcard, no payload, too
+/// large) is not counted (it is what a user looking around sends), a payload that does not
+/// decode is.
+fn command_counted<M: Message>(
+    request: &Request,
+    bad_requests: &mut u64,
+    warn: &mut RateLimit,
+) -> Result<M, RequestError> {
+    match request.command::<M>() {
+        Err(NotTaken::Refused(refusal)) => {
+            tracing::debug!(key = %request.key, "refused: {refusal}");
+            Err(refusal.to_request_error())
+        }
+        Err(NotTaken::Malformed(e)) => {
+            *bad_requests += 1;
+            if let Some(suppressed) = warn.allow() {
+                tracing::warn!(key = %request.key, bad_requests = *bad_requests, suppressed, "refused a malformed request: {e}");
+            }
+            Err(RequestError::request(e.to_string()))
+        }
+        Ok(m) => Ok(m),
+    }
+}
+
+/// Why a query was not taken as a command.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum NotTaken {
+    /// The admission rule said no before decoding ([`admission::admit_command`]).
+    Refused(admission::Refusal),
+    /// The payload does not decode as the request.
+    Malformed(DecodeError),
 }
 
 /// The request's payload; one that does not decode is counted in `bad_requests`, with a
@@ -292,16 +338,45 @@ impl Request {
         self.query.selector().to_string()
     }
 
+    /// The query's key expression as received (a wildcard such as `panto/**` when the user
+    /// asked for one); replies carry the queryable's own key instead.
+    pub fn asked(&self) -> &str {
+        self.query.key_expr().as_str()
+    }
+
     /// The request payload in the request's format; None when the query carries no payload.
+    /// A payload larger than [`admission::MAX_REQUEST_BYTES`] is refused before decoding.
     pub fn decode<M: Message>(&self) -> Option<Result<M, DecodeError>> {
         let bytes = self.query.payload()?.to_bytes();
         if bytes.is_empty() {
             return None;
         }
-        Some(match self.format() {
-            Format::Postcard => decode(&bytes),
-            Format::Json => decode_json(&bytes),
-        })
+        if let Err(refusal) = admission::check_size(&bytes) {
+            return Some(Err(DecodeError::Malformed(refusal.to_string())));
+        }
+        Some(self.decode_bytes(&bytes))
+    }
+
+    /// The request as a command for this queryable: only a query of exactly its own key, with
+    /// a payload of at most [`admission::MAX_REQUEST_BYTES`] that decodes as `M`
+    /// ([`admission::admit_command`]); a wildcard or an empty query is refused, naming why,
+    /// before anything is decoded.
+    pub fn command<M: Message>(&self) -> Result<M, NotTaken> {
+        let bytes = self
+            .query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        let admitted =
+            admission::admit_command(self.asked(), &self.key, &bytes).map_err(NotTaken::Refused)?;
+        self.decode_bytes(admitted).map_err(NotTaken::Malformed)
+    }
+
+    fn decode_bytes<M: Message>(&self, bytes: &[u8]) -> Result<M, DecodeError> {
+        match self.format() {
+            Format::Postcard => decode(bytes),
+            Format::Json => decode_json(bytes),
+        }
     }
 
     /// Replies with `message` in the request's format, JSON marked as such (zenohd's REST

@@ -22,8 +22,49 @@ pub struct BusOptions {
     pub faults: Option<inject::Faults>,
     /// Without a configuration file: wait at open for the endpoints to answer, however long,
     /// and reconnect when they go away (a daemon that may start before its router, as
-    /// deploy/zenoh/client.json5 does for the nodes). A file says this itself.
+    /// deploy/zenoh/insecure-client.json5 does for the nodes). A file says this itself.
     pub wait_for_router: bool,
+    /// Mutual TLS with one identity of a folder that `pantograph certs` wrote (overrides the
+    /// file's TLS settings): the router is checked against the folder's CA, and this session
+    /// presents the identity's certificate, whose common name the router's access control
+    /// knows it by.
+    pub tls: Option<TlsIdentity>,
+}
+
+/// One identity of a certificates folder: `<dir>/ca.pem`, `<dir>/<name>.pem`, `<dir>/<name>.key`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsIdentity {
+    pub dir: PathBuf,
+    /// The certificate's common name: `supervisor`, `agent-<host>`, `<robot>-<node>`, ...
+    pub name: String,
+}
+
+impl TlsIdentity {
+    pub fn ca(&self) -> PathBuf {
+        self.dir.join("ca.pem")
+    }
+
+    pub fn certificate(&self) -> PathBuf {
+        self.dir.join(format!("{}.pem", self.name))
+    }
+
+    pub fn key(&self) -> PathBuf {
+        self.dir.join(format!("{}.key", self.name))
+    }
+
+    /// The three files are there, or which one is missing.
+    pub fn check(&self) -> Result<(), String> {
+        for file in [self.ca(), self.certificate(), self.key()] {
+            if !file.is_file() {
+                return Err(format!(
+                    "{}: no such file (the identity {:?} of a folder written by `pantograph certs`)",
+                    file.display(),
+                    self.name
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl BusOptions {
@@ -37,9 +78,10 @@ impl BusOptions {
             }
         };
         let mut config = match &self.config_file {
-            Some(path) => {
-                zenoh::Config::from_file(path).map_err(cfg_err(&path.display().to_string()))?
-            }
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| BusError::Config {
+                what: path.display().to_string(),
+                reason: crate::without_source_location(&e.to_string()),
+            })?,
             None => {
                 let mut c = zenoh::Config::default();
                 // Explicit endpoints only: no multicast discovery on the plant's network.
@@ -88,8 +130,110 @@ impl BusOptions {
                 .insert_json5("listen/endpoints", &json_list(&self.listen))
                 .map_err(cfg_err("listen/endpoints"))?;
         }
+        if let Some(tls) = &self.tls {
+            tls.check().map_err(|reason| BusError::Config {
+                what: "tls".into(),
+                reason,
+            })?;
+            let path = |p: PathBuf| {
+                json_string(&std::path::absolute(&p).unwrap_or(p).display().to_string())
+            };
+            for (key, value) in [
+                ("transport/link/tls/root_ca_certificate", path(tls.ca())),
+                (
+                    "transport/link/tls/connect_certificate",
+                    path(tls.certificate()),
+                ),
+                ("transport/link/tls/connect_private_key", path(tls.key())),
+                ("transport/link/tls/enable_mtls", "true".to_string()),
+                (
+                    "transport/link/tls/verify_name_on_connect",
+                    "true".to_string(),
+                ),
+            ] {
+                config.insert_json5(key, &value).map_err(cfg_err(key))?;
+            }
+        }
+        bound_messages(&mut config)?;
         Ok(config)
     }
+
+    /// Why a session of these options is not a client of its router over mutual TLS (which a
+    /// host agent requires unless told `--insecure`), or None when it is: client mode, every
+    /// endpoint `tls/` or `quic/`, listening on none, a CA to check the router against and a
+    /// certificate of its own to present.
+    pub fn insecurity(&self) -> Result<Option<String>, BusError> {
+        let config = self.to_config()?;
+        let get = |key: &str| config.get_json(key).unwrap_or_default();
+        let list = |key: &str| -> Vec<String> {
+            serde_json::from_str::<Vec<String>>(&get(key)).unwrap_or_default()
+        };
+        let mode = get("mode");
+        if mode.trim_matches('"') != "client" {
+            return Ok(Some(format!("mode {mode} is not client")));
+        }
+        let connect = list("connect/endpoints");
+        if connect.is_empty() {
+            return Ok(Some("no endpoint to connect to".into()));
+        }
+        if let Some(plain) = connect
+            .iter()
+            .find(|e| !(e.starts_with("tls/") || e.starts_with("quic/")))
+        {
+            return Ok(Some(format!("endpoint {plain} is neither tls/ nor quic/")));
+        }
+        let listen = list("listen/endpoints");
+        if !listen.is_empty() {
+            return Ok(Some(format!(
+                "it listens on {} (a client listens on nothing)",
+                listen.join(", ")
+            )));
+        }
+        let set = |key: &str| {
+            let v = get(key);
+            !(v.is_empty() || v == "null" || v == "\"\"")
+        };
+        if get("transport/link/tls/enable_mtls") != "true" {
+            return Ok(Some(
+                "mutual TLS is not enabled (transport/link/tls/enable_mtls)".into(),
+            ));
+        }
+        for key in [
+            "transport/link/tls/root_ca_certificate",
+            "transport/link/tls/connect_certificate",
+            "transport/link/tls/connect_private_key",
+        ] {
+            if !set(key) {
+                return Ok(Some(format!("{key} is not set")));
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// The largest message any session of the stack takes from the network (zenoh's default is 1
+/// GiB): a sample is tens of bytes, a request at most
+/// [`panto_protocol::MAX_REQUEST_BYTES`]; a recording's subscriber needs no more either.
+pub const MAX_MESSAGE_BYTES: usize = 4 * 1024 * 1024;
+
+/// zenoh's own default for `transport/link/rx/max_message_size`.
+const ZENOH_DEFAULT_MAX_MESSAGE: &str = "1073741824";
+
+/// Bounds what one message may make the session buffer, unless the file chose a size.
+fn bound_messages(config: &mut zenoh::Config) -> Result<(), BusError> {
+    let key = "transport/link/rx/max_message_size";
+    if config
+        .get_json(key)
+        .is_ok_and(|v| v != ZENOH_DEFAULT_MAX_MESSAGE)
+    {
+        return Ok(());
+    }
+    config
+        .insert_json5(key, &MAX_MESSAGE_BYTES.to_string())
+        .map_err(|e| BusError::Config {
+            what: key.into(),
+            reason: e.to_string(),
+        })
 }
 
 /// The rule every router of the stack runs with (deploy/zenoh/*router*.json5 carry the same):
@@ -139,12 +283,56 @@ pub fn check_config_file(path: &std::path::Path) -> Result<(), BusError> {
         .map(|_| ())
         .map_err(|e| BusError::Config {
             what: path.display().to_string(),
-            reason: e.to_string(),
+            reason: crate::without_source_location(&e.to_string()),
         })
+}
+
+/// Whether a Zenoh configuration (JSON5 text) loads, and whether its access control is on.
+pub fn access_control_enabled(json5: &str) -> Result<bool, BusError> {
+    let config = zenoh::Config::from_json5(json5).map_err(|e| BusError::Config {
+        what: "router configuration".into(),
+        reason: e.to_string(),
+    })?;
+    Ok(config
+        .get_json("access_control/enabled")
+        .is_ok_and(|v| v == "true"))
+}
+
+/// A Zenoh configuration's (JSON5 text) `access_control` section, as JSON, the way zenoh
+/// reads it.
+pub fn access_control_json(json5: &str) -> Result<serde_json::Value, BusError> {
+    let config = zenoh::Config::from_json5(json5).map_err(|e| BusError::Config {
+        what: "router configuration".into(),
+        reason: e.to_string(),
+    })?;
+    let text = config.get_json("access_control").unwrap_or_default();
+    serde_json::from_str(&text).map_err(|e| BusError::Config {
+        what: "access_control".into(),
+        reason: e.to_string(),
+    })
 }
 
 /// Protocols whose address is `host:port`.
 const IP_PROTOCOLS: [&str; 5] = ["tcp", "udp", "tls", "quic", "ws"];
+
+/// The protocols a deployment across machines uses (a manifest's endpoints, an agent's
+/// router): a Unix socket endpoint names a file (zenoh removes it and binds there), a serial
+/// or vsock endpoint a device, none of which a launch may choose.
+pub const NETWORK_PROTOCOLS: [&str; 3] = ["tcp", "tls", "quic"];
+
+/// [`check_endpoint`], and the endpoint is one of [`NETWORK_PROTOCOLS`].
+pub fn check_network_endpoint(endpoint: &str) -> Result<(), String> {
+    check_endpoint(endpoint)?;
+    let protocol = endpoint.split('/').next().unwrap_or_default();
+    if NETWORK_PROTOCOLS.contains(&protocol) {
+        Ok(())
+    } else {
+        Err(format!(
+            "protocol {protocol:?}: a deployment's endpoints are {}",
+            NETWORK_PROTOCOLS.join(", ")
+        ))
+    }
+}
 
 /// Checks an endpoint such as `tcp/10.0.0.1:7447`: Zenoh must parse it, and an IP protocol
 /// needs a host and a numeric port. Returns the reason it is refused.
@@ -278,7 +466,11 @@ mod tests {
     #[test]
     fn shipped_routers_drop_rather_than_block_on_a_slow_receiver() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenoh");
-        for file in ["router.json5", "tls/router.json5", "acl/router.json5"] {
+        for file in [
+            "insecure-router.json5",
+            "tls/router.json5",
+            "acl/router.json5",
+        ] {
             let config = zenoh::Config::from_file(root.join(file)).unwrap();
             let qos = config.get_json("qos/network").unwrap();
             assert!(
@@ -295,6 +487,102 @@ mod tests {
                 .unwrap();
             assert_eq!(wait, ROUTER_WAIT_BEFORE_DROP_US, "{file}");
         }
+    }
+
+    #[test]
+    fn a_deployment_uses_network_endpoints_only() {
+        for good in ["tcp/10.0.0.1:7447", "tls/robot-pc:7447", "quic/[::1]:7447"] {
+            assert_eq!(check_network_endpoint(good), Ok(()), "{good}");
+        }
+        for bad in [
+            "unixsock-stream//tmp/victim",
+            "udp/10.0.0.1:7447",
+            "ws/10.0.0.1:7447",
+            "serial//dev/ttyS0",
+            "vsock/1:2",
+        ] {
+            assert!(check_network_endpoint(bad).is_err(), "{bad}");
+        }
+    }
+
+    fn identity(dir: &std::path::Path, name: &str) -> TlsIdentity {
+        std::fs::create_dir_all(dir).unwrap();
+        for file in [
+            "ca.pem".to_string(),
+            format!("{name}.pem"),
+            format!("{name}.key"),
+        ] {
+            std::fs::write(dir.join(file), "").unwrap();
+        }
+        TlsIdentity {
+            dir: dir.to_path_buf(),
+            name: name.into(),
+        }
+    }
+
+    #[test]
+    fn only_a_client_over_mutual_tls_is_secure() {
+        let dir = std::env::temp_dir().join(format!("panto-bus-tls-{}", std::process::id()));
+        let tls = identity(&dir, "agent-a");
+        let secure = BusOptions {
+            mode: Some("client".into()),
+            connect: vec!["quic/10.0.0.1:7447".into()],
+            tls: Some(tls.clone()),
+            ..Default::default()
+        };
+        assert_eq!(secure.insecurity().unwrap(), None);
+        let c = secure.to_config().unwrap();
+        assert_eq!(
+            c.get_json("transport/link/tls/enable_mtls").unwrap(),
+            "true"
+        );
+        assert!(c
+            .get_json("transport/link/tls/connect_certificate")
+            .unwrap()
+            .ends_with("agent-a.pem\""));
+        let why = |o: BusOptions| o.insecurity().unwrap().unwrap_or_default();
+        assert!(why(BusOptions {
+            connect: vec!["tcp/10.0.0.1:7447".into()],
+            ..secure.clone()
+        })
+        .contains("tcp/10.0.0.1:7447"));
+        assert!(why(BusOptions {
+            tls: None,
+            ..secure.clone()
+        })
+        .contains("enable_mtls"));
+        assert!(why(BusOptions {
+            mode: Some("peer".into()),
+            ..secure.clone()
+        })
+        .contains("not client"));
+        assert!(why(BusOptions {
+            listen: vec!["quic/0.0.0.0:7447".into()],
+            ..secure.clone()
+        })
+        .contains("listens"));
+        let missing = BusOptions {
+            tls: Some(TlsIdentity {
+                name: "nobody".into(),
+                ..tls
+            }),
+            ..secure
+        };
+        assert!(missing
+            .to_config()
+            .unwrap_err()
+            .to_string()
+            .contains("nobody.pem"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_session_takes_messages_of_bounded_size() {
+        let c = BusOptions::default().to_config().unwrap();
+        assert_eq!(
+            c.get_json("transport/link/rx/max_message_size").unwrap(),
+            MAX_MESSAGE_BYTES.to_string()
+        );
     }
 
     #[test]
@@ -337,6 +625,6 @@ mod tests {
                 }
             }
         }
-        assert!(checked >= 9, "{checked} configs");
+        assert!(checked >= 7, "{checked} configs");
     }
 }

@@ -30,9 +30,8 @@ use panto_bus::{
 use panto_model::Config;
 use panto_protocol::{
     keys, Ack, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerCounters,
-    ControllerEvent, ControllerStatus, DecodeError, Estimate, Header, MotionState, Node,
-    NodeCounters, NodeStats, RequestError, ResetRequest, Sensors, TrajectoryCommand,
-    TrajectoryRequest,
+    ControllerEvent, ControllerStatus, Estimate, Header, MotionState, Node, NodeCounters,
+    NodeStats, RequestError, ResetRequest, Sensors, TrajectoryCommand, TrajectoryRequest,
 };
 
 use crate::inbox::{Admit, Inbox, Notice, Selection, ESTIMATE_WAIT};
@@ -371,29 +370,27 @@ impl ControllerNode {
         requests: &mut Requests,
     ) -> Result<(), BusError> {
         match index {
-            0 => self.on_trajectory(request, requests.decode(request)),
-            1 => self.on_config(request, requests.decode(request)),
+            0 => self.on_trajectory(request, requests.command(request)),
+            1 => self.on_config(request, requests.command(request)),
             2 => request.reply(&self.status()),
             3 => request.reply(&self.stats(requests.bad_requests())),
-            _ => self.on_reset(request, requests.decode(request)),
+            _ => self.on_reset(request, requests.command(request)),
         }
     }
 
+    /// A trajectory (circle, hold, stop): only a query of this key carrying a request
+    /// ([`Requests::command`]); anything else is refused and changes nothing.
     fn on_trajectory(
         &mut self,
         request: &Request,
-        decoded: Option<Result<TrajectoryRequest, DecodeError>>,
+        admitted: Result<TrajectoryRequest, RequestError>,
     ) -> Result<(), BusError> {
-        let outcome = match decoded {
-            None => Err(RequestError::request(
-                "a TrajectoryRequest payload is required",
-            )),
-            Some(Err(e)) => Err(RequestError::request(e.to_string())),
-            Some(Ok(r)) => apply_trajectory(&mut self.controller, &r).map(|()| {
+        let outcome = admitted.and_then(|r| {
+            apply_trajectory(&mut self.controller, &r).map(|()| {
                 self.announce(ControllerChange::Trajectory(r.command));
                 self.last_command = None;
-            }),
-        };
+            })
+        });
         let reply = Ack::of(Header::new(0, 0), outcome);
         request.reply(&reply)?;
         // Lockstep: a plant waiting at step k starts moving at once.
@@ -405,15 +402,15 @@ impl ControllerNode {
         Ok(())
     }
 
+    /// Measurement, DOB and gains: only a query of this key carrying a request (one that
+    /// changes nothing reads them); the reply says the values in force either way.
     fn on_config(
         &mut self,
         request: &Request,
-        decoded: Option<Result<ConfigRequest, DecodeError>>,
+        admitted: Result<ConfigRequest, RequestError>,
     ) -> Result<(), BusError> {
-        let outcome = match decoded {
-            None => Ok(()),
-            Some(Err(e)) => Err(RequestError::request(e.to_string())),
-            Some(Ok(r)) => apply_config(&mut self.controller, &r).map(|()| {
+        let outcome = admitted.and_then(|r| {
+            apply_config(&mut self.controller, &r).map(|()| {
                 let reads_only = r.measurement.is_none()
                     && r.dob.is_none()
                     && r.kp_per_s2.is_none()
@@ -421,8 +418,8 @@ impl ControllerNode {
                 if !reads_only {
                     self.announce(ControllerChange::Config(r));
                 }
-            }),
-        };
+            })
+        });
         let mode = self.controller.mode();
         let control = self.controller.control();
         let (accepted, reason) = match outcome {
@@ -442,36 +439,32 @@ impl ControllerNode {
         })
     }
 
+    /// A reset to step 0 in the run the request names: only a query of this key carrying a
+    /// `ResetRequest` (absent mode fields keep the mode); a wildcard or empty query (a user
+    /// looking around) is refused and the run goes on.
     fn on_reset(
         &mut self,
         request: &Request,
-        decoded: Option<Result<ResetRequest, DecodeError>>,
+        admitted: Result<ResetRequest, RequestError>,
     ) -> Result<(), BusError> {
-        let outcome = match decoded {
-            Some(Err(e)) => Err(RequestError::request(e.to_string())),
-            decoded => {
-                let current = self.controller.mode();
-                let r = decoded.and_then(Result::ok);
-                let mode = Mode {
-                    measurement: r.and_then(|r| r.measurement).unwrap_or(current.measurement),
-                    dob: r.and_then(|r| r.dob).unwrap_or(current.dob),
-                };
-                match Controller::from_config(&self.config, mode) {
-                    Ok(c) => {
-                        self.controller = c;
-                        self.fresh();
-                        self.estimate_age.clear();
-                        self.last_command = None;
-                        self.pending = None;
-                        self.waiting = None;
-                        self.last_seq = 0;
-                        self.inbox.reset(r.map(|r| r.header.epoch));
-                        Ok(())
-                    }
-                    Err(e) => Err(RequestError::new("dob", e.to_string())),
-                }
-            }
-        };
+        let outcome = admitted.and_then(|r| {
+            let current = self.controller.mode();
+            let mode = Mode {
+                measurement: r.measurement.unwrap_or(current.measurement),
+                dob: r.dob.unwrap_or(current.dob),
+            };
+            let c = Controller::from_config(&self.config, mode)
+                .map_err(|e| RequestError::new("dob", e.to_string()))?;
+            self.controller = c;
+            self.fresh();
+            self.estimate_age.clear();
+            self.last_command = None;
+            self.pending = None;
+            self.waiting = None;
+            self.last_seq = 0;
+            self.inbox.reset(Some(r.header.epoch));
+            Ok(())
+        });
         request.reply(&Ack::of(Header::new(0, 0), outcome))
     }
 

@@ -12,8 +12,8 @@ use panto_bus::node::{injected_counters, is_set, RateMeter, Shared, Stepping};
 use panto_bus::{Bus, BusError, Publisher, Request, Requests, StreamCounters, StreamQos};
 use panto_model::Config;
 use panto_protocol::{
-    keys, Ack, Estimate, Header, Node, NodeCounters, NodeStats, ObserverCounters, RequestError,
-    ResetRequest, Sensors,
+    keys, Ack, Estimate, Header, Node, NodeCounters, NodeStats, ObserverCounters, ResetRequest,
+    Sensors,
 };
 
 use crate::intake::{Intake, ObserverIntake};
@@ -102,15 +102,12 @@ impl ObserverNode {
                 None => request.reply_error("no estimate yet: no sensor sample received"),
             },
             1 => request.reply(&self.stats(requests.bad_requests())),
+            // A reset acts only on a query of its own key carrying a `ResetRequest`: a
+            // wildcard or empty query (a user looking around) is refused.
             _ => {
-                let outcome = match requests.decode::<ResetRequest>(request) {
-                    Some(Err(e)) => Err(RequestError::request(e.to_string())),
-                    decoded => {
-                        self.intake
-                            .reset(decoded.and_then(Result::ok).map(|r| r.header.epoch));
-                        Ok(())
-                    }
-                };
+                let outcome = requests
+                    .command::<ResetRequest>(request)
+                    .map(|r| self.intake.reset(Some(r.header.epoch)));
                 request.reply(&Ack::of(Header::new(0, 0), outcome))
             }
         }

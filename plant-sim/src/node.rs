@@ -368,8 +368,10 @@ impl PlantNode<'_> {
             request.reply(&self.stats())?;
         }
         while let Some(request) = self.reset_q.try_next() {
-            let outcome = match self.reset_q.decode::<ResetRequest>(&request) {
-                Some(Ok(r)) => {
+            // Only a query of its own key carrying a `ResetRequest`: a wildcard or empty
+            // query (a user looking around) is refused and the run goes on.
+            let outcome = match self.reset_q.command::<ResetRequest>(&request) {
+                Ok(r) => {
                     let position = r.position_m.unwrap_or(self.options.start_position_m);
                     match Plant::from_config(&self.options.config, position, r.seed) {
                         Ok(mut plant) => {
@@ -384,8 +386,7 @@ impl PlantNode<'_> {
                         Err(e) => Err(RequestError::new("position_m", e.to_string())),
                     }
                 }
-                Some(Err(e)) => Err(RequestError::request(e.to_string())),
-                None => Err(RequestError::request("a ResetRequest payload is required")),
+                Err(refused) => Err(refused),
             };
             request.reply(&Ack::of(Header::new(0, wall_clock_ns()), outcome))?;
         }

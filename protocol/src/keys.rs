@@ -4,7 +4,7 @@ use crate::Node;
 
 /// Why a robot id cannot be used in a key expression.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("robot id {0:?} must be 1-64 characters of [A-Za-z0-9_-], and not \"agent\" (panto/agent/** is the host agents')")]
+#[error("robot id {0:?} must be 1-64 characters of [A-Za-z0-9_-]")]
 pub struct RobotIdError(pub String);
 
 /// Why a host name cannot be used in a key expression.
@@ -21,9 +21,10 @@ fn is_chunk(name: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
-/// Checks that `robot` is a single, wildcard-free key chunk that is not the agents' root.
+/// Checks that `robot` is a single, wildcard-free key chunk (never a verbatim `@` chunk, so no
+/// robot can share the agents' keys).
 pub fn validate_robot_id(robot: &str) -> Result<(), RobotIdError> {
-    if is_chunk(robot) && robot != AGENT_ROOT_CHUNK {
+    if is_chunk(robot) {
         Ok(())
     } else {
         Err(RobotIdError(robot.to_string()))
@@ -39,10 +40,13 @@ pub fn validate_host_name(host: &str) -> Result<(), HostNameError> {
     }
 }
 
-/// The chunk under `panto/` that the host agents own: no robot may be called so.
-const AGENT_ROOT_CHUNK: &str = "agent";
+/// The chunk under `panto/` that the host agents own. It starts with `@`, which makes it
+/// verbatim in Zenoh's key expressions: neither `*` nor `**` matches it, so `get panto/**` (or
+/// any wildcard that does not spell `@agent`) never reaches an agent, and an access-control
+/// rule on `panto/**` never covers one. No robot id can be a verbatim chunk.
+const AGENT_ROOT_CHUNK: &str = "@agent";
 
-/// What a host agent answers, each under `panto/agent/<host>/`.
+/// What a host agent answers, each under `panto/@agent/<host>/`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AgentService {
     /// Start the host's part of a manifest (`AgentLaunch` → `AgentReply`).
@@ -73,17 +77,17 @@ impl AgentService {
     }
 }
 
-/// One service of the agent of `host`: `panto/agent/<host>/<service>`.
+/// One service of the agent of `host`: `panto/@agent/<host>/<service>`.
 pub fn agent(host: &str, service: AgentService) -> String {
     format!("panto/{AGENT_ROOT_CHUNK}/{host}/{}", service.name())
 }
 
-/// Everything the agent of `host` serves: `panto/agent/<host>/*`.
+/// Everything the agent of `host` serves: `panto/@agent/<host>/*`.
 pub fn agent_all(host: &str) -> String {
     format!("panto/{AGENT_ROOT_CHUNK}/{host}/*")
 }
 
-/// Liveliness token of the agent of `host`: `panto/agent/<host>/alive`.
+/// Liveliness token of the agent of `host`: `panto/@agent/<host>/alive`.
 pub fn agent_alive(host: &str) -> String {
     format!("panto/{AGENT_ROOT_CHUNK}/{host}/alive")
 }
@@ -187,15 +191,15 @@ mod tests {
         assert_eq!(stats("r0", Node::Plant), "panto/r0/plant/stats");
         assert_eq!(alive("r0", Node::Observer), "panto/r0/alive/observer");
         assert_eq!(alive_all("r0"), "panto/r0/alive/*");
-        assert_eq!(agent("a", AgentService::Launch), "panto/agent/a/launch");
-        assert_eq!(agent("a", AgentService::Logs), "panto/agent/a/logs");
-        assert_eq!(agent_alive("robot-pc"), "panto/agent/robot-pc/alive");
+        assert_eq!(agent("a", AgentService::Launch), "panto/@agent/a/launch");
+        assert_eq!(agent("a", AgentService::Logs), "panto/@agent/a/logs");
+        assert_eq!(agent_alive("robot-pc"), "panto/@agent/robot-pc/alive");
     }
 
     #[test]
     fn robot_ids_are_single_chunks() {
         assert!(validate_robot_id("r0").is_ok());
-        for bad in ["", "a/b", "*", "r$", "r 0", "agent"] {
+        for bad in ["", "a/b", "*", "r$", "r 0", "@agent", "@r0"] {
             assert!(validate_robot_id(bad).is_err(), "{bad}");
         }
         assert!(validate_host_name("robot-pc").is_ok());

@@ -7,6 +7,7 @@
 //!   bytes and any version other than [`PROTOCOL_VERSION`];
 //! - [`keys`]: key expressions as functions of the robot id (and of the host, for the agents);
 //! - [`agent`]: the host agents' requests and replies;
+//! - [`admission`]: which queries may act (their own key, a bounded request), before decoding;
 //! - [`StreamOrder`]: which received samples are next, repeated or late.
 //!
 //! Field and variant order is the wire format: append only (golden byte tests pin it).
@@ -15,12 +16,14 @@
 use schemars::JsonSchema;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
+pub mod admission;
 pub mod agent;
 pub mod keys;
 pub mod node;
 pub mod order;
 pub mod requests;
 
+pub use admission::{admit_command, Refusal, MAX_REQUEST_BYTES};
 pub use agent::{
     AgentLaunch, AgentReply, AgentStatus, AgentStop, BundleFile, LogsReply, LogsRequest, NodeRun,
     RunState,

@@ -242,3 +242,37 @@ pub fn table(statuses: &[AgentStatus]) -> String {
     }
     out
 }
+
+/// A line a node printed, as a terminal may show it: control characters (escape sequences
+/// that would move the cursor, retitle the window or rewrite what is on screen, a carriage
+/// return that would hide the line) are written as escapes, `\u{1b}`; tabs stay.
+pub fn printable(line: &str) -> String {
+    let mut out = String::with_capacity(line.len());
+    for c in line.chars() {
+        if c.is_control() && c != '\t' {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_remote_line_cannot_drive_the_terminal() {
+        let line = "ok\tdone \u{1b}]0;owned\u{7}\u{1b}[2J\rfake\u{9b}31m";
+        let shown = printable(line);
+        assert!(
+            !shown.chars().any(|c| c.is_control() && c != '\t'),
+            "{shown:?}"
+        );
+        assert_eq!(
+            shown,
+            "ok\tdone \\u{1b}]0;owned\\u{7}\\u{1b}[2J\\rfake\\u{9b}31m"
+        );
+    }
+}

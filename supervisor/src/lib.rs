@@ -14,17 +14,23 @@
 //!   multi-host deployment; [`supervise`]: keeping them running (tokio);
 //! - [`agent`]: the host agent that starts, restarts and stops its host's nodes on request;
 //!   [`deployment`]: a whole manifest launched, stopped and asked through the agents;
+//! - [`identities`]: who runs where on a secured deployment, from the manifests; [`certs`]:
+//!   their certificates (`pantograph certs`); [`acl`]: the router's allow-list for them
+//!   (`pantograph acl`);
 //! - [`probe`]: whether this machine holds a realtime rate, measured before `up` starts;
 //! - [`recorder`]: the live recorder on the bus;
 //! - [`bench_stack`]: the deployments `pantograph bench` measures;
 //! - [`view`]: the live view for Foxglove and Lichtblick (`pantograph view`).
 
+pub mod acl;
 pub mod agent;
 pub mod bench_stack;
+pub mod certs;
 pub mod client;
 pub mod deployment;
 pub mod distributed;
 pub mod health;
+pub mod identities;
 pub mod launcher;
 pub mod manifest;
 pub mod probe;

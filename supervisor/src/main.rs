@@ -31,6 +31,11 @@ enum Command {
     Launch(cli::launch::Args),
     /// A node's log, as its host agent kept it (--follow: and what comes after).
     Logs(cli::logs::Args),
+    /// Write the deployment's CA and one certificate per host agent, node, supervisor,
+    /// viewer and router of the manifests, one folder per host.
+    Certs(cli::certs::Args),
+    /// Print the router's access control (an allow-list) for the manifests' identities.
+    Acl(cli::acl::Args),
     /// Command a circle (refused with a reason if it leaves the workspace or nears a singularity).
     Circle(cli::circle::Args),
     /// Hold the end effector at a point.
@@ -86,6 +91,8 @@ fn main() -> ExitCode {
         Command::Agent(args) => cli::agent::run(args),
         Command::Launch(args) => cli::launch::run(args),
         Command::Logs(args) => cli::logs::run(args),
+        Command::Certs(args) => cli::certs::run(args),
+        Command::Acl(args) => cli::acl::run(args),
         Command::Circle(args) => cli::circle::run(args),
         Command::Hold(args) => cli::hold::run(args),
         Command::Stop(args) => cli::stop::run(args),

@@ -6,17 +6,24 @@
 //! certificates) resolve there too. In a `zenoh` path, `{node}` is replaced by the node's name,
 //! so that each node can have its own certificate.
 //!
-//! For the host agents (`pantograph launch`), [`Loaded::host_parts`] cuts out each host's part
-//! with the configuration files it names, and [`Loaded::from_part`] is the agent's side: the
-//! same part checked and written into the agent's folder for that launch, whose
-//! [`Loaded::part_launches`] are the very processes `up --manifest --host` would start.
+//! For the host agents (`pantograph launch`), [`Loaded::host_parts`] cuts out each host's part:
+//! what the launch is about (robot, stepping, case, seed, the host's nodes and policies, the
+//! robot configuration), never its endpoints, Zenoh configurations or certificates, which stay
+//! on each host. The agent's side is [`crate::agent::part`].
+//!
+//! A host's `tls` folder (one of those `pantograph certs` writes) gives its nodes mutual TLS,
+//! each with its own identity `<robot>-<node>`; a host's `roles` say which client identities
+//! (supervisor, viewer, rest) run there, for `pantograph certs` and `pantograph acl`.
 
 use std::collections::BTreeMap;
-use std::path::{Component, Path, PathBuf};
+use std::path::{Path, PathBuf};
 
 use panto_protocol::{AgentLaunch, BundleFile, Header, Node, Stepping};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
+
+use crate::agent::part::{Part, PartHost, ROBOT_CONFIG};
+pub use crate::identities::Role;
 
 /// The zenoh project's router, which a manifest may start beside the stack's three programs.
 pub const ROUTER: &str = "zenohd";
@@ -64,6 +71,14 @@ pub struct Host {
     /// Endpoints the nodes listen on (peer mode).
     #[serde(default)]
     pub listen: Vec<String>,
+    /// This host's certificates folder (one of those `pantograph certs` writes): its nodes
+    /// are clients of the router over mutual TLS, each presenting `<robot>-<node>`.
+    pub tls: Option<PathBuf>,
+    /// The client identities that run here (`supervisor`, `viewer`, `rest`): `pantograph
+    /// certs` issues their certificates into this host's folder, `pantograph acl` grants
+    /// their rights.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub roles: Vec<Role>,
     /// The router's configuration when `zenohd` is one of the nodes.
     pub router_zenoh: Option<PathBuf>,
     /// Overrides the manifest's robot_config on this host.
@@ -117,6 +132,38 @@ impl Policy {
     pub const STABLE_S: f64 = 60.0;
     /// The back-off never grows beyond this.
     pub const MAX_BACKOFF_S: f64 = 30.0;
+    /// Nor is it shorter than this: a node that fails at once is not started in a loop.
+    pub const MIN_BACKOFF_S: f64 = 0.5;
+    /// Failures in a row a policy may allow at most.
+    pub const MAX_LIMIT: u32 = 100;
+
+    /// The field at fault and why, when the policy is out of its bounds.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        if !(self.backoff_s.is_finite()
+            && (Policy::MIN_BACKOFF_S..=Policy::MAX_BACKOFF_S).contains(&self.backoff_s))
+        {
+            return Err((
+                "backoff_s",
+                format!(
+                    "{} is not a wait of {} to {} s",
+                    self.backoff_s,
+                    Policy::MIN_BACKOFF_S,
+                    Policy::MAX_BACKOFF_S
+                ),
+            ));
+        }
+        if self.limit > Policy::MAX_LIMIT {
+            return Err((
+                "limit",
+                format!(
+                    "{} is more than {} failures in a row",
+                    self.limit,
+                    Policy::MAX_LIMIT
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for Policy {
@@ -187,14 +234,25 @@ impl Loaded {
 
     /// Every problem of the manifest, one line each; empty when it can be launched.
     pub fn problems(&self) -> Vec<String> {
+        self.problems_with(true)
+    }
+
+    /// The problems of who runs where (hosts, nodes, endpoints, roles), without the files the
+    /// manifest names: `pantograph certs` and `pantograph acl` write some of them from it.
+    pub fn layout_problems(&self) -> Vec<String> {
+        self.problems_with(false)
+    }
+
+    /// Every problem; the files the manifest names too when `files`.
+    fn problems_with(&self, files: bool) -> Vec<String> {
         let m = &self.manifest;
-        let mut problems = self.common_problems();
+        let mut problems = self.common_problems(files);
         if m.hosts.is_empty() {
             problems.push("hosts: no [hosts.<name>] table".into());
         }
         let mut placed: BTreeMap<&str, &str> = BTreeMap::new();
         for (name, host) in &m.hosts {
-            problems.extend(self.host_problems(name, host));
+            problems.extend(self.host_problems(name, host, files));
             for node in &host.nodes {
                 if node == ROUTER || Node::from_binary(node).is_none() {
                     continue;
@@ -220,7 +278,7 @@ impl Loaded {
     }
 
     /// Problems of the manifest's own fields (robot, case, robot_config).
-    fn common_problems(&self) -> Vec<String> {
+    fn common_problems(&self, files: bool) -> Vec<String> {
         let m = &self.manifest;
         let mut problems = Vec::new();
         if let Err(e) = panto_protocol::keys::validate_robot_id(&m.robot) {
@@ -232,12 +290,14 @@ impl Loaded {
                 m.case
             ));
         }
-        self.check_robot_config("robot_config", m.robot_config.as_deref(), &mut problems);
+        if files {
+            self.check_robot_config("robot_config", m.robot_config.as_deref(), &mut problems);
+        }
         problems
     }
 
     /// Problems of one host's table on its own (not where the other hosts put their nodes).
-    fn host_problems(&self, name: &str, host: &Host) -> Vec<String> {
+    fn host_problems(&self, name: &str, host: &Host, files: bool) -> Vec<String> {
         let mut problems = Vec::new();
         let field = |f: &str| format!("hosts.{name}.{f}");
         if let Err(e) = panto_protocol::keys::validate_host_name(name) {
@@ -261,8 +321,26 @@ impl Loaded {
         }
         for (kind, endpoints) in [("connect", &host.connect), ("listen", &host.listen)] {
             for ep in endpoints {
-                if let Err(reason) = panto_bus::check_endpoint(ep) {
+                if let Err(reason) = panto_bus::check_network_endpoint(ep) {
                     problems.push(format!("{}: bad endpoint {ep:?}: {reason}", field(kind)));
+                }
+            }
+        }
+        if let Some(dir) = &host.tls {
+            let dir = self.resolve(dir);
+            if files && !dir.is_dir() {
+                problems.push(format!(
+                    "{}: {}: no such folder (write it with `pantograph certs --manifest ...`)",
+                    field("tls"),
+                    dir.display()
+                ));
+            }
+            for ep in host.connect.iter().chain(&host.listen) {
+                if !(ep.starts_with("tls/") || ep.starts_with("quic/")) {
+                    problems.push(format!(
+                        "{}: {ep:?} is not tls/ or quic/, but the host's nodes use TLS",
+                        field("connect")
+                    ));
                 }
             }
         }
@@ -271,7 +349,9 @@ impl Loaded {
             Some(pattern) => {
                 for node in &stack_nodes {
                     let path = self.resolve(Path::new(&pattern.replace("{node}", node)));
-                    self.check_zenoh(&field("zenoh"), &path, &mut problems);
+                    if files {
+                        self.check_zenoh(&field("zenoh"), &path, &mut problems);
+                    }
                 }
             }
             None if !stack_nodes.is_empty() && host.connect.is_empty() => problems.push(format!(
@@ -281,7 +361,9 @@ impl Loaded {
         }
         match (&host.router_zenoh, here.contains(&ROUTER)) {
             (Some(path), true) => {
-                self.check_zenoh(&field("router_zenoh"), &self.resolve(path), &mut problems)
+                if files {
+                    self.check_zenoh(&field("router_zenoh"), &self.resolve(path), &mut problems)
+                }
             }
             (None, true) => problems.push(format!(
                 "{}: zenohd needs its configuration",
@@ -298,21 +380,17 @@ impl Loaded {
             if !stack_nodes.contains(&node.as_str()) {
                 problems.push(format!("{at}: {node:?} is not one of this host's nodes"));
             }
-            if !(policy.backoff_s.is_finite()
-                && (0.0..=Policy::MAX_BACKOFF_S).contains(&policy.backoff_s))
-            {
-                problems.push(format!(
-                    "{at}.backoff_s: {} is not a wait of 0 to {} s",
-                    policy.backoff_s,
-                    Policy::MAX_BACKOFF_S
-                ));
+            if let Err((f, reason)) = policy.check() {
+                problems.push(format!("{at}.{f}: {reason}"));
             }
         }
-        self.check_robot_config(
-            &field("robot_config"),
-            host.robot_config.as_deref(),
-            &mut problems,
-        );
+        if files {
+            self.check_robot_config(
+                &field("robot_config"),
+                host.robot_config.as_deref(),
+                &mut problems,
+            );
+        }
         problems
     }
 
@@ -359,44 +437,57 @@ impl Loaded {
     /// The processes of one host's table, zenohd first.
     fn launches_of(&self, h: &Host) -> Vec<Launch> {
         let m = &self.manifest;
-        let robot_config = h.robot_config.as_ref().or(m.robot_config.as_ref());
-        let mut order: Vec<&String> = h.nodes.iter().filter(|n| *n == "zenohd").collect();
-        order.extend(h.nodes.iter().filter(|n| *n != "zenohd"));
+        let robot_config = h
+            .robot_config
+            .as_ref()
+            .or(m.robot_config.as_ref())
+            .map(|p| self.resolve(p));
+        let mut order: Vec<&String> = h.nodes.iter().filter(|n| *n == ROUTER).collect();
+        order.extend(h.nodes.iter().filter(|n| *n != ROUTER));
         let mut launches = Vec::new();
-        for node in order {
-            let mut args = Vec::new();
-            if node == "zenohd" {
-                if let Some(router) = &h.router_zenoh {
-                    args.extend(["-c".into(), path_arg(&self.resolve(router))]);
-                }
-            } else {
-                args.extend(["--robot".into(), m.robot.clone()]);
-                args.extend(["--stepping".into(), m.stepping.name().into()]);
-                if let Some(config) = robot_config {
-                    args.extend(["--config".into(), path_arg(&self.resolve(config))]);
-                }
-                if let Some(pattern) = &h.zenoh {
-                    let path = self.resolve(Path::new(&pattern.replace("{node}", node)));
-                    args.extend(["--zenoh".into(), path_arg(&path)]);
-                }
-                for ep in &h.connect {
-                    args.extend(["--connect".into(), ep.clone()]);
-                }
-                for ep in &h.listen {
-                    args.extend(["--listen".into(), ep.clone()]);
-                }
-                match Node::from_binary(node) {
-                    Some(Node::Plant) => args.extend(["--seed".into(), m.seed.to_string()]),
-                    Some(Node::Controller) => args.extend(["--case".into(), m.case.clone()]),
-                    _ => {}
-                }
-            }
+        for name in order {
+            let args = match Node::from_binary(name) {
+                None => match &h.router_zenoh {
+                    Some(router) => vec!["-c".into(), path_arg(&self.resolve(router))],
+                    None => Vec::new(),
+                },
+                Some(node) => node_command(
+                    node,
+                    &m.robot,
+                    m.stepping,
+                    robot_config.as_deref(),
+                    self.session_args(h, name),
+                    m.seed,
+                    &m.case,
+                ),
+            };
             launches.push(Launch {
-                node: node.clone(),
+                node: name.clone(),
                 args,
             });
         }
         launches
+    }
+
+    /// The session flags a host's table gives its node `name`: its Zenoh file, endpoints and
+    /// certificates folder (a client of the router with it).
+    fn session_args(&self, h: &Host, name: &str) -> Vec<String> {
+        let mut args = Vec::new();
+        if let Some(pattern) = &h.zenoh {
+            let path = self.resolve(Path::new(&pattern.replace("{node}", name)));
+            args.extend(["--zenoh".into(), path_arg(&path)]);
+        }
+        for ep in &h.connect {
+            args.extend(["--connect".into(), ep.clone()]);
+        }
+        for ep in &h.listen {
+            args.extend(["--listen".into(), ep.clone()]);
+        }
+        if let Some(dir) = &h.tls {
+            args.extend(["--mode".into(), "client".into()]);
+            args.extend(["--tls".into(), path_arg(&self.resolve(dir))]);
+        }
+        args
     }
 
     /// The hosts that run nodes an agent starts (zenohd is not one: it runs as its own
@@ -425,35 +516,25 @@ impl Loaded {
             .collect()
     }
 
-    /// One host's part (see [`Loaded::host_parts`], which checks the manifest first).
+    /// One host's part (see [`Loaded::host_parts`], which checks the manifest first): what
+    /// the launch is about and the robot configuration, nothing of the host's session.
     fn host_part(&self, host: &str) -> Result<AgentLaunch, String> {
         let h = self.host(host)?;
         let m = &self.manifest;
-        let read = |path: &Path| {
-            std::fs::read_to_string(self.resolve(path))
-                .map_err(|e| format!("{}: {e}", self.resolve(path).display()))
-        };
         let mut files = Vec::new();
         let robot_config = match h.robot_config.as_ref().or(m.robot_config.as_ref()) {
             Some(path) => {
+                let text = std::fs::read_to_string(self.resolve(path))
+                    .map_err(|e| format!("{}: {e}", self.resolve(path).display()))?;
                 files.push(BundleFile {
-                    path: PART_ROBOT_CONFIG.into(),
-                    text: read(path)?,
+                    path: ROBOT_CONFIG.into(),
+                    text,
                 });
-                Some(PathBuf::from(PART_ROBOT_CONFIG))
+                Some(ROBOT_CONFIG.to_string())
             }
             None => None,
         };
-        let nodes: Vec<String> = h.nodes.iter().filter(|n| *n != ROUTER).cloned().collect();
-        if let Some(pattern) = &h.zenoh {
-            for node in &nodes {
-                files.push(BundleFile {
-                    path: PART_ZENOH.replace("{node}", node),
-                    text: read(Path::new(&pattern.replace("{node}", node)))?,
-                });
-            }
-        }
-        let part = Manifest {
+        let part = Part {
             robot: m.robot.clone(),
             stepping: m.stepping,
             robot_config,
@@ -461,13 +542,8 @@ impl Loaded {
             seed: m.seed,
             hosts: BTreeMap::from([(
                 host.to_string(),
-                Host {
-                    nodes,
-                    zenoh: h.zenoh.as_ref().map(|_| PART_ZENOH.to_string()),
-                    connect: h.connect.clone(),
-                    listen: h.listen.clone(),
-                    router_zenoh: None,
-                    robot_config: None,
+                PartHost {
+                    nodes: h.nodes.iter().filter(|n| *n != ROUTER).cloned().collect(),
                     policy: h.policy.clone(),
                 },
             )]),
@@ -482,92 +558,37 @@ impl Loaded {
             hash,
         })
     }
-
-    /// The agent's side of [`Loaded::host_parts`]: checks that the part is for `host`, that
-    /// its hash is its content's, that its files stay inside their folder and that the
-    /// manifest it carries has no problem, then writes the files into the folder of this
-    /// launch, `<state_dir>/<robot>-<hash, 12 digits>`, and returns the part with its paths
-    /// there. Each error is one line naming the field.
-    pub fn from_part(part: &AgentLaunch, host: &str, state_dir: &Path) -> Result<Loaded, String> {
-        if part.host != host {
-            return Err(format!(
-                "host: the part is for host {:?}; this agent runs host {host:?}",
-                part.host
-            ));
-        }
-        let hash = part_hash(&part.manifest, &part.files);
-        if hash != part.hash {
-            return Err(format!(
-                "hash: the part's content hashes to {hash}, not {}",
-                part.hash
-            ));
-        }
-        let manifest: Manifest = toml::from_str(&part.manifest)
-            .map_err(|e| format!("manifest: {}", one_line(&e.to_string())))?;
-        let names: Vec<&String> = manifest.hosts.keys().collect();
-        if names != [host] {
-            return Err(format!(
-                "manifest: names the nodes of hosts {names:?}; an agent runs only its own host's ({host:?})"
-            ));
-        }
-        for file in &part.files {
-            let path = Path::new(&file.path);
-            let inside = !file.path.is_empty()
-                && path.components().all(|c| matches!(c, Component::Normal(_)));
-            if !inside {
-                return Err(format!(
-                    "files: {:?} is not a relative path inside the launch's folder",
-                    file.path
-                ));
-            }
-        }
-        // The robot id names the folder: a single key chunk, so a plain folder name.
-        panto_protocol::keys::validate_robot_id(&manifest.robot)
-            .map_err(|e| format!("robot: {e}"))?;
-        let dir = state_dir.join(format!("{}-{}", manifest.robot, short(&hash)));
-        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        for file in &part.files {
-            let path = dir.join(&file.path);
-            if let Some(parent) = path.parent() {
-                std::fs::create_dir_all(parent)
-                    .map_err(|e| format!("{}: {e}", parent.display()))?;
-            }
-            std::fs::write(&path, &file.text).map_err(|e| format!("{}: {e}", path.display()))?;
-        }
-        let loaded = Loaded { manifest, dir };
-        let mut problems = loaded.common_problems();
-        if let Some(h) = loaded.manifest.hosts.get(host) {
-            problems.extend(loaded.host_problems(host, h));
-            if h.nodes.iter().any(|n| n == ROUTER) {
-                problems.push(format!(
-                    "hosts.{host}.nodes: zenohd is not started by an agent (it runs as its own service)"
-                ));
-            }
-        }
-        if !problems.is_empty() {
-            return Err(problems.join("; "));
-        }
-        Ok(loaded)
-    }
-
-    /// The processes of a part that [`Loaded::from_part`] accepted, each with its policy.
-    pub fn part_launches(&self, host: &str) -> Result<Vec<(Launch, Policy)>, String> {
-        let h = self.host(host)?;
-        Ok(self
-            .launches_of(h)
-            .into_iter()
-            .map(|launch| {
-                let policy = h.policy.get(&launch.node).copied().unwrap_or_default();
-                (launch, policy)
-            })
-            .collect())
-    }
 }
 
-/// Where a part's robot configuration travels.
-const PART_ROBOT_CONFIG: &str = "robot.toml";
-/// Where each node's Zenoh configuration travels.
-const PART_ZENOH: &str = "zenoh/{node}.json5";
+/// The command line of one node (after the program): the robot, the stepping, the robot
+/// configuration, the session flags, then the plant's seed or the controller's case. `up
+/// --manifest --host` and the host agents both build it here.
+pub fn node_command(
+    node: Node,
+    robot: &str,
+    stepping: Stepping,
+    robot_config: Option<&Path>,
+    session: Vec<String>,
+    seed: u64,
+    case: &str,
+) -> Vec<String> {
+    let mut args = vec![
+        "--robot".to_string(),
+        robot.to_string(),
+        "--stepping".into(),
+        stepping.name().into(),
+    ];
+    if let Some(config) = robot_config {
+        args.extend(["--config".into(), path_arg(config)]);
+    }
+    args.extend(session);
+    match node {
+        Node::Plant => args.extend(["--seed".into(), seed.to_string()]),
+        Node::Controller => args.extend(["--case".into(), case.to_string()]),
+        Node::Observer => {}
+    }
+    args
+}
 
 /// The first 12 hex digits of a part's hash, as the agents' folders and tables show it.
 pub fn short(hash: &str) -> &str {
@@ -599,7 +620,7 @@ fn path_arg(path: &Path) -> String {
 }
 
 /// TOML and zenoh errors span lines (source excerpt, caret); one line is enough here.
-fn one_line(message: &str) -> String {
+pub(crate) fn one_line(message: &str) -> String {
     let lines: Vec<&str> = message
         .lines()
         .map(str::trim)
@@ -783,7 +804,7 @@ listen = ["pigeon/x:1"]
     }
 
     #[test]
-    fn a_host_part_carries_its_files_and_the_agent_starts_what_up_would() {
+    fn a_host_part_carries_what_the_launch_is_about_and_the_agent_starts_what_up_would() {
         let loaded = with_files("part");
         assert_eq!(loaded.problems(), Vec::<String>::new());
         assert_eq!(loaded.agent_hosts(), ["a", "b"], "c runs no node");
@@ -792,22 +813,23 @@ listen = ["pigeon/x:1"]
         assert_eq!(part.hash, part_hash(&part.manifest, &part.files));
         assert_eq!(part.hash.len(), 64);
         let paths: Vec<&str> = part.files.iter().map(|f| f.path.as_str()).collect();
-        assert_eq!(
-            paths,
-            [
-                "robot.toml",
-                "zenoh/plant-sim.json5",
-                "zenoh/controller.json5"
-            ]
-        );
-        assert!(!part.manifest.contains("zenohd"), "{}", part.manifest);
-        assert!(!part.manifest.contains("hosts.b"), "{}", part.manifest);
+        assert_eq!(paths, ["robot.toml"], "no Zenoh configuration travels");
+        for never in [
+            "zenohd", "hosts.b", "connect", "listen", "zenoh", "10.0.0.1",
+        ] {
+            assert!(!part.manifest.contains(never), "{never}: {}", part.manifest);
+        }
 
+        let checked = crate::agent::part::Part::check(&part, "a").unwrap();
         let state = scratch("part-agent");
-        let received = Loaded::from_part(&part, "a", &state).unwrap();
+        let unpacked = checked.unpack(&state).unwrap();
         let there = state.join(format!("r0-{}", &part.hash[..12]));
-        assert_eq!(received.dir, there);
-        let launches = received.part_launches("a").unwrap();
+        assert_eq!(unpacked.dir, there);
+        let session = crate::agent::part::NodeSession {
+            connect: vec!["tcp/10.0.0.1:7447".into()],
+            ..Default::default()
+        };
+        let launches = unpacked.launches(&session);
         let here: Vec<Launch> = loaded
             .launches("a")
             .unwrap()
@@ -817,22 +839,47 @@ listen = ["pigeon/x:1"]
         assert_eq!(launches.len(), here.len());
         for ((got, policy), want) in launches.iter().zip(&here) {
             assert_eq!(got.node, want.node);
-            // The same flags, the files now in the launch's folder.
-            let dir = loaded.dir.display().to_string();
-            let moved = |args: &[String]| -> Vec<String> {
-                args.iter()
-                    .map(|a| {
-                        a.replace(&dir, "<dir>")
-                            .replace("zenoh/client.json5", &format!("zenoh/{}.json5", want.node))
-                    })
-                    .collect()
+            // The same flags but the session's: the configuration now in the launch's
+            // folder, the endpoints the agent's own.
+            let config = |args: &[String]| -> String {
+                let i = args.iter().position(|a| a == "--config").unwrap();
+                args[i + 1].clone()
             };
-            let got_args: Vec<String> = got
+            assert_eq!(
+                config(&got.args),
+                there.join("robot.toml").display().to_string()
+            );
+            assert_eq!(
+                config(&want.args),
+                loaded.dir.join("robot.toml").display().to_string()
+            );
+            let session_flags = [
+                "--config",
+                "--zenoh",
+                "--connect",
+                "--listen",
+                "--mode",
+                "--tls",
+            ];
+            let rest = |args: &[String]| -> Vec<String> {
+                let mut out = Vec::new();
+                let mut skip = false;
+                for a in args {
+                    if skip {
+                        skip = false;
+                    } else if session_flags.contains(&a.as_str()) {
+                        skip = true;
+                    } else {
+                        out.push(a.clone());
+                    }
+                }
+                out
+            };
+            assert_eq!(rest(&got.args), rest(&want.args), "{}", want.node);
+            assert!(got
                 .args
-                .iter()
-                .map(|a| a.replace(&there.display().to_string(), "<dir>"))
-                .collect();
-            assert_eq!(got_args, moved(&want.args), "{}", want.node);
+                .join(" ")
+                .contains("--mode client --connect tcp/10.0.0.1:7447"));
             let restart = if got.node == "controller" {
                 Restart::OnFailure
             } else {
@@ -849,44 +896,29 @@ listen = ["pigeon/x:1"]
     }
 
     #[test]
-    fn an_agent_refuses_another_hosts_part_a_wrong_hash_and_paths_outside_its_folder() {
-        let loaded = with_files("refuse");
-        let part = part_of(&loaded, "a");
-        let there = scratch("refuse-agent");
-        let err = Loaded::from_part(&part, "b", &there).unwrap_err();
-        assert!(err.starts_with("host: the part is for host \"a\""), "{err}");
-
-        let mut tampered = part.clone();
-        tampered.files[0].text.push_str("\n# edited on the way\n");
-        let err = Loaded::from_part(&tampered, "a", &there).unwrap_err();
-        assert!(err.starts_with("hash: "), "{err}");
-
-        let rehash = |mut p: AgentLaunch| {
-            p.hash = part_hash(&p.manifest, &p.files);
-            p
-        };
-        let mut escape = part.clone();
-        escape.files.push(BundleFile {
-            path: "../../etc/cron.d/x".into(),
-            text: String::new(),
-        });
-        let err = Loaded::from_part(&rehash(escape), "a", &there).unwrap_err();
-        assert!(err.starts_with("files: "), "{err}");
-
-        let mut two_hosts = part.clone();
-        two_hosts
-            .manifest
-            .push_str("\n[hosts.b]\nnodes = [\"observer\"]\nconnect = [\"tcp/10.0.0.1:7447\"]\n");
-        let err = Loaded::from_part(&rehash(two_hosts), "a", &there).unwrap_err();
-        assert!(err.contains("an agent runs only its own host's"), "{err}");
-
-        let mut router = part.clone();
-        router.manifest = router
-            .manifest
-            .replace("nodes = [", "nodes = [\"zenohd\", ");
-        let err = Loaded::from_part(&rehash(router), "a", &there).unwrap_err();
-        assert!(err.contains("zenohd is not started by an agent"), "{err}");
-        assert!(!err.contains('\n'), "{err}");
+    fn a_manifest_uses_network_endpoints_and_tls_endpoints_with_a_tls_folder() {
+        let dir = scratch("endpoints");
+        let text = GOOD.replacen(
+            "connect = [\"tcp/10.0.0.1:7447\"]\n",
+            "connect = [\"unixsock-stream//tmp/x\"]\ntls = \"certs/a\"\n",
+            1,
+        );
+        let problems = Loaded::read(&write(&dir, "e.toml", &text))
+            .unwrap()
+            .problems();
+        let has = |needle: &str| problems.iter().any(|p| p.contains(needle));
+        assert!(
+            has("hosts.a.connect: bad endpoint \"unixsock-stream//tmp/x\""),
+            "{problems:#?}"
+        );
+        assert!(
+            has("hosts.a.tls: ") && has("certs/a: no such folder"),
+            "{problems:#?}"
+        );
+        assert!(
+            has("hosts.a.connect: \"unixsock-stream//tmp/x\" is not tls/ or quic/"),
+            "{problems:#?}"
+        );
     }
 
     #[test]
@@ -906,6 +938,25 @@ listen = ["pigeon/x:1"]
             has("hosts.a.policy.controller.backoff_s: -1 is not a wait"),
             "{problems:#?}"
         );
+        for (line, field) in [
+            (
+                "backoff_s = 0.0",
+                "backoff_s: 0 is not a wait of 0.5 to 30 s",
+            ),
+            ("limit = 101", "limit: 101 is more than 100"),
+        ] {
+            let text = GOOD.to_string()
+                + &format!("\n[hosts.a.policy.controller]\nrestart = \"on-failure\"\n{line}\n");
+            let problems = Loaded::read(&write(&dir, "r.toml", &text))
+                .unwrap()
+                .problems();
+            assert!(
+                problems
+                    .iter()
+                    .any(|p| p.contains(&format!("hosts.a.policy.controller.{field}"))),
+                "{problems:#?}"
+            );
+        }
         let err = Loaded::read(&write(
             &dir,
             "q.toml",

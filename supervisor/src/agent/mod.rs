@@ -1,27 +1,37 @@
 //! `pantograph agent`: one per host, a client of the router, that starts and stops its host's
 //! nodes for `pantograph launch` and keeps them running by their manifest policy.
 //!
-//! It serves four queryables under `panto/agent/<host>/` (launch, stop, status, logs; keys
-//! from [`panto_protocol::keys::agent`]) from one thread, which also starts every node (a
-//! node's `--exit-with-parent` ties it to that thread), reaps them and starts again the ones
-//! whose policy says so ([`slot::Slot`], sans-I/O). A launch carries the host's part of the
-//! manifest and the files it names ([`crate::manifest::Loaded::host_parts`]); the agent writes
-//! them into a folder of that launch under its state folder and runs the nodes with the very
-//! arguments `up --manifest --host` would give them, in its working folder, where the
-//! certificates that the Zenoh configurations name are. Each node's output is kept in a ring
-//! ([`logs::LogRing`]) and appended to `<node>.log` in the launch's folder.
+//! It serves four queryables under `panto/@agent/<host>/` (launch, stop, status, logs; keys
+//! from [`panto_protocol::keys::agent`], under a verbatim chunk that no wildcard matches) from
+//! one thread, which also starts every node (a node's `--exit-with-parent` ties it to that
+//! thread), reaps them and starts again the ones whose policy says so ([`slot::Slot`],
+//! sans-I/O).
 //!
-//! Who may launch and stop is the router's access control (deploy/zenoh/acl/router.json5:
-//! only the supervisor's certificate may query `panto/agent/**`); the agent itself refuses a
-//! part for another host, a part whose hash is not its content's, and a second launch while
-//! another one runs.
+//! A launch carries what it is about ([`part::Part`]: robot, stepping, case, seed, this host's
+//! nodes and policies, the robot configuration); [`part::Part::check`] refuses anything else,
+//! naming the field, before anything is written. The agent writes the robot configuration
+//! into a fresh folder of that launch under its state folder ([`state`]: 0700, never through
+//! a symlink; the folder of the launch it replaces is removed) and runs the nodes with the
+//! arguments `up --manifest --host` would give them, but with its own host's session
+//! ([`part::NodeSession`]: its router endpoint and its certificates folder). Each node's
+//! output is kept in a ring ([`logs::LogRing`], lines cut before they are buffered) and
+//! appended to `<node>.log` in the launch's folder, rotated at a size.
+//!
+//! Launch and stop act only on a query of their own key carrying a well-formed request: a
+//! wildcard or empty query is refused, naming why. Who may ask at all is the router's access
+//! control (`pantograph acl`: only the supervisor's certificate may query the agents, and each
+//! agent's certificate may serve its own host's keys only); the agent itself refuses a part
+//! for another host, a part whose hash is not its content's, and a second launch while another
+//! one runs.
 
 pub mod logs;
+pub mod part;
 pub mod slot;
+pub mod state;
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Write};
-use std::path::PathBuf;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex, PoisonError};
@@ -36,9 +46,11 @@ use panto_protocol::{
 };
 
 use crate::launcher::Programs;
-use crate::manifest::{short, Launch, Loaded};
+use crate::manifest::{short, Launch};
 use logs::LogRing;
+use part::{NodeSession, Part};
 use slot::{Exit, Slot};
+use state::RotatingLog;
 
 /// How long the agent's thread waits for a request before it looks at its nodes again: a
 /// node that dies is seen (and, by its policy, started again) within this.
@@ -53,11 +65,13 @@ pub struct AgentOptions {
     /// The manifest's name of this host.
     pub host: String,
     pub programs: Programs,
-    /// Each launch's files go into a folder of their own under this one.
+    /// Each launch's files go into a folder of their own under this one (a private folder:
+    /// [`state::private_dir`]).
     pub state_dir: PathBuf,
-    /// The nodes' working folder: relative paths inside their Zenoh configurations (the
-    /// certificates) resolve here.
+    /// The nodes' working folder.
     pub work_dir: PathBuf,
+    /// How the nodes reach the bus: this host's decision, never a launch's.
+    pub session: NodeSession,
     /// How long a node gets to stop after SIGTERM before it is killed.
     pub grace: Duration,
 }
@@ -156,17 +170,16 @@ impl Agent {
     fn serve(&mut self, index: usize, request: &Request, requests: &mut Requests) {
         let service = AgentService::ALL.get(index).copied();
         let header = Header::new(0, 0);
+        // Launch and stop act only on a query of their own key with a well-formed request
+        // (`Requests::command`): a wildcard or empty query is refused and nothing starts or
+        // stops. Status and logs only read.
         let outcome = match service {
-            Some(AgentService::Launch) => match requests.decode::<AgentLaunch>(request) {
-                Some(Ok(part)) => self.launch(&part),
-                Some(Err(e)) => Err(RequestError::request(e.to_string())),
-                None => Err(RequestError::request("no launch in the query")),
-            },
-            Some(AgentService::Stop) => match requests.decode::<AgentStop>(request) {
-                Some(Ok(stop)) => self.stop(&stop.nodes),
-                Some(Err(e)) => Err(RequestError::request(e.to_string())),
-                None => self.stop(&[]),
-            },
+            Some(AgentService::Launch) => requests
+                .command::<AgentLaunch>(request)
+                .and_then(|part| self.launch(&part)),
+            Some(AgentService::Stop) => requests
+                .command::<AgentStop>(request)
+                .and_then(|stop| self.stop(&stop.nodes)),
             Some(AgentService::Status) => Ok(()),
             Some(AgentService::Logs) => {
                 let reply = match requests.decode::<LogsRequest>(request) {
@@ -220,15 +233,20 @@ impl Agent {
                 ));
             }
         }
-        let loaded = Loaded::from_part(part, &host, &self.options.state_dir)
-            .map_err(|e| RequestError::new("launch", e))?;
-        let launches = loaded
-            .part_launches(&host)
-            .map_err(|e| RequestError::new("launch", e))?;
-        tracing::info!(host = %host, hash = %short(&part.hash), "launching {} node(s) of robot {}", launches.len(), loaded.manifest.robot);
+        // Every check first, without I/O: a refused part writes nothing.
+        let checked =
+            Part::check(part, &host).map_err(|e| RequestError::new("launch", e.to_string()))?;
+        let state = &self.options.state_dir;
+        remove_other_launches(state, &checked.dir(state));
+        let unpacked = checked.unpack(state).map_err(|e| {
+            RequestError::new("launch", format!("writing the launch's folder: {e}"))
+        })?;
+        let launches = unpacked.launches(&self.options.session);
+        let robot = unpacked.checked.part.robot.clone();
+        tracing::info!(host = %host, hash = %short(&part.hash), "launching {} node(s) of robot {robot}", launches.len());
         self.launched = Some(Launched {
-            robot: loaded.manifest.robot.clone(),
-            dir: loaded.dir.clone(),
+            robot,
+            dir: unpacked.dir.clone(),
             hash: part.hash.clone(),
             nodes: launches
                 .into_iter()
@@ -397,6 +415,33 @@ impl Agent {
     }
 }
 
+/// Removes every launch folder in `state` but `keep` (the launches it replaced: their nodes
+/// are down), so the state folder holds one launch. Anything else there is left alone.
+fn remove_other_launches(state: &Path, keep: &Path) {
+    let Ok(entries) = std::fs::read_dir(state) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let is_launch = entry.file_type().is_ok_and(|t| t.is_dir())
+            && path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .and_then(|n| n.rsplit_once('-'))
+                .is_some_and(|(_, hash)| {
+                    hash.len() == 12 && hash.bytes().all(|b| b.is_ascii_hexdigit())
+                });
+        if is_launch && path != keep {
+            if let Err(e) = std::fs::remove_dir_all(&path) {
+                tracing::warn!(
+                    "removing the replaced launch folder {}: {e}",
+                    path.display()
+                );
+            }
+        }
+    }
+}
+
 impl Drop for Agent {
     fn drop(&mut self) {
         let _ = self.stop(&[]);
@@ -427,12 +472,13 @@ fn spawn(
         cmd.env("ZENOH_RUNTIME", SMALL_RUNTIME);
     }
     let mut child = cmd.spawn()?;
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(dir.join(format!("{}.log", launch.node)))
-        .ok()
-        .map(|f| Arc::new(Mutex::new(f)));
+    let file = match RotatingLog::open(dir.join(format!("{}.log", launch.node))) {
+        Ok(log) => Some(Arc::new(Mutex::new(log))),
+        Err(e) => {
+            tracing::warn!(node = %launch.node, "no log file: {e}");
+            None
+        }
+    };
     if let Some(out) = child.stdout.take() {
         follow(out, &launch.node, rings, file.clone());
     }
@@ -442,13 +488,13 @@ fn spawn(
     Ok(child)
 }
 
-/// A thread that moves a node's output into its ring (and file) line by line, until the
-/// stream closes with the process.
+/// A thread that moves a node's output into its ring (and file) line by line, each cut at
+/// [`logs::MAX_LINE`] before it is buffered, until the stream closes with the process.
 fn follow(
     stream: impl std::io::Read + Send + 'static,
     node: &str,
     rings: &Rings,
-    file: Option<Arc<Mutex<std::fs::File>>>,
+    file: Option<Arc<Mutex<RotatingLog>>>,
 ) {
     let name = node.to_string();
     let rings = Arc::clone(rings);
@@ -457,18 +503,13 @@ fn follow(
         .spawn(move || {
             let mut reader = BufReader::new(stream);
             let mut buf = Vec::new();
-            loop {
-                buf.clear();
-                match reader.read_until(b'\n', &mut buf) {
-                    Ok(0) | Err(_) => break,
-                    Ok(_) => {}
-                }
-                let line = String::from_utf8_lossy(&buf);
+            while let Ok(true) = state::read_bounded_line(&mut reader, &mut buf, logs::MAX_LINE) {
                 if let Some(file) = &file {
-                    let mut f = file.lock().unwrap_or_else(PoisonError::into_inner);
-                    let _ = f.write_all(line.as_bytes());
+                    file.lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .write_line(&buf);
                 }
-                note(&rings, &name, &line);
+                note(&rings, &name, &String::from_utf8_lossy(&buf));
             }
         });
     if let Err(e) = spawned {

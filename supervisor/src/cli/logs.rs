@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use panto_supervisor::deployment::Agents;
+use panto_supervisor::deployment::{self, Agents};
 
 use super::SessionArgs;
 
@@ -43,7 +43,8 @@ pub fn run(args: Args) -> Result<()> {
             writeln!(out, "[{} lines no longer kept]", reply.dropped)?;
         }
         for line in &reply.lines {
-            writeln!(out, "{line}")?;
+            // A node's output is the network's: never let it drive this terminal.
+            writeln!(out, "{}", deployment::printable(line))?;
         }
         out.flush()?;
         from = reply.next;

@@ -16,8 +16,10 @@ use panto_sim::experiment::CircleSpec;
 use panto_supervisor::client::Client;
 use panto_supervisor::launcher::{LaunchOptions, NodeSet, Programs};
 
+pub mod acl;
 pub mod agent;
 pub mod bench;
+pub mod certs;
 pub mod circle;
 pub mod demo;
 pub mod dob;
@@ -61,11 +63,24 @@ pub struct SessionArgs {
     /// Zenoh configuration (JSON5) instead of/in addition to --connect.
     #[arg(long, value_name = "FILE")]
     zenoh: Option<PathBuf>,
+    /// Mutual TLS with the certificates of this folder (this host's, as `pantograph certs`
+    /// writes them): ca.pem and the identity's .pem and .key.
+    #[arg(long, value_name = "DIR")]
+    tls: Option<PathBuf>,
+    /// The identity of --tls to present (default: supervisor; an agent's: agent-<host>).
+    #[arg(long, value_name = "NAME", requires = "tls")]
+    identity: Option<String>,
 }
 
 impl SessionArgs {
-    /// The session's options: client mode unless a configuration file says otherwise.
+    /// The session's options: client mode unless a configuration file says otherwise,
+    /// presenting the supervisor's identity with --tls.
     pub fn options(&self) -> Result<BusOptions> {
+        self.options_as("supervisor")
+    }
+
+    /// [`SessionArgs::options`] with `identity` presented when --identity is not given.
+    pub fn options_as(&self, identity: &str) -> Result<BusOptions> {
         if self.connect.is_empty() && self.zenoh.is_none() {
             bail!("--connect: give the endpoint that `pantograph up` printed (or set PANTOGRAPH_CONNECT)");
         }
@@ -79,8 +94,20 @@ impl SessionArgs {
             config_file: self.zenoh.clone(),
             mode,
             connect: self.connect.clone(),
+            tls: self.tls.as_ref().map(|dir| panto_bus::TlsIdentity {
+                dir: dir.clone(),
+                name: self
+                    .identity
+                    .clone()
+                    .unwrap_or_else(|| identity.to_string()),
+            }),
             ..Default::default()
         })
+    }
+
+    /// The certificates folder given with --tls.
+    pub fn tls_dir(&self) -> Option<&Path> {
+        self.tls.as_deref()
     }
 
     /// A client of `robot` on this session.

@@ -190,10 +190,37 @@ fn tolerance_json_compares_joint_and_task() {
     );
 }
 
+/// The shipped manifests pass `up --check` as a user installs them: the insecure one as it
+/// is, the secured one once `pantograph certs` wrote its certificates (each machine has its
+/// own `certs/` beside the manifest; here robot-pc's).
 #[test]
 fn the_shipped_manifests_pass_the_check() {
-    for manifest in ["three-hosts.toml", "three-hosts-tls.toml"] {
-        let path = format!("{}/../deploy/{manifest}", env!("CARGO_MANIFEST_DIR"));
+    let deploy = format!("{}/../deploy", env!("CARGO_MANIFEST_DIR"));
+    let dir = std::env::temp_dir().join(format!("panto-cli-shipped-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let status = std::process::Command::new("cp")
+        .args(["-r", &deploy])
+        .arg(&dir)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let secure = dir.join("three-hosts.toml").display().to_string();
+    let all = dir.join("certs-all").display().to_string();
+    let out = pantograph(&["certs", "--manifest", &secure, "--out", &all]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let status = std::process::Command::new("cp")
+        .arg("-r")
+        .arg(dir.join("certs-all/robot-pc"))
+        .arg(dir.join("certs"))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    for manifest in ["three-hosts-insecure.toml", "three-hosts.toml"] {
+        let path = dir.join(manifest).display().to_string();
         let out = pantograph(&["up", "--manifest", &path, "--check"]);
         assert!(
             out.status.success(),
@@ -206,6 +233,35 @@ fn the_shipped_manifests_pass_the_check() {
             "{text}"
         );
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// deploy/zenoh/acl/router.json5 is what `pantograph acl` writes for deploy/three-hosts.toml:
+/// the shipped rules cannot drift from the shipped manifest.
+#[test]
+fn the_shipped_access_control_is_the_generated_one() {
+    let deploy = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pantograph"))
+        .args([
+            "acl",
+            "--manifest",
+            "three-hosts.toml",
+            "--router-config",
+            "zenoh/tls/router.json5",
+        ])
+        .current_dir(&deploy)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let shipped = std::fs::read_to_string(deploy.join("zenoh/acl/router.json5")).unwrap();
+    assert!(
+        String::from_utf8_lossy(&out.stdout) == shipped,
+        "deploy/zenoh/acl/router.json5 is stale: regenerate it with `pantograph acl --manifest three-hosts.toml --router-config zenoh/tls/router.json5 > zenoh/acl/router.json5` in deploy/"
+    );
 }
 
 #[test]
@@ -380,4 +436,33 @@ fn up_refuses_a_realtime_rate_the_machine_cannot_hold() {
     );
     assert!(started.elapsed() < std::time::Duration::from_secs(30));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// An agent asked to serve over plain TCP refuses to start, saying why, unless told
+/// `--insecure`; it refuses a non-network endpoint for its nodes either way.
+#[test]
+fn an_agent_without_tls_refuses_to_serve_unless_told_insecure() {
+    let out = pantograph(&["agent", "--host", "a", "--connect", "tcp/127.0.0.1:9"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("refusing to serve without mutual TLS")
+            && err.contains("tcp/127.0.0.1:9 is neither tls/ nor quic/")
+            && err.contains("--insecure")
+            && err.lines().count() == 1,
+        "{err}"
+    );
+    let out = pantograph(&[
+        "agent",
+        "--host",
+        "a",
+        "--insecure",
+        "--connect",
+        "unixsock-stream//tmp/panto-victim",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("a deployment's endpoints are tcp, tls, quic"),
+        "{err}"
+    );
 }
