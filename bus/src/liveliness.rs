@@ -36,6 +36,16 @@ impl Bus {
             .map_err(zenoh_err(format!("liveliness token {key}")))
     }
 
+    /// Waits (bounded by `within`) until this session has a link to a router; true when it
+    /// has. A liveliness query asked after that is answered with every token the router
+    /// knows, at once (the router replies and closes it).
+    pub fn wait_router(&self, within: Duration) -> bool {
+        crate::process::wait_until(within, || {
+            self.session.info().routers_zid().wait().next().map(|_| ())
+        })
+        .is_some()
+    }
+
     /// Keys of the liveliness tokens alive under `key_expr`.
     pub fn alive(&self, key_expr: &str, timeout: Duration) -> Result<Vec<String>, BusError> {
         let replies = self

@@ -150,6 +150,52 @@ impl Bus {
         Ok(out)
     }
 
+    /// Asks every `(selector, payload)` at once and waits for all their replies together
+    /// (one `timeout` in all, not one each): each reply with the key it came from (None for
+    /// an error reply). What a probe of many keys needs, e.g. an attack test.
+    pub fn get_raw_all(
+        &self,
+        queries: &[(String, Option<Vec<u8>>)],
+        timeout: Duration,
+    ) -> Result<Vec<Vec<RawReply>>, BusError> {
+        let mut pending = Vec::new();
+        for (selector, payload) in queries {
+            let mut builder = self.session.get(selector.clone()).timeout(timeout);
+            if let Some(p) = payload {
+                builder = builder.payload(p.clone());
+            }
+            pending.push(
+                builder
+                    .wait()
+                    .map_err(zenoh_err(format!("get {selector}")))?,
+            );
+        }
+        Ok(pending
+            .into_iter()
+            .map(|replies| {
+                let mut out = Vec::new();
+                while let Ok(reply) = replies.recv() {
+                    if is_timeout(&reply) {
+                        continue;
+                    }
+                    out.push(match reply.result() {
+                        Ok(sample) => RawReply {
+                            key: Some(sample.key_expr().to_string()),
+                            payload: Ok(sample.payload().to_bytes().into_owned()),
+                        },
+                        Err(e) => RawReply {
+                            key: None,
+                            payload: Err(
+                                String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()
+                            ),
+                        },
+                    });
+                }
+                out
+            })
+            .collect())
+    }
+
     /// Queries `selector` (which may carry `?format=json`) and returns the raw reply payloads.
     pub fn get_raw(
         &self,
@@ -173,6 +219,14 @@ impl Bus {
         }
         Ok(out)
     }
+}
+
+/// One reply of [`Bus::get_raw_all`]: the key it came from (None: an error reply) and its
+/// payload or error text.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RawReply {
+    pub key: Option<String>,
+    pub payload: Result<Vec<u8>, String>,
 }
 
 /// What a query to one key found.

@@ -382,10 +382,14 @@ fn json_list(items: &[String]) -> String {
 pub struct Bus {
     pub(crate) session: zenoh::Session,
     pub(crate) faults: Option<inject::Faults>,
+    client: bool,
 }
 impl Bus {
     pub fn open(options: &BusOptions) -> Result<Bus, BusError> {
         let config = options.to_config()?;
+        let client = config
+            .get_json("mode")
+            .is_ok_and(|m| m.trim_matches('"') == "client");
         let session = zenoh::open(config)
             .wait()
             .map_err(zenoh_err("open session"))?;
@@ -401,7 +405,13 @@ impl Bus {
         Ok(Bus {
             session,
             faults: options.faults.clone(),
+            client,
         })
+    }
+
+    /// Whether this session is a client (everything it sends and receives passes its router).
+    pub fn is_client(&self) -> bool {
+        self.client
     }
 
     /// Zenoh id of this session (for logs).

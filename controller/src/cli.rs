@@ -19,8 +19,9 @@ pub struct Args {
     /// Initial case: joint-pd, joint-dob, task-pd or task-dob.
     #[arg(long, default_value = "task-dob", value_parser = parse_case)]
     pub case: Mode,
-    /// Fault tests only: start even when another controller of the robot is alive (the
-    /// plant then refuses to follow either).
+    /// Skip the start-up check for another controller of the robot: fault tests (the plant
+    /// then refuses to follow either), and the launcher of `up`, `demo` and `bench`, whose
+    /// fresh loopback mesh (free ports, announced once ready) holds no other controller.
     #[arg(long, hide = true)]
     pub allow_second_controller: bool,
 }

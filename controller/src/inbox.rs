@@ -223,6 +223,35 @@ impl Inbox {
     }
 }
 
+/// How long a starting controller waits for the token of another controller that does not
+/// answer to go: a controller killed with SIGKILL over QUIC leaves no reset on the link, and
+/// the router drops its token only when its lease (Zenoh's default 10 s) runs out.
+pub const STALE_PEER_GRACE: Duration = Duration::from_secs(15);
+
+/// What a starting controller does about the other controllers of its robot it sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Peers {
+    /// None alive: start.
+    Start,
+    /// Alive by their token but not answering (killed, their link not yet timed out, or
+    /// hung): wait for the token to go.
+    Wait,
+    /// One answers (a controller runs), or a silent one's token outlived the grace: refuse,
+    /// one controller per plant.
+    Refuse,
+}
+
+/// The start-up rule: `alive` tokens of other controllers, whether one of them `answers` its
+/// status, after `waited` since the check began.
+pub fn peers(alive: usize, answers: bool, waited: Duration) -> Peers {
+    match (alive, answers) {
+        (0, _) => Peers::Start,
+        (_, true) => Peers::Refuse,
+        _ if waited < STALE_PEER_GRACE => Peers::Wait,
+        _ => Peers::Refuse,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -407,5 +436,17 @@ mod tests {
         inbox.reset(Some(6));
         assert_eq!(inbox.newest_estimate(), None);
         assert_eq!(inbox.admit(&sensors(6, 0)), use_());
+    }
+
+    #[test]
+    fn a_controller_refuses_a_live_peer_at_once_and_waits_out_a_dead_ones_token() {
+        let ms = Duration::from_millis;
+        assert_eq!(peers(0, false, ms(0)), Peers::Start);
+        assert_eq!(peers(1, true, ms(0)), Peers::Refuse);
+        assert_eq!(peers(1, false, ms(0)), Peers::Wait);
+        assert_eq!(peers(1, false, STALE_PEER_GRACE - ms(1)), Peers::Wait);
+        assert_eq!(peers(1, false, STALE_PEER_GRACE), Peers::Refuse);
+        // A silent one that answers later is a live one.
+        assert_eq!(peers(1, true, ms(5000)), Peers::Refuse);
     }
 }

@@ -13,7 +13,7 @@
 //! | identity | may publish | may serve | may ask |
 //! |---|---|---|---|
 //! | `<r>-plant-sim` | sensors, truth of robot r | its stats, reset | the controller's status |
-//! | `<r>-controller` | command, event of r | trajectory, config, status, stats, reset | — |
+//! | `<r>-controller` | command, event of r | trajectory, config, status, stats, reset | another controller's status (at start) |
 //! | `<r>-observer` | estimate of r | estimate, stats, reset | — |
 //! | `agent-<h>` | — | `panto/@agent/<h>/{launch,stop,status,logs}` | — |
 //! | `supervisor` | — | — | every query of every robot, the agents |
@@ -119,9 +119,9 @@ fn node_keys(robot: &str, node: Node) -> NodeKeys {
             ],
             reads: vec![keys::sensors(r), keys::estimate(r)],
             tokens: vec![keys::alive(r, node), keys::controller_instances(r)],
-            // At start: is another controller of the robot alive?
+            // At start: is another controller of the robot alive, and does it answer?
             watches: vec![keys::controller_instances(r)],
-            asks: vec![],
+            asks: vec![keys::status(r)],
         },
     }
 }

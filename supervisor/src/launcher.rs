@@ -126,6 +126,12 @@ impl NodeSet {
                 Node::Controller => cmd.args(&options.controller_args),
                 Node::Observer => cmd.args(&options.observer_args),
             };
+            // The mesh is this launch's own (free ports, the hub announced once ready): no
+            // other controller can be in it, and the look for one would cost every start a
+            // second. With the user's Zenoh configuration it may reach further: look.
+            if node == Node::Controller && options.zenoh.is_none() {
+                cmd.arg("--allow-second-controller");
+            }
             // One thread per zenoh runtime pool unless the user chose: three processes share
             // two cores, and idle pool threads only add context switches to the loop.
             if std::env::var_os("ZENOH_RUNTIME").is_none() {

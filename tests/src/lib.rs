@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use panto_model::Config;
 
 pub mod netns;
+pub mod secure;
 pub mod stack;
 
 /// The directory cargo put the workspace binaries in (target/<profile>), found from the

@@ -97,6 +97,9 @@ pub struct Agent {
     options: AgentOptions,
     launched: Option<Launched>,
     logs: Rings,
+    /// Refused requests are logged at most once an interval (a user looking around with a
+    /// wildcard reaches every agent).
+    refusals: panto_bus::RateLimit,
 }
 
 /// The agent's presence on the bus: its queryables and liveliness token.
@@ -111,6 +114,7 @@ impl Agent {
             options,
             launched: None,
             logs: Arc::default(),
+            refusals: panto_bus::RateLimit::new(),
         }
     }
 
@@ -193,7 +197,9 @@ impl Agent {
             None => Err(RequestError::request("unknown service")),
         };
         if let Err(e) = &outcome {
-            tracing::warn!(host = %self.options.host, selector = %request.selector(), "refused: {e}");
+            if let Some(suppressed) = self.refusals.allow() {
+                tracing::warn!(host = %self.options.host, selector = %request.selector(), suppressed, "refused: {e}");
+            }
         }
         let (accepted, reason) = match outcome {
             Ok(()) => (true, String::new()),
@@ -212,6 +218,10 @@ impl Agent {
     /// refused while a node of the running one is up.
     fn launch(&mut self, part: &AgentLaunch) -> Result<(), RequestError> {
         let host = self.options.host.clone();
+        // Every check first, without I/O: a refused part writes nothing, and its refusal
+        // names what is wrong with it, whatever runs.
+        let checked =
+            Part::check(part, &host).map_err(|e| RequestError::new("launch", e.to_string()))?;
         if let Some(running) = &mut self.launched {
             if running.hash == part.hash {
                 for m in &mut running.nodes {
@@ -233,9 +243,6 @@ impl Agent {
                 ));
             }
         }
-        // Every check first, without I/O: a refused part writes nothing.
-        let checked =
-            Part::check(part, &host).map_err(|e| RequestError::new("launch", e.to_string()))?;
         let state = &self.options.state_dir;
         remove_other_launches(state, &checked.dir(state));
         let unpacked = checked.unpack(state).map_err(|e| {

@@ -1,6 +1,8 @@
 //! Deployment tests: the stack across hosts made of network namespaces (zenohd on A with
-//! plant-sim and controller, the observer on B, the supervisor on C), router restart, a slow
-//! link to the observer, and the TLS and access-control configs of deploy/ on loopback.
+//! plant-sim and controller, the observer on B, the supervisor on C): over plain TCP (router
+//! restart, the live view through the router, a slow link to the observer, a stuck
+//! subscriber) and over mutual TLS with the access control generated from the manifest (the
+//! host agents launch, restart and stop). The attacks on a secured deployment are attack.rs.
 //!
 //! They need root (ip netns) and the zenoh project's `zenohd`; without them they skip with a
 //! message, unless PANTOGRAPH_REQUIRE_DEPLOY=1 (.ci/run installs both and sets it).
@@ -11,9 +13,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use panto_e2e::netns::{self, DelayRelay, Hosts, A_TO_B, A_TO_C};
-use panto_e2e::{binary, deploy_dir, pantograph, skip_or_fail, zenohd, Reaped};
+use panto_e2e::{binary, deploy_dir, pantograph, skip_or_fail, zenohd};
 use panto_model::Config;
-use panto_protocol::Node;
 
 fn scratch(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("panto-deploy-{}-{tag}", std::process::id()));
@@ -48,16 +49,6 @@ fn counter(status: &serde_json::Value, node: &str, name: &str) -> u64 {
         .unwrap_or_else(|| panic!("no counter {name} in {s}"))
 }
 
-/// Port of zenohd's REST plugin on A.
-const REST_PORT: u16 = 8000;
-
-/// Where the REST plugin the test command builds (`-p zenoh-plugin-rest`) is: beside the
-/// binaries.
-fn rest_plugin_dir() -> Option<PathBuf> {
-    let dir = panto_e2e::bin_dir();
-    dir.join("libzenoh_plugin_rest.so").is_file().then_some(dir)
-}
-
 /// Three hosts with zenohd on A, ready for a manifest.
 struct Site {
     hosts: Hosts,
@@ -65,6 +56,10 @@ struct Site {
     zenohd: PathBuf,
     router: usize,
     router_starts: usize,
+    /// zenohd's configuration (relative to `dir` when secured).
+    router_config: String,
+    /// How the supervisor on C reaches the router: `--connect` and, secured, `--tls`.
+    session: Vec<String>,
 }
 
 /// The supervisor on C reaches the router at A's address on the A–C link.
@@ -72,8 +67,86 @@ fn router_from_c() -> String {
     format!("tcp/{A_TO_C}:7447")
 }
 
+/// The secured manifest of the three hosts: plant-sim and controller on A (with zenohd), the
+/// observer on B, the supervisor on C; every host with its own certificates folder.
+fn secured_manifest(extra: &str) -> String {
+    format!(
+        r#"robot = "r0"
+stepping = "lockstep"
+robot_config = "robot.toml"
+case = "task-dob"
+
+[hosts.a]
+nodes = ["zenohd", "plant-sim", "controller"]
+router_zenoh = "acl-router.json5"
+tls = "certs/a"
+connect = ["quic/localhost:7447"]
+
+[hosts.b]
+nodes = ["observer"]
+tls = "certs/b"
+connect = ["quic/{A_TO_B}:7447"]
+
+[hosts.c]
+tls = "certs/c"
+connect = ["quic/{A_TO_C}:7447"]
+roles = ["supervisor"]
+{extra}"#
+    )
+}
+
 impl Site {
+    /// Over plain TCP: zenohd with deploy/zenoh/insecure-router.json5.
     fn new(tag: &str) -> Option<Site> {
+        let config = deploy_dir()
+            .join("zenoh/insecure-router.json5")
+            .display()
+            .to_string();
+        Site::with_router(
+            tag,
+            config,
+            vec!["--connect".into(), router_from_c()],
+            |_| {},
+        )
+    }
+
+    /// Over mutual TLS with access control, as a user secures the deployment: `pantograph
+    /// certs` and `pantograph acl` from `manifest` (written to site.toml with the robot's
+    /// configuration), zenohd on A with the generated router configuration.
+    fn secured(tag: &str, config: &Config, manifest: &str) -> Option<Site> {
+        let manifest = manifest.to_string();
+        let config = toml::to_string(config).unwrap();
+        Site::with_router(
+            tag,
+            "acl-router.json5".into(),
+            vec![
+                "--tls".into(),
+                "certs/c".into(),
+                "--connect".into(),
+                format!("quic/{A_TO_C}:7447"),
+            ],
+            move |dir| {
+                std::fs::write(dir.join("site.toml"), &manifest).unwrap();
+                std::fs::write(dir.join("robot.toml"), &config).unwrap();
+                std::fs::write(dir.join("acl-router.json5"), "{}").unwrap();
+                panto_e2e::secure::certs(dir, &["site.toml"], "certs");
+                panto_e2e::secure::acl_router(
+                    dir,
+                    &["site.toml"],
+                    "certs",
+                    "a",
+                    "acl-router.json5",
+                );
+            },
+        )
+    }
+
+    fn with_router(
+        tag: &str,
+        router_config: String,
+        session: Vec<String>,
+        prepare: impl FnOnce(&Path),
+    ) -> Option<Site> {
         let Some(zenohd) = zenohd() else {
             skip_or_fail(panto_e2e::ZENOHD_MISSING);
             return None;
@@ -85,34 +158,31 @@ impl Site {
                 return None;
             }
         };
+        let dir = scratch(tag);
+        prepare(&dir);
         let mut site = Site {
             hosts,
-            dir: scratch(tag),
+            dir,
             zenohd,
             router: 0,
             router_starts: 0,
+            router_config,
+            session,
         };
         site.start_router();
         Some(site)
     }
 
-    /// zenohd on A, with its REST plugin on port [`REST_PORT`] when the plugin is built.
+    /// zenohd on A.
     fn start_router(&mut self) {
-        let config = deploy_dir()
-            .join("zenoh/router.json5")
-            .display()
-            .to_string();
         let log = self.dir.join(format!("zenohd-{}.log", self.router_starts));
         self.router_starts += 1;
         let a = self.hosts.a.clone();
         let zenohd = self.zenohd.clone();
-        let plugins = rest_plugin_dir().map(|d| d.display().to_string());
-        let mut args = vec!["-c", &config];
-        let port = REST_PORT.to_string();
-        if let Some(dir) = &plugins {
-            args.extend(["--plugin-search-dir", dir, "--rest-http-port", &port]);
-        }
-        self.router = self.hosts.spawn(&a, &zenohd, &args, &self.dir, &[], &log);
+        let config = self.router_config.clone();
+        self.router = self
+            .hosts
+            .spawn(&a, &zenohd, &["-c", &config], &self.dir, &[], &log);
     }
 
     /// Writes the manifest of the three hosts (plant-sim and controller on A, the observer on
@@ -130,7 +200,7 @@ impl Site {
             toml::to_string(config).unwrap(),
         )
         .unwrap();
-        let client = deploy_dir().join("zenoh/client.json5");
+        let client = deploy_dir().join("zenoh/insecure-client.json5");
         let manifest = format!(
             r#"robot = "r0"
 stepping = "{stepping}"
@@ -193,11 +263,12 @@ connect = ["{c}"]
         [up_a, up_b]
     }
 
-    /// `pantograph <args> --connect <router> --json` run on host C.
+    /// `pantograph <args> --json` with the site's session (`--connect`, and `--tls` when
+    /// secured) run on host C.
     fn supervisor(&self, args: &[&str], timeout: Duration) -> serde_json::Value {
-        let ep = router_from_c();
         let mut all: Vec<&str> = args.to_vec();
-        all.extend(["--json", "--connect", &ep]);
+        all.push("--json");
+        all.extend(self.session.iter().map(String::as_str));
         json(&self.hosts.run(
             &self.hosts.c,
             &binary("pantograph"),
@@ -207,22 +278,26 @@ connect = ["{c}"]
         ))
     }
 
-    /// Waits (bounded) until `status` on C lists all three nodes; returns that status.
+    /// Waits (bounded) until `status` on C lists all three nodes alive and answering (a node
+    /// killed over QUIC keeps its token until the router's lease for it runs out, and does
+    /// not answer); returns that status.
     fn wait_all_alive(&self, within: Duration) -> serde_json::Value {
         let deadline = Instant::now() + within;
-        let ep = router_from_c();
+        let mut args = vec!["status", "--json"];
+        args.extend(self.session.iter().map(String::as_str));
         loop {
             let out = self.hosts.run(
                 &self.hosts.c,
                 &binary("pantograph"),
-                &["status", "--json", "--connect", &ep],
+                &args,
                 &self.dir,
                 Duration::from_secs(20),
             );
             if out.status.success() {
                 let status = json(&out);
                 let alive = status["alive"].as_array().map_or(0, Vec::len);
-                if alive == 3 {
+                let answering = status["stats"].as_array().map_or(0, Vec::len);
+                if alive == 3 && answering == 3 {
                     return status;
                 }
             }
@@ -280,35 +355,6 @@ fn three_hosts_track_a_circle_and_survive_a_router_restart() {
     let max = first["cases"][0]["max_um"].as_f64().unwrap();
     // The in-process margin of task-dob (0.46 µm rms, 1.13 µm max): within 2 µm.
     assert!(max <= 2.0, "task-dob across three hosts: max {max} µm");
-
-    // The lightest client: curl through zenohd's REST plugin, from C.
-    match rest_plugin_dir() {
-        Some(_) => {
-            let url = |path: &str| format!("http://{A_TO_C}:{REST_PORT}/panto/r0/{path}");
-            let curl = |path: &str| {
-                let out = site.hosts.run(
-                    &site.hosts.c,
-                    Path::new("curl"),
-                    &["-sSf", "--max-time", "20", &url(path)],
-                    &site.dir,
-                    Duration::from_secs(30),
-                );
-                assert!(out.status.success(), "curl {}: {}", url(path), String::from_utf8_lossy(&out.stderr));
-                serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
-            };
-            let estimate = curl("observer/estimate?format=json;_raw=true");
-            assert_eq!(estimate["header"]["version"], panto_protocol::PROTOCOL_VERSION, "{estimate}");
-            assert!(estimate["task_disturbance_n"][0].as_f64().is_some(), "{estimate}");
-            let stats = curl("*/stats?format=json");
-            let mut keys: Vec<&str> = stats.as_array().unwrap().iter().map(|r| r["key"].as_str().unwrap()).collect();
-            keys.sort();
-            assert_eq!(keys, ["panto/r0/controller/stats", "panto/r0/observer/stats", "panto/r0/plant/stats"]);
-            for reply in stats.as_array().unwrap() {
-                assert!(reply["value"]["steps"].as_u64().unwrap() > 0, "{reply}");
-            }
-        }
-        None => skip_or_fail("zenohd's REST plugin not built (the README's test command builds it: -p zenoh-plugin-rest)"),
-    }
 
     // The live view as a client of the router, on C: a Foxglove client there gets truth
     // (of a hold: a lockstep plant whose circle is done waits).
@@ -392,40 +438,32 @@ fn pid_of(launched: &serde_json::Value, node: &str) -> u32 {
         .unwrap_or_else(|| panic!("{node} has no pid: {row}")) as u32
 }
 
-/// Waits (bounded) for a ready line in an agent's log.
-fn wait_agent_ready(log: &Path) {
-    panto_e2e::wait_for(
-        &format!("the agent's ready line in {}", log.display()),
-        Duration::from_secs(30),
-        || std::fs::read_to_string(log).is_ok_and(|l| l.contains("ready on panto/agent/")),
-    );
-}
-
+/// The host agents over mutual TLS with the access control generated from the manifest: each
+/// agent presents its host's certificate (agent-<host>) and gives its nodes theirs
+/// (<robot>-<node>); the supervisor's on C launches, restarts follow the policy, and a stop
+/// leaves nothing.
 #[test]
 fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_stop_everything() {
     let _guard = panto_e2e::side_by_side();
-    let Some(mut site) = Site::new("ag") else {
-        return;
-    };
-    let path = site.manifest(
-        &config(3.0),
-        "lockstep",
-        &format!("tcp/{A_TO_B}:7447"),
+    let manifest = secured_manifest(
         "\n[hosts.a.policy.controller]\nrestart = \"on-failure\"\nbackoff_s = 0.5\n",
     );
-    // An agent on every host, each a client of the router on A, started as a user would.
+    let Some(mut site) = Site::secured("ag", &config(3.0), &manifest) else {
+        return;
+    };
+    let path = site.dir.join("site.toml").display().to_string();
+    // An agent on each host that runs nodes, a client of the router on A over TLS with its
+    // host's certificates, started as a user would.
     let pg = binary("pantograph");
     let (a, b, c) = (
         site.hosts.a.clone(),
         site.hosts.b.clone(),
         site.hosts.c.clone(),
     );
-    let router_from_b = format!("tcp/{A_TO_B}:7447");
     let mut logs = Vec::new();
     for (name, ns, ep) in [
-        ("a", &a, "tcp/127.0.0.1:7447".to_string()),
-        ("b", &b, router_from_b),
-        ("c", &c, router_from_c()),
+        ("a", &a, "quic/localhost:7447".to_string()),
+        ("b", &b, format!("quic/{A_TO_B}:7447")),
     ] {
         let state = site.dir.join(format!("state-{name}"));
         let log = site.dir.join(format!("agent-{name}.log"));
@@ -436,6 +474,8 @@ fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_sto
                 "agent",
                 "--host",
                 name,
+                "--tls",
+                &format!("certs/{name}"),
                 "--connect",
                 &ep,
                 "--state-dir",
@@ -448,7 +488,7 @@ fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_sto
         logs.push(log);
     }
     for log in &logs {
-        wait_agent_ready(log);
+        panto_e2e::secure::wait_agent_ready(log);
     }
 
     // One launch from C: every node on its host, alive and ready when it returns.
@@ -466,23 +506,32 @@ fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_sto
         .map(|h| h["hash"].as_str().unwrap())
         .collect();
     assert!(hashes.iter().all(|h| h.len() == 64), "{launched}");
+    // The launched loop runs: a hold steps the plant through the controller (tracking is
+    // the three-host test's; over QUIC with access control a lockstep step costs about 1 ms
+    // here, so one circle, after the restart, is enough).
+    let mut hold = vec!["hold"];
+    hold.extend(site.session.iter().map(String::as_str));
+    let out = site
+        .hosts
+        .run(&c, &pg, &hold, &site.dir, Duration::from_secs(30));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    panto_e2e::wait_for("the launched loop steps", Duration::from_secs(30), || {
+        let status = site.supervisor(&["status"], t);
+        status["stats"]
+            .as_array()
+            .and_then(|s| s.iter().find(|s| s["node"] == "plant"))
+            .is_some_and(|p| p["steps"].as_u64().unwrap_or(0) >= 1000)
+    });
     let circle = ["circle", "--diameter", "100um", "--turns", "1.25", "--wait"];
-    let first = site.supervisor(&circle, t);
-    let max = first["cases"][0]["max_um"].as_f64().unwrap();
-    assert!(max <= 2.0, "task-dob launched by the agents: max {max} µm");
 
     // restart = "on-failure": a SIGKILLed controller is started again by its agent, which a
     // follower of its log on C sees as it happens.
-    let from_c = router_from_c();
-    let controller_log = [
-        "logs",
-        "--host",
-        "a",
-        "--node",
-        "controller",
-        "--connect",
-        &from_c,
-    ];
+    let mut controller_log = vec!["logs", "--host", "a", "--node", "controller"];
+    controller_log.extend(site.session.iter().map(String::as_str));
     let follow_log = site.dir.join("logs-follow.log");
     let follower = site.hosts.spawn(
         &c,
@@ -527,7 +576,9 @@ fn agents_launch_the_manifest_from_the_supervisor_host_restart_by_policy_and_sto
         },
     );
     site.hosts.kill(follower);
-    site.wait_all_alive(Duration::from_secs(30));
+    // Over QUIC the killed controller's token and queryables stay at the router until its
+    // lease runs out (10 s); the restarted one waits for them to go, then answers.
+    site.wait_all_alive(Duration::from_secs(60));
     let second = site.supervisor(&circle, t);
     let max = second["cases"][0]["max_um"].as_f64().unwrap();
     assert!(
@@ -828,503 +879,6 @@ fn a_subscriber_that_stops_reading_costs_the_realtime_plant_no_steps_and_status_
     );
 }
 
-/// deploy/zenoh copied to a scratch folder with fresh certificates from deploy/tls/gen-certs.sh
-/// (plus a second, unrelated CA's), as the nodes find them: relative to their folder.
-fn tls_folder(tag: &str) -> PathBuf {
-    let dir = scratch(tag);
-    let status = std::process::Command::new("cp")
-        .args(["-r"])
-        .arg(deploy_dir().join("zenoh"))
-        .arg(&dir)
-        .status()
-        .unwrap();
-    assert!(status.success());
-    for out in ["certs", "rogue-certs"] {
-        let out = std::process::Command::new("bash")
-            .arg(deploy_dir().join("tls/gen-certs.sh"))
-            .arg(dir.join(out))
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    dir
-}
-
-fn free_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .map(|a| a.port())
-        .unwrap()
-}
-
-/// A Zenoh configuration with absolute certificate paths, for sessions of this test process.
-fn session_config(dir: &Path, certs: &str, identity: &str) -> PathBuf {
-    let certs = dir.join(certs);
-    let text = format!(
-        r#"{{ mode: "client",
-  connect: {{ timeout_ms: 5000, exit_on_failure: true }},
-  scouting: {{ multicast: {{ enabled: false }} }},
-  transport: {{ link: {{ tls: {{
-    root_ca_certificate: "{ca}", connect_private_key: "{key}", connect_certificate: "{pem}",
-    enable_mtls: true, verify_name_on_connect: true }} }} }} }}"#,
-        ca = certs.join("ca.pem").display(),
-        key = certs.join(format!("{identity}.key")).display(),
-        pem = certs.join(format!("{identity}.pem")).display(),
-    );
-    let path = dir.join(format!(
-        "session-{certs}-{identity}.json5",
-        certs = certs.file_name().unwrap().to_string_lossy()
-    ));
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
-fn spawn_logged(
-    program: &Path,
-    args: &[&str],
-    dir: &Path,
-    envs: &[(&str, &str)],
-    log: &str,
-) -> Reaped {
-    let file = std::fs::File::create(dir.join(log)).unwrap();
-    let err = file.try_clone().unwrap();
-    let mut cmd = std::process::Command::new(program);
-    cmd.args(args).current_dir(dir).stdout(file).stderr(err);
-    for (k, v) in envs {
-        cmd.env(k, v);
-    }
-    Reaped::new(
-        cmd.spawn()
-            .unwrap_or_else(|e| panic!("{}: {e}", program.display())),
-    )
-}
-
-/// Puts Command(seq) for seq in `seqs` on the command key, as a rogue would.
-fn rogue_commands(session: &Path, endpoint: &str, count: u64) {
-    let bus = panto_bus::Bus::open(&panto_bus::BusOptions {
-        config_file: Some(session.to_path_buf()),
-        connect: vec![endpoint.to_string()],
-        ..Default::default()
-    })
-    .unwrap();
-    let publisher = bus
-        .publisher::<panto_protocol::Command>(
-            &panto_protocol::keys::command("r0"),
-            panto_bus::StreamQos::Control,
-        )
-        .unwrap();
-    // The rogue reads the plant's run off the sensor stream (anyone may subscribe), so that
-    // its commands are not stale by run: only access control can stop them.
-    let mut sensors = bus
-        .subscriber::<panto_protocol::Sensors>(&panto_protocol::keys::sensors("r0"), 64)
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    // And the step it waits at: Command(k), Command(k + 1)… would each step it.
-    let (epoch, k) = loop {
-        if let Some(s) = sensors.recv_timeout(Duration::from_millis(100)) {
-            break (s.header.epoch, s.header.seq);
-        }
-        assert!(Instant::now() < deadline, "the rogue sees no sensor sample");
-    };
-    // That sample came through the router after the publisher's declaration: the route for
-    // the rogue's puts is in place.
-    drop(sensors);
-    for seq in k..k + count {
-        let command = panto_protocol::Command {
-            header: panto_protocol::Header::new(seq, 0).in_epoch(epoch),
-            current_a: [0.5, -0.5],
-            estimate_seq: None,
-        };
-        publisher.put(&command).unwrap();
-        // Paced like a controller, one command per sample.
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-fn plant_steps(session: &Path, endpoint: &str) -> u64 {
-    let client = panto_supervisor::client::Client::connect(
-        &panto_supervisor::client::BusOptions {
-            config_file: Some(session.to_path_buf()),
-            connect: vec![endpoint.to_string()],
-            ..Default::default()
-        },
-        "r0",
-    )
-    .unwrap();
-    // Steps taken on a command: the plant's own braking steps (a robot left moving with no
-    // controller alive is braked to rest) are not commands.
-    let s = client.stats(Node::Plant).unwrap();
-    let braked = s.plant().map_or(0, |c| c.braked_steps);
-    s.steps - braked
-}
-
-/// Waits (bounded) until the ACL router's log in `dir` shows that the certificate `identity`
-/// was refused `what` (e.g. "Put (ingress) on panto/r0/controller/command"): the router logs
-/// each decision once per session and key.
-fn wait_denied(dir: &Path, identity: &str, what: &str) {
-    let subject = format!("CertCommonName({identity})");
-    let decision = format!("unauthorized to {what}");
-    panto_e2e::wait_for(
-        &format!("the router's log shows {identity} refused {what}"),
-        Duration::from_secs(20),
-        || {
-            std::fs::read_to_string(dir.join("router-acl.log"))
-                .unwrap_or_default()
-                .lines()
-                .any(|l| l.contains(&subject) && l.contains(&decision))
-        },
-    );
-}
-
-/// zenohd on a free QUIC port of loopback, in a [`tls_folder`]: its endpoint for clients and
-/// the one it listens on. None (after the skip message) without zenohd.
-struct TlsRouter {
-    zenohd: PathBuf,
-    dir: PathBuf,
-    ep: String,
-    listen: String,
-}
-
-impl TlsRouter {
-    fn new(tag: &str) -> Option<TlsRouter> {
-        let Some(zenohd) = zenohd() else {
-            skip_or_fail(panto_e2e::ZENOHD_MISSING);
-            return None;
-        };
-        let port = free_port();
-        Some(TlsRouter {
-            zenohd,
-            dir: tls_folder(tag),
-            ep: format!("quic/localhost:{port}"),
-            listen: format!("quic/127.0.0.1:{port}"),
-        })
-    }
-
-    /// The router with `config` (relative to the folder), logging to `log` with access-control
-    /// tracing (plus `extra_filter`).
-    fn start(&self, config: &str, log: &str, extra_filter: &str) -> Reaped {
-        let filter =
-            format!("warn,zenoh::net::routing::interceptor::access_control=trace{extra_filter}");
-        spawn_logged(
-            &self.zenohd,
-            &["-c", config, "-l", &self.listen],
-            &self.dir,
-            &[("RUST_LOG", &filter)],
-            log,
-        )
-    }
-}
-
-#[test]
-fn acl_stops_a_rogue_torque_command_and_tls_refuses_unknown_certificates() {
-    let _guard = panto_e2e::side_by_side();
-    let Some(site) = TlsRouter::new("acl") else {
-        return;
-    };
-    let (dir, ep) = (site.dir.clone(), site.ep.clone());
-    let supervisor = session_config(&dir, "certs", "supervisor");
-    let quic = ",zenoh_link_quic=debug";
-
-    // First without access control (mutual TLS only): the rogue's torques reach the plant,
-    // which is what the ACL below must prevent.
-    let router = site.start("zenoh/tls/router.json5", "router-tls.log", quic);
-    let mut nodes = Vec::new();
-    for node in ["plant-sim", "observer", "controller"] {
-        let config = format!("zenoh/tls/{node}.json5");
-        nodes.push(spawn_logged(
-            &binary(node),
-            &[
-                "--zenoh",
-                &config,
-                "--connect",
-                &ep,
-                "--stepping",
-                "lockstep",
-            ],
-            &dir,
-            &[],
-            &format!("{node}.log"),
-        ));
-    }
-    let status = |dir: &Path| -> serde_json::Value {
-        let deadline = Instant::now() + Duration::from_secs(40);
-        loop {
-            let out = std::process::Command::new(binary("pantograph"))
-                .args([
-                    "status",
-                    "--json",
-                    "--zenoh",
-                    "zenoh/tls/supervisor.json5",
-                    "--connect",
-                    &ep,
-                ])
-                .current_dir(dir)
-                .output()
-                .unwrap();
-            if out.status.success() {
-                let s = json(&out);
-                if s["alive"].as_array().map_or(0, Vec::len) == 3 {
-                    return s;
-                }
-            }
-            assert!(
-                Instant::now() < deadline,
-                "nodes not alive: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            std::thread::sleep(Duration::from_millis(300));
-        }
-    };
-    status(&dir);
-    assert_eq!(plant_steps(&supervisor, &ep), 0);
-    rogue_commands(&supervisor, &ep, 20);
-    panto_e2e::wait_for(
-        "without ACL the rogue's commands step the plant (10 steps)",
-        Duration::from_secs(20),
-        || plant_steps(&supervisor, &ep) >= 10,
-    );
-    drop(router);
-
-    // The same nodes, now through the access-controlled router on the same endpoint.
-    let router = site.start("zenoh/acl/router.json5", "router-acl.log", quic);
-    let s = status(&dir);
-    assert!(
-        s["stats"].as_array().unwrap().len() == 3,
-        "the supervisor may query: {s}"
-    );
-    let before = plant_steps(&supervisor, &ep);
-    rogue_commands(&supervisor, &ep, 20);
-    // The rogue's puts reached the router, which refused them; the rest followed on the same
-    // link.
-    wait_denied(
-        &dir,
-        "supervisor",
-        "Put (ingress) on panto/r0/controller/command",
-    );
-    // Without the ACL the same commands stepped the plant within this window.
-    panto_e2e::observation_window(Duration::from_millis(500));
-    let after = plant_steps(&supervisor, &ep);
-    assert_eq!(
-        before, after,
-        "a rogue supervisor session stepped the plant"
-    );
-    // The legitimate path still works under the ACL: a hold makes the real controller step it.
-    let out = std::process::Command::new(binary("pantograph"))
-        .args([
-            "hold",
-            "--zenoh",
-            "zenoh/tls/supervisor.json5",
-            "--connect",
-            &ep,
-            "--at",
-            "15mm,65mm",
-        ])
-        .current_dir(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while plant_steps(&supervisor, &ep) < after + 1000 {
-        assert!(
-            Instant::now() < deadline,
-            "the controller does not step the plant under the ACL"
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
-
-    // TLS: a node whose certificate another CA signed, or that has none, cannot join.
-    let rogue_ca = session_config(&dir, "rogue-certs", "observer");
-    let plain = dir.join("plain.json5");
-    std::fs::write(
-        &plain,
-        "{ mode: \"client\", connect: { timeout_ms: -1, exit_on_failure: false } }",
-    )
-    .unwrap();
-    let mut intruders = Vec::new();
-    for (tag, config) in [("rogue-ca", &rogue_ca), ("no-cert", &plain)] {
-        intruders.push(spawn_logged(
-            &binary("observer"),
-            &[
-                "--robot",
-                "r1",
-                "--zenoh",
-                &config.display().to_string(),
-                "--connect",
-                &ep,
-            ],
-            &dir,
-            &[],
-            &format!("observer-{tag}.log"),
-        ));
-    }
-    // Both intruders have tried and been turned away once the router logged the handshakes.
-    panto_e2e::wait_for(
-        "the router refuses the intruders' handshakes",
-        Duration::from_secs(30),
-        || {
-            std::fs::read_to_string(dir.join("router-acl.log"))
-                .is_ok_and(|log| log.contains("invalid peer certificate"))
-        },
-    );
-    let out = std::process::Command::new(binary("pantograph"))
-        .args([
-            "status",
-            "--json",
-            "--robot",
-            "r1",
-            "--zenoh",
-            "zenoh/tls/supervisor.json5",
-            "--connect",
-            &ep,
-        ])
-        .current_dir(&dir)
-        .output()
-        .unwrap();
-    let s = json(&out);
-    assert_eq!(
-        s["alive"].as_array().map_or(99, Vec::len),
-        0,
-        "an observer without a valid certificate joined: {s}"
-    );
-    let log = std::fs::read_to_string(dir.join("router-acl.log")).unwrap();
-    assert!(
-        log.contains("invalid peer certificate"),
-        "the router refused the handshake"
-    );
-    drop(intruders);
-    drop(nodes);
-    drop(router);
-}
-
-#[test]
-fn only_the_supervisors_certificate_may_launch_through_an_agent_and_a_refusal_is_logged() {
-    let _guard = panto_e2e::side_by_side();
-    let Some(site) = TlsRouter::new("agent-acl") else {
-        return;
-    };
-    let (dir, ep) = (site.dir.clone(), site.ep.clone());
-    let _router = site.start("zenoh/acl/router.json5", "router-acl.log", "");
-    let state = dir.join("state");
-    let _agent = spawn_logged(
-        &binary("pantograph"),
-        &[
-            "agent",
-            "--host",
-            "robot-pc",
-            "--zenoh",
-            "zenoh/tls/agent.json5",
-            "--connect",
-            &ep,
-            "--state-dir",
-            &state.display().to_string(),
-        ],
-        &dir,
-        &[],
-        "agent.log",
-    );
-    wait_agent_ready(&dir.join("agent.log"));
-    std::fs::write(
-        dir.join("site.toml"),
-        format!(
-            r#"robot = "r0"
-stepping = "lockstep"
-
-[hosts.robot-pc]
-nodes = ["plant-sim", "controller", "observer"]
-zenoh = "zenoh/tls/{{node}}.json5"
-connect = ["{ep}"]
-"#
-        ),
-    )
-    .unwrap();
-    let launch = |session: &Path, extra: &[&str]| {
-        let session = session.display().to_string();
-        let mut args = vec![
-            "launch",
-            "--manifest",
-            "site.toml",
-            "--zenoh",
-            &session,
-            "--connect",
-            &ep,
-            "--json",
-        ];
-        args.extend(extra);
-        std::process::Command::new(binary("pantograph"))
-            .args(&args)
-            .current_dir(&dir)
-            .output()
-            .unwrap()
-    };
-
-    // A valid certificate of the deployment, but the observer's: the router drops the query.
-    let observer = session_config(&dir, "certs", "observer");
-    let out = launch(&observer, &["--timeout-s", "3"]);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && stderr.contains("no reply on panto/agent/robot-pc/launch"),
-        "a launch with the observer's certificate: {stderr}"
-    );
-    wait_denied(
-        &dir,
-        "observer",
-        "Query (ingress) on panto/agent/robot-pc/launch",
-    );
-    let supervisor = session_config(&dir, "certs", "supervisor");
-    // From the supervisor, a launch that does not decode: refused with the reason, counted.
-    let bus = panto_bus::Bus::open(&panto_bus::BusOptions {
-        config_file: Some(supervisor.clone()),
-        connect: vec![ep.clone()],
-        ..Default::default()
-    })
-    .unwrap();
-    let key = panto_protocol::keys::agent("robot-pc", panto_protocol::keys::AgentService::Launch);
-    let replies = bus
-        .get_raw(&key, Some(vec![4, 0, 0xff, 0xff]), Duration::from_secs(10))
-        .unwrap();
-    let payload = replies
-        .first()
-        .and_then(|r| r.as_ref().ok())
-        .unwrap_or_else(|| panic!("a reply, not {replies:?}"));
-    let reply: panto_protocol::AgentReply = panto_protocol::decode(payload).unwrap();
-    assert!(
-        !reply.accepted && reply.reason.starts_with("request: "),
-        "{reply:?}"
-    );
-    drop(bus);
-    let nothing = json(&launch(&supervisor, &["--status"]));
-    assert_eq!(
-        nothing["hosts"][0]["nodes"].as_array().map(Vec::len),
-        Some(0),
-        "the refused launches started something: {nothing}"
-    );
-    assert_eq!(nothing["hosts"][0]["bad_requests"], 1, "{nothing}");
-
-    // The supervisor's: launched over TLS under the ACL, ready, then stopped.
-    let launched = json(&launch(&supervisor, &[]));
-    let pids: Vec<u32> = ["plant-sim", "controller", "observer"]
-        .iter()
-        .map(|n| pid_of(&launched, n))
-        .collect();
-    let stopped = json(&launch(&supervisor, &["--stop"]));
-    assert_eq!(
-        node_run(&stopped, "observer")["state"],
-        "stopped",
-        "{stopped}"
-    );
-    for pid in pids {
-        assert!(!panto_e2e::process_exists(pid), "pid {pid} still runs");
-    }
-}
-
 /// The systemd units start the binaries with flags they accept: each ExecStart, with node.env
 /// substituted, is run with `--help` appended (clap rejects an unknown flag before the help).
 #[test]
@@ -1380,4 +934,56 @@ fn systemd_units_use_flags_the_binaries_accept() {
         checked += 1;
     }
     assert!(checked >= 4);
+}
+
+/// The shipped units are secure by default and hardened: TLS for every node and the agent,
+/// the router with access control under a user of its own (the nodes cannot read its key),
+/// no privilege gained, the system read-only, bounded memory and tasks, realtime limits only
+/// where the inner loop runs.
+#[test]
+fn systemd_units_run_tls_hardened_with_realtime_only_where_the_loop_runs() {
+    let dir = deploy_dir().join("systemd");
+    let env = std::fs::read_to_string(dir.join("node.env")).unwrap();
+    assert!(
+        env.contains("\nPANTO_CONNECT=quic/"),
+        "node.env: the router over QUIC"
+    );
+    for (unit, user, realtime) in [
+        ("panto-plant-sim", "pantograph", true),
+        ("panto-controller", "pantograph", true),
+        ("panto-agent", "pantograph", true),
+        ("panto-observer", "pantograph", false),
+        ("zenohd", "zenohd", false),
+    ] {
+        let text = std::fs::read_to_string(dir.join(format!("{unit}.service"))).unwrap();
+        let has = |line: &str| text.lines().any(|l| l.trim() == line);
+        let set = |key: &str| text.lines().any(|l| l.starts_with(&format!("{key}=")));
+        assert!(has(&format!("User={user}")), "{unit}: runs as {user}");
+        for line in [
+            "NoNewPrivileges=yes",
+            "ProtectSystem=strict",
+            "ProtectHome=yes",
+            "PrivateTmp=yes",
+        ] {
+            assert!(has(line), "{unit}: {line}");
+        }
+        assert!(set("MemoryMax") && set("TasksMax"), "{unit}: bounded");
+        assert_eq!(set("LimitRTPRIO"), realtime, "{unit}: realtime limits");
+        let exec = text
+            .lines()
+            .find_map(|l| l.strip_prefix("ExecStart="))
+            .unwrap();
+        if unit == "zenohd" {
+            let config = exec.split_whitespace().nth(2).unwrap();
+            let shipped = config.replace("/etc/pantograph/", "");
+            let text = std::fs::read_to_string(deploy_dir().join(&shipped)).unwrap();
+            assert!(
+                panto_bus::session::access_control_enabled(&text).unwrap(),
+                "{unit}: {shipped} has access control"
+            );
+        } else {
+            assert!(exec.contains("--tls ${PANTO_TLS}"), "{unit}: TLS: {exec}");
+            assert!(!exec.contains("--insecure"), "{unit}: {exec}");
+        }
+    }
 }

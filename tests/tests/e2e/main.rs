@@ -4,6 +4,7 @@
 //! need a quiet machine (realtime stepping, whose names say so, the bench and the lockstep
 //! recording read back whole) run alone, as `.config/nextest.toml` says.
 
+mod attack;
 mod bad_input;
 mod bench;
 mod deploy;
