@@ -298,6 +298,27 @@ pub fn access_control_enabled(json5: &str) -> Result<bool, BusError> {
         .is_ok_and(|v| v == "true"))
 }
 
+/// Why a router configuration file defeats its own access control, if it does: a plugin
+/// loaded into an access-controlled router (the REST plugin, say) uses zenohd's own session,
+/// which the access control does not see, so every request through it passes.
+pub fn router_config_problem(path: &std::path::Path) -> Result<Option<String>, BusError> {
+    let config = zenoh::Config::from_file(path).map_err(|e| BusError::Config {
+        what: path.display().to_string(),
+        reason: crate::without_source_location(&e.to_string()),
+    })?;
+    let acl = config
+        .get_json("access_control/enabled")
+        .is_ok_and(|v| v == "true");
+    let plugins: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(&config.get_json("plugins").unwrap_or_default()).unwrap_or_default();
+    Ok(match plugins.keys().next() {
+        Some(plugin) if acl => Some(format!(
+            "loads the {plugin:?} plugin into an access-controlled router: a plugin uses zenohd's own session, which the access control does not see; run it in a zenohd of its own, a client of the router (deploy/zenoh/rest-bridge.json5)"
+        )),
+        _ => None,
+    })
+}
+
 /// A Zenoh configuration's (JSON5 text) `access_control` section, as JSON, the way zenoh
 /// reads it.
 pub fn access_control_json(json5: &str) -> Result<serde_json::Value, BusError> {
@@ -583,6 +604,40 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("nobody.pem"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_plugin_in_an_access_controlled_router_is_a_problem() {
+        let dir = std::env::temp_dir().join(format!("panto-bus-rest-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, text: &str| {
+            let path = dir.join(name);
+            std::fs::write(&path, text).unwrap();
+            path
+        };
+        let acl = "access_control: { enabled: true, default_permission: \"deny\" }";
+        let rest = "plugins: { rest: { http_port: 8000 } }";
+        let both = write(
+            "both.json5",
+            &format!("{{ mode: \"router\", {acl}, {rest} }}"),
+        );
+        let problem = router_config_problem(&both).unwrap().unwrap();
+        assert!(
+            problem.contains("\"rest\" plugin") && problem.contains("rest-bridge"),
+            "{problem}"
+        );
+        for fine in [format!("{{ {acl} }}"), format!("{{ {rest} }}")] {
+            assert_eq!(
+                router_config_problem(&write("fine.json5", &fine)).unwrap(),
+                None
+            );
+        }
+        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenoh");
+        assert_eq!(
+            router_config_problem(&shipped.join("acl/router.json5")).unwrap(),
+            None
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 

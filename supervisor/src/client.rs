@@ -15,7 +15,7 @@ use panto_protocol::{
 pub enum ClientError {
     #[error(transparent)]
     Bus(#[from] BusError),
-    #[error("no {node} serves {key} (none reached within {timeout:?}): is the {node} running? (`pantograph status`)")]
+    #[error("no {node} serves {key} (none reached within {timeout:?}): is the {node} running (`pantograph status`)? Under access control, the router also hides what this certificate may not ask")]
     NotServed {
         key: String,
         node: String,

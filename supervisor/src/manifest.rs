@@ -362,7 +362,11 @@ impl Loaded {
         match (&host.router_zenoh, here.contains(&ROUTER)) {
             (Some(path), true) => {
                 if files {
-                    self.check_zenoh(&field("router_zenoh"), &self.resolve(path), &mut problems)
+                    let path = self.resolve(path);
+                    self.check_zenoh(&field("router_zenoh"), &path, &mut problems);
+                    if let Ok(Some(problem)) = panto_bus::session::router_config_problem(&path) {
+                        problems.push(format!("{}: {problem}", field("router_zenoh")));
+                    }
                 }
             }
             (None, true) => problems.push(format!(

@@ -4,9 +4,6 @@
 use std::path::PathBuf;
 
 use anyhow::{anyhow, Context, Result};
-use panto_supervisor::identities::Identities;
-
-use panto_supervisor::manifest::Loaded;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -24,12 +21,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let manifests = args
-        .manifest
-        .iter()
-        .map(|m| Loaded::read(m).map_err(|e| anyhow!(e)))
-        .collect::<Result<Vec<_>>>()?;
-    let ids = Identities::of(&manifests).map_err(|e| anyhow!(e))?;
+    let ids = super::identities(&args.manifest)?;
     let sources: Vec<String> = args
         .manifest
         .iter()

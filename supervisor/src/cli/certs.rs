@@ -3,10 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{anyhow, Result};
-use panto_supervisor::identities::Identities;
-
-use panto_supervisor::manifest::Loaded;
+use anyhow::Result;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
@@ -20,12 +17,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let manifests = args
-        .manifest
-        .iter()
-        .map(|m| Loaded::read(m).map_err(|e| anyhow!(e)))
-        .collect::<Result<Vec<_>>>()?;
-    let ids = Identities::of(&manifests).map_err(|e| anyhow!(e))?;
+    let ids = super::identities(&args.manifest)?;
     let written = panto_supervisor::certs::write_all(&ids, &args.out)?;
     println!(
         "{} {} (its key stays on this machine)",

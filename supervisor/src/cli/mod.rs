@@ -53,6 +53,16 @@ pub fn toml_of(config: &Config) -> Result<String> {
     toml::to_string(config).context("writing the effective configuration")
 }
 
+/// The identities of a secured deployment, read from its manifests (`certs`, `acl`): who
+/// runs where, whatever files the manifests name (those commands write some of them).
+pub fn identities(manifests: &[PathBuf]) -> Result<panto_supervisor::identities::Identities> {
+    let loaded = manifests
+        .iter()
+        .map(|m| panto_supervisor::manifest::Loaded::read(m).map_err(|e| anyhow!(e)))
+        .collect::<Result<Vec<_>>>()?;
+    panto_supervisor::identities::Identities::of(&loaded).map_err(|e| anyhow!(e))
+}
+
 /// How a client reaches the bus.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SessionArgs {
