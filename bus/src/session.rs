@@ -517,6 +517,14 @@ mod tests {
                 .get_json("transport/link/tx/queue/congestion_control/drop/wait_before_drop")
                 .unwrap();
             assert_eq!(wait, ROUTER_WAIT_BEFORE_DROP_US, "{file}");
+            let max = config
+                .get_json("transport/link/rx/max_message_size")
+                .unwrap();
+            assert_eq!(
+                max,
+                MAX_MESSAGE_BYTES.to_string(),
+                "{file}: bounded messages"
+            );
         }
     }
 

@@ -26,6 +26,7 @@ pub const VALID_DAYS: i64 = 825;
 /// Why certificates could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum CertsError {
+    /// What the manifests or the output folder lack.
     #[error("{0}")]
     Manifest(String),
     #[error("{path}: {source}")]
@@ -125,6 +126,19 @@ fn ca_params() -> CertificateParams {
 fn ca(dir: &Path) -> Result<(Issuer<'static, KeyPair>, String, bool), CertsError> {
     private_dir(dir)?;
     let (key_path, pem_path) = (dir.join("ca.key"), dir.join("ca.pem"));
+    if key_path.is_file() != pem_path.is_file() {
+        let (has, lacks) = if key_path.is_file() {
+            (&key_path, &pem_path)
+        } else {
+            (&pem_path, &key_path)
+        };
+        return Err(CertsError::Manifest(format!(
+            "{} is there but not {}: restore it, or remove {} to make a new CA (every certificate issued so far would then be refused)",
+            has.display(),
+            lacks.display(),
+            dir.display()
+        )));
+    }
     if key_path.is_file() && pem_path.is_file() {
         let key_pem = std::fs::read_to_string(&key_path).map_err(io(&key_path))?;
         let cert_pem = std::fs::read_to_string(&pem_path).map_err(io(&pem_path))?;
@@ -249,6 +263,15 @@ mod tests {
                 assert_eq!(mode(out.join(host).join(&f)), want, "{host}/{f}");
             }
         }
+        // A CA folder missing half of itself is refused, not replaced.
+        let pem = std::fs::read(out.join("ca/ca.pem")).unwrap();
+        std::fs::remove_file(out.join("ca/ca.pem")).unwrap();
+        let e = write_all(&ids, &out).unwrap_err().to_string();
+        assert!(
+            e.contains("ca.key is there but not") && e.contains("ca.pem"),
+            "{e}"
+        );
+        std::fs::write(out.join("ca/ca.pem"), pem).unwrap();
         // A second run signs with the same CA.
         let ca = std::fs::read_to_string(out.join("ca/ca.pem")).unwrap();
         let again = write_all(&ids, &out).unwrap();
