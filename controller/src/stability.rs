@@ -1,13 +1,16 @@
 //! Stability check of the DOB loop at the configured rate (SCIENCE.md §5).
 //!
 //! One axis of the loop as it is implemented, linearised: a mass M driven through a zero-order
-//! hold, position sampled every Ts, the Tustin pseudo-derivative for velocity, the critically
-//! damped PD u = Mn·(−Kp·y − Kv·v), and the backward-Euler DOB whose estimate reaches the
-//! controller `delay` samples late. The state-transition matrix of that exact discrete loop is
-//! built column by column and the loop is stable when its spectral radius is below one.
-//! Kinematic terms drop out of this analysis; the inertia ratio Mn/M carries the model error.
+//! hold, position sampled every Ts, the pseudo-derivative for velocity, the critically damped
+//! PD u = Mn·(−Kp·y − Kv·v), and the DOB whose estimate reaches the controller `delay` samples
+//! late. The velocity filter and the DOB are the very types the observer and the controller
+//! run ([`PseudoDerivative`], [`DobLowPass`], on a scalar): a change to either reaches the
+//! check. The state-transition matrix of that exact discrete loop is built column by column
+//! and the loop is stable when its spectral radius is below one. Kinematic terms drop out of
+//! this analysis; the inertia ratio Mn/M carries the model error.
 
 use nalgebra::DMatrix;
+use panto_model::filter::{DobLowPass, PseudoDerivative};
 use panto_model::ControlParams;
 
 /// One operating point of the 1-DOF analysis.
@@ -51,18 +54,17 @@ impl LoopSpec {
         6 + self.delay_steps
     }
 
-    /// One sample of the loop applied to state `s`.
+    /// One sample of the loop applied to state `s`, with the filters the nodes run.
     fn step(&self, s: &[f64]) -> Vec<f64> {
         let ts = self.period_s;
         let mn = self.inertia_ratio;
         let (y, w, y_prev, v_prev, z_prev, u_prev) = (s[0], s[1], s[2], s[3], s[4], s[5]);
         let history = &s[6..];
-        let gl = self.velocity_filter_rad_s * ts;
-        let v = (2.0 - gl) / (2.0 + gl) * v_prev
-            + 2.0 * self.velocity_filter_rad_s / (2.0 + gl) * (y - y_prev);
-        let g = self.dob_gain_rad_s;
-        let z = (z_prev + g * ts * (u_prev + g * mn * v)) / (1.0 + g * ts);
-        let d_hat = z - g * mn * v;
+        let v =
+            PseudoDerivative::with_state(self.velocity_filter_rad_s, ts, y_prev, v_prev).update(y);
+        let mut dob = DobLowPass::with_state(self.dob_gain_rad_s, ts, z_prev);
+        let d_hat = dob.update(u_prev, &mn, v);
+        let z = dob.state();
         let compensation = match (self.dob, self.delay_steps) {
             (false, _) => 0.0,
             (true, 0) => d_hat,
@@ -272,6 +274,64 @@ mod tests {
                 "Ts = {ts:e} s, d = {d}: Mn/M in [{lo:.3}, {hi:.3}] at ωn = 100, stable to ωn = {}",
                 max_wn(spec(ts, d))
             );
+        }
+    }
+
+    /// The check's one-step map and the filters as the observer and the controller run them
+    /// (2-vectors, the inertia a matrix) agree to the bit on the unit-mass loop, from any state:
+    /// the check analyses the loop that runs.
+    #[test]
+    fn the_checks_map_is_the_running_filters_to_the_bit() {
+        use nalgebra::{Matrix2, Vector2};
+        let control = panto_model::Config::default_config().unwrap().control;
+        let spec = LoopSpec {
+            delay_steps: 0,
+            ..LoopSpec::from_control(&control, 0.8)
+        };
+        let ts = spec.period_s;
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut draw = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for _ in 0..100 {
+            let state: Vec<f64> = (0..6).map(|_| draw() * 1e-3).collect();
+            let (y, w, y_prev, v_prev, z_prev, u_prev) =
+                (state[0], state[1], state[2], state[3], state[4], state[5]);
+            let mapped = spec.step(&state);
+            // The running filters on both axes of the plane.
+            let both = |x: f64| Vector2::new(x, x);
+            let mut velocity = panto_model::filter::PseudoDerivative::with_state(
+                spec.velocity_filter_rad_s,
+                ts,
+                both(y_prev),
+                both(v_prev),
+            );
+            let v = velocity.update(both(y));
+            // The observer's DobFilter is this type on 2-vectors.
+            let mut dob =
+                panto_model::filter::DobLowPass::with_state(spec.dob_gain_rad_s, ts, both(z_prev));
+            let mass = Matrix2::from_diagonal(&both(spec.inertia_ratio));
+            let d_hat = dob.update(both(u_prev), &mass, v);
+            let u = (v * -spec.kv_per_s + both(y) * -spec.kp_per_s2) * spec.inertia_ratio + d_hat;
+            for axis in 0..2 {
+                let ran = [
+                    y + ts * w + 0.5 * ts * ts * u[axis],
+                    w + ts * u[axis],
+                    y,
+                    v[axis],
+                    dob.state()[axis],
+                    u[axis],
+                ];
+                let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&mapped),
+                    bits(&ran),
+                    "axis {axis}: {mapped:?} vs {ran:?}"
+                );
+            }
         }
     }
 }

@@ -7,6 +7,7 @@
 //!   passive-joint rates and velocity-product accelerations, singularity measures.
 //! - [`dynamics`]: inertia matrix M(q), Coriolis/centripetal b(q, q̇), gravity g(q), friction.
 //! - [`filter`]: the pseudo-derivative velocity filter shared by controller and observer.
+//! - [`sensors`]: the sensor model: encoder counts and PSD readings of a state, and back.
 //! - [`isa`]: the instruction set the step code runs compiled for, picked at run time.
 //! - [`units`]: parsing of quantities with units (`100um`, `2s`, `10kHz`).
 //!
@@ -17,6 +18,7 @@ pub mod filter;
 pub mod isa;
 pub mod kinematics;
 pub mod params;
+pub mod sensors;
 pub mod units;
 
 pub use nalgebra::{Matrix2, Vector2};

@@ -18,62 +18,15 @@ pub mod node;
 
 use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::{self, Dynamics};
-use panto_model::filter::PseudoDerivative;
+use panto_model::filter::{DobLowPass, PseudoDerivative};
 use panto_model::isa::Isa;
 use panto_model::kinematics::{inverse_pose, CarriedPose, Pose};
+use panto_model::sensors::{encoder_angles, psd_position};
 use panto_model::{Config, ControlParams, Links, RobotParams, SensorParams};
 use panto_protocol::{Estimate, Header, Sensors};
 
-/// One DOB channel: z_k = (z_{k−1} + g·Ts·(u_{k−1} + g·Mn·v_k)) / (1 + g·Ts), d̂_k = z_k − g·Mn·v_k.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DobFilter {
-    gain_rad_s: f64,
-    period_s: f64,
-    z: Vector2<f64>,
-    estimate: Vector2<f64>,
-}
-
-impl DobFilter {
-    pub fn new(gain_rad_s: f64, period_s: f64) -> Self {
-        DobFilter {
-            gain_rad_s,
-            period_s,
-            z: Vector2::zeros(),
-            estimate: Vector2::zeros(),
-        }
-    }
-
-    /// One update with the generalised effort `u` applied over the last period (minus the
-    /// modelled nonlinear terms), the nominal inertia `mass` and the velocity `v`.
-    pub fn update(
-        &mut self,
-        u: Vector2<f64>,
-        mass: &Matrix2<f64>,
-        v: Vector2<f64>,
-    ) -> Vector2<f64> {
-        let g = self.gain_rad_s;
-        let gts = g * self.period_s;
-        let momentum = g * (mass * v);
-        self.z = (self.z + gts * (u + momentum)) / (1.0 + gts);
-        self.estimate = self.z - momentum;
-        self.estimate
-    }
-
-    pub fn estimate(&self) -> Vector2<f64> {
-        self.estimate
-    }
-
-    /// Keeps the estimate but forgets the state tied to the old velocity: the next update
-    /// starts from `estimate` at velocity zero.
-    pub fn hold(&mut self) {
-        self.z = self.estimate;
-    }
-
-    pub fn reset(&mut self) {
-        self.z = Vector2::zeros();
-        self.estimate = Vector2::zeros();
-    }
-}
+/// The DOB of one space: the low-pass defined once in [`panto_model::filter`], on 2-vectors.
+pub type DobFilter = DobLowPass<Vector2<f64>>;
 
 /// How many PSD readings [`ReadingMaps`] keeps.
 pub const READING_MAPS: usize = 4;
@@ -288,21 +241,6 @@ impl Observer {
             .update(force - task.bias - task.gravity, &task.mass, xd);
         Some(())
     }
-}
-
-/// Joint angles from encoder counts: the middle of the count's interval, homing offset removed.
-pub fn encoder_angles(sensor: &SensorParams, gear_ratio: f64, counts: [i64; 2]) -> Vector2<f64> {
-    let per_count = sensor.rad_per_count();
-    let offset = sensor.encoder_homing_offset_counts;
-    Vector2::new(
-        ((counts[0] - offset[0]) as f64 + 0.5) * per_count / gear_ratio,
-        ((counts[1] - offset[1]) as f64 + 0.5) * per_count / gear_ratio,
-    )
-}
-
-/// End-effector position from a PSD reading.
-pub fn psd_position(sensor: &SensorParams, counts: [i64; 2]) -> Vector2<f64> {
-    Vector2::new(counts[0] as f64, counts[1] as f64) * sensor.psd_resolution_m
 }
 
 /// Mass matrix of the nominal model at `q` (a convenience for callers sizing gains).

@@ -23,6 +23,7 @@ use panto_model::kinematics::{
     self, close_loop, forward, rotate_units, FkBranch, KinematicsError, Pose, RESYNC_STEPS,
 };
 use panto_model::params::PlantParams;
+use panto_model::sensors;
 use panto_model::{Config, RobotParams, SensorParams};
 use panto_protocol::{sensor_flags, Command, Header, Sensors, Truth};
 use rand::SeedableRng;
@@ -428,10 +429,7 @@ impl Plant {
     /// loop from `sin_cos`.
     #[inline(always)]
     fn sample(&mut self, units: Option<(Vector2<f64>, Vector2<f64>)>) {
-        let per_count = self.sensor.rad_per_count();
-        let n = self.robot.gear_ratio;
-        let offset = self.sensor.encoder_homing_offset_counts;
-        let encoder = [0, 1].map(|i| (n * self.q[i] / per_count).floor() as i64 + offset[i]);
+        let encoder = sensors::encoder_counts(&self.sensor, self.robot.gear_ratio, self.q);
         let links = &self.robot.links;
         self.pose = match units {
             Some((e1, e4)) if self.k % RESYNC_STEPS != 0 => {
@@ -440,15 +438,15 @@ impl Plant {
             _ => forward(links, self.q).ok(),
         };
         let position = self.pose.map_or(Vector2::zeros(), |p| p.position_m);
-        let res = self.sensor.psd_resolution_m;
-        let psd = [0, 1].map(|i| {
-            let noise = if self.sensor.psd_noise_m > 0.0 {
+        // One draw per axis, x first, as the seed's sequence has always been read.
+        let noise = [0, 1].map(|_| {
+            if self.sensor.psd_noise_m > 0.0 {
                 self.noise.sample(&mut self.rng)
             } else {
                 0.0
-            };
-            ((position[i] + noise) / res).round() as i64
+            }
         });
+        let psd = sensors::psd_counts(&self.sensor, position, noise);
         let stamp_ns = (self.k as f64 * self.period_s * 1e9).round() as u64;
         self.reading = Sensors {
             header: Header::new(self.k, stamp_ns).in_epoch(self.epoch),

@@ -9,8 +9,8 @@ use std::path::Path;
 use std::sync::Once;
 
 use panto_controller::{Case, Circle, Mode, Trajectory};
+use panto_model::sensors::psd_position;
 use panto_model::Config;
-use panto_observer::psd_position;
 use panto_protocol::{ControllerChange, Estimate, Sensors, TrajectoryCommand, Truth};
 use plotters::coord::Shift;
 use plotters::prelude::*;
