@@ -12,8 +12,8 @@
 //! - [`health`]: why a running robot is degraded (`status`);
 //! - [`launcher`] and [`manifest`]: starting nodes on this machine, or this host's share of a
 //!   multi-host deployment; [`supervise`]: keeping them running (tokio);
-//! - [`agent`]: the host agent that starts, restarts and stops its host's nodes on request;
-//!   [`deployment`]: a whole manifest launched, stopped and asked through the agents;
+//! - [`deployment`]: a whole manifest launched, stopped and asked through the host agents (the
+//!   agent itself is the crate `panto-agent`);
 //! - [`identities`]: who runs where on a secured deployment, from the manifests; [`certs`]:
 //!   their certificates (`pantograph certs`); [`acl`]: the router's allow-list for them
 //!   (`pantograph acl`);
@@ -23,7 +23,6 @@
 //! - [`view`]: the live view for Foxglove and Lichtblick (`pantograph view`).
 
 pub mod acl;
-pub mod agent;
 pub mod bench_stack;
 pub mod certs;
 pub mod client;

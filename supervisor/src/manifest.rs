@@ -9,7 +9,7 @@
 //! For the host agents (`pantograph launch`), [`Loaded::host_parts`] cuts out each host's part:
 //! what the launch is about (robot, stepping, case, seed, the host's nodes and policies, the
 //! robot configuration), never its endpoints, Zenoh configurations or certificates, which stay
-//! on each host. The agent's side is [`crate::agent::part`].
+//! on each host. The agent's side is [`panto_agent::part`].
 //!
 //! A host's `tls` folder (one of those `pantograph certs` writes) gives its nodes mutual TLS,
 //! each with its own identity `<robot>-<node>`; a host's `roles` say which client identities
@@ -20,13 +20,12 @@ use std::path::{Path, PathBuf};
 
 use panto_protocol::{AgentLaunch, BundleFile, Header, Node, Stepping};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
-use crate::agent::part::{Part, PartHost, ROBOT_CONFIG};
 pub use crate::identities::Role;
-
-/// The zenoh project's router, which a manifest may start beside the stack's three programs.
-pub const ROUTER: &str = "zenohd";
+pub(crate) use panto_agent::one_line;
+use panto_agent::part::{Part, PartHost, ROBOT_CONFIG};
+pub use panto_agent::policy::{Policy, Restart};
+pub use panto_agent::{node_command, part_hash, short, Launch, ROUTER};
 
 /// The programs a manifest may start, by name: the router, then each node's binary.
 pub fn node_names() -> [&'static str; 4] {
@@ -91,99 +90,6 @@ pub struct Host {
     pub policy: BTreeMap<String, Policy>,
 }
 
-/// Whether a host agent starts a node again after it failed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum Restart {
-    /// Stays down, and the status table says how it ended.
-    #[default]
-    Never,
-    /// Started again after an exit other than a clean one (non-zero status, a signal).
-    OnFailure,
-}
-
-impl Restart {
-    pub fn name(self) -> &'static str {
-        match self {
-            Restart::Never => "never",
-            Restart::OnFailure => "on-failure",
-        }
-    }
-}
-
-/// One node's restart policy under a host agent.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Policy {
-    #[serde(default)]
-    pub restart: Restart,
-    /// Failures in a row after which it stays down (a run of at least
-    /// [`Policy::STABLE_S`] seconds starts the count again).
-    #[serde(default = "default_limit")]
-    pub limit: u32,
-    /// Wait before the first restart, in seconds; doubled for each failure in a row, up to
-    /// [`Policy::MAX_BACKOFF_S`].
-    #[serde(default = "default_backoff_s")]
-    pub backoff_s: f64,
-}
-
-impl Policy {
-    /// A node that ran this long before it failed is failing afresh.
-    pub const STABLE_S: f64 = 60.0;
-    /// The back-off never grows beyond this.
-    pub const MAX_BACKOFF_S: f64 = 30.0;
-    /// Nor is it shorter than this: a node that fails at once is not started in a loop.
-    pub const MIN_BACKOFF_S: f64 = 0.5;
-    /// Failures in a row a policy may allow at most.
-    pub const MAX_LIMIT: u32 = 100;
-
-    /// The field at fault and why, when the policy is out of its bounds.
-    pub fn check(&self) -> Result<(), (&'static str, String)> {
-        if !(self.backoff_s.is_finite()
-            && (Policy::MIN_BACKOFF_S..=Policy::MAX_BACKOFF_S).contains(&self.backoff_s))
-        {
-            return Err((
-                "backoff_s",
-                format!(
-                    "{} is not a wait of {} to {} s",
-                    self.backoff_s,
-                    Policy::MIN_BACKOFF_S,
-                    Policy::MAX_BACKOFF_S
-                ),
-            ));
-        }
-        if self.limit > Policy::MAX_LIMIT {
-            return Err((
-                "limit",
-                format!(
-                    "{} is more than {} failures in a row",
-                    self.limit,
-                    Policy::MAX_LIMIT
-                ),
-            ));
-        }
-        Ok(())
-    }
-}
-
-impl Default for Policy {
-    fn default() -> Policy {
-        Policy {
-            restart: Restart::Never,
-            limit: default_limit(),
-            backoff_s: default_backoff_s(),
-        }
-    }
-}
-
-fn default_limit() -> u32 {
-    5
-}
-
-fn default_backoff_s() -> f64 {
-    1.0
-}
-
 fn default_stepping() -> Stepping {
     Stepping::Realtime
 }
@@ -201,13 +107,6 @@ fn default_seed() -> u64 {
 pub struct Loaded {
     pub manifest: Manifest,
     pub dir: PathBuf,
-}
-
-/// One process to start: the node, its program and arguments, run in `dir`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Launch {
-    pub node: String,
-    pub args: Vec<String>,
 }
 
 impl Loaded {
@@ -564,73 +463,8 @@ impl Loaded {
     }
 }
 
-/// The command line of one node (after the program): the robot, the stepping, the robot
-/// configuration, the session flags, then the plant's seed or the controller's case. `up
-/// --manifest --host` and the host agents both build it here.
-pub fn node_command(
-    node: Node,
-    robot: &str,
-    stepping: Stepping,
-    robot_config: Option<&Path>,
-    session: Vec<String>,
-    seed: u64,
-    case: &str,
-) -> Vec<String> {
-    let mut args = vec![
-        "--robot".to_string(),
-        robot.to_string(),
-        "--stepping".into(),
-        stepping.name().into(),
-    ];
-    if let Some(config) = robot_config {
-        args.extend(["--config".into(), path_arg(config)]);
-    }
-    args.extend(session);
-    match node {
-        Node::Plant => args.extend(["--seed".into(), seed.to_string()]),
-        Node::Controller => args.extend(["--case".into(), case.to_string()]),
-        Node::Observer => {}
-    }
-    args
-}
-
-/// The first 12 hex digits of a part's hash, as the agents' folders and tables show it.
-pub fn short(hash: &str) -> &str {
-    hash.get(..12).unwrap_or(hash)
-}
-
-/// SHA-256 (hex) of a part's manifest and files, each length-prefixed so that no two parts
-/// share a digest by moving bytes between fields.
-pub fn part_hash(manifest: &str, files: &[BundleFile]) -> String {
-    let mut hasher = Sha256::new();
-    let mut field = |bytes: &[u8]| {
-        hasher.update((bytes.len() as u64).to_le_bytes());
-        hasher.update(bytes);
-    };
-    field(manifest.as_bytes());
-    for file in files {
-        field(file.path.as_bytes());
-        field(file.text.as_bytes());
-    }
-    hasher
-        .finalize()
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
-
 fn path_arg(path: &Path) -> String {
     path.display().to_string()
-}
-
-/// TOML and zenoh errors span lines (source excerpt, caret); one line is enough here.
-pub(crate) fn one_line(message: &str) -> String {
-    let lines: Vec<&str> = message
-        .lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty() && !l.starts_with('|') && !l.chars().all(|c| c == '^'))
-        .collect();
-    lines.join(": ").replace(": :", ":")
 }
 
 #[cfg(test)]
@@ -824,12 +658,12 @@ listen = ["pigeon/x:1"]
             assert!(!part.manifest.contains(never), "{never}: {}", part.manifest);
         }
 
-        let checked = crate::agent::part::Part::check(&part, "a").unwrap();
+        let checked = panto_agent::part::Part::check(&part, "a").unwrap();
         let state = scratch("part-agent");
         let unpacked = checked.unpack(&state).unwrap();
         let there = state.join(format!("r0-{}", &part.hash[..12]));
         assert_eq!(unpacked.dir, there);
-        let session = crate::agent::part::NodeSession {
+        let session = panto_agent::part::NodeSession {
             connect: vec!["tcp/10.0.0.1:7447".into()],
             ..Default::default()
         };

@@ -1,5 +1,5 @@
 //! `pantograph agent --host NAME`: this host's agent for `pantograph launch` (see
-//! [`panto_supervisor::agent`]). It waits for the router at start, and prints its ready line
+//! [`panto_agent`]). It waits for the router at start, and prints its ready line
 //! once a launch can reach it. It refuses to serve without mutual TLS unless told `--insecure`.
 
 use std::io::Write;
@@ -7,10 +7,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context, Result};
-use panto_supervisor::agent::part::NodeSession;
-use panto_supervisor::agent::{state, Agent, AgentOptions};
+use panto_agent::part::NodeSession;
+use panto_agent::{state, Agent, AgentOptions, Programs};
 use panto_supervisor::identities::agent_identity;
-use panto_supervisor::launcher::Programs;
 
 use super::SessionArgs;
 

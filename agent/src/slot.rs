@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use panto_protocol::{NodeRun, RunState};
 
-use crate::manifest::{Policy, Restart};
+use crate::policy::{Policy, Restart};
 
 /// How a node's process ended.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -1,20 +1,20 @@
-//! `pantograph agent`: one per host, a client of the router, that starts and stops its host's
-//! nodes for `pantograph launch` and keeps them running by their manifest policy.
+//! The agent's request loop: one per host, a client of the router, that starts and stops its
+//! host's nodes for `pantograph launch` and keeps them running by their manifest policy.
 //!
 //! It serves four queryables under `panto/@agent/<host>/` (launch, stop, status, logs; keys
 //! from [`panto_protocol::keys::agent`], under a verbatim chunk that no wildcard matches) from
 //! one thread, which also starts every node (a node's `--exit-with-parent` ties it to that
-//! thread), reaps them and starts again the ones whose policy says so ([`slot::Slot`],
+//! thread), reaps them and starts again the ones whose policy says so ([`crate::slot::Slot`],
 //! sans-I/O).
 //!
-//! A launch carries what it is about ([`part::Part`]: robot, stepping, case, seed, this host's
-//! nodes and policies, the robot configuration); [`part::Part::check`] refuses anything else,
+//! A launch carries what it is about ([`crate::part::Part`]: robot, stepping, case, seed, this host's
+//! nodes and policies, the robot configuration); [`crate::part::Part::check`] refuses anything else,
 //! naming the field, before anything is written. The agent writes the robot configuration
-//! into a fresh folder of that launch under its state folder ([`state`]: 0700, never through
+//! into a fresh folder of that launch under its state folder ([`crate::state`]: 0700, never through
 //! a symlink; the folder of the launch it replaces is removed) and runs the nodes with the
 //! arguments `up --manifest --host` would give them, but with its own host's session
-//! ([`part::NodeSession`]: its router endpoint and its certificates folder). Each node's
-//! output is kept in a ring ([`logs::LogRing`], lines cut before they are buffered) and
+//! ([`crate::part::NodeSession`]: its router endpoint and its certificates folder). Each node's
+//! output is kept in a ring ([`crate::logs::LogRing`], lines cut before they are buffered) and
 //! appended to `<node>.log` in the launch's folder, rotated at a size.
 //!
 //! Launch and stop act only on a query of their own key carrying a well-formed request: a
@@ -23,11 +23,6 @@
 //! agent's certificate may serve its own host's keys only); the agent itself refuses a part
 //! for another host, a part whose hash is not its content's, and a second launch while another
 //! one runs.
-
-pub mod logs;
-pub mod part;
-pub mod slot;
-pub mod state;
 
 use std::collections::BTreeMap;
 use std::io::BufReader;
@@ -45,12 +40,11 @@ use panto_protocol::{
     RequestError, RunState,
 };
 
-use crate::launcher::Programs;
-use crate::manifest::{short, Launch};
-use logs::LogRing;
-use part::{NodeSession, Part};
-use slot::{Exit, Slot};
-use state::RotatingLog;
+use crate::logs::{self, LogRing};
+use crate::part::{NodeSession, Part};
+use crate::slot::{Exit, Slot};
+use crate::state::{self, RotatingLog};
+use crate::{short, Launch, Programs};
 
 /// How long the agent's thread waits for a request before it looks at its nodes again: a
 /// node that dies is seen (and, by its policy, started again) within this.
@@ -66,7 +60,7 @@ pub struct AgentOptions {
     pub host: String,
     pub programs: Programs,
     /// Each launch's files go into a folder of their own under this one (a private folder:
-    /// [`state::private_dir`]).
+    /// [`crate::state::private_dir`]).
     pub state_dir: PathBuf,
     /// The nodes' working folder.
     pub work_dir: PathBuf,
@@ -496,7 +490,7 @@ fn spawn(
 }
 
 /// A thread that moves a node's output into its ring (and file) line by line, each cut at
-/// [`logs::MAX_LINE`] before it is buffered, until the stream closes with the process.
+/// [`crate::logs::MAX_LINE`] before it is buffered, until the stream closes with the process.
 fn follow(
     stream: impl std::io::Read + Send + 'static,
     node: &str,

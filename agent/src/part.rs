@@ -16,7 +16,8 @@ use std::path::{Path, PathBuf};
 use panto_protocol::{AgentLaunch, BundleFile, Node, Stepping};
 use serde::{Deserialize, Serialize};
 
-use crate::manifest::{node_command, part_hash, short, Launch, Policy, ROUTER};
+use crate::policy::Policy;
+use crate::{node_command, one_line, part_hash, short, Launch, ROUTER};
 
 /// The one file a launch carries, and the name its `robot_config` must give.
 pub const ROBOT_CONFIG: &str = "robot.toml";
@@ -73,8 +74,8 @@ const NEVER_CARRIED: [(&str, &str); 5] = [
 /// The part's manifest text as a [`Part`], refusing every field a launch does not carry,
 /// naming it.
 fn parse(text: &str) -> Result<Part, PartError> {
-    let table: toml::Table = toml::from_str(text)
-        .map_err(|e| refuse("manifest", crate::manifest::one_line(&e.to_string())))?;
+    let table: toml::Table =
+        toml::from_str(text).map_err(|e| refuse("manifest", one_line(&e.to_string())))?;
     let top = ["robot", "stepping", "robot_config", "case", "seed", "hosts"];
     for key in table.keys() {
         if !top.contains(&key.as_str()) {
@@ -98,7 +99,7 @@ fn parse(text: &str) -> Result<Part, PartError> {
             }
         }
     }
-    toml::from_str(text).map_err(|e| refuse("manifest", crate::manifest::one_line(&e.to_string())))
+    toml::from_str(text).map_err(|e| refuse("manifest", one_line(&e.to_string())))
 }
 
 impl Part {
@@ -228,7 +229,7 @@ fn check_files(part: &Part, files: &[BundleFile]) -> Result<Option<String>, Part
         ));
     };
     panto_model::Config::from_toml_str(&file.text, ROBOT_CONFIG)
-        .map_err(|e| refuse("robot_config", crate::manifest::one_line(&e.to_string())))?;
+        .map_err(|e| refuse("robot_config", one_line(&e.to_string())))?;
     Ok(Some(file.text.clone()))
 }
 
@@ -283,11 +284,11 @@ impl Checked {
     /// 0700; a symlink in its place is refused), file mode 0600.
     pub fn unpack(self, state_dir: &Path) -> std::io::Result<Unpacked> {
         let dir = self.dir(state_dir);
-        crate::agent::state::private_dir(&dir)?;
+        crate::state::private_dir(&dir)?;
         let config = match &self.config {
             Some(text) => {
                 let path = dir.join(ROBOT_CONFIG);
-                crate::agent::state::write_private(&path, text.as_bytes())?;
+                crate::state::write_private(&path, text.as_bytes())?;
                 Some(path)
             }
             None => None,
