@@ -1,4 +1,4 @@
-//! The feedback-stabilised inverse-kinematics integrator (paper eq. 14–17, SCIENCE.md §6).
+//! The feedback-stabilised inverse-kinematics integrator (paper eq. 14–17, docs/control.md §6).
 //!
 //! q_k = q_{k−1} + J⁻¹(q_{k−1})·[(x_k − x_{k−1}) + k·Ts·e_{k−1}],  e = x − Φ(q),
 //! i.e. q̇ = J⁻¹(ẋ + k·e) with the finite difference of x as feed-forward. The error obeys

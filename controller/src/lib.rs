@@ -1,5 +1,5 @@
 //! The pantograph controller: reference trajectories, the IK integrator, and the paper's control
-//! laws in joint-space and task-space measurement (SCIENCE.md §6–7).
+//! laws in joint-space and task-space measurement (docs/control.md §6–7).
 //!
 //! # Layout
 //! - [`trajectory`]: circles and holds, and their validation before motion;
@@ -59,7 +59,7 @@ pub struct Mode {
     pub dob: bool,
 }
 
-/// The paper's four cases (SCIENCE.md §7), in order.
+/// The paper's four cases (docs/control.md §7), in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Case {
     JointPd,
@@ -164,7 +164,7 @@ struct Measured {
 
 impl Controller {
     /// A controller in `mode`; a DOB mode is refused when the loop fails the stability check
-    /// at the configured rate, gains and estimate delay (SCIENCE.md §5).
+    /// at the configured rate, gains and estimate delay (docs/control.md §5).
     pub fn new(
         nominal: RobotParams,
         sensor: SensorParams,

@@ -1,4 +1,4 @@
-//! Stability check of the DOB loop at the configured rate (SCIENCE.md §5).
+//! Stability check of the DOB loop at the configured rate (docs/control.md §5).
 //!
 //! One axis of the loop as it is implemented, linearised: a mass M driven through a zero-order
 //! hold, position sampled every Ts, the pseudo-derivative for velocity, the critically damped
@@ -249,7 +249,7 @@ mod tests {
         wn
     }
 
-    /// The figures of SCIENCE.md §5 (printed with --nocapture).
+    /// The figures of docs/control.md §5 (printed with --nocapture).
     #[test]
     fn reproduces_science_figures() {
         // 10 kHz: stable up to ωn ≈ 165 rad/s; one sample of delay costs little.

@@ -1,4 +1,4 @@
-//! Rigid-body dynamics of the five-bar in its active joints (SCIENCE.md §3):
+//! Rigid-body dynamics of the five-bar in its active joints (docs/control.md §3):
 //! M(q) q̈ + b(q, q̇) + g(q) = τ − τ_f(q̇).
 //!
 //! Uniform rods (COM at mid-length, I = m l²/12), a point payload at P, rotor inertia on each

@@ -1,4 +1,4 @@
-//! Closed-form kinematics of the five-bar (SCIENCE.md §1).
+//! Closed-form kinematics of the five-bar (docs/control.md §1).
 //!
 //! Active joints A1 = (0, 0) with angle q1 and A4 = (l0, 0) with angle q4, angles from +x, CCW.
 //! Elbows B1 = l1·e(q1), B4 = (l0, 0) + l4·e(q4); the end effector P closes the loop with

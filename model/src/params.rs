@@ -90,7 +90,7 @@ pub struct RobotParams {
     pub plane: Plane,
 }
 
-/// How the simulated truth differs from the nominal robot (SCIENCE.md §2, §3).
+/// How the simulated truth differs from the nominal robot (docs/control.md §2, §3).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Uncertainty {
@@ -161,7 +161,7 @@ impl SensorParams {
     }
 }
 
-/// Controller, observer and IK-integrator settings (SCIENCE.md §5–7).
+/// Controller, observer and IK-integrator settings (docs/control.md §5–7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControlParams {
@@ -210,7 +210,7 @@ pub struct PlantParams {
     pub step_timeout_s: f64,
 }
 
-/// Default circle of the experiments (SCIENCE.md §1: centred at the work point Pc).
+/// Default circle of the experiments (docs/control.md §1: centred at the work point Pc).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrajectoryParams {

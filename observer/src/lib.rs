@@ -1,4 +1,4 @@
-//! Disturbance observers (SCIENCE.md §5; paper eq. 24–25 and 31–32).
+//! Disturbance observers (docs/control.md §5; paper eq. 24–25 and 31–32).
 //!
 //! [`Observer::step`] takes Sensors(k) — which carry the current the amplifier really drove over
 //! the previous period, after saturation — and returns Estimate(k) with both estimates:

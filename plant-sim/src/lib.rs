@@ -546,7 +546,7 @@ mod tests {
 
     #[test]
     fn energy_is_conserved_without_friction_or_torque() {
-        // One second in the horizontal plane (SCIENCE.md §3).
+        // One second in the horizontal plane (docs/control.md §3).
         conserves_energy(Plane::Horizontal, 10_000);
         // In a vertical plane the free robot falls to the workspace boundary within ~0.1 s.
         conserves_energy(Plane::Vertical, 500);

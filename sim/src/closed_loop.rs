@@ -1,5 +1,5 @@
 //! The whole loop in one process: plant, observer and controller stepped in lockstep exactly
-//! as the distributed nodes are (DESIGN.md "Time"): Sensors(k) → Estimate(k) → the controller
+//! as the distributed nodes are (ARCHITECTURE.md, *Data flow of one lockstep period*): Sensors(k) → Estimate(k) → the controller
 //! uses Estimate(k − d) → Command(k) → the plant integrates one period.
 
 use std::collections::VecDeque;

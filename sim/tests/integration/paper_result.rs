@@ -1,4 +1,4 @@
-//! The paper's result, asserted with margins on the in-process closed loop (SCIENCE.md §8).
+//! The paper's result, asserted with margins on the in-process closed loop (docs/control.md §8).
 //!
 //! Every run uses the shipped robot with the paper's gains (deploy/paper-gains.toml): nominal
 //! links of Table I, the truth off by Δl = [+0.1, +0.2, −0.3, +0.2, −0.1] mm, link masses
@@ -99,7 +99,7 @@ fn joint_measurement_errs_by_tens_of_um_and_higher_gains_do_not_help() {
             r.error.rms_um
         );
     }
-    // Two orders of magnitude between joint and task measurement (SCIENCE.md §8).
+    // Two orders of magnitude between joint and task measurement (docs/control.md §8).
     let joint = run(&base, Case::JointDob).error.rms_um;
     let task = run(&base, Case::TaskDob).error.rms_um;
     assert!(

@@ -2,3 +2,4 @@
 //! result on the in-process loop and the Monte Carlo are in sim/tests.)
 
 mod cli;
+mod docs;
