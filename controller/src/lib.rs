@@ -26,6 +26,8 @@ pub mod inbox;
 pub mod node;
 pub mod requests;
 pub mod stability;
+#[cfg(feature = "node")]
+mod start;
 pub mod trajectory;
 
 use nalgebra::{Matrix2, Vector2};
