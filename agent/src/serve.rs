@@ -32,13 +32,13 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use panto_bus::process::{stop_within, terminate, SMALL_RUNTIME};
 use panto_bus::{Bus, BusError, LivelinessToken, Request, Requests};
 use panto_protocol::keys::{self, AgentService};
 use panto_protocol::{
     AgentLaunch, AgentReply, AgentStatus, AgentStop, Header, LogsReply, LogsRequest, Node,
     RequestError, RunState,
 };
+use panto_runtime::process::{stop_within, terminate, SMALL_RUNTIME};
 
 use crate::logs::{self, LogRing};
 use crate::part::{NodeSession, Part};
@@ -93,7 +93,7 @@ pub struct Agent {
     logs: Rings,
     /// Refused requests are logged at most once an interval (a user looking around with a
     /// wildcard reaches every agent).
-    refusals: panto_bus::RateLimit,
+    refusals: panto_runtime::logging::RateLimit,
 }
 
 /// The agent's presence on the bus: its queryables and liveliness token.
@@ -108,7 +108,7 @@ impl Agent {
             options,
             launched: None,
             logs: Arc::default(),
-            refusals: panto_bus::RateLimit::new(),
+            refusals: panto_runtime::logging::RateLimit::new(),
         }
     }
 
@@ -131,7 +131,7 @@ impl Agent {
     /// Serves requests and keeps the nodes by their policies until `stop` is raised, then
     /// stops every node (the controller first).
     pub fn run(&mut self, served: &mut Served, stop: &AtomicBool) {
-        while !panto_bus::node::is_set(stop) {
+        while !panto_runtime::signals::is_set(stop) {
             let now = Instant::now();
             let wait = self
                 .next_wake()

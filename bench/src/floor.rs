@@ -6,12 +6,12 @@ use std::path::PathBuf;
 use std::process::{Command as Process, Stdio};
 use std::time::Duration;
 
-use panto_bus::process::{local_endpoint, ChildGuard, LocalTransport};
-use panto_bus::realtime;
 use panto_bus::BusOptions;
 use panto_model::{Config, CpuSet, RealtimeParams};
 use panto_plant_sim::Plant;
 use panto_protocol::{encode, Command, Header};
+use panto_runtime::process::{local_endpoint, ChildGuard, LocalTransport};
+use panto_runtime::realtime;
 use serde::{Deserialize, Serialize};
 
 use crate::{zenoh_runtime, BenchOptions, Floor};

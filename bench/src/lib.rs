@@ -47,7 +47,7 @@ pub mod table;
 pub use floor::{payload_sizes, run_peer, PeerOptions, PingReport};
 pub use instructions::{instructions, Instructions};
 pub use local::{in_process, timer_floor};
-pub use panto_bus::process::LocalTransport;
+pub use panto_runtime::process::LocalTransport;
 pub use table::table;
 
 /// What to run.
@@ -375,7 +375,7 @@ pub fn run(
     }
     // The other one-host setups of lockstep d = 1, each beside its own floor in every round:
     // Unix sockets, and both transports with the nodes placed on CPUs.
-    let placed = placement(&panto_bus::realtime::allowed_cpus());
+    let placed = placement(&panto_runtime::realtime::allowed_cpus());
     let mut wanted = vec![(LocalTransport::Unix, None)];
     if let Some(p) = placed {
         wanted.extend([
@@ -587,9 +587,10 @@ fn machine(options: &BenchOptions) -> Machine {
     }
 }
 
-/// The ZENOH_RUNTIME the nodes get: the user's, else [`panto_bus::process::SMALL_RUNTIME`].
+/// The ZENOH_RUNTIME the nodes get: the user's, else [`panto_runtime::process::SMALL_RUNTIME`].
 pub fn zenoh_runtime() -> String {
-    std::env::var("ZENOH_RUNTIME").unwrap_or_else(|_| panto_bus::process::SMALL_RUNTIME.to_string())
+    std::env::var("ZENOH_RUNTIME")
+        .unwrap_or_else(|_| panto_runtime::process::SMALL_RUNTIME.to_string())
 }
 
 /// Round by round, `a` over `b` (rates of the same rounds).

@@ -12,9 +12,11 @@
 //!   inside a zenoh callback), replying postcard or, with `format=json`, JSON; [`Bus::get`]
 //!   for clients;
 //! - [`liveliness`]: tokens, queries and watches;
-//! - [`realtime`]: SCHED_FIFO, CPU affinity and locked memory for a node, each applied when
-//!   permitted and reported otherwise;
-//! - [`inject::Faults`]: sample loss and reordering on receive, for fault tests.
+//! - [`inject`]: sample loss and reordering on receive, for fault tests;
+//! - [`node`]: a node program's session from its flags, and its state shared with the receive
+//!   callbacks.
+//!
+//! The flags, signals, logging, meters and epochs are the node runtime's (`panto_runtime`).
 //!
 //! Everything here is synchronous (`zenoh::Wait`): each node is one loop that owns its state.
 
@@ -22,13 +24,9 @@ pub mod inject;
 pub mod liveliness;
 pub mod node;
 pub mod pingpong;
-pub mod process;
 pub mod pubsub;
 pub mod query;
-pub mod realtime;
 pub mod session;
-
-use std::time::{Duration, Instant};
 
 pub use liveliness::{LivelinessToken, LivelinessWatch};
 pub use pubsub::{
@@ -66,45 +64,6 @@ fn without_source_location(reason: &str) -> String {
     }
 }
 
-/// At most one warning per interval, with the count of what was suppressed.
-#[derive(Debug)]
-pub struct RateLimit {
-    last: Option<Instant>,
-    suppressed: u64,
-}
-
-impl RateLimit {
-    const INTERVAL: Duration = Duration::from_secs(5);
-
-    pub fn new() -> Self {
-        RateLimit {
-            last: None,
-            suppressed: 0,
-        }
-    }
-
-    /// Returns Some(suppressed count) when a warning may be logged now.
-    pub fn allow(&mut self) -> Option<u64> {
-        let now = Instant::now();
-        if self
-            .last
-            .is_none_or(|t| now.duration_since(t) >= Self::INTERVAL)
-        {
-            self.last = Some(now);
-            Some(std::mem::take(&mut self.suppressed))
-        } else {
-            self.suppressed += 1;
-            None
-        }
-    }
-}
-
-impl Default for RateLimit {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -118,15 +77,5 @@ mod tests {
             "Unable to connect to any of [tcp/127.0.0.1:1]!"
         );
         assert_eq!(without_source_location("look at me"), "look at me");
-    }
-
-    #[test]
-    fn rate_limit_allows_one_per_interval() {
-        let mut r = RateLimit::new();
-        assert_eq!(r.allow(), Some(0));
-        assert_eq!(r.allow(), None);
-        assert_eq!(r.allow(), None);
-        r.last = Some(Instant::now() - RateLimit::INTERVAL);
-        assert_eq!(r.allow(), Some(2));
     }
 }

@@ -40,7 +40,7 @@ impl Bus {
     /// has. A liveliness query asked after that is answered with every token the router
     /// knows, at once (the router replies and closes it).
     pub fn wait_router(&self, within: Duration) -> bool {
-        crate::process::wait_until(within, || {
+        panto_runtime::process::wait_until(within, || {
             self.session.info().routers_zid().wait().next().map(|_| ())
         })
         .is_some()

@@ -17,8 +17,9 @@ use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 
-use crate::node::{is_set, LatencyHistogram};
 use crate::{Bus, BusError, StreamQos};
+use panto_runtime::meters::LatencyHistogram;
+use panto_runtime::signals::is_set;
 
 const STOP: u64 = u64::MAX;
 const POLL: Duration = Duration::from_millis(50);

@@ -11,7 +11,9 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::Wait;
 
-use crate::{inject, zenoh_err, Bus, BusError, RateLimit};
+use panto_runtime::logging::RateLimit;
+
+use crate::{inject, zenoh_err, Bus, BusError};
 
 /// Quality of service of one stream.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

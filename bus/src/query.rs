@@ -12,7 +12,9 @@ use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::Query;
 use zenoh::Wait;
 
-use crate::{zenoh_err, Bus, BusError, RateLimit};
+use panto_runtime::logging::RateLimit;
+
+use crate::{zenoh_err, Bus, BusError};
 
 impl Bus {
     /// Queryables of `keys` whose requests queue, in arrival order, on one channel that

@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use crate::{Case, Mode};
 use anyhow::Result;
 use clap::Parser;
-use panto_bus::node::NodeArgs;
 use panto_model::Config;
+use panto_runtime::args::NodeArgs;
 
 /// IK integrator and control laws of one pantograph (the paper's four cases).
 #[derive(Debug, Clone, Parser)]

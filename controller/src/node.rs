@@ -23,16 +23,18 @@
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use panto_bus::node::{injected_counters, is_set, LatencyHistogram, RateMeter, Shared, Stepping};
-use panto_bus::{
-    Bus, BusError, Publisher, RateLimit, Request, Requests, StreamCounters, StreamQos,
-};
+use panto_bus::node::Shared;
+use panto_bus::{Bus, BusError, Publisher, Request, Requests, StreamCounters, StreamQos};
 use panto_model::Config;
+use panto_protocol::Stepping;
 use panto_protocol::{
     keys, Ack, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerCounters,
     ControllerEvent, ControllerStatus, Estimate, Header, MotionState, Node, NodeCounters,
     NodeStats, RequestError, ResetRequest, Sensors, TrajectoryCommand, TrajectoryRequest,
 };
+use panto_runtime::logging::RateLimit;
+use panto_runtime::meters::{injected_counters, LatencyHistogram, RateMeter};
+use panto_runtime::signals::is_set;
 
 use crate::inbox::{Admit, Inbox, Notice, Selection, ESTIMATE_WAIT};
 use crate::requests::{apply_config, apply_trajectory, fresh_change};
@@ -527,7 +529,7 @@ impl ControllerNode {
             latency_p99_us: p99,
             latency_max_us: max,
             bad_requests,
-            realtime: panto_bus::realtime::applied(),
+            realtime: panto_runtime::realtime::applied(),
             injected: injected_counters(&[
                 self.sensors.as_ref().and_then(StreamCounters::injected),
                 self.estimates.as_ref().and_then(StreamCounters::injected),
@@ -552,11 +554,11 @@ impl ControllerNode {
     }
 }
 
-/// The `[realtime]` options of this node, once per process (see [`panto_bus::realtime`]):
+/// The `[realtime]` options of this node, once per process (see [`panto_runtime::realtime`]):
 /// called from the loop's thread before the session opens, they hold for zenoh's threads too.
 pub fn apply_realtime(config: &Config) -> panto_protocol::RealtimeApplied {
     let rt = &config.realtime;
-    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
+    panto_runtime::realtime::apply(&panto_runtime::realtime::RealtimeRequest::new(
         rt.fifo_priority,
         rt.lock_memory,
         rt.controller_cpus.cpus(),

@@ -7,9 +7,9 @@
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use panto_bus::node::is_set;
 use panto_bus::{Bus, BusError};
 use panto_protocol::{keys, Ack, ControllerStatus};
+use panto_runtime::signals::is_set;
 
 use crate::inbox::{peers, Peers, STALE_PEER_GRACE};
 use crate::node::NodeError;

@@ -5,8 +5,8 @@
 use std::process::ExitCode;
 
 use clap::Parser;
-use panto_bus::node::NodeArgs;
 use panto_model::Config;
+use panto_runtime::args::NodeArgs;
 
 /// Joint-space and task-space disturbance observer of one pantograph.
 #[derive(Debug, Clone, Parser)]

@@ -8,13 +8,16 @@
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use panto_bus::node::{injected_counters, is_set, RateMeter, Shared, Stepping};
+use panto_bus::node::Shared;
 use panto_bus::{Bus, BusError, Publisher, Request, Requests, StreamCounters, StreamQos};
 use panto_model::Config;
+use panto_protocol::Stepping;
 use panto_protocol::{
     keys, Ack, Estimate, Header, Node, NodeCounters, NodeStats, ObserverCounters, ResetRequest,
     Sensors,
 };
+use panto_runtime::meters::{injected_counters, RateMeter};
+use panto_runtime::signals::is_set;
 
 use crate::intake::{Intake, ObserverIntake};
 
@@ -133,7 +136,7 @@ impl ObserverNode {
             latency_p99_us: 0.0,
             latency_max_us: 0.0,
             bad_requests,
-            realtime: panto_bus::realtime::applied(),
+            realtime: panto_runtime::realtime::applied(),
             injected: injected_counters(&[self
                 .sensors
                 .as_ref()
@@ -149,12 +152,12 @@ impl ObserverNode {
     }
 }
 
-/// The `[realtime]` options of this node, once per process (see [`panto_bus::realtime`]):
+/// The `[realtime]` options of this node, once per process (see [`panto_runtime::realtime`]):
 /// called from the loop's thread before the session opens, they hold for zenoh's threads too.
 pub fn apply_realtime(config: &Config) -> panto_protocol::RealtimeApplied {
     let rt = &config.realtime;
-    panto_bus::realtime::apply(
-        &panto_bus::realtime::RealtimeRequest::new(
+    panto_runtime::realtime::apply(
+        &panto_runtime::realtime::RealtimeRequest::new(
             rt.fifo_priority,
             rt.lock_memory,
             rt.observer_cpus.cpus(),

@@ -6,9 +6,9 @@ use std::process::ExitCode;
 
 use crate::node::{run, PlantNodeOptions};
 use clap::Parser;
-use panto_bus::node::NodeArgs;
 use panto_model::units::parse_point_m;
 use panto_model::Config;
+use panto_runtime::args::NodeArgs;
 
 /// Simulated five-bar pantograph with encoder and PSD emulation.
 #[derive(Debug, Clone, Parser)]

@@ -2,6 +2,6 @@
 //! configuration, open the session, run the node until SIGINT/SIGTERM.
 
 fn main() -> std::process::ExitCode {
-    panto_bus::node::init_tracing();
+    panto_runtime::logging::init_tracing();
     panto_plant_sim::cli::main(clap::Parser::parse())
 }

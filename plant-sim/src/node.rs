@@ -18,18 +18,19 @@
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use panto_bus::node::{
-    fresh_epoch, injected_counters, is_set, LatencyHistogram, RateMeter, Stepping,
-};
 use panto_bus::{
-    Answer, Bus, BusError, LivelinessWatch, Publisher, Queryable, RateLimit, StreamQos, Subscriber,
-    Waited,
+    Answer, Bus, BusError, LivelinessWatch, Publisher, Queryable, StreamQos, Subscriber, Waited,
 };
 use panto_model::Config;
+use panto_protocol::Stepping;
 use panto_protocol::{
     keys, sensor_flags, Ack, BrakeReason, Command, ControllerStatus, Header, Node, NodeCounters,
     NodeStats, PlantCounters, RequestError, ResetRequest, Sensors, Truth,
 };
+use panto_runtime::epoch::fresh_epoch;
+use panto_runtime::logging::RateLimit;
+use panto_runtime::meters::{injected_counters, LatencyHistogram, RateMeter};
+use panto_runtime::signals::is_set;
 
 use crate::safety::{asks_for_zero_current, Action, Conflict, Deadlines, Safety, Silence};
 use crate::{Plant, PlantError};
@@ -410,7 +411,7 @@ impl PlantNode<'_> {
             latency_p99_us: p99,
             latency_max_us: max,
             bad_requests: self.reset_q.bad_requests(),
-            realtime: panto_bus::realtime::applied(),
+            realtime: panto_runtime::realtime::applied(),
             injected: injected_counters(&[self.commands.injected()]),
             counters: NodeCounters::Plant(PlantCounters {
                 saturated_steps: s.saturated_steps,
@@ -433,11 +434,11 @@ pub fn wall_clock_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// The `[realtime]` options of this node, once per process (see [`panto_bus::realtime`]):
+/// The `[realtime]` options of this node, once per process (see [`panto_runtime::realtime`]):
 /// called from the loop's thread before the session opens, they hold for zenoh's threads too.
 pub fn apply_realtime(config: &Config) -> panto_protocol::RealtimeApplied {
     let rt = &config.realtime;
-    panto_bus::realtime::apply(&panto_bus::realtime::RealtimeRequest::new(
+    panto_runtime::realtime::apply(&panto_runtime::realtime::RealtimeRequest::new(
         rt.fifo_priority,
         rt.lock_memory,
         rt.plant_cpus.cpus(),

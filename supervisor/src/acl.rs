@@ -158,7 +158,7 @@ fn liveliness_of(robot: &str) -> String {
 
 fn node_grant(robot: &str, node: Node) -> Grant {
     let k = node_keys(robot, node);
-    let mut g = Grant::new(panto_bus::node::node_identity(robot, node.binary()));
+    let mut g = Grant::new(panto_runtime::args::node_identity(robot, node.binary()));
     g.allow("publish", INGRESS, &["put"], k.publishes.clone());
     // Who subscribes to what it publishes (a recorder on panto/<r>/**): metadata only, so
     // that its publisher knows it is listened to.

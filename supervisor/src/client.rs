@@ -340,7 +340,7 @@ impl Client {
     pub fn wait_alive(&self, nodes: &[Node], timeout: Duration) -> Result<(), ClientError> {
         let mut missing: Vec<&str> = Vec::new();
         let mut failed = None;
-        let done = panto_bus::process::wait_until(timeout, || match self.alive() {
+        let done = panto_runtime::process::wait_until(timeout, || match self.alive() {
             Ok(alive) => {
                 missing = nodes
                     .iter()

@@ -66,18 +66,6 @@ pub fn collect(
     Ok(missing)
 }
 
-/// A run number no earlier reset of this process used (wrapping), starting at a value drawn
-/// from the clock so that two supervisors in a row do not reuse each other's.
-fn next_epoch() -> u32 {
-    use std::sync::atomic::{AtomicU32, Ordering};
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let seed = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(1, |d| d.subsec_nanos() | 1);
-    let _ = NEXT.compare_exchange(0, seed, Ordering::Relaxed, Ordering::Relaxed);
-    NEXT.fetch_add(1, Ordering::Relaxed)
-}
-
 /// Resets the three nodes into a new run (controller first, so that the plant waits at step
 /// 0; then the observer; then the plant, at the circle's start with `seed`) and commands the
 /// circle. Returns the run's epoch and, with `subscribe_truth`, a Truth subscription opened
@@ -91,7 +79,7 @@ pub fn start_circle(
 ) -> Result<(u32, Option<Subscriber<Truth>>), String> {
     let mode = case.mode();
     let err = |e: crate::client::ClientError| e.to_string();
-    let epoch = next_epoch();
+    let epoch = panto_runtime::epoch::next_epoch();
     let reset = ResetRequest {
         header: Header::new(0, 0).in_epoch(epoch),
         seed,
@@ -196,7 +184,7 @@ pub fn follow_circle(
         .find(|c| c.mode() == mode)
         .unwrap_or(Case::TaskDob);
     // The circle starts at the controller's next step: read it back.
-    let start_seq = panto_bus::process::wait_until(Duration::from_secs(5), || {
+    let start_seq = panto_runtime::process::wait_until(Duration::from_secs(5), || {
         client.controller_status().ok().and_then(|s| s.start_seq)
     })
     .ok_or("the controller did not start the circle within 5 s (is the plant running?)")?;

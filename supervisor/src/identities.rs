@@ -59,7 +59,9 @@ impl Identity {
         match self {
             Identity::Router => "router".into(),
             Identity::Agent { host } => agent_identity(host),
-            Identity::Node { robot, node } => panto_bus::node::node_identity(robot, node.binary()),
+            Identity::Node { robot, node } => {
+                panto_runtime::args::node_identity(robot, node.binary())
+            }
             Identity::Client(role) => role.name().into(),
         }
     }

@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-pub use panto_bus::process::{free_endpoint, local_endpoint, LocalTransport, SMALL_RUNTIME};
-use panto_bus::process::{stop_within, terminate};
 use panto_protocol::{Node, Stepping};
+pub use panto_runtime::process::{free_endpoint, local_endpoint, LocalTransport, SMALL_RUNTIME};
+use panto_runtime::process::{stop_within, terminate};
 
 use crate::manifest::Loaded;
 pub use panto_agent::Programs;

@@ -83,7 +83,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    panto_bus::node::init_tracing();
+    panto_runtime::logging::init_tracing();
     let result = match Cli::parse().command {
         Command::Node(program) => return cli::node::run(program),
         Command::Demo(args) => cli::demo::run(args),

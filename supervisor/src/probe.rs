@@ -17,10 +17,10 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use panto_bus::node::LatencyHistogram;
 use panto_bus::pingpong::{ping, pong, PingOptions};
-use panto_bus::process::free_endpoint;
 use panto_bus::{Bus, BusOptions};
+use panto_runtime::meters::LatencyHistogram;
+use panto_runtime::process::free_endpoint;
 
 /// What one probe measured.
 #[derive(Debug, Clone)]

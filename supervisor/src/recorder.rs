@@ -12,8 +12,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use panto_bus::{Bus, BusError, RateLimit, RawSample, RawSubscriber};
+use panto_bus::{Bus, BusError, RawSample, RawSubscriber};
 use panto_protocol::keys;
+use panto_runtime::logging::RateLimit;
 
 use panto_recording::recording::{RecordSummary, RecordingError, RecordingWriter};
 

@@ -84,7 +84,7 @@ pub fn pantograph(args: &[&str], timeout: Duration) -> Output {
 /// Waits (bounded) for a child with piped output to exit; kills it and panics after
 /// `timeout`, with what it printed on stderr.
 pub fn wait_output(mut child: Child, timeout: Duration) -> Output {
-    let exited = panto_bus::process::wait_until(timeout, || child.try_wait().ok().flatten());
+    let exited = panto_runtime::process::wait_until(timeout, || child.try_wait().ok().flatten());
     if exited.is_none() {
         let _ = child.kill();
         let out = child.wait_with_output().unwrap_or_else(|e| panic!("{e}"));
@@ -100,7 +100,7 @@ pub fn wait_output(mut child: Child, timeout: Duration) -> Output {
 /// Waits until `done` holds, checking every 20 ms, and panics naming `what` after `within`:
 /// the one bounded wait of the suite (no fixed sleeps).
 pub fn wait_for(what: &str, within: Duration, mut done: impl FnMut() -> bool) {
-    let met = panto_bus::process::wait_until(within, || done().then_some(()));
+    let met = panto_runtime::process::wait_until(within, || done().then_some(()));
     assert!(met.is_some(), "{what}: not within {within:?}");
 }
 
@@ -114,7 +114,7 @@ pub fn observation_window(window: Duration) {
 /// A child process that is stopped and reaped when dropped (a failing test leaves nothing):
 /// SIGTERM first so that a `pantograph up` stops its nodes, SIGKILL after 5 s. The bench and
 /// the launcher use the same guard.
-pub use panto_bus::process::ChildGuard as Reaped;
+pub use panto_runtime::process::ChildGuard as Reaped;
 
 /// True while a process with this pid exists (and is not a zombie).
 pub fn process_exists(pid: u32) -> bool {
@@ -210,7 +210,7 @@ pub fn start_up(config: &Path) -> (Reaped, String, Vec<u32>) {
 
 /// [`start_up`] with more flags of `up`; returns once it printed its `connect with:` line.
 pub fn start_up_with(config: &Path, extra: &[&str]) -> (Reaped, String, Vec<u32>) {
-    let endpoint = panto_bus::process::free_endpoint().unwrap_or_else(|e| panic!("{e}"));
+    let endpoint = panto_runtime::process::free_endpoint().unwrap_or_else(|e| panic!("{e}"));
     let (up, lines) = spawn_lines(
         Command::new(binary("pantograph"))
             .args(["up", "--listen", &endpoint, "--config"])

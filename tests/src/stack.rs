@@ -176,7 +176,7 @@ impl Stack {
     /// yet, e.g. one starting, is waited for too).
     pub fn wait_plant(&self, what: &str, within: Duration, done: impl Fn(&NodeStats) -> bool) {
         let mut last = None;
-        let met = panto_bus::process::wait_until(within, || {
+        let met = panto_runtime::process::wait_until(within, || {
             let s = self.client.stats(Node::Plant);
             let met = s.as_ref().is_ok_and(&done);
             last = Some(s);

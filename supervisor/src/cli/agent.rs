@@ -61,7 +61,7 @@ pub fn run(args: Args) -> Result<()> {
         ),
         None => {}
     }
-    let stop = panto_bus::node::shutdown_flag().context("waiting on signals")?;
+    let stop = panto_runtime::signals::shutdown_flag().context("waiting on signals")?;
     let grace = Duration::try_from_secs_f64(args.grace_s)
         .map_err(|_| anyhow!("--grace-s: {} is not a duration", args.grace_s))?;
     let state_dir = match &args.state_dir {

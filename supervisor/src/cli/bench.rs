@@ -6,8 +6,8 @@ use std::time::Duration;
 
 use anyhow::{anyhow, Context, Result};
 use panto_bench as bench;
-use panto_bus::node::shutdown_flag;
 use panto_model::units::parse_time_s;
+use panto_runtime::signals::shutdown_flag;
 use panto_supervisor::bench_stack::Launcher;
 use panto_supervisor::launcher::Programs;
 

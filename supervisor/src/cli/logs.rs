@@ -29,7 +29,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     panto_protocol::keys::validate_host_name(&args.host).context("--host")?;
-    let stop = panto_bus::node::shutdown_flag().context("waiting on signals")?;
+    let stop = panto_runtime::signals::shutdown_flag().context("waiting on signals")?;
     let bus = panto_bus::Bus::open(&args.session.options()?).context("opening the session")?;
     let agents = Agents {
         bus: Arc::new(bus),
@@ -52,11 +52,11 @@ pub fn run(args: Args) -> Result<()> {
         if !reply.lines.is_empty() {
             continue;
         }
-        if !args.follow || panto_bus::node::is_set(&stop) {
+        if !args.follow || panto_runtime::signals::is_set(&stop) {
             return Ok(());
         }
         std::thread::sleep(FOLLOW_EVERY);
-        if panto_bus::node::is_set(&stop) {
+        if panto_runtime::signals::is_set(&stop) {
             return Ok(());
         }
     }

@@ -6,12 +6,12 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context, Result};
-use panto_bus::process::LocalTransport;
 use panto_bus::BusOptions;
 use panto_controller::Case;
 use panto_model::units::parse_frequency_hz;
 use panto_model::Config;
 use panto_protocol::{Node, Stepping};
+use panto_runtime::process::LocalTransport;
 use panto_sim::experiment::CircleSpec;
 use panto_supervisor::client::Client;
 use panto_supervisor::launcher::{LaunchOptions, NodeSet, Programs};

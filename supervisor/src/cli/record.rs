@@ -4,9 +4,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use panto_bus::process::wait_until;
 use panto_model::units::parse_time_s;
 use panto_protocol::{keys, Node};
+use panto_runtime::process::wait_until;
 use panto_supervisor::recorder::Recorder;
 use panto_supervisor::supervise::Supervisor;
 

@@ -38,10 +38,11 @@ use foxglove::websocket::{
 use foxglove::{
     Channel, ChannelBuilder, Context, RawChannel, Schema, WebSocketServer, WebSocketServerHandle,
 };
-use panto_bus::{BusError, RateLimit, RawSample, RawSubscriber};
+use panto_bus::{BusError, RawSample, RawSubscriber};
 use panto_model::Links;
 use panto_protocol::{keys, ConfigRequest};
 use panto_recording::recording::Stream;
+use panto_runtime::logging::RateLimit;
 
 use self::core::{derived_channels, schema_of, Frame, Linkage, Rate, ViewCore, ViewStats};
 use crate::client::Client;

@@ -225,7 +225,7 @@ fn on_a_plain_network_a_look_around_resets_nothing_and_stops_nothing() {
         return;
     };
     let dir = scratch("plain");
-    let ep = panto_bus::process::free_endpoint().unwrap();
+    let ep = panto_runtime::process::free_endpoint().unwrap();
     let config = deploy_dir().join("zenoh/insecure-router.json5");
     let _router = secure::router(
         &zenohd,

@@ -147,7 +147,7 @@ fn quick_bench_reports_every_part_in_the_documented_shape() {
         .map(|h| (h["transport"].as_str().unwrap(), h["placement"].is_string()))
         .collect();
     let mut expected = vec![("tcp", false), ("unix", false)];
-    if panto_bus::realtime::allowed_cpus().len() >= 2 {
+    if panto_runtime::realtime::allowed_cpus().len() >= 2 {
         expected.extend([("tcp", true), ("unix", true)]);
     }
     assert_eq!(setups, expected);

@@ -234,7 +234,7 @@ fn controller_stopped_or_killed_in_lockstep_the_plant_brakes_to_rest_after_its_s
     let out = stack.cli(&["stop"]).output().unwrap();
     assert!(out.status.success(), "{out:?}");
     let stopped = Instant::now();
-    let rest = panto_bus::process::wait_until(Duration::from_secs(20), || {
+    let rest = panto_runtime::process::wait_until(Duration::from_secs(20), || {
         is_at_rest(&newest(&mut truth)).then_some(stopped.elapsed())
     });
     let rest = rest.expect("at rest after the stop");
