@@ -8,8 +8,8 @@
 //! - [`schema`]: the JSON Schemas in the subset Foxglove and Lichtblick read, and the JSON
 //!   they describe;
 //! - [`plot`]: figures of a run (path, error, torques, disturbance estimate);
-//! - [`derived`]: what the raw streams lack and a viewer wants (the reference, the error
-//!   against it, the linkage), thinned to a viewer's rate: for the live view and recordings;
+//! - [`derived`]: what a recording adds to the streams: the controller's reference at each
+//!   truth sample and the error against it (the live view sends the same channels);
 //! - [`delay_figure`]: the delay study's figure;
 //! - [`output`]: the recordings and figures `experiment` and `demo` write.
 

@@ -11,7 +11,7 @@ use panto_model::Config;
 use panto_protocol::{ControllerChange, ControllerEvent, Header, TrajectoryCommand};
 
 use crate::plot::{draw, trace_of_run, Trace, TraceBuilder};
-use crate::recording::{Recording, RecordingWriter, Stream};
+use crate::recording::{Recording, RecordingWriter, Stream, TruthChannel};
 use panto_sim::experiment::{circle, run_case_with, CaseResult, CircleSpec};
 
 /// Pixels of a one-case figure, and of the two-column comparison.
@@ -38,16 +38,22 @@ pub fn stem(spec: &CircleSpec, case: Case) -> String {
     format!("{}-{}", spec.name, case.name())
 }
 
-/// One case in-process, recorded to `<dir>/<stem>.mcap`, with its trace.
+/// One case in-process, recorded to `<dir>/<stem>.mcap` with the channels `truth_channels`
+/// draw, and its trace.
 pub fn record_case(
     config: &Config,
     case: Case,
     spec: &CircleSpec,
     seed: u64,
     dir: &Path,
+    truth_channels: &[fn() -> Box<dyn TruthChannel>],
 ) -> Result<(CaseResult, Trace, PathBuf)> {
     let path = dir.join(format!("{}.mcap", stem(spec, case)));
-    let mut writer = RecordingWriter::create(&path)?;
+    let mut writer = truth_channels
+        .iter()
+        .fold(RecordingWriter::create(&path)?, |w, make| {
+            w.with_truth_channel(*make)
+        });
     let circle = circle(config, spec.radius_m);
     let mode = case.mode();
     let label = format!("{} circle", spec.name);

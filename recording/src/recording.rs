@@ -18,7 +18,7 @@ use panto_protocol::{
 };
 use serde::Serialize;
 
-use crate::derived::{derived_channels, Frame, ViewCore};
+use crate::derived::{derived_channels, Tracker};
 
 /// Prefix of the channels that keep the original postcard bytes.
 pub const RAW_PREFIX: &str = "postcard/";
@@ -93,28 +93,105 @@ impl Stream {
     /// Decodes postcard bytes of this stream: the header and the JSON form (the one its
     /// [`Stream::json_schema`] describes: Nones left out, a unit trajectory as an object).
     pub fn to_json(self, bytes: &[u8]) -> Result<(Header, Vec<u8>), DecodeError> {
-        fn json<M: Message>(bytes: &[u8]) -> Result<(Header, Vec<u8>), DecodeError> {
-            let m = decode::<M>(bytes)?;
-            Ok((*m.header(), encode_json(&m)))
-        }
-        /// Through a JSON value, for the types with Options or unit variants.
-        fn viewer<M: Message>(
-            bytes: &[u8],
-            paths: &[&[&str]],
-        ) -> Result<(Header, Vec<u8>), DecodeError> {
-            let m = decode::<M>(bytes)?;
-            let mut value =
-                serde_json::to_value(&m).map_err(|e| DecodeError::Malformed(e.to_string()))?;
-            Ok((*m.header(), crate::schema::viewer_json(&mut value, paths)))
-        }
+        let message = self.decode(bytes)?;
+        Ok((*message.header(), message.to_json()?))
+    }
+
+    /// Decodes postcard bytes of this stream.
+    pub fn decode(self, bytes: &[u8]) -> Result<Decoded, DecodeError> {
+        Ok(match self {
+            Stream::Sensors => Decoded::Sensors(decode(bytes)?),
+            Stream::Truth => Decoded::Truth(decode(bytes)?),
+            Stream::Command => Decoded::Command(decode(bytes)?),
+            Stream::Estimate => Decoded::Estimate(decode(bytes)?),
+            Stream::Event => Decoded::Event(decode(bytes)?),
+        })
+    }
+}
+
+/// A sample of one of the recorded streams, decoded.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decoded {
+    Sensors(Sensors),
+    Truth(Truth),
+    Command(Command),
+    Estimate(Estimate),
+    Event(ControllerEvent),
+}
+
+impl Decoded {
+    pub fn header(&self) -> &Header {
         match self {
-            Stream::Sensors => json::<Sensors>(bytes),
-            Stream::Truth => json::<Truth>(bytes),
-            Stream::Command => viewer::<Command>(bytes, &[]),
-            Stream::Estimate => json::<Estimate>(bytes),
-            Stream::Event => viewer::<ControllerEvent>(bytes, &[&["change", "trajectory"]]),
+            Decoded::Sensors(m) => &m.header,
+            Decoded::Truth(m) => &m.header,
+            Decoded::Command(m) => &m.header,
+            Decoded::Estimate(m) => &m.header,
+            Decoded::Event(m) => &m.header,
         }
     }
+
+    /// The JSON form its stream's [`Stream::json_schema`] describes (Nones left out, a unit
+    /// trajectory as an object).
+    pub fn to_json(&self) -> Result<Vec<u8>, DecodeError> {
+        /// Through a JSON value, for the types with Options or unit variants.
+        fn viewer<M: Message>(m: &M, paths: &[&[&str]]) -> Result<Vec<u8>, DecodeError> {
+            let mut value =
+                serde_json::to_value(m).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+            Ok(crate::schema::viewer_json(&mut value, paths))
+        }
+        match self {
+            Decoded::Sensors(m) => Ok(encode_json(m)),
+            Decoded::Truth(m) => Ok(encode_json(m)),
+            Decoded::Command(m) => viewer(m, &[]),
+            Decoded::Estimate(m) => Ok(encode_json(m)),
+            Decoded::Event(m) => viewer(m, &[&["change", "trajectory"]]),
+        }
+    }
+}
+
+/// The schema of a [`TruthChannel`]: as MCAP names it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelSchema {
+    pub name: String,
+    /// e.g. `protobuf` or `jsonschema`.
+    pub encoding: String,
+    pub data: Vec<u8>,
+    /// e.g. `protobuf` or `json`.
+    pub message_encoding: String,
+}
+
+/// A channel drawn from the truth by code this crate does not hold (the live view's linkage
+/// scene), on `panto/<robot>/view/<name>`, so that a recording opens in a viewer as the live
+/// run did. One per recorded robot, fed in the order the samples are filed.
+pub trait TruthChannel: Send {
+    /// Its name under `panto/<robot>/view/`.
+    fn name(&self) -> &'static str;
+    fn schema(&self) -> ChannelSchema;
+    /// A controller event, filed before the truth samples it applies to.
+    fn event(&mut self, event: &ControllerEvent);
+    /// The message of a truth sample in order (`reference_m`: the controller's reference at
+    /// its step, if it follows one); None: nothing for this sample.
+    fn truth(&mut self, truth: &Truth, reference_m: Option<[f64; 2]>) -> Option<Vec<u8>>;
+}
+
+/// The schema of the derived JSON channel `name` (`error`, `reference`).
+fn derived_schema(name: &str) -> ChannelSchema {
+    let (schema_name, data) = derived_channels()
+        .into_iter()
+        .find(|(channel, _, _)| *channel == name)
+        .map_or((String::new(), Vec::new()), |(_, n, d)| (n.to_string(), d));
+    ChannelSchema {
+        name: schema_name,
+        encoding: "jsonschema".into(),
+        data,
+        message_encoding: "json".into(),
+    }
+}
+
+/// What is derived of one robot's samples.
+struct Derived {
+    tracker: Tracker,
+    channels: Vec<Box<dyn TruthChannel>>,
 }
 
 /// What went wrong writing or reading a recording.
@@ -180,12 +257,14 @@ pub struct RecordingWriter<W: Write + Seek> {
     schemas: BTreeMap<Stream, u16>,
     channels: BTreeMap<String, Channels>,
     summary: RecordSummary,
-    /// Per robot, the derived channels (the live view's error and reference), so that a
-    /// viewer's layout opens a recording too.
-    derived: BTreeMap<String, ViewCore>,
+    /// Per robot, the derived channels (the live view's error and reference, and the
+    /// channels of [`Self::with_truth_channel`]), so that a viewer's layout opens a recording
+    /// too.
+    derived: BTreeMap<String, Derived>,
+    /// Makes a robot's [`TruthChannel`]s.
+    truth_channels: Vec<fn() -> Box<dyn TruthChannel>>,
     /// Their channel ids, by topic.
     derived_channels: BTreeMap<String, u16>,
-    frames: Vec<Frame>,
 }
 
 impl RecordingWriter<std::io::BufWriter<std::fs::File>> {
@@ -218,73 +297,113 @@ impl<W: Write + Seek> RecordingWriter<W> {
             channels: BTreeMap::new(),
             summary: RecordSummary::default(),
             derived: BTreeMap::new(),
+            truth_channels: Vec::new(),
             derived_channels: BTreeMap::new(),
-            frames: Vec::new(),
         })
     }
 
-    /// The channel of a derived topic (`panto/<robot>/view/<name>`), added on its first frame.
-    fn derived_channel(&mut self, topic: &str) -> Result<Option<u16>, RecordingError> {
+    /// Adds a channel drawn from each robot's truth by `make`'s [`TruthChannel`].
+    pub fn with_truth_channel(mut self, make: fn() -> Box<dyn TruthChannel>) -> Self {
+        self.truth_channels.push(make);
+        self
+    }
+
+    /// The channel of a derived topic (`panto/<robot>/view/<name>`), added on its first message.
+    fn derived_channel(
+        &mut self,
+        topic: &str,
+        schema: impl FnOnce() -> ChannelSchema,
+    ) -> Result<u16, RecordingError> {
         if let Some(&id) = self.derived_channels.get(topic) {
-            return Ok(Some(id));
+            return Ok(id);
         }
-        let Some((_, name, schema)) = derived_channels()
-            .into_iter()
-            .find(|(channel, _, _)| topic.ends_with(&format!("/view/{channel}")))
-        else {
-            return Ok(None);
-        };
-        let schema = self
+        let schema = schema();
+        let schema_id = self
             .mcap
-            .add_schema(name, "jsonschema", &schema)
+            .add_schema(&schema.name, &schema.encoding, &schema.data)
             .map_err(|e| self.mcap_error(e))?;
         let id = self
             .mcap
-            .add_channel(schema, topic, "json", &BTreeMap::new())
+            .add_channel(schema_id, topic, &schema.message_encoding, &BTreeMap::new())
             .map_err(|e| self.mcap_error(e))?;
         self.derived_channels.insert(topic.to_string(), id);
-        Ok(Some(id))
+        Ok(id)
     }
 
-    /// Runs a truth sample or an event through its robot's derived channels and writes what
-    /// comes out.
+    fn derived_of(&mut self, robot: &str) -> &mut Derived {
+        let makers = &self.truth_channels;
+        self.derived
+            .entry(robot.to_string())
+            .or_insert_with(|| Derived {
+                tracker: Tracker::new(None),
+                channels: makers.iter().map(|make| make()).collect(),
+            })
+    }
+
+    fn write_derived_message(
+        &mut self,
+        topic: &str,
+        schema: impl FnOnce() -> ChannelSchema,
+        header: &Header,
+        data: &[u8],
+        log_time_ns: u64,
+    ) -> Result<(), RecordingError> {
+        let channel_id = self.derived_channel(topic, schema)?;
+        let message = mcap::records::MessageHeader {
+            channel_id,
+            sequence: header.seq as u32,
+            log_time: log_time_ns,
+            publish_time: header.stamp_ns,
+        };
+        self.mcap
+            .write_to_known_channel(&message, data)
+            .map_err(|e| self.mcap_error(e))
+    }
+
+    /// A truth sample filed in order: its reference and error, and its robot's truth channels.
     fn write_derived(
         &mut self,
         robot: &str,
-        key: &str,
-        payload: &[u8],
+        truth: &Truth,
         log_time_ns: u64,
     ) -> Result<(), RecordingError> {
-        let core = self
-            .derived
-            .entry(robot.to_string())
-            .or_insert_with(|| ViewCore::derived_only(robot));
-        let mut frames = std::mem::take(&mut self.frames);
-        // Decoded already by the caller: a sample that does not decode never gets here.
-        let _ = core.push(key, payload, &mut frames);
-        for frame in frames.drain(..) {
-            let Frame::Json {
-                topic,
-                json,
-                stamp_ns,
-                seq,
-            } = frame
-            else {
-                continue;
-            };
-            if let Some(channel_id) = self.derived_channel(&topic)? {
-                let message = mcap::records::MessageHeader {
-                    channel_id,
-                    sequence: seq as u32,
-                    log_time: log_time_ns,
-                    publish_time: stamp_ns,
-                };
-                self.mcap
-                    .write_to_known_channel(&message, &json)
-                    .map_err(|e| self.mcap_error(e))?;
-            }
+        let derived = self.derived_of(robot);
+        let tracked = derived.tracker.track(truth);
+        let reference = tracked.map(|t| t.reference_m);
+        let drawn: Vec<(String, ChannelSchema, Vec<u8>)> = derived
+            .channels
+            .iter_mut()
+            .filter_map(|c| {
+                let data = c.truth(truth, reference)?;
+                Some((
+                    panto_protocol::keys::view(robot, c.name()),
+                    c.schema(),
+                    data,
+                ))
+            })
+            .collect();
+        if let Some(tracked) = tracked {
+            let (error, point) = tracked.messages();
+            let error_json = serde_json::to_vec(&error).unwrap_or_default();
+            let point_json = serde_json::to_vec(&point).unwrap_or_default();
+            self.write_derived_message(
+                &panto_protocol::keys::view(robot, "error"),
+                || derived_schema("error"),
+                &truth.header,
+                &error_json,
+                log_time_ns,
+            )?;
+            self.write_derived_message(
+                &panto_protocol::keys::view(robot, "reference"),
+                || derived_schema("reference"),
+                &truth.header,
+                &point_json,
+                log_time_ns,
+            )?;
         }
-        self.frames = frames;
+        for (topic, schema, data) in drawn {
+            self.write_derived_message(&topic, || schema, &truth.header, &data, log_time_ns)?;
+        }
         Ok(())
     }
 
@@ -345,10 +464,15 @@ impl<W: Write + Seek> RecordingWriter<W> {
             self.summary.other_keys += 1;
             return Ok(());
         };
-        let Ok((header, json)) = stream.to_json(payload) else {
+        let Some((message, json)) = stream
+            .decode(payload)
+            .ok()
+            .and_then(|m| m.to_json().ok().map(|json| (m, json)))
+        else {
             self.summary.malformed += 1;
             return Ok(());
         };
+        let header = *message.header();
         let (json_id, raw_id) = self.channels_for(key, stream)?;
         // Events come several to a step: each is kept.
         let arrival = match stream {
@@ -356,6 +480,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             _ => self.channels.get_mut(key).map(|c| c.order.arrive(&header)),
         };
         let counts = self.summary.streams.entry(key.to_string()).or_default();
+        let in_order = !matches!(arrival, Some(Arrival::Late));
         if let Some(arrival) = arrival {
             match arrival {
                 Arrival::Repeat => {
@@ -381,8 +506,16 @@ impl<W: Write + Seek> RecordingWriter<W> {
                 .write_to_known_channel(&message, data)
                 .map_err(|e| self.mcap_error(e))?;
         }
-        if matches!(stream, Stream::Truth | Stream::Event) {
-            self.write_derived(&robot, key, payload, log_time_ns)?;
+        match &message {
+            Decoded::Truth(truth) if in_order => self.write_derived(&robot, truth, log_time_ns)?,
+            Decoded::Event(event) => {
+                let derived = self.derived_of(&robot);
+                derived.tracker.event(event);
+                for channel in &mut derived.channels {
+                    channel.event(event);
+                }
+            }
+            _ => {}
         }
         Ok(())
     }

@@ -18,6 +18,8 @@ use panto_runtime::logging::RateLimit;
 
 use panto_recording::recording::{RecordSummary, RecordingError, RecordingWriter};
 
+use crate::view::scene::RecordedScene;
+
 /// Samples the queue holds: two seconds of every stream at 10 kHz.
 pub const QUEUE_DEPTH: usize = 100_000;
 
@@ -51,7 +53,7 @@ fn now_ns() -> u64 {
 impl Recorder {
     /// Starts recording `robot` into `path` (created or truncated).
     pub fn start(bus: &Bus, robot: &str, path: &Path) -> Result<Recorder, RecorderError> {
-        let writer = RecordingWriter::create(path)?;
+        let writer = RecordingWriter::create(path)?.with_truth_channel(RecordedScene::boxed);
         let (tx, rx) = sync_channel::<(RawSample, u64)>(QUEUE_DEPTH);
         let received = Arc::new(AtomicU64::new(0));
         let dropped = Arc::new(AtomicU64::new(0));

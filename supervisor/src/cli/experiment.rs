@@ -10,6 +10,7 @@ use panto_plant_sim::Integrator;
 use panto_recording::output;
 use panto_sim::experiment::{run_case_on, CaseResult, CircleSpec, DEFAULT_CIRCLES};
 use panto_sim::report;
+use panto_supervisor::view::scene::RecordedScene;
 
 use super::{parse_case, parse_circle, CaseArg, Common};
 
@@ -134,7 +135,8 @@ fn experiment_with_outputs(
     for spec in circles {
         let mut traces = Vec::new();
         for &case in cases {
-            let (result, trace, recording) = output::record_case(config, case, spec, seed, out)?;
+            let (result, trace, recording) =
+                output::record_case(config, case, spec, seed, out, &[RecordedScene::boxed])?;
             results.push(result);
             written.push(recording);
             traces.push((case, trace));

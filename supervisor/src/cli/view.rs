@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{anyhow, Context, Result};
 use panto_protocol::{ConfigRequest, Node};
 use panto_supervisor::supervise::Supervisor;
-use panto_supervisor::view::core::{parse_rate, Rate};
+use panto_supervisor::view::frames::{parse_rate, Rate};
 use panto_supervisor::view::{View, ViewOptions};
 
 use super::{load_config_file, BusArgs};

@@ -4,10 +4,10 @@
 //!
 //! - The streams keep the recordings' channel names and JSON schemas ([`Stream`]), so one
 //!   layout opens a recording and a live run; the view adds `panto/<robot>/view/*`: `error`
-//!   and `reference` ([`core`], shared with the recordings), `controller` (the controller's status, DOB weight included,
-//!   polled at 10 Hz), `stats` (the bridge's own, 1 Hz) and `linkage` (a `foxglove.SceneUpdate`).
+//!   and `reference` (the recordings' derived channels), `controller` (the controller's status, DOB weight included,
+//!   polled at 10 Hz), `stats` (the bridge's own, 1 Hz) and `linkage` (a `foxglove.SceneUpdate`, [`scene`], which recordings keep too).
 //! - Zenoh's receive thread only copies each sample into a bounded queue (full: dropped and
-//!   counted, never waited on); one thread runs the [`core::ViewCore`] and hands frames to the
+//!   counted, never waited on); one thread runs the [`frames::ViewCore`] and hands frames to the
 //!   server, whose per-viewer queue drops the oldest when a viewer stops reading. Nothing the
 //!   viewer does reaches back to the plant's loop.
 //! - The controller's gains, measurement and DOB switch are parameters, and circle, hold and
@@ -15,8 +15,8 @@
 //!   validation, and a refusal comes back to the viewer as an error status.
 
 pub mod controls;
-
-pub use panto_recording::derived as core;
+pub mod frames;
+pub mod scene;
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -26,10 +26,7 @@ use std::sync::{Arc, OnceLock, Weak};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use foxglove::messages::{
-    line_primitive, Color, FrameTransform, FrameTransforms, LinePrimitive, Point3, Pose,
-    Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Vector3,
-};
+use foxglove::messages::{FrameTransform, FrameTransforms, Quaternion, SceneUpdate, Vector3};
 use foxglove::websocket::service::{Service, ServiceSchema};
 use foxglove::websocket::{
     AnyClient, Capability, GetParametersResponder, Parameter, ParameterHandler,
@@ -44,7 +41,10 @@ use panto_protocol::{keys, ConfigRequest};
 use panto_recording::recording::Stream;
 use panto_runtime::logging::RateLimit;
 
-use self::core::{derived_channels, schema_of, Frame, Linkage, Rate, ViewCore, ViewStats};
+use panto_recording::derived::{derived_channels, schema_of};
+
+use self::frames::{Frame, Rate, ViewCore, ViewStats};
+use self::scene::scene;
 use crate::client::Client;
 
 /// Samples queued between zenoh's receive thread and the view: a second of every stream at
@@ -234,104 +234,6 @@ impl Channels {
                 }
             }
         }
-    }
-}
-
-fn point(p: [f64; 2]) -> Point3 {
-    Point3 {
-        x: p[0],
-        y: p[1],
-        z: 0.0,
-    }
-}
-
-fn ball(p: [f64; 2], diameter_m: f64, color: Color) -> SpherePrimitive {
-    SpherePrimitive {
-        pose: Some(Pose {
-            position: Some(Vector3 {
-                x: p[0],
-                y: p[1],
-                z: 0.0,
-            }),
-            orientation: Some(Quaternion {
-                x: 0.0,
-                y: 0.0,
-                z: 0.0,
-                w: 1.0,
-            }),
-        }),
-        size: Some(Vector3 {
-            x: diameter_m,
-            y: diameter_m,
-            z: diameter_m,
-        }),
-        color: Some(color),
-    }
-}
-
-/// The linkage as a scene in frame `pantograph` (metres): the five links as one line strip
-/// (base 1, elbow 1, end effector, elbow 4, base 4), the joints as spheres, the reference red.
-fn scene(l: &Linkage) -> SceneUpdate {
-    let grey = Color {
-        r: 0.6,
-        g: 0.6,
-        b: 0.65,
-        a: 1.0,
-    };
-    let mut spheres: Vec<SpherePrimitive> = l
-        .bases_m
-        .iter()
-        .chain(&l.elbows_m)
-        .map(|p| ball(*p, 0.003, grey))
-        .collect();
-    spheres.push(ball(
-        l.end_effector_m,
-        0.002,
-        Color {
-            r: 0.2,
-            g: 0.5,
-            b: 1.0,
-            a: 1.0,
-        },
-    ));
-    if let Some(r) = l.reference_m {
-        spheres.push(ball(
-            r,
-            0.0015,
-            Color {
-                r: 1.0,
-                g: 0.2,
-                b: 0.2,
-                a: 1.0,
-            },
-        ));
-    }
-    let strip = [
-        l.bases_m[0],
-        l.elbows_m[0],
-        l.end_effector_m,
-        l.elbows_m[1],
-        l.bases_m[1],
-    ];
-    SceneUpdate {
-        deletions: vec![],
-        entities: vec![SceneEntity {
-            frame_id: "pantograph".into(),
-            id: "linkage".into(),
-            frame_locked: true,
-            lines: vec![LinePrimitive {
-                r#type: line_primitive::Type::LineStrip as i32,
-                pose: None,
-                thickness: 0.001,
-                scale_invariant: false,
-                points: strip.into_iter().map(point).collect(),
-                color: Some(grey),
-                colors: vec![],
-                indices: vec![],
-            }],
-            spheres,
-            ..Default::default()
-        }],
     }
 }
 

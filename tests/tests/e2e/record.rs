@@ -72,6 +72,17 @@ fn read_back(file: &Path) -> ReadBack {
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         *counts.entry(m.channel.topic.clone()).or_default() += 1;
+        if m.channel.message_encoding == "protobuf" {
+            // The linkage's scene, drawn by the live view's code.
+            assert_eq!(m.channel.topic, "panto/r0/view/linkage");
+            let schema = m.channel.schema.as_ref().expect("the scene's schema");
+            assert_eq!(
+                (schema.name.as_str(), schema.encoding.as_str()),
+                ("foxglove.SceneUpdate", "protobuf")
+            );
+            schemas.insert(schema.name.clone());
+            continue;
+        }
         if m.channel.message_encoding != "json" {
             assert_eq!(m.channel.message_encoding, "postcard");
             assert!(m.channel.topic.starts_with("postcard/panto/r0/"));
@@ -243,9 +254,17 @@ fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_
         "panto.ControllerEvent",
         "panto.view.TrackingError",
         "panto.view.ReferencePoint",
+        "foxglove.SceneUpdate",
     ] {
         assert!(back.schemas.contains(t), "{t} in {:?}", back.schemas);
     }
+    // The linkage's scene at 50 Hz of sample time: one per 200 truth samples at 10 kHz.
+    let scenes = back.counts["panto/r0/view/linkage"];
+    let expected = back.counts["panto/r0/plant/truth"] / 200;
+    assert!(
+        scenes.abs_diff(expected) <= 2,
+        "{scenes} scenes for {expected} fiftieths of a second"
+    );
     // The live view's derived channels, so that its layout opens the recording: one error
     // and one reference per truth sample from the circle's start on.
     let errors = back.counts["panto/r0/view/error"];
