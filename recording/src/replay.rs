@@ -117,21 +117,7 @@ pub fn replay_run(
         Some(c) => *c,
         None => recorded_config(run)?,
     };
-    let mut commands: Vec<&Command> = run.commands.range(from..).map(|(_, c)| c).collect();
-    // A recorder stopped mid-run can hold Command(k) without Sensors(k): the command came from
-    // the controller, the sensors from the plant, and the one was written before the other
-    // arrived. Only the end of a file is cut so; the same hole earlier is an error below.
-    let sensors_end = run.sensors.keys().next_back().copied();
-    let estimates_end = run.estimates.keys().next_back().copied();
-    let complete = commands
-        .iter()
-        .rposition(|c| {
-            Some(c.header.seq) <= sensors_end
-                && c.estimate_seq.is_none_or(|e| Some(e) <= estimates_end)
-        })
-        .map_or(0, |i| i + 1);
-    let cut_at_end = (commands.len() - complete) as u64;
-    commands.truncate(complete);
+    let (commands, cut_at_end) = replayable_commands(run, from);
     if commands.is_empty() {
         return Ok(RunReplay {
             epoch,
@@ -147,15 +133,7 @@ pub fn replay_run(
         _ => (from, from),
     };
     if lockstep {
-        let missing = (last - first + 1).saturating_sub(commands.len() as u64);
-        if missing > 0 {
-            return Err(ReplayError::Gaps {
-                epoch,
-                missing,
-                first,
-                last,
-            });
-        }
+        no_gaps(epoch, &commands, first, last)?;
     }
     let mut controller: Option<Controller> = None;
     let mut next_event = 0;
@@ -212,6 +190,40 @@ pub fn replay_run(
         cut_at_end,
         mismatch: None,
     })
+}
+
+/// The commands of a run from step `from` that can be replayed, and how many were left out at
+/// the end. A recorder stopped mid-run can hold Command(k) without Sensors(k): the command came
+/// from the controller, the sensors from the plant, and the one was written before the other
+/// arrived. Only the end of a file is cut so; the same hole earlier is an error of the replay.
+fn replayable_commands(run: &RunRecord, from: u64) -> (Vec<&Command>, u64) {
+    let mut commands: Vec<&Command> = run.commands.range(from..).map(|(_, c)| c).collect();
+    let sensors_end = run.sensors.keys().next_back().copied();
+    let estimates_end = run.estimates.keys().next_back().copied();
+    let complete = commands
+        .iter()
+        .rposition(|c| {
+            Some(c.header.seq) <= sensors_end
+                && c.estimate_seq.is_none_or(|e| Some(e) <= estimates_end)
+        })
+        .map_or(0, |i| i + 1);
+    let cut_at_end = (commands.len() - complete) as u64;
+    commands.truncate(complete);
+    (commands, cut_at_end)
+}
+
+/// In lockstep every step between the first and the last command was recorded.
+fn no_gaps(epoch: u32, commands: &[&Command], first: u64, last: u64) -> Result<(), ReplayError> {
+    let missing = (last - first + 1).saturating_sub(commands.len() as u64);
+    if missing > 0 {
+        return Err(ReplayError::Gaps {
+            epoch,
+            missing,
+            first,
+            last,
+        });
+    }
+    Ok(())
 }
 
 /// Applies one recorded change, as the controller node did.

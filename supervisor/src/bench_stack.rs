@@ -104,7 +104,7 @@ impl Deployment for Robots {
 
     fn start(&self, circle: Circle) -> Result<(), String> {
         for (i, robot) in self.robots.iter().enumerate() {
-            start_circle(robot, circle, Case::TaskDob, 1 + i as u64, false)
+            start_circle(robot, circle, Case::TaskDob, 1 + i as u64, || Ok(()))
                 .map_err(|e| format!("robot {}: {e}", robot.robot))?;
         }
         Ok(())

@@ -11,8 +11,27 @@ use panto_controller::{Case, Circle, Mode};
 use panto_model::Config;
 use panto_protocol::{keys, Header, Node, ResetRequest, TrajectoryCommand, Truth};
 
-use crate::client::Client;
+use crate::client::{Client, ClientError};
 use panto_sim::experiment::{circle, CaseResult, CircleSpec, Scorer};
+
+/// Why a case across processes did not run to its end.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    #[error(transparent)]
+    Bus(#[from] panto_bus::BusError),
+    #[error("{node} refused the reset: {reason}")]
+    ResetRefused { node: Node, reason: String },
+    #[error("circle refused: {0}")]
+    CircleRefused(String),
+    #[error("no new truth sample for {STALL:?} at step {step} of {steps}: the loop stalled")]
+    Stalled { step: u64, steps: u64 },
+    #[error("{0} truth samples lost in lockstep")]
+    Lost(u64),
+    #[error("the controller did not start the circle within 5 s (is the plant running?)")]
+    NotStarted,
+}
 
 /// Longest silence on the Truth stream before a run is declared stalled.
 const STALL: Duration = Duration::from_secs(10);
@@ -31,7 +50,7 @@ pub fn collect(
     scorer: &mut Scorer,
     mut positions: Option<&mut Vec<[f64; 2]>>,
     progress: Progress<'_>,
-) -> Result<u64, String> {
+) -> Result<u64, RunError> {
     let mut next = 0u64;
     let mut missing = 0u64;
     let mut last_progress = Instant::now();
@@ -57,28 +76,52 @@ pub fn collect(
             None => {}
         }
         if last_progress.elapsed() > STALL {
-            return Err(format!(
-                "no new truth sample for {STALL:?} at step {next} of {}: the loop stalled",
-                scorer.steps
-            ));
+            return Err(RunError::Stalled {
+                step: next,
+                steps: scorer.steps,
+            });
         }
     }
     Ok(missing)
 }
 
-/// Resets the three nodes into a new run (controller first, so that the plant waits at step
-/// 0; then the observer; then the plant, at the circle's start with `seed`) and commands the
-/// circle. Returns the run's epoch and, with `subscribe_truth`, a Truth subscription opened
-/// before the plant's reset, so that no step of the run is missed.
-pub fn start_circle(
+/// Resets a robot's nodes in the one order that starts a new run cleanly: the controller and
+/// the observer first, so that both wait for the plant's new run, then `before_plant` (e.g. a
+/// subscription that must see the run from its first sample), then the plant, whose first
+/// sample of the new run starts it. A refusal stops the sequence and names the node.
+pub fn reset_in_order<T>(
+    client: &Client,
+    reset: &ResetRequest,
+    before_plant: impl FnOnce() -> Result<T, RunError>,
+) -> Result<T, RunError> {
+    let reset_one = |node: Node| -> Result<(), RunError> {
+        let ack = client.reset(node, reset)?;
+        match ack.accepted {
+            true => Ok(()),
+            false => Err(RunError::ResetRefused {
+                node,
+                reason: ack.reason,
+            }),
+        }
+    };
+    reset_one(Node::Controller)?;
+    reset_one(Node::Observer)?;
+    let before = before_plant()?;
+    reset_one(Node::Plant)?;
+    Ok(before)
+}
+
+/// Resets the three nodes into a new run ([`reset_in_order`], at the circle's start with
+/// `seed`) and commands the circle. Returns the run's epoch and what `before_plant` made just
+/// before the plant's reset (e.g. a Truth subscription, so that no step of the run is missed).
+pub fn start_circle<T>(
     client: &Client,
     circle: Circle,
     case: Case,
     seed: u64,
-    subscribe_truth: bool,
-) -> Result<(u32, Option<Subscriber<Truth>>), String> {
+    before_plant: impl FnOnce() -> Result<T, RunError>,
+) -> Result<(u32, T), RunError> {
     let mode = case.mode();
-    let err = |e: crate::client::ClientError| e.to_string();
     let epoch = panto_runtime::epoch::next_epoch();
     let reset = ResetRequest {
         header: Header::new(0, 0).in_epoch(epoch),
@@ -87,32 +130,12 @@ pub fn start_circle(
         measurement: Some(mode.measurement),
         dob: Some(mode.dob),
     };
-    for node in [Node::Controller, Node::Observer] {
-        let ack = client.reset(node, &reset).map_err(err)?;
-        if !ack.accepted {
-            return Err(format!("{node} refused the reset: {}", ack.reason));
-        }
-    }
-    let truth = match subscribe_truth {
-        true => Some(
-            client
-                .bus
-                .subscriber::<Truth>(&keys::truth(&client.robot), 1 << 16)
-                .map_err(|e| e.to_string())?,
-        ),
-        false => None,
-    };
-    let ack = client.reset(Node::Plant, &reset).map_err(err)?;
+    let made = reset_in_order(client, &reset, before_plant)?;
+    let ack = client.trajectory(TrajectoryCommand::Circle(circle.into()))?;
     if !ack.accepted {
-        return Err(format!("plant refused the reset: {}", ack.reason));
+        return Err(RunError::CircleRefused(ack.reason));
     }
-    let ack = client
-        .trajectory(TrajectoryCommand::Circle(circle.into()))
-        .map_err(err)?;
-    if !ack.accepted {
-        return Err(format!("circle refused: {}", ack.reason));
-    }
-    Ok((epoch, truth))
+    Ok((epoch, made))
 }
 
 /// One lockstep case on the running nodes, from a reset; scored like the in-process run.
@@ -124,17 +147,19 @@ pub fn run_case(
     seed: u64,
     positions: Option<&mut Vec<[f64; 2]>>,
     progress: Progress<'_>,
-) -> Result<CaseResult, String> {
+) -> Result<CaseResult, RunError> {
     let circle: Circle = circle(config, spec.radius_m);
-    let err = |e: crate::client::ClientError| e.to_string();
-    let (epoch, truth) = start_circle(client, circle, case, seed, true)?;
-    let mut truth = truth.ok_or("no truth subscription")?;
+    let subscribe = || {
+        let key = keys::truth(&client.robot);
+        Ok(client.bus.subscriber::<Truth>(&key, 1 << 16)?)
+    };
+    let (epoch, mut truth) = start_circle(client, circle, case, seed, subscribe)?;
     let mut scorer = Scorer::new(circle, config.control.period_s());
     let missing = collect(&mut truth, epoch, 0, &mut scorer, positions, progress)?;
     if missing > 0 {
-        return Err(format!("{missing} truth samples lost in lockstep"));
+        return Err(RunError::Lost(missing));
     }
-    let stats = client.stats(Node::Controller).map_err(err)?;
+    let stats = client.stats(Node::Controller)?;
     let counters = stats.controller().copied().unwrap_or_default();
     Ok(CaseResult {
         case: case.name(),
@@ -164,17 +189,14 @@ pub fn follow_circle(
     truth: &mut Subscriber<Truth>,
     circle: Circle,
     progress: Progress<'_>,
-) -> Result<Followed, String> {
-    let err = |e: crate::client::ClientError| e.to_string();
-    let config = client
-        .config(panto_protocol::ConfigRequest {
-            header: Header::new(0, 0),
-            measurement: None,
-            dob: None,
-            kp_per_s2: None,
-            kv_per_s: None,
-        })
-        .map_err(err)?;
+) -> Result<Followed, RunError> {
+    let config = client.config(panto_protocol::ConfigRequest {
+        header: Header::new(0, 0),
+        measurement: None,
+        dob: None,
+        kp_per_s2: None,
+        kv_per_s: None,
+    })?;
     let mode = Mode {
         measurement: config.measurement,
         dob: config.dob,
@@ -187,12 +209,12 @@ pub fn follow_circle(
     let start_seq = panto_runtime::process::wait_until(Duration::from_secs(5), || {
         client.controller_status().ok().and_then(|s| s.start_seq)
     })
-    .ok_or("the controller did not start the circle within 5 s (is the plant running?)")?;
+    .ok_or(RunError::NotStarted)?;
     let mut scorer = Scorer::new(circle, 1.0 / config.rate_hz);
-    let epoch = client.controller_status().map_err(err)?.header.epoch;
-    let before = client.stats(Node::Controller).map_err(err)?;
+    let epoch = client.controller_status()?.header.epoch;
+    let before = client.stats(Node::Controller)?;
     let missing = collect(truth, epoch, start_seq, &mut scorer, None, progress)?;
-    let after = client.stats(Node::Controller).map_err(err)?;
+    let after = client.stats(Node::Controller)?;
     let grew = |count: fn(&panto_protocol::ControllerCounters) -> u64| {
         let of = |s: &panto_protocol::NodeStats| s.controller().map_or(0, count);
         of(&after).saturating_sub(of(&before))

@@ -1,11 +1,12 @@
 //! `pantograph demo`: the nodes on loopback, the paper's four cases across processes, the
 //! table, shut down.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context, Result};
 use panto_controller::Case;
+use panto_model::Config;
 use panto_protocol::Stepping;
 use panto_recording::output;
 use panto_sim::experiment::{CaseResult, CircleSpec};
@@ -15,7 +16,7 @@ use panto_supervisor::launcher::free_endpoint;
 use panto_supervisor::recorder::Recorder;
 
 use super::{
-    launch, load_config_file, parse_case, parse_circle, toml_of, CaseArg, LaunchArgs,
+    load_config_file, parse_case, parse_circle, start_local_nodes, toml_of, CaseArg, LaunchArgs,
     LOOPBACK_LOWLATENCY,
 };
 
@@ -50,19 +51,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut config = load_config_file(args.launch.config.as_deref())?;
     config.trajectory.turns = args.turns;
     config.validate().context("--turns")?;
-    // The nodes read the configuration from a file: write the effective one.
     let dir = std::env::temp_dir().join(format!("pantograph-demo-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let config_path = dir.join("robot.toml");
-    std::fs::write(&config_path, toml_of(&config)?)?;
-    let mut launch_args = args.launch.clone();
-    launch_args.config = Some(config_path);
-    // A closed set of processes: zenoh's low-latency transport unless told otherwise.
-    if launch_args.zenoh.is_none() {
-        let zenoh_path = dir.join("zenoh.json5");
-        std::fs::write(&zenoh_path, LOOPBACK_LOWLATENCY)?;
-        launch_args.zenoh = Some(zenoh_path);
-    }
+    let launch_args = files_for_the_nodes(&args.launch, &config, &dir)?;
     let hub = free_endpoint()?;
     if !args.json {
         println!("pantograph demo: starting plant-sim, observer and controller on loopback ({hub}), lockstep");
@@ -70,7 +60,8 @@ pub fn run(args: Args) -> Result<()> {
     if !args.no_out {
         output::create_dir(&args.out)?;
     }
-    let (client, mut nodes) = launch(&launch_args, &hub, Stepping::Lockstep, vec![], vec![])?;
+    let (client, mut nodes) =
+        start_local_nodes(&launch_args, &hub, Stepping::Lockstep, vec![], vec![])?;
     let mut results: Vec<CaseResult> = Vec::new();
     let mut traces = Vec::new();
     let mut written = Vec::new();
@@ -123,33 +114,60 @@ pub fn run(args: Args) -> Result<()> {
     let elapsed = started.elapsed();
     let killed = nodes.shutdown(Duration::from_secs(3));
     let _ = std::fs::remove_dir_all(&dir);
-    if args.json {
-        println!("{}", serde_json::json!({ "cases": results }));
-    } else {
-        let steps: u64 = results.iter().map(|r| r.steps).sum();
-        println!(
-            "\nAcross processes: {}\n{} steps in {:.1} s ({:.0} lockstep steps/s over zenoh).\n",
-            report::describe_conditions(&config, args.seed),
-            steps,
-            elapsed.as_secs_f64(),
-            steps as f64 / elapsed.as_secs_f64()
-        );
-        print!("{}", report::experiment_table(&results));
-        let cases: Vec<Case> = args.cases.iter().map(|c| c.0).collect();
-        print!("\n{}", report::case_legend(&cases));
-        println!(
-            "\nThe same run in one process gives the same numbers: `pantograph experiment --circles {} --turns {} --seed {}`",
-            args.circle.name, args.turns, args.seed
-        );
-        if !written.is_empty() {
-            println!("\nWritten to {}:", args.out.display());
-            for path in &written {
-                println!("  {}", path.display());
-            }
-        }
-    }
+    print_results(&args, &config, &results, elapsed, &written);
     if !killed.is_empty() {
         bail!("had to kill {} at shutdown", killed.join(", "));
     }
     Ok(())
+}
+
+/// The files the nodes read: the effective configuration, and zenoh's low-latency transport
+/// for this closed set of processes unless the user gave a Zenoh file.
+fn files_for_the_nodes(launch: &LaunchArgs, config: &Config, dir: &Path) -> Result<LaunchArgs> {
+    std::fs::create_dir_all(dir)?;
+    let config_path = dir.join("robot.toml");
+    std::fs::write(&config_path, toml_of(config)?)?;
+    let mut launch_args = launch.clone();
+    launch_args.config = Some(config_path);
+    if launch_args.zenoh.is_none() {
+        let zenoh_path = dir.join("zenoh.json5");
+        std::fs::write(&zenoh_path, LOOPBACK_LOWLATENCY)?;
+        launch_args.zenoh = Some(zenoh_path);
+    }
+    Ok(launch_args)
+}
+
+/// The table (or, with --json, the results) and the files written.
+fn print_results(
+    args: &Args,
+    config: &Config,
+    results: &[CaseResult],
+    elapsed: Duration,
+    written: &[PathBuf],
+) {
+    if args.json {
+        println!("{}", serde_json::json!({ "cases": results }));
+        return;
+    }
+    let steps: u64 = results.iter().map(|r| r.steps).sum();
+    println!(
+        "\nAcross processes: {}\n{} steps in {:.1} s ({:.0} lockstep steps/s over zenoh).\n",
+        report::describe_conditions(config, args.seed),
+        steps,
+        elapsed.as_secs_f64(),
+        steps as f64 / elapsed.as_secs_f64()
+    );
+    print!("{}", report::experiment_table(results));
+    let cases: Vec<Case> = args.cases.iter().map(|c| c.0).collect();
+    print!("\n{}", report::case_legend(&cases));
+    println!(
+        "\nThe same run in one process gives the same numbers: `pantograph experiment --circles {} --turns {} --seed {}`",
+        args.circle.name, args.turns, args.seed
+    );
+    if !written.is_empty() {
+        println!("\nWritten to {}:", args.out.display());
+        for path in written {
+            println!("  {}", path.display());
+        }
+    }
 }

@@ -10,7 +10,7 @@ use panto_protocol::AgentStatus;
 use panto_supervisor::deployment::{self, Agents};
 use panto_supervisor::manifest::ROUTER;
 
-use super::up::load_checked;
+use super::load_manifest;
 use super::SessionArgs;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -36,7 +36,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let loaded = load_checked(&args.manifest)?;
+    let loaded = load_manifest(&args.manifest)?;
     let timeout = Duration::try_from_secs_f64(args.timeout_s)
         .map_err(|_| anyhow!("--timeout-s: {} is not a duration", args.timeout_s))?;
     let robot = args.session.client(&loaded.manifest.robot)?;

@@ -15,6 +15,7 @@ use panto_runtime::process::LocalTransport;
 use panto_sim::experiment::CircleSpec;
 use panto_supervisor::client::Client;
 use panto_supervisor::launcher::{LaunchOptions, NodeSet, Programs};
+use panto_supervisor::manifest::Loaded;
 
 pub mod acl;
 pub mod agent;
@@ -58,7 +59,7 @@ pub fn toml_of(config: &Config) -> Result<String> {
 pub fn identities(manifests: &[PathBuf]) -> Result<panto_supervisor::identities::Identities> {
     let loaded = manifests
         .iter()
-        .map(|m| panto_supervisor::manifest::Loaded::read(m).map_err(|e| anyhow!(e)))
+        .map(|m| Loaded::read(m).map_err(|e| anyhow!(e)))
         .collect::<Result<Vec<_>>>()?;
     panto_supervisor::identities::Identities::of(&loaded).map_err(|e| anyhow!(e))
 }
@@ -168,7 +169,7 @@ pub struct LaunchArgs {
 /// Starts the three nodes wired to a hub that the supervisor's own session (a router) listens
 /// on, and waits until each is ready ([`Client::wait_ready`]): a client that connects to the
 /// hub once this returns is answered at its first request.
-pub fn launch(
+pub fn start_local_nodes(
     args: &LaunchArgs,
     hub: &str,
     stepping: Stepping,
@@ -250,4 +251,128 @@ pub fn parse_case(s: &str) -> Result<CaseArg, String> {
 
 pub fn parse_circle(s: &str) -> Result<CircleSpec, String> {
     s.parse()
+}
+
+/// Reads a manifest and refuses it, one line per problem on stderr, unless it has none.
+pub fn load_manifest(path: &Path) -> Result<Loaded> {
+    let loaded = Loaded::read(path).map_err(|e| anyhow!(e))?;
+    let problems = loaded.problems();
+    if !problems.is_empty() {
+        for p in &problems {
+            eprintln!("{}: {p}", path.display());
+        }
+        bail!(
+            "{}: {} problem(s); nothing started",
+            path.display(),
+            problems.len()
+        );
+    }
+    Ok(loaded)
+}
+
+/// Every subcommand of `pantograph`, each an `Args` of its module with its `run`.
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Start the nodes on loopback, run the paper's four cases across processes, print the
+    /// table, shut down. Run this first.
+    Demo(demo::Args),
+    /// Start plant-sim, observer and controller locally and keep them running (or, with
+    /// --manifest and --host, this host's nodes of a multi-machine deployment).
+    Up(up::Args),
+    /// The host agent: starts, restarts and stops this host's nodes for `pantograph launch`
+    /// (one per host, a client of the router; deploy/systemd/panto-agent.service).
+    Agent(agent::Args),
+    /// Launch a whole manifest through the host agents and wait until the robot is ready (or,
+    /// with --stop, stop it controller first; with --status, show what runs).
+    Launch(launch::Args),
+    /// A node's log, as its host agent kept it (--follow: and what comes after).
+    Logs(logs::Args),
+    /// Write the deployment's CA and one certificate per host agent, node, supervisor,
+    /// viewer and router of the manifests, one folder per host.
+    Certs(certs::Args),
+    /// Print the router's access control (an allow-list) for the manifests' identities.
+    Acl(acl::Args),
+    /// Command a circle (refused with a reason if it leaves the workspace or nears a singularity).
+    Circle(circle::Args),
+    /// Hold the end effector at a point.
+    Hold(hold::Args),
+    /// Stop: zero current (in lockstep the plant coasts to rest, then the simulation pauses).
+    Stop(BusArgs),
+    /// Measurement mode: joint (encoders) or task (PSD).
+    Mode(mode::Args),
+    /// Disturbance observer compensation on or off.
+    Dob(dob::Args),
+    /// Which nodes are alive, their step rate, latency, overruns and decode errors.
+    Status(status::Args),
+    /// The observer's live disturbance estimate.
+    Estimate(estimate::Args),
+    /// Record every stream of a robot into an MCAP file (Foxglove, the mcap tools), until
+    /// --duration or Ctrl-C.
+    Record(record::Args),
+    /// Feed a recording's Sensors and Estimates to a controller in-process and check that it
+    /// gives the recorded Commands bit for bit.
+    Replay(replay::Args),
+    /// Serve a running robot live to Foxglove or Lichtblick (Foxglove WebSocket protocol):
+    /// its streams, the error against the reference, the linkage; gains, mode and DOB as
+    /// parameters, circle, hold and stop as services.
+    View(view::Args),
+    /// Draw a recording's last circle: reference vs actual path (µm around the centre), error,
+    /// torques and disturbance estimate.
+    Plot(plot::Args),
+    /// Measure the loop against Zenoh's own round trip, in one run: the floor (ping-pong),
+    /// lockstep across processes, realtime rates, the in-process loop, 1-8 robots.
+    Bench(bench::Args),
+    /// One end of the bench's ping-pong (started by `bench`).
+    #[command(hide = true)]
+    BenchPeer(bench::PeerArgs),
+    /// Run the paper's four cases in-process on its circles and print the error table.
+    Experiment(experiment::Args),
+    /// Monte Carlo over random link-length errors: joint vs task measurement.
+    Tolerance(tolerance::Args),
+    /// Search the control gains for the configured robot (or, with --delays, what each
+    /// estimate delay costs).
+    Tune(tune::Args),
+    /// One node from this executable, with that program's flags (how `up`, `demo` and
+    /// `bench` start the nodes unless --bin-dir names the standalone binaries).
+    #[command(subcommand, hide = true)]
+    Node(node::Program),
+}
+
+impl Command {
+    /// Runs the subcommand: every error is one line on stderr and a non-zero exit code.
+    pub fn run(self) -> std::process::ExitCode {
+        let result = match self {
+            Command::Node(program) => return node::run(program),
+            Command::Demo(args) => demo::run(args),
+            Command::Up(args) => up::run(args),
+            Command::Agent(args) => agent::run(args),
+            Command::Launch(args) => launch::run(args),
+            Command::Logs(args) => logs::run(args),
+            Command::Certs(args) => certs::run(args),
+            Command::Acl(args) => acl::run(args),
+            Command::Circle(args) => circle::run(args),
+            Command::Hold(args) => hold::run(args),
+            Command::Stop(args) => stop::run(args),
+            Command::Mode(args) => mode::run(args),
+            Command::Dob(args) => dob::run(args),
+            Command::Status(args) => status::run(args),
+            Command::Estimate(args) => estimate::run(args),
+            Command::Record(args) => record::run(args),
+            Command::Replay(args) => replay::run(args),
+            Command::Plot(args) => plot::run(args),
+            Command::View(args) => view::run(args),
+            Command::Bench(args) => bench::run(args),
+            Command::BenchPeer(args) => bench::run_peer(args),
+            Command::Experiment(args) => experiment::run(args),
+            Command::Tolerance(args) => tolerance::run(args),
+            Command::Tune(args) => tune::run(args),
+        };
+        match result {
+            Ok(()) => std::process::ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                std::process::ExitCode::FAILURE
+            }
+        }
+    }
 }

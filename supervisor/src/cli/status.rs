@@ -2,7 +2,7 @@
 //! errors, and why the robot is degraded when it is.
 
 use anyhow::Result;
-use panto_protocol::Node;
+use panto_protocol::{Node, NodeStats};
 use panto_supervisor::client::Snapshot;
 use panto_supervisor::health::degraded_reasons;
 
@@ -48,40 +48,7 @@ pub fn run(args: Args) -> Result<()> {
             names.join(", ")
         }
     );
-    println!(
-        "{:<11} {:<9} {:>10} {:>11} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
-        "node",
-        "stepping",
-        "steps",
-        "rate Hz",
-        "p50 µs",
-        "p99 µs",
-        "max µs",
-        "overrun",
-        "decode",
-        "stale"
-    );
-    for s in &stats {
-        println!(
-            "{:<11} {:<9} {:>10} {:>11.0} {:>9.1} {:>9.1} {:>9.1} {:>8} {:>8} {:>8}",
-            s.node.name(),
-            s.stepping.name(),
-            s.steps,
-            s.step_rate_hz,
-            s.latency_p50_us,
-            s.latency_p99_us,
-            s.latency_max_us,
-            s.overruns,
-            s.decode_errors,
-            s.stale_samples
-        );
-    }
-    for node in Node::ALL.iter().filter(|n| !alive.contains(n)) {
-        println!("{:<11} NOT ALIVE", node.name());
-    }
-    for (node, error) in &silent {
-        println!("{:<11} NOT ANSWERING: {error}", node.name());
-    }
+    print_node_table(&alive, &stats, &silent);
     if let Some(c) = stats.iter().find_map(|s| s.controller()) {
         println!(
             "controller: estimate age p50 {} µs, p99 {} µs, max {} µs; estimates fresh {}, stale {}, missing {}",
@@ -117,4 +84,42 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// One line per node: its stepping, steps, rate and latencies, or why it is missing.
+fn print_node_table(alive: &[Node], stats: &[NodeStats], silent: &[(Node, String)]) {
+    println!(
+        "{:<11} {:<9} {:>10} {:>11} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
+        "node",
+        "stepping",
+        "steps",
+        "rate Hz",
+        "p50 µs",
+        "p99 µs",
+        "max µs",
+        "overrun",
+        "decode",
+        "stale"
+    );
+    for s in stats {
+        println!(
+            "{:<11} {:<9} {:>10} {:>11.0} {:>9.1} {:>9.1} {:>9.1} {:>8} {:>8} {:>8}",
+            s.node.name(),
+            s.stepping.name(),
+            s.steps,
+            s.step_rate_hz,
+            s.latency_p50_us,
+            s.latency_p99_us,
+            s.latency_max_us,
+            s.overruns,
+            s.decode_errors,
+            s.stale_samples
+        );
+    }
+    for node in Node::ALL.iter().filter(|n| !alive.contains(n)) {
+        println!("{:<11} NOT ALIVE", node.name());
+    }
+    for (node, error) in silent {
+        println!("{:<11} NOT ANSWERING: {error}", node.name());
+    }
 }

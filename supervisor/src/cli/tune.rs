@@ -225,6 +225,24 @@ pub fn table(r: &TuneReport, config: &Config) -> String {
         };
         gains_row(&mut out, label, &t.gains, t.margin, t.score);
     }
+    circle_and_robustness_rows(&mut out, r);
+    let k = r.chosen.gains;
+    let _ = writeln!(
+        out,
+        "\n[control] kp_per_s2 = {:.1}, kv_per_s = {:.1}, dob_gain_rad_s = {:.1}, velocity_filter_rad_s = {:.1}, ik_gain_per_step = {:.3} (rate {} Hz)",
+        k.wn_rad_s * k.wn_rad_s,
+        2.0 * k.wn_rad_s,
+        k.dob_gain_rad_s,
+        k.velocity_filter_rad_s,
+        k.ik_gain_per_step,
+        config.control.rate_hz
+    );
+    out
+}
+
+/// Each circle's errors with the configured, the paper's and the chosen gains, then how the
+/// gains hold up under each robustness condition.
+fn circle_and_robustness_rows(out: &mut String, r: &TuneReport) {
     let _ = writeln!(
         out,
         "\n{:<8} {:<10} {:>12} {:>12} {:>13}",
@@ -261,18 +279,6 @@ pub fn table(r: &TuneReport, config: &Config) -> String {
             um(s.paper_um)
         );
     }
-    let k = r.chosen.gains;
-    let _ = writeln!(
-        out,
-        "\n[control] kp_per_s2 = {:.1}, kv_per_s = {:.1}, dob_gain_rad_s = {:.1}, velocity_filter_rad_s = {:.1}, ik_gain_per_step = {:.3} (rate {} Hz)",
-        k.wn_rad_s * k.wn_rad_s,
-        2.0 * k.wn_rad_s,
-        k.dob_gain_rad_s,
-        k.velocity_filter_rad_s,
-        k.ik_gain_per_step,
-        config.control.rate_hz
-    );
-    out
 }
 
 fn study(args: &Args, config: &Config, delays: &[u32]) -> Result<()> {

@@ -12,7 +12,7 @@ use panto_supervisor::manifest::Loaded;
 use panto_supervisor::probe;
 use panto_supervisor::supervise::{Ended, Supervisor};
 
-use super::{launch, load_config_file, parse_case, CaseArg, LaunchArgs};
+use super::{load_config_file, load_manifest, parse_case, start_local_nodes, CaseArg, LaunchArgs};
 
 /// How long a node gets to stop after SIGTERM before it is killed.
 const GRACE: Duration = Duration::from_secs(3);
@@ -64,7 +64,7 @@ pub fn run(args: Args) -> Result<()> {
         None => free_endpoint().context("--listen: no free loopback port")?,
     };
     let mut supervisor = Supervisor::new().context("waiting on signals")?;
-    let (client, mut nodes) = launch(
+    let (client, mut nodes) = start_local_nodes(
         &args.launch,
         &hub,
         args.stepping,
@@ -117,7 +117,7 @@ fn keep_running(supervisor: &mut Supervisor, nodes: &mut NodeSet, which: &str) -
 /// them running until SIGINT/SIGTERM (or until one exits).
 fn up_manifest(args: &Args, path: &Path) -> Result<()> {
     if args.check {
-        let loaded = load_checked(path)?;
+        let loaded = load_manifest(path)?;
         println!("{}: ok", path.display());
         for (name, host) in &loaded.manifest.hosts {
             let nodes = if host.nodes.is_empty() {
@@ -156,21 +156,4 @@ fn up_manifest(args: &Args, path: &Path) -> Result<()> {
     }
     let _ = std::io::stdout().flush();
     keep_running(&mut supervisor, &mut nodes, &format!(" of host {host}"))
-}
-
-/// Reads a manifest and refuses it, one line per problem on stderr, unless it has none.
-pub fn load_checked(path: &Path) -> Result<Loaded> {
-    let loaded = Loaded::read(path).map_err(|e| anyhow!(e))?;
-    let problems = loaded.problems();
-    if !problems.is_empty() {
-        for p in &problems {
-            eprintln!("{}: {p}", path.display());
-        }
-        bail!(
-            "{}: {} problem(s); nothing started",
-            path.display(),
-            problems.len()
-        );
-    }
-    Ok(loaded)
 }
