@@ -18,10 +18,9 @@ use crate::{zenoh_runtime, BenchOptions, Floor};
 
 /// Sizes of an encoded Sensors and an encoded Command in the middle of a run (postcard's
 /// integers are variable length, so late steps and clock-drawn run numbers are longest).
-pub fn payload_sizes() -> Result<(usize, usize), String> {
-    let config = Config::default_config().map_err(|e| e.to_string())?;
-    let mut plant =
-        Plant::from_config(&config, config.trajectory.center_m, 1).map_err(|e| e.to_string())?;
+pub fn payload_sizes() -> anyhow::Result<(usize, usize)> {
+    let config = Config::default_config()?;
+    let mut plant = Plant::from_config(&config, config.trajectory.center_m, 1)?;
     plant.set_epoch(u32::MAX);
     let command = Command {
         header: Header::new(u64::from(u32::MAX), u64::MAX).in_epoch(u32::MAX),
@@ -65,9 +64,10 @@ pub fn floor(
     window: Duration,
     transport: LocalTransport,
     placement: Option<&RealtimeParams>,
-) -> Result<Floor, String> {
+) -> anyhow::Result<Floor> {
     let (request_bytes, reply_bytes) = payload_sizes()?;
-    let endpoint = local_endpoint(transport).map_err(|e| format!("no free local endpoint: {e}"))?;
+    let endpoint =
+        local_endpoint(transport).map_err(|e| anyhow::anyhow!("no free local endpoint: {e}"))?;
     let tag = format!("p{}", std::process::id());
     let common = |role: &str, cpus: Option<CpuSet>| {
         let mut args = vec![
@@ -91,7 +91,7 @@ pub fn floor(
             .stdout(stdout)
             .spawn()
             .map(ChildGuard::new)
-            .map_err(|e| format!("starting {}: {e}", options.peer_program.display()))
+            .map_err(|e| anyhow::anyhow!("starting {}: {e}", options.peer_program.display()))
     };
     let mut pong = start(&pong_args, Stdio::null())?;
     let mut ping_args = common("ping", placement.map(|p| p.plant_cpus));
@@ -107,7 +107,7 @@ pub fn floor(
     let limit = warmup + window + Duration::from_secs(30);
     let out = wait_output(&mut ping, limit)?;
     let report: PingReport = serde_json::from_str(out.trim())
-        .map_err(|e| format!("the ping printed no report ({e}): {out:?}"))?;
+        .map_err(|e| anyhow::anyhow!("the ping printed no report ({e}): {out:?}"))?;
     // The ping's last request stops the pong; it is stopped on drop if it did not.
     pong.wait_exit(Duration::from_secs(3));
     Ok(Floor {
@@ -128,18 +128,18 @@ pub fn floor(
 }
 
 /// Waits (bounded) for a child that prints its result on stdout, and returns what it printed.
-fn wait_output(child: &mut ChildGuard, limit: Duration) -> Result<String, String> {
+fn wait_output(child: &mut ChildGuard, limit: Duration) -> anyhow::Result<String> {
     let status = child
         .wait_exit(limit)
-        .ok_or_else(|| format!("the ping did not finish within {limit:?}"))?;
+        .ok_or_else(|| anyhow::anyhow!("the ping did not finish within {limit:?}"))?;
     let mut out = String::new();
     if let Some(mut stdout) = child.child().and_then(|c| c.stdout.take()) {
         stdout
             .read_to_string(&mut out)
-            .map_err(|e| format!("reading the ping's report: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("reading the ping's report: {e}"))?;
     }
     if !status.success() {
-        return Err(format!("the ping failed ({status})"));
+        return Err(anyhow::anyhow!("the ping failed ({status})"));
     }
     Ok(out)
 }
@@ -164,7 +164,7 @@ pub struct PeerOptions {
 pub fn run_peer(
     options: &PeerOptions,
     shutdown: &std::sync::atomic::AtomicBool,
-) -> Result<Option<PingReport>, String> {
+) -> anyhow::Result<Option<PingReport>> {
     if !options.cpus.is_empty() {
         // Before the session opens, so that zenoh's threads are pinned too (as a node's).
         let applied = realtime::apply(&realtime::RealtimeRequest::new(
@@ -173,7 +173,10 @@ pub fn run_peer(
             options.cpus.clone(),
         ));
         if !applied.refused.is_empty() {
-            return Err(format!("pinning the peer: {}", applied.refused.join("; ")));
+            return Err(anyhow::anyhow!(
+                "pinning the peer: {}",
+                applied.refused.join("; ")
+            ));
         }
     }
     let bus = panto_bus::Bus::open(&BusOptions {
@@ -181,11 +184,9 @@ pub fn run_peer(
         listen: options.listen.clone(),
         connect: options.connect.clone(),
         ..Default::default()
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     if !options.ping {
-        panto_bus::pingpong::pong(&bus, &options.tag, options.reply_bytes, shutdown)
-            .map_err(|e| e.to_string())?;
+        panto_bus::pingpong::pong(&bus, &options.tag, options.reply_bytes, shutdown)?;
         return Ok(None);
     }
     let trips = panto_bus::pingpong::ping(
@@ -198,8 +199,7 @@ pub fn run_peer(
             duration: options.duration,
             connect_timeout: Duration::from_secs(20),
         },
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     let (p50, p99, max) = trips.rtt.percentiles();
     Ok(Some(PingReport {
         round_trips: trips.count,

@@ -46,7 +46,7 @@ pub struct Instructions {
 }
 
 /// Both counts, or None when valgrind is not installed.
-pub fn instructions(program: &Path) -> Result<Option<Instructions>, String> {
+pub fn instructions(program: &Path) -> anyhow::Result<Option<Instructions>> {
     let Some(fast) = count(program, false, false)? else {
         return Ok(None);
     };
@@ -71,8 +71,8 @@ pub fn instructions(program: &Path) -> Result<Option<Instructions>, String> {
 }
 
 /// The steps of the command: its circle's, one turn, at the configured rate.
-fn steps() -> Result<u64, String> {
-    let mut config = Config::default_config().map_err(|e| e.to_string())?;
+fn steps() -> anyhow::Result<u64> {
+    let mut config = Config::default_config()?;
     config.trajectory.turns = 1.0;
     Ok(Scorer::new(circle(&config, 50e-6), config.control.period_s()).steps)
 }
@@ -82,7 +82,7 @@ fn count(
     program: &Path,
     textbook: bool,
     baseline: bool,
-) -> Result<Option<(u64, Vec<String>)>, String> {
+) -> anyhow::Result<Option<(u64, Vec<String>)>> {
     let mut cmd = Command::new("valgrind");
     cmd.args(["--tool=callgrind", "--callgrind-out-file=/dev/null"])
         .arg(program)
@@ -99,11 +99,11 @@ fn count(
     let out = match cmd.output() {
         Ok(out) => out,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(format!("valgrind: {e}")),
+        Err(e) => return Err(anyhow::anyhow!("valgrind: {e}")),
     };
     let stderr = String::from_utf8_lossy(&out.stderr);
     if !out.status.success() {
-        return Err(format!(
+        return Err(anyhow::anyhow!(
             "valgrind {} {}: {} ({})",
             program.display(),
             COMMAND.join(" "),
@@ -112,7 +112,7 @@ fn count(
         ));
     }
     let collected = collected(&stderr)
-        .ok_or_else(|| format!("callgrind printed no instruction count: {stderr:?}"))?;
+        .ok_or_else(|| anyhow::anyhow!("callgrind printed no instruction count: {stderr:?}"))?;
     let table = String::from_utf8_lossy(&out.stdout)
         .lines()
         .filter(|l| l.starts_with("d100um"))

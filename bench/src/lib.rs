@@ -243,11 +243,11 @@ pub trait Deployment {
     /// How many robots.
     fn robots(&self) -> usize;
     /// Starts `circle` on every robot (task-dob, from a reset).
-    fn start(&self, circle: Circle) -> Result<(), String>;
+    fn start(&self, circle: Circle) -> anyhow::Result<()>;
     /// Stops every robot: in lockstep the loop then waits, idle.
-    fn stop(&self) -> Result<(), String>;
+    fn stop(&self) -> anyhow::Result<()>;
     /// The stats of `node` of robot `robot` (0-based).
-    fn stats(&self, robot: usize, node: Node) -> Result<NodeStats, String>;
+    fn stats(&self, robot: usize, node: Node) -> anyhow::Result<NodeStats>;
 }
 
 /// Starts deployments: `robots` robots on one bus with `config`, stepped as `stepping`.
@@ -259,7 +259,7 @@ pub trait Launch {
         stepping: Stepping,
         robots: usize,
         transport: LocalTransport,
-    ) -> Result<Box<dyn Deployment>, String>;
+    ) -> anyhow::Result<Box<dyn Deployment>>;
 }
 
 /// Runs every part; `progress` gets one line per part as it starts.
@@ -267,7 +267,7 @@ pub fn run(
     options: &BenchOptions,
     launcher: &dyn Launch,
     progress: &dyn Fn(&str),
-) -> Result<BenchReport, String> {
+) -> anyhow::Result<BenchReport> {
     let w = Windows::of(options.quick);
     let (floor, lockstep, one_host) = rounds::in_rounds(options, launcher, progress, &w)?;
     let (realtime, highest_sustained_hz) = realtime::ladder(launcher, progress, &w)?;
@@ -334,18 +334,18 @@ pub fn median(values: &[f64]) -> f64 {
 }
 
 /// Writes `text` as the bench's Zenoh configuration in a fresh folder; returns its path.
-pub fn write_zenoh_config(text: &str) -> Result<PathBuf, String> {
+pub fn write_zenoh_config(text: &str) -> anyhow::Result<PathBuf> {
     let dir = std::env::temp_dir().join(format!("pantograph-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    std::fs::create_dir_all(&dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
     let path = dir.join("zenoh.json5");
-    std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(&path, text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     Ok(path)
 }
 
 /// Checks the options before anything starts.
-pub fn check(options: &BenchOptions) -> Result<(), String> {
+pub fn check(options: &BenchOptions) -> anyhow::Result<()> {
     if options.scale.iter().any(|&n| n == 0 || n > 64) {
-        return Err("--scale: robot counts must be in 1..=64".into());
+        anyhow::bail!("--scale: robot counts must be in 1..=64");
     }
     Ok(())
 }

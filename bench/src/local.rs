@@ -37,10 +37,10 @@ pub fn timer_floor(rate_hz: f64, window: Duration) -> f64 {
 /// The closed loop of `case` in this thread for `window`: steps per second; then the control
 /// side alone (observer and controller, as a robot would run them) on the sensor samples of
 /// the same loop, recorded first.
-pub fn in_process(case: Case, window: Duration) -> Result<InProcess, String> {
-    let config = Config::default_config().map_err(|e| e.to_string())?;
+pub fn in_process(case: Case, window: Duration) -> anyhow::Result<InProcess> {
+    let config = Config::default_config()?;
     let trajectory = Trajectory::Circle(long_circle(&config));
-    let fresh = || ClosedLoop::new(&config, case.mode(), trajectory, 1).map_err(|e| e.to_string());
+    let fresh = || ClosedLoop::new(&config, case.mode(), trajectory, 1);
     let mut sim = fresh()?;
     // Warm caches and the branch predictor (bounded in time: a debug build is slow).
     let warm = Instant::now();
@@ -65,11 +65,8 @@ pub fn in_process(case: Case, window: Duration) -> Result<InProcess, String> {
     let mut sim = fresh()?;
     let sensors: Vec<_> = (0..recorded).map(|_| sim.step().sensors).collect();
     let mut observer = panto_observer::Observer::from_config(&config);
-    let mut controller =
-        Controller::from_config(&config, case.mode()).map_err(|e| e.to_string())?;
-    controller
-        .set_trajectory(trajectory)
-        .map_err(|e| e.to_string())?;
+    let mut controller = Controller::from_config(&config, case.mode())?;
+    controller.set_trajectory(trajectory)?;
     let d = config.control.estimate_delay_steps as usize;
     let mut estimates = std::collections::VecDeque::with_capacity(d + 1);
     let start = Instant::now();

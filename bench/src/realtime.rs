@@ -33,7 +33,7 @@ pub(crate) fn ladder(
     launcher: &dyn Launch,
     progress: &dyn Fn(&str),
     w: &Windows,
-) -> Result<(Vec<Realtime>, Option<f64>), String> {
+) -> anyhow::Result<(Vec<Realtime>, Option<f64>)> {
     let mut realtime = Vec::new();
     for (i, rate) in std::iter::once(1000.0).chain(LADDER_HZ).enumerate() {
         let window = if i == 0 {
@@ -69,19 +69,19 @@ pub(crate) fn ladder(
 
 /// The realtime configuration at `rate_hz`: the DOB slowed to 200 rad/s, two steps of
 /// estimate delay and a 6 ms estimate age limit, stable from 1 kHz up.
-pub fn realtime_config(rate_hz: f64) -> Result<Config, String> {
+pub fn realtime_config(rate_hz: f64) -> anyhow::Result<Config> {
     // From the paper's gains (ωn = 100 rad/s, velocity filter 314 rad/s): the shipped ones
     // are tuned for 10 kHz.
-    let mut config = Config::paper_gains().map_err(|e| e.to_string())?;
+    let mut config = Config::paper_gains()?;
     config.control.rate_hz = rate_hz;
     config.control.dob_gain_rad_s = 200.0;
     config.control.estimate_delay_steps = 2;
     config.control.max_estimate_age_s = 0.006;
     config
         .validate()
-        .map_err(|e| format!("{rate_hz} Hz: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("{rate_hz} Hz: {e}"))?;
     Controller::from_config(&config, Case::TaskDob.mode())
-        .map_err(|e| format!("{rate_hz} Hz: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("{rate_hz} Hz: {e}"))?;
     Ok(config)
 }
 
@@ -90,7 +90,7 @@ fn realtime_run(
     rate_hz: f64,
     window: Duration,
     options: panto_model::RealtimeParams,
-) -> Result<Realtime, String> {
+) -> anyhow::Result<Realtime> {
     let mut config = realtime_config(rate_hz)?;
     config.realtime = options;
     let deployment = launcher.launch(&config, Stepping::Realtime, 1, LocalTransport::Tcp)?;

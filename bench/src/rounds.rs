@@ -20,13 +20,13 @@ pub(crate) fn in_rounds(
     launcher: &dyn Launch,
     progress: &dyn Fn(&str),
     w: &Windows,
-) -> Result<(Floor, Vec<Lockstep>, Vec<OneHost>), String> {
+) -> anyhow::Result<(Floor, Vec<Lockstep>, Vec<OneHost>)> {
     // Floor and lockstep alternate in rounds, so that a slow spell of the machine weighs on
     // both; each figure is the median of its rounds, each ratio the median of the rounds'.
     let mut deployments = Vec::new();
     for d in [1, 0] {
         progress(&format!("starting the nodes for lockstep, d = {d}"));
-        let mut config = Config::default_config().map_err(|e| e.to_string())?;
+        let mut config = Config::default_config()?;
         config.control.estimate_delay_steps = d;
         deployments.push((
             d,
@@ -55,7 +55,7 @@ pub(crate) fn in_rounds(
             "starting the nodes for lockstep, d = 1, {}",
             setup.name()
         ));
-        let mut config = Config::default_config().map_err(|e| e.to_string())?;
+        let mut config = Config::default_config()?;
         config.realtime = placement.unwrap_or_default();
         let deployment = launcher.launch(&config, Stepping::Lockstep, 1, transport)?;
         if placement.is_some() {
@@ -121,7 +121,7 @@ pub(crate) fn in_rounds(
                 .total_cmp(&(b.round_trips_per_s - median_floor).abs())
         })
         .cloned()
-        .ok_or("no floor round")?;
+        .ok_or_else(|| anyhow::anyhow!("no floor round"))?;
     floor.round_trips_per_s = median_floor;
     floor.rounds = floor_rates.clone();
     let mut lockstep = Vec::new();
@@ -159,11 +159,11 @@ pub(crate) fn scale(
     launcher: &dyn Launch,
     progress: &dyn Fn(&str),
     w: &Windows,
-) -> Result<Vec<Scale>, String> {
+) -> anyhow::Result<Vec<Scale>> {
     let mut scale: Vec<Scale> = Vec::new();
     for &robots in &options.scale {
         progress(&format!("scale: {robots} robot(s) in lockstep on one bus"));
-        let config = Config::default_config().map_err(|e| e.to_string())?;
+        let config = Config::default_config()?;
         let deployment =
             launcher.launch(&config, Stepping::Lockstep, robots, LocalTransport::Tcp)?;
         let per_robot = lockstep_rates(deployment.as_ref(), w.warmup, w.scale)?;
@@ -224,11 +224,11 @@ pub fn describe_placement(p: &panto_model::RealtimeParams) -> String {
 
 /// Checks that every node of a placed deployment got its placement (a figure of nodes the
 /// system did not place would be reported as placed).
-fn granted(deployment: &dyn Deployment) -> Result<(), String> {
+fn granted(deployment: &dyn Deployment) -> anyhow::Result<()> {
     for node in Node::ALL {
         let realtime = deployment.stats(0, node)?.realtime;
         if !realtime.refused.is_empty() {
-            return Err(format!(
+            return Err(anyhow::anyhow!(
                 "placing the {node}: refused {}",
                 realtime.refused.join("; ")
             ));
@@ -286,8 +286,8 @@ fn lockstep_rates(
     deployment: &dyn Deployment,
     warmup: Duration,
     window: Duration,
-) -> Result<Vec<f64>, String> {
-    let config = Config::default_config().map_err(|e| e.to_string())?;
+) -> anyhow::Result<Vec<f64>> {
+    let config = Config::default_config()?;
     deployment.start(long_circle(&config))?;
     std::thread::sleep(warmup);
     let before = plant_steps(deployment)?;
@@ -308,13 +308,13 @@ fn lockstep_rates(
 }
 
 /// Each plant's step count, with when its reply came.
-fn plant_steps(deployment: &dyn Deployment) -> Result<Vec<(u64, Instant)>, String> {
+fn plant_steps(deployment: &dyn Deployment) -> anyhow::Result<Vec<(u64, Instant)>> {
     (0..deployment.robots())
         .map(|r| {
             deployment
                 .stats(r, Node::Plant)
                 .map(|s| (s.steps, Instant::now()))
-                .map_err(|e| format!("robot r{r}: {e}"))
+                .map_err(|e| anyhow::anyhow!("robot r{r}: {e}"))
         })
         .collect()
 }

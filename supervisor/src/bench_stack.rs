@@ -40,24 +40,24 @@ impl Launch for Launcher {
         stepping: Stepping,
         robots: usize,
         transport: LocalTransport,
-    ) -> Result<Box<dyn Deployment>, String> {
-        self.programs.check()?;
+    ) -> anyhow::Result<Box<dyn Deployment>> {
+        self.programs.check().map_err(anyhow::Error::msg)?;
         let dir = std::env::temp_dir().join(format!(
             "pantograph-bench-{}-{}",
             std::process::id(),
             next_id()
         ));
-        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        std::fs::create_dir_all(&dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
         let mut deployment = Robots {
             robots: Vec::new(),
             nodes: Vec::new(),
             dir,
         };
         let config_path = deployment.dir.join("robot.toml");
-        let text = toml::to_string(config).map_err(|e| e.to_string())?;
+        let text = toml::to_string(config)?;
         std::fs::write(&config_path, text)
-            .map_err(|e| format!("{}: {e}", config_path.display()))?;
-        let hub = free_endpoint().map_err(|e| format!("no free loopback port: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
+        let hub = free_endpoint().map_err(|e| anyhow::anyhow!("no free loopback port: {e}"))?;
         let client = Client::connect(
             &BusOptions {
                 config_file: Some(self.zenoh.clone()),
@@ -66,8 +66,7 @@ impl Launch for Launcher {
                 ..Default::default()
             },
             "r0",
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         for i in 0..robots {
             let name = format!("r{i}");
             let nodes = NodeSet::launch(&LaunchOptions {
@@ -81,7 +80,8 @@ impl Launch for Launcher {
                 plant_args: vec![],
                 controller_args: vec!["--case".into(), Case::TaskDob.name().into()],
                 observer_args: vec![],
-            })?;
+            })
+            .map_err(anyhow::Error::msg)?;
             deployment.nodes.push(nodes);
             let mut robot = client.for_robot(&name);
             // Eight robots stepping flat out on two cores answer requests late, not never.
@@ -91,7 +91,7 @@ impl Launch for Launcher {
         for robot in &deployment.robots {
             robot
                 .wait_alive(&Node::ALL, Duration::from_secs(30))
-                .map_err(|e| format!("robot {}: {e}", robot.robot))?;
+                .map_err(|e| anyhow::anyhow!("robot {}: {e}", robot.robot))?;
         }
         Ok(Box::new(deployment))
     }
@@ -102,29 +102,29 @@ impl Deployment for Robots {
         self.robots.len()
     }
 
-    fn start(&self, circle: Circle) -> Result<(), String> {
+    fn start(&self, circle: Circle) -> anyhow::Result<()> {
         for (i, robot) in self.robots.iter().enumerate() {
             start_circle(robot, circle, Case::TaskDob, 1 + i as u64, || Ok(()))
-                .map_err(|e| format!("robot {}: {e}", robot.robot))?;
+                .map_err(|e| anyhow::anyhow!("robot {}: {e}", robot.robot))?;
         }
         Ok(())
     }
 
-    fn stop(&self) -> Result<(), String> {
+    fn stop(&self) -> anyhow::Result<()> {
         for robot in &self.robots {
             robot
                 .trajectory(TrajectoryCommand::Stop)
-                .map_err(|e| format!("robot {}: {e}", robot.robot))?;
+                .map_err(|e| anyhow::anyhow!("robot {}: {e}", robot.robot))?;
         }
         Ok(())
     }
 
-    fn stats(&self, robot: usize, node: Node) -> Result<NodeStats, String> {
+    fn stats(&self, robot: usize, node: Node) -> anyhow::Result<NodeStats> {
         let client = self
             .robots
             .get(robot)
-            .ok_or_else(|| format!("no robot r{robot}"))?;
-        client.stats(node).map_err(|e| e.to_string())
+            .ok_or_else(|| anyhow::anyhow!("no robot r{robot}"))?;
+        Ok(client.stats(node)?)
     }
 }
 

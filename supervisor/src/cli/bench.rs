@@ -43,7 +43,7 @@ pub fn run(args: Args) -> Result<()> {
             )
         }
         None => (
-            bench::write_zenoh_config(LOOPBACK_LOWLATENCY).map_err(|e| anyhow!(e))?,
+            bench::write_zenoh_config(LOOPBACK_LOWLATENCY)?,
             "loopback TCP, zenoh low-latency transport (deploy/zenoh/loopback-lowlatency.json5)"
                 .to_string(),
             true,
@@ -56,7 +56,7 @@ pub fn run(args: Args) -> Result<()> {
         transport,
         scale: args.scale.clone(),
     };
-    bench::check(&options).map_err(|e| anyhow!(e))?;
+    bench::check(&options)?;
     let launcher = Launcher {
         programs: Programs::resolve(args.bin_dir.clone()).map_err(|e| anyhow!(e))?,
         zenoh: zenoh.clone(),
@@ -68,7 +68,7 @@ pub fn run(args: Args) -> Result<()> {
             let _ = std::fs::remove_dir_all(dir);
         }
     }
-    let report = result.map_err(|e| anyhow!(e))?;
+    let report = result?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
@@ -117,7 +117,7 @@ pub fn run_peer(args: PeerArgs) -> Result<()> {
         duration: Duration::from_secs_f64(args.duration),
         cpus: args.cpus,
     };
-    if let Some(report) = bench::run_peer(&options, &shutdown).map_err(|e| anyhow!(e))? {
+    if let Some(report) = bench::run_peer(&options, &shutdown)? {
         println!("{}", serde_json::to_string(&report)?);
     }
     Ok(())
