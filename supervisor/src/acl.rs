@@ -346,16 +346,28 @@ pub fn access_control_json5(ids: &Identities, sources: &[String]) -> String {
     out
 }
 
+/// Why a router configuration could not be written around the access control.
+#[derive(Debug, thiserror::Error)]
+pub enum RouterConfigError {
+    #[error("the base configuration has its own access_control: give one without")]
+    HasAccessControl,
+    #[error("the base configuration is not a JSON5 object")]
+    NotAnObject,
+    #[error(transparent)]
+    Zenoh(#[from] panto_bus::BusError),
+}
+
 /// `base` (a router configuration's JSON5 text, without access control) with the section
 /// inserted before its closing brace; checked by loading it as Zenoh would.
-pub fn router_config(base: &str, ids: &Identities, sources: &[String]) -> Result<String, String> {
-    let parsed = zenoh_config_check(base)?;
-    if parsed {
-        return Err("the base configuration has its own access_control: give one without".into());
+pub fn router_config(
+    base: &str,
+    ids: &Identities,
+    sources: &[String],
+) -> Result<String, RouterConfigError> {
+    if panto_bus::session::access_control_enabled(base)? {
+        return Err(RouterConfigError::HasAccessControl);
     }
-    let end = base
-        .rfind('}')
-        .ok_or("the base configuration is not a JSON5 object")?;
+    let end = base.rfind('}').ok_or(RouterConfigError::NotAnObject)?;
     let mut out = format!(
         "// Written by `pantograph acl --manifest {} --router-config <this base>`: the base's\n// settings with the access control for who runs where. Regenerate it, never edit it.\n",
         sources.join(" --manifest ")
@@ -367,13 +379,8 @@ pub fn router_config(base: &str, ids: &Identities, sources: &[String]) -> Result
     out.push('\n');
     out.push_str(&access_control_json5(ids, sources));
     out.push_str(&base[end..]);
-    zenoh_config_check(&out)?;
+    panto_bus::session::access_control_enabled(&out)?;
     Ok(out)
-}
-
-/// Whether `text` loads as a Zenoh configuration, and whether its access control is on.
-fn zenoh_config_check(text: &str) -> Result<bool, String> {
-    panto_bus::session::access_control_enabled(text).map_err(|e| e.to_string())
 }
 
 #[cfg(test)]
@@ -552,7 +559,7 @@ mod tests {
             "{config}"
         );
         assert!(panto_bus::session::access_control_enabled(&config).unwrap());
-        let twice = router_config(&config, &ids, &[]).unwrap_err();
+        let twice = router_config(&config, &ids, &[]).unwrap_err().to_string();
         assert!(twice.contains("its own access_control"), "{twice}");
     }
 }

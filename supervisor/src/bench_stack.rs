@@ -80,8 +80,7 @@ impl Launch for Launcher {
                 plant_args: vec![],
                 controller_args: vec!["--case".into(), Case::TaskDob.name().into()],
                 observer_args: vec![],
-            })
-            .map_err(anyhow::Error::msg)?;
+            })?;
             deployment.nodes.push(nodes);
             let mut robot = client.for_robot(&name);
             // Eight robots stepping flat out on two cores answer requests late, not never.

@@ -36,6 +36,35 @@ pub enum AgentError {
     Bus(#[from] BusError),
 }
 
+/// Why a deployment did not launch, stop or answer as asked; where some hosts did, what they
+/// said comes along (a table of their nodes).
+#[derive(Debug, thiserror::Error)]
+pub enum DeploymentError {
+    #[error(transparent)]
+    Manifest(#[from] crate::manifest::ManifestError),
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    #[error("{error}\nlaunched before that (`launch --stop` stops them):\n{launched}")]
+    PartlyLaunched { error: AgentError, launched: String },
+    #[error("robot {robot} not ready within {within:?}: {reason}\n{statuses}")]
+    NotReady {
+        robot: String,
+        within: Duration,
+        reason: Box<crate::client::ClientError>,
+        statuses: String,
+    },
+    #[error("{}{}", join(.errors), .answered.as_ref().map_or(String::new(), |t| format!("\nthe hosts that answered:\n{t}")))]
+    Stop {
+        errors: Vec<AgentError>,
+        answered: Option<String>,
+    },
+}
+
+fn join(errors: &[AgentError]) -> String {
+    let lines: Vec<String> = errors.iter().map(ToString::to_string).collect();
+    lines.join("\n")
+}
+
 /// The host agents, asked over one session.
 pub struct Agents {
     pub bus: Arc<Bus>,
@@ -142,7 +171,7 @@ pub fn launch(
     agents: &Agents,
     robot: &Client,
     within: Duration,
-) -> Result<Vec<AgentStatus>, String> {
+) -> Result<Vec<AgentStatus>, DeploymentError> {
     let deadline = Instant::now() + within;
     let parts = loaded.host_parts()?;
     let mut started = Vec::new();
@@ -151,12 +180,12 @@ pub fn launch(
             Ok(status) => started.push(status),
             // Nothing is taken back: a host may have run this launch before (the same part is
             // a no-op there), and stopping it is the user's call. They see what runs.
-            Err(e) if started.is_empty() => return Err(e.to_string()),
-            Err(e) => {
-                return Err(format!(
-                    "{e}\nlaunched before that (`launch --stop` stops them):\n{}",
-                    table(&started)
-                ))
+            Err(e) if started.is_empty() => return Err(e.into()),
+            Err(error) => {
+                return Err(DeploymentError::PartlyLaunched {
+                    error,
+                    launched: table(&started),
+                })
             }
         }
     }
@@ -165,47 +194,50 @@ pub fn launch(
     let statuses = status(loaded, agents)?;
     match ready {
         Ok(()) => Ok(statuses),
-        Err(e) => Err(format!(
-            "robot {} not ready within {within:?}: {e}\n{}",
-            loaded.manifest.robot,
-            table(&statuses)
-        )),
+        Err(reason) => Err(DeploymentError::NotReady {
+            robot: loaded.manifest.robot.clone(),
+            within,
+            reason: Box::new(reason),
+            statuses: table(&statuses),
+        }),
     }
 }
 
 /// Stops the deployment: the controller first (the plant brakes on its watchdog), then every
 /// host's other nodes. Every agent is asked even when one fails; the errors come together.
-pub fn stop(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, String> {
+pub fn stop(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, DeploymentError> {
     let mut errors = Vec::new();
     if let Some(host) = host_of(loaded, Node::Controller) {
         if let Err(e) = agents.stop(&host, &[Node::Controller.binary().to_string()]) {
-            errors.push(e.to_string());
+            errors.push(e);
         }
     }
     let mut statuses = Vec::new();
     for host in loaded.agent_hosts() {
         match agents.stop(&host, &[]) {
             Ok(s) => statuses.push(s),
-            Err(e) => errors.push(e.to_string()),
+            Err(e) => errors.push(e),
         }
     }
     match (errors.is_empty(), statuses.is_empty()) {
         (true, _) => Ok(statuses),
-        (false, true) => Err(errors.join("\n")),
-        (false, false) => Err(format!(
-            "{}\nthe hosts that answered:\n{}",
-            errors.join("\n"),
-            table(&statuses)
-        )),
+        (false, true) => Err(DeploymentError::Stop {
+            errors,
+            answered: None,
+        }),
+        (false, false) => Err(DeploymentError::Stop {
+            errors,
+            answered: Some(table(&statuses)),
+        }),
     }
 }
 
 /// Every agent's status, in the manifest's order.
-pub fn status(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, String> {
+pub fn status(loaded: &Loaded, agents: &Agents) -> Result<Vec<AgentStatus>, DeploymentError> {
     loaded
         .agent_hosts()
         .iter()
-        .map(|host| agents.status(host).map_err(|e| e.to_string()))
+        .map(|host| Ok(agents.status(host)?))
         .collect()
 }
 

@@ -84,17 +84,29 @@ pub struct Identities {
     pub router_names: BTreeSet<String>,
 }
 
+/// Why the manifests name no complete secured deployment.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentityError {
+    /// A manifest's own layout problems, one per line.
+    #[error("{}", .0.join("\n"))]
+    Layout(Vec<String>),
+    #[error("hosts: no host runs zenohd; list it in the nodes of the router's host (an agent never starts it, but its certificate goes there)")]
+    NoRouter,
+    #[error("hosts: no host has roles = [\"supervisor\"]; name the host the CLI runs on, or nothing could command the robot")]
+    NoSupervisor,
+}
+
 impl Identities {
     /// Every identity of `manifests`; an error names what is missing (a router, a supervisor)
     /// or a manifest's own problems.
-    pub fn of(manifests: &[Loaded]) -> Result<Identities, String> {
+    pub fn of(manifests: &[Loaded]) -> Result<Identities, IdentityError> {
         let mut ids = Identities::default();
         ids.router_names
             .extend(["localhost".to_string(), "127.0.0.1".to_string()]);
         for loaded in manifests {
             let problems = loaded.layout_problems();
             if !problems.is_empty() {
-                return Err(problems.join("\n"));
+                return Err(IdentityError::Layout(problems));
             }
             let m = &loaded.manifest;
             for (host, h) in &m.hosts {
@@ -125,10 +137,10 @@ impl Identities {
         }
         let any = |want: &Identity| ids.hosts.values().any(|ids| ids.contains(want));
         if !any(&Identity::Router) {
-            return Err("hosts: no host runs zenohd; list it in the nodes of the router's host (an agent never starts it, but its certificate goes there)".into());
+            return Err(IdentityError::NoRouter);
         }
         if !any(&Identity::Client(Role::Supervisor)) {
-            return Err("hosts: no host has roles = [\"supervisor\"]; name the host the CLI runs on, or nothing could command the robot".into());
+            return Err(IdentityError::NoSupervisor);
         }
         Ok(ids)
     }
@@ -223,10 +235,12 @@ roles = ["supervisor", "viewer"]
                 .replace("\"zenohd\", ", "")
                 .replace("router_zenoh = \"zenoh/router.json5\"\n", ""),
         )])
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("no host runs zenohd"), "{e}");
-        let e =
-            Identities::of(&[site("no-sup", &SITE.replace("\"supervisor\", ", ""))]).unwrap_err();
+        let e = Identities::of(&[site("no-sup", &SITE.replace("\"supervisor\", ", ""))])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("roles = [\"supervisor\"]"), "{e}");
     }
 

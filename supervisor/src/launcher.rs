@@ -39,18 +39,35 @@ pub struct NodeSet {
     children: Vec<(String, Child)>,
 }
 
+/// Why a node set did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// The node programs are not where they were looked for.
+    #[error("{0}")]
+    Programs(String),
+    #[error("no free loopback port: {0}")]
+    NoPort(std::io::Error),
+    #[error("starting {program}: {source}{hint}")]
+    Spawn {
+        program: String,
+        source: std::io::Error,
+        hint: &'static str,
+    },
+    #[error(transparent)]
+    Manifest(#[from] crate::manifest::ManifestError),
+}
+
 impl NodeSet {
     /// Starts plant-sim, observer and controller. Each listens on its own free port and
     /// connects to the hub and to every node started before it: a full mesh on loopback.
-    pub fn launch(options: &LaunchOptions) -> Result<NodeSet, String> {
+    pub fn launch(options: &LaunchOptions) -> Result<NodeSet, LaunchError> {
         let mut set = NodeSet {
             children: Vec::new(),
         };
         let mut endpoints = vec![options.hub.clone()];
-        options.programs.check()?;
+        options.programs.check().map_err(LaunchError::Programs)?;
         for node in Node::ALL {
-            let listen = local_endpoint(options.transport)
-                .map_err(|e| format!("no free loopback port: {e}"))?;
+            let listen = local_endpoint(options.transport).map_err(LaunchError::NoPort)?;
             let mut cmd = options.programs.command(node);
             cmd.arg("--robot")
                 .arg(&options.robot)
@@ -85,9 +102,11 @@ impl NodeSet {
                 cmd.env("ZENOH_RUNTIME", SMALL_RUNTIME);
             }
             cmd.stdin(Stdio::null());
-            let child = cmd
-                .spawn()
-                .map_err(|e| format!("starting {}: {e}", node.binary()))?;
+            let child = cmd.spawn().map_err(|source| LaunchError::Spawn {
+                program: node.binary().to_string(),
+                source,
+                hint: "",
+            })?;
             set.children.push((node.name().to_string(), child));
             endpoints.push(listen);
         }
@@ -102,14 +121,14 @@ impl NodeSet {
         host: &str,
         programs: &Programs,
         zenohd: &Path,
-    ) -> Result<NodeSet, String> {
+    ) -> Result<NodeSet, LaunchError> {
         let launches = loaded.launches(host)?;
         let mut set = NodeSet {
             children: Vec::new(),
         };
         for launch in launches {
             let mut cmd = if let Some(node) = Node::from_binary(&launch.node) {
-                programs.check()?;
+                programs.check().map_err(LaunchError::Programs)?;
                 let mut cmd = programs.command(node);
                 cmd.arg("--exit-with-parent");
                 if std::env::var_os("ZENOH_RUNTIME").is_none() {
@@ -122,16 +141,20 @@ impl NodeSet {
             cmd.args(&launch.args)
                 .current_dir(&loaded.dir)
                 .stdin(Stdio::null());
-            let child = cmd.spawn().map_err(|e| {
-                if launch.node == "zenohd" {
-                    format!(
-                        "starting {}: {e} (install it with `cargo install zenohd --version 1.10.2 --locked`)",
-                        zenohd.display()
-                    )
-                } else {
-                    format!("starting {}: {e}", launch.node)
-                }
-            })?;
+            let child = cmd
+                .spawn()
+                .map_err(|source| match launch.node == "zenohd" {
+                    true => LaunchError::Spawn {
+                        program: zenohd.display().to_string(),
+                        source,
+                        hint: " (install it with `cargo install zenohd --version 1.10.2 --locked`)",
+                    },
+                    false => LaunchError::Spawn {
+                        program: launch.node.clone(),
+                        source,
+                        hint: "",
+                    },
+                })?;
             set.children.push((launch.node, child));
             if set.children.len() == 1 && set.children[0].0 == "zenohd" {
                 // Let the router bind its listeners before its local clients dial it.

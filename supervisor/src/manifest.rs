@@ -109,12 +109,35 @@ pub struct Loaded {
     pub dir: PathBuf,
 }
 
+/// Why a manifest cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ManifestError {
+    /// A file that could not be read, or does not parse: one line naming it and the field.
+    #[error("{path}: {reason}")]
+    File { path: String, reason: String },
+    /// What [`Loaded::problems`] found, one per line.
+    #[error("{}", .0.join("\n"))]
+    Problems(Vec<String>),
+    #[error("--host {host:?}: not in the manifest (hosts: {known})")]
+    NoHost { host: String, known: String },
+    #[error("writing {host}'s part: {reason}")]
+    Part { host: String, reason: String },
+}
+
+impl ManifestError {
+    fn file(path: &Path, reason: impl std::fmt::Display) -> ManifestError {
+        ManifestError::File {
+            path: path.display().to_string(),
+            reason: one_line(&reason.to_string()),
+        }
+    }
+}
+
 impl Loaded {
     /// Reads and parses `path`; an error is one line naming the file and the field.
-    pub fn read(path: &Path) -> Result<Loaded, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let manifest: Manifest = toml::from_str(&text)
-            .map_err(|e| format!("{}: {}", path.display(), one_line(&e.to_string())))?;
+    pub fn read(path: &Path) -> Result<Loaded, ManifestError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ManifestError::file(path, e))?;
+        let manifest: Manifest = toml::from_str(&text).map_err(|e| ManifestError::file(path, e))?;
         let dir = path
             .parent()
             .filter(|p| !p.as_os_str().is_empty())
@@ -316,24 +339,30 @@ impl Loaded {
     }
 
     /// The host's table, or an error naming the hosts there are.
-    fn host(&self, host: &str) -> Result<&Host, String> {
+    fn host(&self, host: &str) -> Result<&Host, ManifestError> {
         self.manifest.hosts.get(host).ok_or_else(|| {
             let names: Vec<&str> = self.manifest.hosts.keys().map(String::as_str).collect();
-            format!(
-                "--host {host:?}: not in the manifest (hosts: {})",
-                names.join(", ")
-            )
+            ManifestError::NoHost {
+                host: host.to_string(),
+                known: names.join(", "),
+            }
         })
+    }
+
+    /// None when the manifest has no problem.
+    fn refuse_problems(&self) -> Result<(), ManifestError> {
+        let problems = self.problems();
+        match problems.is_empty() {
+            true => Ok(()),
+            false => Err(ManifestError::Problems(problems)),
+        }
     }
 
     /// The processes `host` starts, zenohd first; an error when the host is not in the
     /// manifest or the manifest has problems.
-    pub fn launches(&self, host: &str) -> Result<Vec<Launch>, String> {
+    pub fn launches(&self, host: &str) -> Result<Vec<Launch>, ManifestError> {
         let h = self.host(host)?;
-        let problems = self.problems();
-        if !problems.is_empty() {
-            return Err(problems.join("\n"));
-        }
+        self.refuse_problems()?;
         Ok(self.launches_of(h))
     }
 
@@ -408,11 +437,8 @@ impl Loaded {
     /// problem: each a manifest of that host alone, every file it names carried along under
     /// a fixed relative path, hashed. zenohd is left out (an agent reaches `launch` through
     /// the router, which runs as its own service).
-    pub fn host_parts(&self) -> Result<Vec<AgentLaunch>, String> {
-        let problems = self.problems();
-        if !problems.is_empty() {
-            return Err(problems.join("\n"));
-        }
+    pub fn host_parts(&self) -> Result<Vec<AgentLaunch>, ManifestError> {
+        self.refuse_problems()?;
         self.agent_hosts()
             .iter()
             .map(|host| self.host_part(host))
@@ -421,14 +447,14 @@ impl Loaded {
 
     /// One host's part (see [`Loaded::host_parts`], which checks the manifest first): what
     /// the launch is about and the robot configuration, nothing of the host's session.
-    fn host_part(&self, host: &str) -> Result<AgentLaunch, String> {
+    fn host_part(&self, host: &str) -> Result<AgentLaunch, ManifestError> {
         let h = self.host(host)?;
         let m = &self.manifest;
         let mut files = Vec::new();
         let robot_config = match h.robot_config.as_ref().or(m.robot_config.as_ref()) {
             Some(path) => {
                 let text = std::fs::read_to_string(self.resolve(path))
-                    .map_err(|e| format!("{}: {e}", self.resolve(path).display()))?;
+                    .map_err(|e| ManifestError::file(&self.resolve(path), e))?;
                 files.push(BundleFile {
                     path: ROBOT_CONFIG.into(),
                     text,
@@ -451,7 +477,10 @@ impl Loaded {
                 },
             )]),
         };
-        let manifest = toml::to_string(&part).map_err(|e| format!("writing {host}'s part: {e}"))?;
+        let manifest = toml::to_string(&part).map_err(|e| ManifestError::Part {
+            host: host.to_string(),
+            reason: e.to_string(),
+        })?;
         let hash = part_hash(&manifest, &files);
         Ok(AgentLaunch {
             header: Header::new(0, 0),
@@ -526,7 +555,7 @@ connect = ["tcp/10.0.0.1:7447"]
         assert!(plant.contains("--seed 1"), "{plant}");
         assert!(a[2].args.join(" ").contains("--case task-dob"));
         assert!(loaded.launches("c").unwrap().is_empty());
-        let err = loaded.launches("d").unwrap_err();
+        let err = loaded.launches("d").unwrap_err().to_string();
         assert!(
             err.contains("--host \"d\"") && err.contains("a, b, c"),
             "{err}"
@@ -593,12 +622,15 @@ listen = ["pigeon/x:1"]
             "typo.toml",
             "robot = \"r0\"\n[hosts.a]\nnode = []\n",
         ))
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(
             err.contains("unknown field `node`") && !err.contains('\n'),
             "{err}"
         );
-        let err = Loaded::read(&dir.join("missing.toml")).unwrap_err();
+        let err = Loaded::read(&dir.join("missing.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("missing.toml"), "{err}");
         write(&dir, "robot.toml", "[robot]\n");
         write(&dir, "zenoh/broken.json5", "{ mode: ");
@@ -800,7 +832,8 @@ listen = ["pigeon/x:1"]
             "q.toml",
             &(GOOD.to_string() + "\n[hosts.a.policy.controller]\nrestart = \"always\"\n"),
         ))
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("restart") && !err.contains('\n'), "{err}");
     }
 }

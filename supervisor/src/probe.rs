@@ -117,13 +117,23 @@ impl Probe {
     }
 }
 
+/// Why the machine could not be measured (not a verdict on the rate: [`Probe::check`] gives
+/// that).
+#[derive(Debug, thiserror::Error)]
+pub enum ProbeError {
+    #[error("no free loopback port: {0}")]
+    NoPort(std::io::Error),
+    #[error(transparent)]
+    Bus(#[from] panto_bus::BusError),
+}
+
 /// Measures windows with `window` and pools them until the pooled figures hold `rate_hz` or
 /// [`MAX_WINDOWS`] have been pooled; the pooled figures are returned either way, for
 /// [`Probe::check`] to give the verdict.
-pub fn look_longer(
+pub fn look_longer<E>(
     rate_hz: f64,
-    mut window: impl FnMut() -> Result<Probe, String>,
-) -> Result<Probe, String> {
+    mut window: impl FnMut() -> Result<Probe, E>,
+) -> Result<Probe, E> {
     let mut pooled = window()?;
     while pooled.check(rate_hz).is_err() && pooled.windows < MAX_WINDOWS {
         pooled.pool(&window()?);
@@ -165,14 +175,13 @@ fn timer_lateness(rate_hz: f64, window: Duration) -> (LatencyHistogram, u64) {
 
 /// Round trips between two sessions of this process over loopback TCP, peer to peer with the
 /// nodes' stream settings, for `window` after a short warm-up.
-fn round_trips(window: Duration) -> Result<LatencyHistogram, String> {
-    let endpoint = free_endpoint().map_err(|e| format!("no free loopback port: {e}"))?;
+fn round_trips(window: Duration) -> Result<LatencyHistogram, ProbeError> {
+    let endpoint = free_endpoint().map_err(ProbeError::NoPort)?;
     let tag = format!("probe{}", std::process::id());
     let pong_bus = Bus::open(&BusOptions {
         listen: vec![endpoint.clone()],
         ..Default::default()
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     let stop = Arc::new(AtomicBool::new(false));
     let pong_thread = {
         let (tag, stop) = (tag.clone(), Arc::clone(&stop));
@@ -181,8 +190,7 @@ fn round_trips(window: Duration) -> Result<LatencyHistogram, String> {
     let ping_bus = Bus::open(&BusOptions {
         connect: vec![endpoint],
         ..Default::default()
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     let measured = ping(
         &ping_bus,
         &PingOptions {
@@ -196,12 +204,12 @@ fn round_trips(window: Duration) -> Result<LatencyHistogram, String> {
     );
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let _ = pong_thread.join();
-    Ok(measured.map_err(|e| e.to_string())?.rtt)
+    Ok(measured?.rtt)
 }
 
 /// Measures the timer at `rate_hz` and the bus's round trip, about a quarter second each, and
 /// up to [`MAX_WINDOWS`] times that while the figures refuse the rate ([`look_longer`]).
-pub fn measure(rate_hz: f64) -> Result<Probe, String> {
+pub fn measure(rate_hz: f64) -> Result<Probe, ProbeError> {
     let window = Duration::from_millis(250);
     look_longer(rate_hz, || {
         let (lateness, overruns) = timer_lateness(rate_hz, window);
@@ -267,7 +275,7 @@ mod tests {
             measured += 1;
             let mut p = probe(150, 60);
             p.overruns = overruns.next().unwrap_or(0);
-            Ok(p)
+            Ok::<_, String>(p)
         })
         .unwrap();
         // 5 of 300 ticks: held after the third window, and no more windows measured.
@@ -288,7 +296,7 @@ mod tests {
             measured += 1;
             let mut p = probe(150, 60);
             p.overruns = 3;
-            Ok(p)
+            Ok::<_, String>(p)
         })
         .unwrap();
         assert_eq!((measured, pooled.windows), (MAX_WINDOWS, MAX_WINDOWS));
@@ -298,11 +306,11 @@ mod tests {
         let mut measured = 0;
         let held = look_longer(1000.0, || {
             measured += 1;
-            Ok(probe(150, 60))
+            Ok::<_, String>(probe(150, 60))
         });
         assert_eq!((measured, held.map(|p| p.windows)), (1, Ok(1)));
         assert_eq!(
-            look_longer(1000.0, || Err("no free loopback port".into())).map(|p| p.windows),
+            look_longer(1000.0, || Err("no free loopback port".to_string())).map(|p| p.windows),
             Err("no free loopback port".to_string())
         );
     }

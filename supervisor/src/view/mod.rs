@@ -33,7 +33,8 @@ use foxglove::websocket::{
     SetParametersResponder,
 };
 use foxglove::{
-    Channel, ChannelBuilder, Context, RawChannel, Schema, WebSocketServer, WebSocketServerHandle,
+    Channel, ChannelBuilder, Context, FoxgloveError, RawChannel, Schema, WebSocketServer,
+    WebSocketServerHandle,
 };
 use panto_bus::{BusError, RawSample, RawSubscriber};
 use panto_model::Links;
@@ -102,13 +103,12 @@ fn json_channel(
     topic: String,
     name: &str,
     schema: Vec<u8>,
-) -> Result<Arc<RawChannel>, String> {
+) -> Result<Arc<RawChannel>, FoxgloveError> {
     ChannelBuilder::new(topic)
         .context(ctx)
         .message_encoding("json")
         .schema(Schema::new(name, "jsonschema", schema))
         .build_raw()
-        .map_err(|e| e.to_string())
 }
 
 /// A channel the view offers.
@@ -161,38 +161,23 @@ pub fn channel_specs(robot: &str) -> Vec<ChannelSpec> {
 }
 
 impl Channels {
-    fn new(ctx: &Arc<Context>, robot: &str) -> Result<Channels, String> {
+    fn new(ctx: &Arc<Context>, robot: &str) -> Result<Channels, FoxgloveError> {
         let mut json = BTreeMap::new();
-        let mut linkage = None;
-        let mut frames = None;
+        // The JSON ones; the linkage and its frame are the `foxglove` crate's own types.
         for spec in channel_specs(robot) {
-            match (spec.json_schema, spec.schema_name.as_str()) {
-                (Some(schema), _) => {
-                    let channel = json_channel(ctx, spec.topic.clone(), &spec.schema_name, schema)?;
-                    json.insert(spec.topic, channel);
-                }
-                (None, "foxglove.SceneUpdate") => {
-                    linkage = Some(
-                        ChannelBuilder::new(spec.topic)
-                            .context(ctx)
-                            .build::<SceneUpdate>(),
-                    );
-                }
-                (None, _) => {
-                    frames = Some(
-                        ChannelBuilder::new(spec.topic)
-                            .context(ctx)
-                            .build::<FrameTransforms>(),
-                    );
-                }
+            if let Some(schema) = spec.json_schema {
+                let channel = json_channel(ctx, spec.topic.clone(), &spec.schema_name, schema)?;
+                json.insert(spec.topic, channel);
             }
         }
-        let linkage = linkage.ok_or("no linkage channel")?;
-        let frames = frames.ok_or("no frame channel")?;
         Ok(Channels {
             json,
-            linkage,
-            frames,
+            linkage: ChannelBuilder::new(keys::view(robot, "linkage"))
+                .context(ctx)
+                .build::<SceneUpdate>(),
+            frames: ChannelBuilder::new(keys::view(robot, "tf"))
+                .context(ctx)
+                .build::<FrameTransforms>(),
             _context: Arc::clone(ctx),
         })
     }
@@ -373,7 +358,7 @@ impl View {
         let client = Arc::new(client);
         let robot = client.robot.clone();
         let ctx = Context::new();
-        let channels = Channels::new(&ctx, &robot).map_err(server_error)?;
+        let channels = Channels::new(&ctx, &robot).map_err(|e| server_error(e.to_string()))?;
         let server_slot = Arc::new(OnceLock::new());
         let handle = WebSocketServer::new()
             .name(format!("pantograph {robot}"))
