@@ -98,7 +98,7 @@ pub struct Agent {
 
 /// The agent's presence on the bus: its queryables and liveliness token.
 pub struct Served {
-    requests: Requests,
+    requests: Requests<AgentService>,
     _alive: LivelinessToken,
 }
 
@@ -116,11 +116,11 @@ impl Agent {
     /// launch routed to this host reaches it.
     pub fn declare(&self, bus: &Bus) -> Result<Served, BusError> {
         let host = &self.options.host;
-        let keys: Vec<String> = AgentService::ALL
+        let services: Vec<(AgentService, String)> = AgentService::ALL
             .iter()
-            .map(|&s| keys::agent(host, s))
+            .map(|&s| (s, keys::agent(host, s)))
             .collect();
-        let requests = bus.requests(&keys)?;
+        let requests = bus.requests(&services)?;
         let token = bus.liveliness_token(&keys::agent_alive(host))?;
         Ok(Served {
             requests,
@@ -137,8 +137,8 @@ impl Agent {
                 .next_wake()
                 .map_or(LOOK_EVERY, |at| at.saturating_duration_since(now))
                 .min(LOOK_EVERY);
-            if let Some((index, request)) = served.requests.next_timeout(wait) {
-                self.serve(index, &request, &mut served.requests);
+            if let Some((service, request)) = served.requests.next_timeout(wait) {
+                self.serve(service, &request, &mut served.requests);
             }
             self.reap(Instant::now());
             self.start_due(Instant::now());
@@ -165,21 +165,25 @@ impl Agent {
         }
     }
 
-    fn serve(&mut self, index: usize, request: &Request, requests: &mut Requests) {
-        let service = AgentService::ALL.get(index).copied();
+    fn serve(
+        &mut self,
+        service: AgentService,
+        request: &Request,
+        requests: &mut Requests<AgentService>,
+    ) {
         let header = Header::new(0, 0);
         // Launch and stop act only on a query of their own key with a well-formed request
         // (`Requests::command`): a wildcard or empty query is refused and nothing starts or
         // stops. Status and logs only read.
         let outcome = match service {
-            Some(AgentService::Launch) => requests
+            AgentService::Launch => requests
                 .command::<AgentLaunch>(request)
                 .and_then(|part| self.launch(&part)),
-            Some(AgentService::Stop) => requests
+            AgentService::Stop => requests
                 .command::<AgentStop>(request)
                 .and_then(|stop| self.stop(&stop.nodes)),
-            Some(AgentService::Status) => Ok(()),
-            Some(AgentService::Logs) => {
+            AgentService::Status => Ok(()),
+            AgentService::Logs => {
                 let reply = match requests.decode::<LogsRequest>(request) {
                     Some(Ok(asked)) => self.logs(&asked),
                     Some(Err(e)) => refused_logs(RequestError::request(e.to_string())),
@@ -188,7 +192,6 @@ impl Agent {
                 let _ = request.reply(&reply);
                 return;
             }
-            None => Err(RequestError::request("unknown service")),
         };
         if let Err(e) = &outcome {
             if let Some(suppressed) = self.refusals.allow() {

@@ -17,11 +17,13 @@ use panto_runtime::logging::RateLimit;
 use crate::{zenoh_err, Bus, BusError};
 
 impl Bus {
-    /// Queryables of `keys` whose requests queue, in arrival order, on one channel that
-    /// [`Requests::next_timeout`] waits on: a node whose steps run on zenoh's receive thread
+    /// Queryables of `services`' keys whose requests queue, in arrival order, on one channel
+    /// that [`Requests::next_timeout`] waits on, each with its service (a node's own enum, so
+    /// that its dispatch is a `match` the compiler checks is complete): a node whose steps run on zenoh's receive thread
     /// ([`Bus::subscribe_inline`]) serves its requests from its own thread, woken only when
     /// one comes. A request that finds the queue full is answered with an error at once.
-    pub fn requests(&self, keys: &[String]) -> Result<Requests, BusError> {
+    pub fn requests<S: Copy>(&self, services: &[(S, String)]) -> Result<Requests<S>, BusError> {
+        let keys: Vec<String> = services.iter().map(|(_, key)| key.clone()).collect();
         let (tx, rx) = std::sync::mpsc::sync_channel(REQUESTS_QUEUED);
         let queryables = keys
             .iter()
@@ -44,7 +46,7 @@ impl Bus {
         Ok(Requests {
             _queryables: queryables,
             queue: rx,
-            keys: keys.to_vec(),
+            services: services.to_vec(),
             bad_requests: 0,
             warn: RateLimit::new(),
         })
@@ -279,23 +281,25 @@ impl Queryable {
 const REQUESTS_QUEUED: usize = 64;
 
 /// A node's queryables, served from one queue ([`Bus::requests`]); undeclared when dropped.
-pub struct Requests {
+pub struct Requests<S> {
     _queryables: Vec<zenoh::query::Queryable<()>>,
     queue: Receiver<(usize, Query)>,
-    keys: Vec<String>,
+    services: Vec<(S, String)>,
     bad_requests: u64,
     warn: RateLimit,
 }
 
-impl Requests {
-    /// The next request within `timeout`, with the index of its key in the list given.
-    pub fn next_timeout(&self, timeout: Duration) -> Option<(usize, Request)> {
+impl<S: Copy> Requests<S> {
+    /// The next request within `timeout`, with the service of its key.
+    pub fn next_timeout(&self, timeout: Duration) -> Option<(S, Request)> {
         let (index, query) = self.queue.recv_timeout(timeout).ok()?;
+        // Every index sent is one of `services` (the callbacks are made from it).
+        let (service, key) = self.services.get(index)?;
         Some((
-            index,
+            *service,
             Request {
                 query,
-                key: self.keys.get(index).cloned().unwrap_or_default(),
+                key: key.clone(),
             },
         ))
     }

@@ -59,6 +59,16 @@ pub enum NodeError {
     AnotherController { robot: String, others: String },
 }
 
+/// What the controller answers, each on its own key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Service {
+    Trajectory,
+    Config,
+    Status,
+    Stats,
+    Reset,
+}
+
 struct ControllerNode {
     config: Config,
     stepping: Stepping,
@@ -154,11 +164,11 @@ pub fn run(
         n.estimates = Some(estimates.counters());
     }
     let mut requests = bus.requests(&[
-        keys::trajectory(robot),
-        keys::config(robot),
-        keys::status(robot),
-        keys::stats(robot, Node::Controller),
-        keys::reset(robot, Node::Controller),
+        (Service::Trajectory, keys::trajectory(robot)),
+        (Service::Config, keys::config(robot)),
+        (Service::Status, keys::status(robot)),
+        (Service::Stats, keys::stats(robot, Node::Controller)),
+        (Service::Reset, keys::reset(robot, Node::Controller)),
     ])?;
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Controller))?;
@@ -176,8 +186,8 @@ pub fn run(
             return Err(e.into());
         }
         let mut n = node.lock();
-        if let Some((index, request)) = request {
-            n.serve(index, &request, &mut requests)?;
+        if let Some((service, request)) = request {
+            n.serve(service, &request, &mut requests)?;
         }
         n.resume()?;
     }
@@ -349,16 +359,16 @@ impl ControllerNode {
 
     fn serve(
         &mut self,
-        index: usize,
+        service: Service,
         request: &Request,
-        requests: &mut Requests,
+        requests: &mut Requests<Service>,
     ) -> Result<(), BusError> {
-        match index {
-            0 => self.on_trajectory(request, requests.command(request)),
-            1 => self.on_config(request, requests.command(request)),
-            2 => request.reply(&self.status()),
-            3 => request.reply(&self.stats(requests.bad_requests())),
-            _ => self.on_reset(request, requests.command(request)),
+        match service {
+            Service::Trajectory => self.on_trajectory(request, requests.command(request)),
+            Service::Config => self.on_config(request, requests.command(request)),
+            Service::Status => request.reply(&self.status()),
+            Service::Stats => request.reply(&self.stats(requests.bad_requests())),
+            Service::Reset => self.on_reset(request, requests.command(request)),
         }
     }
 

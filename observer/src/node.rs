@@ -49,9 +49,9 @@ pub fn run(
     )?;
     node.lock().sensors = Some(sensors.counters());
     let mut requests = bus.requests(&[
-        keys::estimate(robot),
-        keys::stats(robot, Node::Observer),
-        keys::reset(robot, Node::Observer),
+        (Service::Estimate, keys::estimate(robot)),
+        (Service::Stats, keys::stats(robot, Node::Observer)),
+        (Service::Reset, keys::reset(robot, Node::Observer)),
     ])?;
     // Alive once every queryable is declared: a client that saw the token gets answers.
     let _token = bus.liveliness_token(&keys::alive(robot, Node::Observer))?;
@@ -62,14 +62,22 @@ pub fn run(
             return Err(e);
         }
         let mut n = node.lock();
-        if let Some((index, request)) = request {
-            n.serve(index, &request, &mut requests)?;
+        if let Some((service, request)) = request {
+            n.serve(service, &request, &mut requests)?;
         }
     }
     drop(sensors);
     let samples = node.lock().intake.observer().stats().samples;
     tracing::info!(samples, "observer stopping");
     Ok(())
+}
+
+/// What the observer answers, each on its own key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Service {
+    Estimate,
+    Stats,
+    Reset,
 }
 
 struct ObserverNode {
@@ -95,19 +103,19 @@ impl ObserverNode {
 
     fn serve(
         &mut self,
-        index: usize,
+        service: Service,
         request: &Request,
-        requests: &mut Requests,
+        requests: &mut Requests<Service>,
     ) -> Result<(), BusError> {
-        match index {
-            0 => match self.intake.latest() {
+        match service {
+            Service::Estimate => match self.intake.latest() {
                 Some(e) => request.reply(e),
                 None => request.reply_error("no estimate yet: no sensor sample received"),
             },
-            1 => request.reply(&self.stats(requests.bad_requests())),
+            Service::Stats => request.reply(&self.stats(requests.bad_requests())),
             // A reset acts only on a query of its own key carrying a `ResetRequest`: a
             // wildcard or empty query (a user looking around) is refused.
-            _ => {
+            Service::Reset => {
                 let outcome = requests
                     .command::<ResetRequest>(request)
                     .map(|r| self.intake.reset(Some(r.header.epoch)));

@@ -783,7 +783,7 @@ fn under_the_generated_acl_no_identity_gets_what_its_role_does_not_need() {
     // 4. Agent a's certificate cannot serve host b's keys: its queryables and token are
     // dropped, every question to b reaches b's own agent only.
     let forged = of("agent-a")
-        .requests(&AgentService::ALL.map(|s| keys::agent("b", s)))
+        .requests(&AgentService::ALL.map(|s| (s, keys::agent("b", s))))
         .unwrap();
     let _forged_token = of("agent-a")
         .liveliness_token(&keys::agent_alive("b"))
