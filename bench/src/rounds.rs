@@ -23,46 +23,7 @@ pub(crate) fn in_rounds(
 ) -> anyhow::Result<(Floor, Vec<Lockstep>, Vec<OneHost>)> {
     // Floor and lockstep alternate in rounds, so that a slow spell of the machine weighs on
     // both; each figure is the median of its rounds, each ratio the median of the rounds'.
-    let mut deployments = Vec::new();
-    for d in [1, 0] {
-        progress(&format!("starting the nodes for lockstep, d = {d}"));
-        let mut config = Config::default_config()?;
-        config.control.estimate_delay_steps = d;
-        deployments.push((
-            d,
-            launcher.launch(&config, Stepping::Lockstep, 1, LocalTransport::Tcp)?,
-        ));
-    }
-    // The other one-host setups of lockstep d = 1, each beside its own floor in every round:
-    // Unix sockets, and both transports with the nodes placed on CPUs.
-    let placed = placement(&panto_runtime::realtime::allowed_cpus());
-    let mut wanted = vec![(LocalTransport::Unix, None)];
-    if let Some(p) = placed {
-        wanted.extend([
-            (LocalTransport::Tcp, Some(p)),
-            (LocalTransport::Unix, Some(p)),
-        ]);
-    }
-    let mut running = Vec::new();
-    for (transport, placement) in wanted {
-        let setup = Setup {
-            transport,
-            placement,
-            floors: Vec::new(),
-            rates: Vec::new(),
-        };
-        progress(&format!(
-            "starting the nodes for lockstep, d = 1, {}",
-            setup.name()
-        ));
-        let mut config = Config::default_config()?;
-        config.realtime = placement.unwrap_or_default();
-        let deployment = launcher.launch(&config, Stepping::Lockstep, 1, transport)?;
-        if placement.is_some() {
-            granted(deployment.as_ref())?;
-        }
-        running.push((setup, deployment));
-    }
+    let (deployments, mut running) = start_setups(launcher, progress)?;
     let mut floors: Vec<Floor> = Vec::new();
     let mut rates: Vec<Vec<f64>> = vec![Vec::new(); deployments.len()];
     for round in 1..=w.rounds {
@@ -112,18 +73,7 @@ pub(crate) fn in_rounds(
     // The nodes stop here; the setups keep their figures.
     let setups: Vec<Setup> = running.into_iter().map(|(setup, _)| setup).collect();
     let floor_rates: Vec<f64> = floors.iter().map(|f| f.round_trips_per_s).collect();
-    let median_floor = median(&floor_rates);
-    let mut floor = floors
-        .iter()
-        .min_by(|a, b| {
-            (a.round_trips_per_s - median_floor)
-                .abs()
-                .total_cmp(&(b.round_trips_per_s - median_floor).abs())
-        })
-        .cloned()
-        .ok_or_else(|| anyhow::anyhow!("no floor round"))?;
-    floor.round_trips_per_s = median_floor;
-    floor.rounds = floor_rates.clone();
+    let floor = median_floor(&floors)?;
     let mut lockstep = Vec::new();
     let tcp_rates = rates[0].clone();
     for ((d, deployment), rounds) in deployments.iter().zip(rates) {
@@ -151,6 +101,77 @@ pub(crate) fn in_rounds(
         .map(|setup| setup.report(&tcp_rates))
         .collect();
     Ok((floor, lockstep, one_host))
+}
+
+/// Lockstep on TCP with estimate delay d.
+type ByDelay = (u32, Box<dyn Deployment>);
+/// Lockstep d = 1 on another one-host setup.
+type BySetup = (Setup, Box<dyn Deployment>);
+
+/// The nodes of every one-host setup, started once for all the rounds: lockstep d = 1 and
+/// d = 0 on TCP, then d = 1 on the others, Unix sockets and both transports with the nodes
+/// placed on CPUs (checked granted).
+fn start_setups(
+    launcher: &dyn Launch,
+    progress: &dyn Fn(&str),
+) -> anyhow::Result<(Vec<ByDelay>, Vec<BySetup>)> {
+    let mut deployments = Vec::new();
+    for d in [1, 0] {
+        progress(&format!("starting the nodes for lockstep, d = {d}"));
+        let mut config = Config::default_config()?;
+        config.control.estimate_delay_steps = d;
+        deployments.push((
+            d,
+            launcher.launch(&config, Stepping::Lockstep, 1, LocalTransport::Tcp)?,
+        ));
+    }
+    let placed = placement(&panto_runtime::realtime::allowed_cpus());
+    let mut wanted = vec![(LocalTransport::Unix, None)];
+    if let Some(p) = placed {
+        wanted.extend([
+            (LocalTransport::Tcp, Some(p)),
+            (LocalTransport::Unix, Some(p)),
+        ]);
+    }
+    let mut running = Vec::new();
+    for (transport, placement) in wanted {
+        let setup = Setup {
+            transport,
+            placement,
+            floors: Vec::new(),
+            rates: Vec::new(),
+        };
+        progress(&format!(
+            "starting the nodes for lockstep, d = 1, {}",
+            setup.name()
+        ));
+        let mut config = Config::default_config()?;
+        config.realtime = placement.unwrap_or_default();
+        let deployment = launcher.launch(&config, Stepping::Lockstep, 1, transport)?;
+        if placement.is_some() {
+            granted(deployment.as_ref())?;
+        }
+        running.push((setup, deployment));
+    }
+    Ok((deployments, running))
+}
+
+/// The floor of the median round, with every round's rate.
+fn median_floor(floors: &[Floor]) -> anyhow::Result<Floor> {
+    let floor_rates: Vec<f64> = floors.iter().map(|f| f.round_trips_per_s).collect();
+    let median_floor = median(&floor_rates);
+    let mut floor = floors
+        .iter()
+        .min_by(|a, b| {
+            (a.round_trips_per_s - median_floor)
+                .abs()
+                .total_cmp(&(b.round_trips_per_s - median_floor).abs())
+        })
+        .cloned()
+        .ok_or_else(|| anyhow::anyhow!("no floor round"))?;
+    floor.round_trips_per_s = median_floor;
+    floor.rounds = floor_rates;
+    Ok(floor)
 }
 
 /// 1, 2, 4, 8 robots (as asked) in lockstep on one bus, and each count's speed-up over one.

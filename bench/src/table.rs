@@ -1,10 +1,11 @@
 //! The bench report as a table for people.
 
+use std::fmt::Write;
+
 use crate::BenchReport;
 
 /// The table for people.
 pub fn table(r: &BenchReport) -> String {
-    use std::fmt::Write;
     let mut out = String::new();
     let m = &r.machine;
     let _ = writeln!(
@@ -34,13 +35,23 @@ pub fn table(r: &BenchReport) -> String {
         f.rtt_p99_us,
         f.rtt_max_us
     );
-    let rounds = |v: &[f64]| {
-        v.iter()
-            .map(|x| format!("{x:.0}"))
-            .collect::<Vec<_>>()
-            .join(" ")
-    };
     let _ = writeln!(out, "{:<46} rounds: {}", "", rounds(&f.rounds));
+    lockstep_rows(&mut out, r);
+    realtime_rows(&mut out, r);
+    in_process_rows(&mut out, r);
+    out
+}
+
+/// A rate per round, as the table lists them.
+fn rounds(v: &[f64]) -> String {
+    v.iter()
+        .map(|x| format!("{x:.0}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Lockstep across processes at each estimate delay, and on each one-host setup.
+fn lockstep_rows(out: &mut String, r: &BenchReport) {
     for l in &r.lockstep {
         let _ = writeln!(
             out,
@@ -83,6 +94,10 @@ pub fn table(r: &BenchReport) -> String {
             "  placed:"
         );
     }
+}
+
+/// Realtime at each rate, and the highest sustained.
+fn realtime_rows(out: &mut String, r: &BenchReport) {
     for rt in &r.realtime {
         let _ = writeln!(
             out,
@@ -117,6 +132,10 @@ pub fn table(r: &BenchReport) -> String {
         r.highest_sustained_hz
             .map_or("none".to_string(), |hz| format!("{hz:.0} Hz"))
     );
+}
+
+/// The in-process loop, its instructions per step, and the scale part.
+fn in_process_rows(out: &mut String, r: &BenchReport) {
     for p in &r.in_process {
         let _ = writeln!(
             out,
@@ -170,7 +189,6 @@ pub fn table(r: &BenchReport) -> String {
             high
         );
     }
-    out
 }
 
 #[cfg(test)]

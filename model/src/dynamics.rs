@@ -93,6 +93,37 @@ struct LegLanes {
     prox_half: Vector2<f64>,
 }
 
+/// What [`Dynamics::leg_kinematics`] gives [`Dynamics::evaluate_at`]: per-leg terms in the
+/// lanes of a `Vector2` (lane 0 leg 1, lane 1 leg 4), as named there.
+#[derive(Debug, Clone, Copy)]
+struct LegKinematics {
+    e1: Vector2<f64>,
+    e3: Vector2<f64>,
+    e4: Vector2<f64>,
+    ep1: Vector2<f64>,
+    ep2: Vector2<f64>,
+    ep3: Vector2<f64>,
+    ep4: Vector2<f64>,
+    sin: Vector2<f64>,
+    cos: Vector2<f64>,
+    s21: f64,
+    s32: f64,
+    c32: f64,
+    k: Vector2<f64>,
+    j1: Vector2<f64>,
+    j4: Vector2<f64>,
+    pc: Vector2<f64>,
+    own: Vector2<f64>,
+    other: Vector2<f64>,
+    t_s: Vector2<f64>,
+    t2s: f64,
+    w1s: f64,
+    pw: Vector2<f64>,
+    t_dd: Vector2<f64>,
+    t2dd: f64,
+    pdd: Vector2<f64>,
+}
+
 impl Dynamics {
     pub fn new(robot: &RobotParams) -> Dynamics {
         let l = &robot.links;
@@ -149,24 +180,59 @@ impl Dynamics {
         )
     }
 
-    /// As [`evaluate_at`].
-    ///
-    /// Written out in scalars from the unit vectors of the pose, the two legs' mirror-image
-    /// terms side by side in the lanes of a `Vector2` (which the compiler packs two to a
-    /// register: 1 400 fewer instructions per closed-loop step than one scalar at a time). The
-    /// matrix form (J, Jθ2, Jθ3 and the COM Jacobians as matrices, M = Σ m Jvᵀ Jv + I Jθᵀ Jθ,
-    /// b = Σ m Jvᵀ a_vp + I Jθᵀ θ̈_vp) is the test module's reference, which this matches to
-    /// rounding. The truth evaluates it four times per sub-step, the observer and controller
-    /// once or twice a step.
-    /// Always inlined: the truth's sub-steps are most of a closed-loop step, and a call (with
-    /// its terms returned through memory) costs them a tenth more instructions.
+    /// g(q) of [`Self::evaluate_at`]: in a vertical plane, the links' and the payload's
+    /// weights through the vertical components of their COM Jacobian columns (`h_own`,
+    /// `h_other`: half the distal lengths times the distal angles' own and other entries of
+    /// Jθ); zero in a horizontal one.
     #[inline(always)]
-    pub fn evaluate_at(&self, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
+    fn gravity(
+        &self,
+        lk: &LegKinematics,
+        h_own: Vector2<f64>,
+        h_other: Vector2<f64>,
+    ) -> Vector2<f64> {
         let robot = &self.robot;
-        let l = &robot.links;
-        let (l1, l2, l4) = (l.l1_m, l.l2_m, l.l4_m);
+        let (l1, l4) = (robot.links.l1_m, robot.links.l4_m);
         let [m1, m2, m3, m4] = robot.link_mass_kg;
         let mp = robot.payload_kg;
+        let LegKinematics {
+            e1,
+            e4,
+            ep1,
+            ep2,
+            ep3,
+            ep4,
+            j1,
+            j4,
+            ..
+        } = *lk;
+        let (a1, b1, a3c, b3c) = (h_own[0], h_other[0], h_other[1], h_own[1]);
+        match robot.plane {
+            Plane::Horizontal => Vector2::zeros(),
+            Plane::Vertical => {
+                // The vertical components of the columns v2, v3, j1, j4.
+                let v2 = [l1 * ep1[1] + a1 * ep2[1], b1 * ep2[1]];
+                let v3 = [a3c * ep3[1], l4 * ep4[1] + b3c * ep3[1]];
+                let jp = [j1[1], j4[1]];
+                let lift = |a: usize| m2 * v2[a] + m3 * v3[a] + mp * jp[a];
+                GRAVITY_M_S2
+                    * Vector2::new(
+                        m1 * 0.5 * l1 * e1[0] + lift(0),
+                        m4 * 0.5 * l4 * e4[0] + lift(1),
+                    )
+            }
+        }
+    }
+
+    /// The velocity-level kinematics of both legs at `pose` and `qd`, what M(q), b(q, q̇) and
+    /// g(q) of [`Self::evaluate_at`] are built from: the unit vectors and their normals, the
+    /// sines and cosines between the links, J's columns, the distal rates and the
+    /// velocity-product accelerations.
+    #[inline(always)]
+    fn leg_kinematics(&self, pose: &Pose, qd: Vector2<f64>) -> LegKinematics {
+        let robot = &self.robot;
+        let l = &robot.links;
+        let (l1, l2) = (l.l1_m, l.l2_m);
         let (e1, e4) = (pose.e_q1, pose.e_q4);
         let (e2, e3) = (pose.e_theta2, pose.e_theta3);
         let perp = |v: Vector2<f64>| Vector2::new(-v[1], v[0]);
@@ -182,11 +248,7 @@ impl Dynamics {
             prox,
             dist,
             inv_dist,
-            half,
-            mass: md,
-            inertia: id,
-            prox_sq,
-            prox_half,
+            ..
         } = self.lanes;
 
         // sin and cos of θ2 − q1 and θ3 − q4 (lanes), and of θ3 − θ2.
@@ -220,6 +282,89 @@ impl Dynamics {
         let t_dd = lanes(r.dot(&e3), r.dot(&e2)).component_mul(&inv_dist) * inv_s32;
         let t2dd = t_dd[0];
         let pdd = -l1 * w1s * e1 + l2 * (t2dd * ep2 - t2s * e2);
+
+        LegKinematics {
+            e1,
+            e3,
+            e4,
+            ep1,
+            ep2,
+            ep3,
+            ep4,
+            sin,
+            cos,
+            s21,
+            s32,
+            c32,
+            k,
+            j1,
+            j4,
+            pc,
+            own,
+            other,
+            t_s,
+            t2s,
+            w1s,
+            pw,
+            t_dd,
+            t2dd,
+            pdd,
+        }
+    }
+
+    /// As [`evaluate_at`].
+    ///
+    /// Written out in scalars from the unit vectors of the pose, the two legs' mirror-image
+    /// terms side by side in the lanes of a `Vector2` (which the compiler packs two to a
+    /// register: 1 400 fewer instructions per closed-loop step than one scalar at a time). The
+    /// matrix form (J, Jθ2, Jθ3 and the COM Jacobians as matrices, M = Σ m Jvᵀ Jv + I Jθᵀ Jθ,
+    /// b = Σ m Jvᵀ a_vp + I Jθᵀ θ̈_vp) is the test module's reference, which this matches to
+    /// rounding. The truth evaluates it four times per sub-step, the observer and controller
+    /// once or twice a step.
+    /// Always inlined: the truth's sub-steps are most of a closed-loop step, and a call (with
+    /// its terms returned through memory) costs them a tenth more instructions.
+    #[inline(always)]
+    pub fn evaluate_at(&self, pose: &Pose, qd: Vector2<f64>) -> DynamicsTerms {
+        let robot = &self.robot;
+        let l = &robot.links;
+        let (l1, l2) = (l.l1_m, l.l2_m);
+        let mp = robot.payload_kg;
+        let lanes = |a: f64, b: f64| Vector2::new(a, b);
+        let swap = |v: Vector2<f64>| Vector2::new(v[1], v[0]);
+        let LegLanes {
+            half,
+            mass: md,
+            inertia: id,
+            prox_sq,
+            prox_half,
+            ..
+        } = self.lanes;
+        let cross = |a: Vector2<f64>, b: Vector2<f64>| a[0] * b[1] - a[1] * b[0];
+        let lk = self.leg_kinematics(pose, qd);
+        let LegKinematics {
+            e1,
+            e3,
+            sin,
+            cos,
+            s21,
+            s32,
+            c32,
+            k,
+            j1,
+            j4,
+            pc,
+            own,
+            other,
+            t_s,
+            t2s,
+            w1s,
+            pw,
+            t_dd,
+            t2dd,
+            pdd,
+            ..
+        } = lk;
+        let (k1, k4) = (k[0], k[1]);
 
         // The entries as dot products of unit vectors, which are the sines and cosines above
         // (e⊥a·e⊥b = ea·eb, e⊥a·eb = ea × eb): the distal links' COM Jacobian columns are
@@ -256,22 +401,7 @@ impl Dynamics {
         let bias_other =
             md.component_mul(&va_other) + id.component_mul(&other.component_mul(&t_dd));
         let bias = bias_own + swap(bias_other) + lanes(-mp * k1 * p3_pdd, mp * k4 * p2_pdd);
-        let (a1, b1, a3c, b3c) = (h_own[0], h_other[0], h_other[1], h_own[1]);
-        let gravity = match robot.plane {
-            Plane::Horizontal => Vector2::zeros(),
-            Plane::Vertical => {
-                // The vertical components of the columns v2, v3, j1, j4.
-                let v2 = [l1 * ep1[1] + a1 * ep2[1], b1 * ep2[1]];
-                let v3 = [a3c * ep3[1], l4 * ep4[1] + b3c * ep3[1]];
-                let jp = [j1[1], j4[1]];
-                let lift = |a: usize| m2 * v2[a] + m3 * v3[a] + mp * jp[a];
-                GRAVITY_M_S2
-                    * Vector2::new(
-                        m1 * 0.5 * l1 * e1[0] + lift(0),
-                        m4 * 0.5 * l4 * e4[0] + lift(1),
-                    )
-            }
-        };
+        let gravity = self.gravity(&lk, h_own, h_other);
 
         DynamicsTerms {
             pose: *pose,

@@ -360,6 +360,115 @@ fn stressed(
     Some(errors.iter().map(figure).sum::<f64>() / errors.len().max(1) as f64)
 }
 
+/// One candidate: refused below the stability margin, else run on every robot and scored
+/// against the base gains' errors.
+fn trial(
+    gains: Gains,
+    m: f64,
+    options: &TuneOptions,
+    robots: &[Robot],
+    base_errors: &[ErrorSummary],
+) -> (Trial, Option<Vec<ErrorSummary>>) {
+    if m < options.min_margin {
+        let why = match m {
+            0.0 => "unstable over the configured inertia ratios".to_string(),
+            m => format!("stability margin {m:.2} below {:.2}", options.min_margin),
+        };
+        (
+            Trial {
+                gains,
+                margin: m,
+                score: None,
+                refused: Some(why),
+            },
+            None,
+        )
+    } else {
+        match evaluate(&gains, robots, &options.circles, options.threads) {
+            Some(errors) => {
+                let score = relative(&errors, base_errors);
+                (
+                    Trial {
+                        gains,
+                        margin: m,
+                        score: Some(score),
+                        refused: None,
+                    },
+                    Some(errors),
+                )
+            }
+            None => (
+                Trial {
+                    gains,
+                    margin: m,
+                    score: None,
+                    refused: Some("a run could not be set up".into()),
+                },
+                None,
+            ),
+        }
+    }
+}
+
+/// Why gains are fragile: refused, or more than 10 % worse, under a stress condition that the
+/// paper's gains (or the configured ones) pass; None when they hold up.
+fn fragility(
+    under: &[Option<f64>],
+    paper_stress: &[Option<f64>],
+    base_stress: &[Option<f64>],
+    conditions: &[Condition],
+) -> Option<String> {
+    [
+        ("the paper's", paper_stress),
+        ("the configured", base_stress),
+    ]
+    .into_iter()
+    .find_map(|(whose, reference)| {
+        under
+            .iter()
+            .zip(reference)
+            .zip(conditions)
+            .find_map(|((mine, theirs), (name, _))| match (mine, theirs) {
+                (None, Some(_)) => Some(format!("refused under {name}, which {whose} gains pass")),
+                (Some(m), Some(t)) if *m > 1.1 * t => Some(format!(
+                    "fragile under {name}: {m:.3} µm where {whose} gains give {t:.3} µm"
+                )),
+                _ => None,
+            })
+    })
+}
+
+/// The candidates that beat the base gains, best score first.
+fn best_first(tried: &[(Trial, Option<Vec<ErrorSummary>>)]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..tried.len())
+        .filter(|&i| tried[i].0.score.is_some_and(|s| s < 1.0))
+        .collect();
+    order.sort_by(|&a, &b| {
+        let s = |i: usize| tried[i].0.score.unwrap_or(f64::INFINITY);
+        s(a).total_cmp(&s(b))
+    });
+    order
+}
+
+/// Each stress condition's figure with the chosen, the configured and the paper's gains.
+fn robustness(
+    conditions: &[Condition],
+    chosen: &[Option<f64>],
+    base: &[Option<f64>],
+    paper: &[Option<f64>],
+) -> Vec<Stress> {
+    conditions
+        .iter()
+        .zip(chosen.iter().zip(base).zip(paper))
+        .map(|((name, _), ((mine, base), paper))| Stress {
+            condition: name.clone(),
+            chosen_um: *mine,
+            base_um: *base,
+            paper_um: *paper,
+        })
+        .collect()
+}
+
 /// Searches the gains; `progress(done, budget)` after each candidate.
 pub fn tune(
     config: &Config,
@@ -401,48 +510,10 @@ pub fn tune(
     for i in 0..options.budget {
         let gains = candidate(&mut rng, i, options.budget, &best.0, config.control.rate_hz);
         let m = margin(&gains.applied(&config.control), 4.0);
-        let trial = if m < options.min_margin {
-            let why = match m {
-                0.0 => "unstable over the configured inertia ratios".to_string(),
-                m => format!("stability margin {m:.2} below {:.2}", options.min_margin),
-            };
-            (
-                Trial {
-                    gains,
-                    margin: m,
-                    score: None,
-                    refused: Some(why),
-                },
-                None,
-            )
-        } else {
-            match evaluate(&gains, &robots, circles, options.threads) {
-                Some(errors) => {
-                    let score = relative(&errors, &base_errors);
-                    if score < best.1 {
-                        best = (gains, score);
-                    }
-                    (
-                        Trial {
-                            gains,
-                            margin: m,
-                            score: Some(score),
-                            refused: None,
-                        },
-                        Some(errors),
-                    )
-                }
-                None => (
-                    Trial {
-                        gains,
-                        margin: m,
-                        score: None,
-                        refused: Some("a run could not be set up".into()),
-                    },
-                    None,
-                ),
-            }
-        };
+        let trial = trial(gains, m, options, &robots, &base_errors);
+        if let Some(score) = trial.0.score.filter(|&score| score < best.1) {
+            best = (gains, score);
+        }
         tried.push(trial);
         progress(i + 1, options.budget);
     }
@@ -460,37 +531,12 @@ pub fn tune(
         true => base_stress.clone(),
         false => under_all(&paper_gains),
     };
-    let mut order: Vec<usize> = (0..tried.len())
-        .filter(|&i| tried[i].0.score.is_some_and(|s| s < 1.0))
-        .collect();
-    order.sort_by(|&a, &b| {
-        let s = |i: usize| tried[i].0.score.unwrap_or(f64::INFINITY);
-        s(a).total_cmp(&s(b))
-    });
+    let order = best_first(&tried);
     let mut chosen: Option<(usize, Vec<Option<f64>>)> = None;
     for &i in order.iter().take(3) {
         let gains = tried[i].0.gains;
         let under = under_all(&gains);
-        // Fragile where the paper's gains (or the configured ones) are not.
-        let fragile =
-            [
-                ("the paper's", &paper_stress),
-                ("the configured", &base_stress),
-            ]
-            .into_iter()
-            .find_map(|(whose, reference)| {
-                under.iter().zip(reference).zip(&conditions).find_map(
-                    |((mine, theirs), (name, _))| match (mine, theirs) {
-                        (None, Some(_)) => {
-                            Some(format!("refused under {name}, which {whose} gains pass"))
-                        }
-                        (Some(m), Some(t)) if *m > 1.1 * t => Some(format!(
-                            "fragile under {name}: {m:.3} µm where {whose} gains give {t:.3} µm"
-                        )),
-                        _ => None,
-                    },
-                )
-            });
+        let fragile = fragility(&under, &paper_stress, &base_stress, &conditions);
         match fragile {
             Some(why) => tried[i].0.refused = Some(why),
             None => {
@@ -507,16 +553,7 @@ pub fn tune(
         ),
         None => (base.clone(), base_errors.clone(), base_stress.clone()),
     };
-    let robustness = conditions
-        .iter()
-        .zip(chosen_stress.iter().zip(&base_stress).zip(&paper_stress))
-        .map(|((name, _), ((mine, base), paper))| Stress {
-            condition: name.clone(),
-            chosen_um: *mine,
-            base_um: *base,
-            paper_um: *paper,
-        })
-        .collect();
+    let robustness = robustness(&conditions, &chosen_stress, &base_stress, &paper_stress);
     Ok(TuneReport {
         rate_hz: config.control.rate_hz,
         estimate_delay_steps: config.control.estimate_delay_steps,
