@@ -26,6 +26,7 @@ pub mod state;
 use std::path::Path;
 
 use panto_protocol::{BundleFile, Node, Stepping};
+use panto_runtime::args::NodeCommand;
 use sha2::{Digest, Sha256};
 
 pub use programs::Programs;
@@ -41,34 +42,27 @@ pub struct Launch {
     pub args: Vec<String>,
 }
 
-/// The command line of one node (after the program): the robot, the stepping, the robot
-/// configuration, the session flags, then the plant's seed or the controller's case. `up
-/// --manifest --host` and the host agents both build it here.
+/// The command line of one node (after the program): `session` (its Zenoh flags) with the
+/// robot, the stepping, the robot configuration, and the plant's seed or the controller's
+/// case. `up --manifest --host` and the host agents both build it here.
 pub fn node_command(
     node: Node,
     robot: &str,
     stepping: Stepping,
     robot_config: Option<&Path>,
-    session: Vec<String>,
+    session: NodeCommand,
     seed: u64,
     case: &str,
 ) -> Vec<String> {
-    let mut args = vec![
-        "--robot".to_string(),
-        robot.to_string(),
-        "--stepping".into(),
-        stepping.name().into(),
-    ];
-    if let Some(config) = robot_config {
-        args.extend(["--config".into(), path_arg(config)]);
+    NodeCommand {
+        robot: Some(robot.to_string()),
+        stepping: Some(stepping),
+        config: robot_config.map(Path::to_path_buf),
+        seed: (node == Node::Plant).then_some(seed),
+        case: (node == Node::Controller).then(|| case.to_string()),
+        ..session
     }
-    args.extend(session);
-    match node {
-        Node::Plant => args.extend(["--seed".into(), seed.to_string()]),
-        Node::Controller => args.extend(["--case".into(), case.to_string()]),
-        Node::Observer => {}
-    }
-    args
+    .args()
 }
 
 /// The first 12 hex digits of a part's hash, as the agents' folders and tables show it.
@@ -104,9 +98,4 @@ pub fn one_line(message: &str) -> String {
         .filter(|l| !l.is_empty() && !l.starts_with('|') && !l.chars().all(|c| c == '^'))
         .collect();
     lines.join(": ").replace(": :", ":")
-}
-
-/// A path as a command-line argument.
-fn path_arg(path: &Path) -> String {
-    path.display().to_string()
 }

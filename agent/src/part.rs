@@ -14,6 +14,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use panto_protocol::{AgentLaunch, BundleFile, Node, Stepping};
+use panto_runtime::args::NodeCommand;
 use serde::{Deserialize, Serialize};
 
 use crate::policy::Policy;
@@ -259,18 +260,14 @@ pub struct NodeSession {
 
 impl NodeSession {
     /// The session flags of a node: a client of the router.
-    pub fn args(&self) -> Vec<String> {
-        let mut args = vec!["--mode".to_string(), "client".to_string()];
-        if let Some(file) = &self.zenoh {
-            args.extend(["--zenoh".into(), file.display().to_string()]);
+    pub fn command(&self) -> NodeCommand {
+        NodeCommand {
+            zenoh: self.zenoh.clone(),
+            connect: self.connect.clone(),
+            mode: Some("client".into()),
+            tls: self.tls.clone(),
+            ..NodeCommand::default()
         }
-        for ep in &self.connect {
-            args.extend(["--connect".into(), ep.clone()]);
-        }
-        if let Some(dir) = &self.tls {
-            args.extend(["--tls".into(), dir.display().to_string()]);
-        }
-        args
     }
 }
 
@@ -326,7 +323,7 @@ impl Unpacked {
                         &part.robot,
                         part.stepping,
                         self.config.as_deref(),
-                        session.args(),
+                        session.command(),
                         part.seed,
                         &part.case,
                     ),

@@ -27,7 +27,7 @@ pub mod node;
 pub mod requests;
 pub mod stability;
 #[cfg(feature = "node")]
-mod start;
+pub mod start;
 pub mod trajectory;
 
 use nalgebra::{Matrix2, Vector2};

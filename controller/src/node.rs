@@ -52,11 +52,8 @@ pub enum NodeError {
     Bus(#[from] BusError),
     #[error(transparent)]
     Unstable(#[from] StabilityError),
-    #[error(
-        "another controller is alive for robot {robot} ({others}): refusing to start, one \
-         controller per plant; stop the other first"
-    )]
-    AnotherController { robot: String, others: String },
+    #[error(transparent)]
+    Start(#[from] crate::start::StartError),
 }
 
 /// What the controller answers, each on its own key.

@@ -12,7 +12,18 @@ use panto_protocol::{keys, Ack, ControllerStatus};
 use panto_runtime::signals::is_set;
 
 use crate::inbox::{peers, Peers, STALE_PEER_GRACE};
-use crate::node::NodeError;
+
+/// Why the controller did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(
+        "another controller is alive for robot {robot} ({others}): refusing to start, one \
+         controller per plant; stop the other first"
+    )]
+    AnotherController { robot: String, others: String },
+}
 
 /// How long to look for another controller of the robot at start.
 const PEER_CHECK: Duration = Duration::from_secs(1);
@@ -28,7 +39,7 @@ pub(crate) fn refuse_a_second_controller(
     bus: &Bus,
     robot: &str,
     shutdown: &AtomicBool,
-) -> Result<(), NodeError> {
+) -> Result<(), StartError> {
     let key = keys::controller_instances(robot);
     // A client (a deployment's node) reaches everything through its router: once linked, a
     // liveliness query is answered with every token, in a round trip. A peer learns of the
@@ -78,7 +89,7 @@ pub(crate) fn refuse_a_second_controller(
                 std::thread::sleep(Duration::from_millis(100));
             }
             Peers::Wait | Peers::Refuse => {
-                return Err(NodeError::AnotherController {
+                return Err(StartError::AnotherController {
                     robot: robot.to_string(),
                     others: alive.join(", "),
                 })

@@ -52,3 +52,130 @@ pub struct NodeArgs {
 pub fn node_identity(robot: &str, program: &str) -> String {
     format!("{robot}-{program}")
 }
+
+/// A node's command line (after the program), from typed fields: the flags of [`NodeArgs`],
+/// and the plant's `--seed` and the controller's `--case`, spelled here once for the launcher,
+/// `up --manifest --host`, the host agents and the bench. Fields left empty give no flag.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NodeCommand {
+    pub robot: Option<String>,
+    pub stepping: Option<Stepping>,
+    pub config: Option<PathBuf>,
+    pub zenoh: Option<PathBuf>,
+    pub connect: Vec<String>,
+    pub listen: Vec<String>,
+    /// `peer` or `client`.
+    pub mode: Option<String>,
+    pub tls: Option<PathBuf>,
+    pub exit_with_parent: bool,
+    /// plant-sim's random seed.
+    pub seed: Option<u64>,
+    /// The controller's case (e.g. `task-dob`).
+    pub case: Option<String>,
+    /// The controller starts without looking for another one (a launcher's own fresh mesh).
+    pub allow_second_controller: bool,
+}
+
+impl NodeCommand {
+    /// The flags, in this order: robot, stepping, configuration, session (Zenoh file,
+    /// endpoints, mode, TLS), the seed and the case, `--exit-with-parent`,
+    /// `--allow-second-controller`.
+    pub fn args(&self) -> Vec<String> {
+        let mut args = Vec::new();
+        let mut flag = |name: &str, value: String| args.extend([name.to_string(), value]);
+        if let Some(robot) = &self.robot {
+            flag("--robot", robot.clone());
+        }
+        if let Some(stepping) = self.stepping {
+            flag("--stepping", stepping.name().to_string());
+        }
+        if let Some(config) = &self.config {
+            flag("--config", config.display().to_string());
+        }
+        if let Some(zenoh) = &self.zenoh {
+            flag("--zenoh", zenoh.display().to_string());
+        }
+        for ep in &self.connect {
+            flag("--connect", ep.clone());
+        }
+        for ep in &self.listen {
+            flag("--listen", ep.clone());
+        }
+        if let Some(mode) = &self.mode {
+            flag("--mode", mode.clone());
+        }
+        if let Some(tls) = &self.tls {
+            flag("--tls", tls.display().to_string());
+        }
+        if let Some(seed) = self.seed {
+            flag("--seed", seed.to_string());
+        }
+        if let Some(case) = &self.case {
+            flag("--case", case.clone());
+        }
+        if self.exit_with_parent {
+            args.push("--exit-with-parent".into());
+        }
+        if self.allow_second_controller {
+            args.push("--allow-second-controller".into());
+        }
+        args
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// The node flags as a program parses them, with the plant's and the controller's own.
+    #[derive(Debug, clap::Parser)]
+    struct Program {
+        #[command(flatten)]
+        node: NodeArgs,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        case: Option<String>,
+        #[arg(long)]
+        allow_second_controller: bool,
+    }
+
+    #[test]
+    fn every_flag_built_parses_back_as_the_nodes_read_it() {
+        let command = NodeCommand {
+            robot: Some("r7".into()),
+            stepping: Some(Stepping::Realtime),
+            config: Some("/etc/pantograph/robot.toml".into()),
+            zenoh: Some("zenoh.json5".into()),
+            connect: vec!["tls/10.0.0.1:7447".into(), "tls/10.0.0.2:7447".into()],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            mode: Some("client".into()),
+            tls: Some("certs/robot-pc".into()),
+            exit_with_parent: true,
+            seed: Some(42),
+            case: Some("task-dob".into()),
+            allow_second_controller: true,
+        };
+        let args = command.args();
+        let parsed = Program::try_parse_from(std::iter::once("node".to_string()).chain(args))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let n = &parsed.node;
+        assert_eq!(n.robot, "r7");
+        assert_eq!(n.stepping, Stepping::Realtime);
+        assert_eq!(n.config, command.config);
+        assert_eq!(n.zenoh, command.zenoh);
+        assert_eq!(n.connect, command.connect);
+        assert_eq!(n.listen, command.listen);
+        assert_eq!(n.mode.as_deref(), Some("client"));
+        assert_eq!(n.tls, command.tls);
+        assert!(n.exit_with_parent);
+        assert_eq!(
+            (parsed.seed, parsed.case.as_deref()),
+            (Some(42), Some("task-dob"))
+        );
+        assert!(parsed.allow_second_controller);
+        // Nothing set, nothing said.
+        assert!(NodeCommand::default().args().is_empty());
+    }
+}

@@ -8,6 +8,7 @@ use panto_bench::{Deployment, Launch};
 use panto_controller::{Case, Circle};
 use panto_model::Config;
 use panto_protocol::{Node, NodeStats, Stepping, TrajectoryCommand};
+use panto_runtime::args::NodeCommand;
 
 use crate::client::{BusOptions, Client};
 use crate::distributed::start_circle;
@@ -78,7 +79,11 @@ impl Launch for Launcher {
                 hub: hub.clone(),
                 transport,
                 plant_args: vec![],
-                controller_args: vec!["--case".into(), Case::TaskDob.name().into()],
+                controller_args: NodeCommand {
+                    case: Some(Case::TaskDob.name().into()),
+                    ..NodeCommand::default()
+                }
+                .args(),
                 observer_args: vec![],
             })?;
             deployment.nodes.push(nodes);

@@ -7,6 +7,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use panto_protocol::{Node, Stepping};
+use panto_runtime::args::NodeCommand;
 pub use panto_runtime::process::{free_endpoint, local_endpoint, LocalTransport, SMALL_RUNTIME};
 use panto_runtime::process::{stop_within, terminate};
 
@@ -69,33 +70,29 @@ impl NodeSet {
         for node in Node::ALL {
             let listen = local_endpoint(options.transport).map_err(LaunchError::NoPort)?;
             let mut cmd = options.programs.command(node);
-            cmd.arg("--robot")
-                .arg(&options.robot)
-                .arg("--stepping")
-                .arg(options.stepping.name())
-                .arg("--listen")
-                .arg(&listen);
-            cmd.arg("--exit-with-parent");
-            for ep in &endpoints {
-                cmd.arg("--connect").arg(ep);
-            }
-            if let Some(config) = &options.config {
-                cmd.arg("--config").arg(config);
-            }
-            if let Some(zenoh) = &options.zenoh {
-                cmd.arg("--zenoh").arg(zenoh);
-            }
+            cmd.args(
+                NodeCommand {
+                    robot: Some(options.robot.clone()),
+                    stepping: Some(options.stepping),
+                    config: options.config.clone(),
+                    zenoh: options.zenoh.clone(),
+                    connect: endpoints.clone(),
+                    listen: vec![listen.clone()],
+                    exit_with_parent: true,
+                    // The mesh is this launch's own (free ports, the hub announced once
+                    // ready): no other controller can be in it, and the look for one would
+                    // cost every start a second. With the user's Zenoh configuration it may
+                    // reach further: look.
+                    allow_second_controller: node == Node::Controller && options.zenoh.is_none(),
+                    ..NodeCommand::default()
+                }
+                .args(),
+            );
             match node {
                 Node::Plant => cmd.args(&options.plant_args),
                 Node::Controller => cmd.args(&options.controller_args),
                 Node::Observer => cmd.args(&options.observer_args),
             };
-            // The mesh is this launch's own (free ports, the hub announced once ready): no
-            // other controller can be in it, and the look for one would cost every start a
-            // second. With the user's Zenoh configuration it may reach further: look.
-            if node == Node::Controller && options.zenoh.is_none() {
-                cmd.arg("--allow-second-controller");
-            }
             // One thread per zenoh runtime pool unless the user chose: three processes share
             // two cores, and idle pool threads only add context switches to the loop.
             if std::env::var_os("ZENOH_RUNTIME").is_none() {
@@ -130,7 +127,13 @@ impl NodeSet {
             let mut cmd = if let Some(node) = Node::from_binary(&launch.node) {
                 programs.check().map_err(LaunchError::Programs)?;
                 let mut cmd = programs.command(node);
-                cmd.arg("--exit-with-parent");
+                cmd.args(
+                    NodeCommand {
+                        exit_with_parent: true,
+                        ..NodeCommand::default()
+                    }
+                    .args(),
+                );
                 if std::env::var_os("ZENOH_RUNTIME").is_none() {
                     cmd.env("ZENOH_RUNTIME", SMALL_RUNTIME);
                 }

@@ -19,6 +19,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use panto_protocol::{AgentLaunch, BundleFile, Header, Node, Stepping};
+use panto_runtime::args::NodeCommand;
 use serde::{Deserialize, Serialize};
 
 pub use crate::identities::Role;
@@ -388,7 +389,7 @@ impl Loaded {
                     &m.robot,
                     m.stepping,
                     robot_config.as_deref(),
-                    self.session_args(h, name),
+                    self.session(h, name),
                     m.seed,
                     &m.case,
                 ),
@@ -403,23 +404,18 @@ impl Loaded {
 
     /// The session flags a host's table gives its node `name`: its Zenoh file, endpoints and
     /// certificates folder (a client of the router with it).
-    fn session_args(&self, h: &Host, name: &str) -> Vec<String> {
-        let mut args = Vec::new();
-        if let Some(pattern) = &h.zenoh {
-            let path = self.resolve(Path::new(&pattern.replace("{node}", name)));
-            args.extend(["--zenoh".into(), path_arg(&path)]);
+    fn session(&self, h: &Host, name: &str) -> NodeCommand {
+        NodeCommand {
+            zenoh: h
+                .zenoh
+                .as_ref()
+                .map(|pattern| self.resolve(Path::new(&pattern.replace("{node}", name)))),
+            connect: h.connect.clone(),
+            listen: h.listen.clone(),
+            mode: h.tls.as_ref().map(|_| "client".to_string()),
+            tls: h.tls.as_ref().map(|dir| self.resolve(dir)),
+            ..NodeCommand::default()
         }
-        for ep in &h.connect {
-            args.extend(["--connect".into(), ep.clone()]);
-        }
-        for ep in &h.listen {
-            args.extend(["--listen".into(), ep.clone()]);
-        }
-        if let Some(dir) = &h.tls {
-            args.extend(["--mode".into(), "client".into()]);
-            args.extend(["--tls".into(), path_arg(&self.resolve(dir))]);
-        }
-        args
     }
 
     /// The hosts that run nodes an agent starts (zenohd is not one: it runs as its own

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, bail, Context, Result};
 use panto_protocol::Stepping;
+use panto_runtime::args::NodeCommand;
 use panto_supervisor::launcher::{free_endpoint, NodeSet, Programs};
 use panto_supervisor::manifest::Loaded;
 use panto_supervisor::probe;
@@ -68,8 +69,16 @@ pub fn run(args: Args) -> Result<()> {
         &args.launch,
         &hub,
         args.stepping,
-        vec!["--seed".into(), args.seed.to_string()],
-        vec!["--case".into(), args.case.0.name().into()],
+        NodeCommand {
+            seed: Some(args.seed),
+            ..NodeCommand::default()
+        }
+        .args(),
+        NodeCommand {
+            case: Some(args.case.0.name().into()),
+            ..NodeCommand::default()
+        }
+        .args(),
     )?;
     println!(
         "pantograph up: robot {} ({}), listening on {hub}",
