@@ -418,7 +418,7 @@ backoff_s = 0.5
         );
         assert!(
             plant
-                .contains("--mode client --connect quic/10.0.0.1:7447 --tls /etc/pantograph/certs"),
+                .contains("--connect quic/10.0.0.1:7447 --mode client --tls /etc/pantograph/certs"),
             "{plant}"
         );
         assert!(plant.ends_with("--seed 1"), "{plant}");

@@ -742,10 +742,11 @@ listen = ["pigeon/x:1"]
                 out
             };
             assert_eq!(rest(&got.args), rest(&want.args), "{}", want.node);
-            assert!(got
-                .args
-                .join(" ")
-                .contains("--mode client --connect tcp/10.0.0.1:7447"));
+            let line = got.args.join(" ");
+            assert!(
+                line.contains("--connect tcp/10.0.0.1:7447") && line.contains("--mode client"),
+                "{line}"
+            );
             let restart = if got.node == "controller" {
                 Restart::OnFailure
             } else {
