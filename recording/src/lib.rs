@@ -4,6 +4,7 @@
 //!
 //! # Layout
 //! - [`recording`]: the MCAP writer and reader;
+//! - [`stream`]: the streams a recording keeps, and a sample of one decoded;
 //! - [`replay`]: a recording fed to a controller in-process, compared bit for bit;
 //! - [`schema`]: the JSON Schemas in the subset Foxglove and Lichtblick read, and the JSON
 //!   they describe;
@@ -20,3 +21,4 @@ pub mod plot;
 pub mod recording;
 pub mod replay;
 pub mod schema;
+pub mod stream;

@@ -9,6 +9,7 @@
 //! - [`metrics`]: absolute and offset-removed error statistics;
 //! - [`tune`]: control gains searched for the configured robot over a Monte Carlo, with
 //!   stability margins and a robustness check;
+//! - [`validation`]: the chosen gains on robots they were not tuned on, and checked again;
 //! - [`delay_study`]: the best task-dob error for each estimate delay, gains retuned for each;
 //! - [`report`]: tables for people, JSON for scripts.
 
@@ -19,3 +20,4 @@ pub mod metrics;
 pub mod report;
 pub mod tolerance;
 pub mod tune;
+pub mod validation;

@@ -6,6 +6,7 @@
 use panto_controller::stability;
 use panto_model::{Config, ControlParams};
 use panto_sim::tune::*;
+use panto_sim::validation::tuned_config;
 
 /// The paper's gains as the base: a tiny budget beats them (the shipped gains are already
 /// tuned).

@@ -13,6 +13,7 @@ use panto_recording::{delay_figure, output};
 use panto_sim::delay_study::{self, DelayOptions, DelayStudy};
 use panto_sim::experiment::CircleSpec;
 use panto_sim::tune::{self, Gains, TuneOptions, TuneReport};
+use panto_sim::validation;
 
 use super::{parse_circle, toml_of, Common};
 
@@ -117,7 +118,7 @@ pub fn run(args: Args) -> Result<()> {
     let validation = match args.validate {
         0 => None,
         n => Some(
-            tune::validate(
+            validation::validate(
                 &config,
                 &report.chosen.gains,
                 &options,
@@ -130,7 +131,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(path) = &args.out {
         // The configuration as given (its own turns), with the chosen gains.
         let tuned =
-            tune::tuned_config(&configured, &report.chosen.gains).map_err(|e| anyhow!(e))?;
+            validation::tuned_config(&configured, &report.chosen.gains).map_err(|e| anyhow!(e))?;
         std::fs::write(path, toml_of(&tuned)?).with_context(|| path.display().to_string())?;
     }
     if args.common.json {
