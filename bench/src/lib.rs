@@ -22,8 +22,8 @@
 //! Every part measures a window after a warm-up, from the nodes' own counters (stats
 //! queries), so the supervisor adds no subscriber, and no traffic, to the loop it measures.
 //!
-//! The nodes are started by whoever runs the bench, through [`Launch`] (the supervisor's
-//! launcher in `pantograph bench`): this crate measures, it does not deploy.
+//! The nodes are started by whoever runs the bench, through [`Deploy`] (the supervisor's
+//! launcher in `pantograph bench`): this crate measures, it starts no process itself.
 //!
 //! # Layout
 //! - this file: the options, the report's types and [`run`], which sequences the parts;
@@ -251,9 +251,9 @@ pub trait Deployment {
 }
 
 /// Starts deployments: `robots` robots on one bus with `config`, stepped as `stepping`.
-pub trait Launch {
+pub trait Deploy {
     /// The nodes reach each other over `transport` (the supervisor's hub stays on TCP).
-    fn launch(
+    fn deploy(
         &self,
         config: &Config,
         stepping: Stepping,
@@ -265,12 +265,12 @@ pub trait Launch {
 /// Runs every part; `progress` gets one line per part as it starts.
 pub fn run(
     options: &BenchOptions,
-    launcher: &dyn Launch,
+    deployer: &dyn Deploy,
     progress: &dyn Fn(&str),
 ) -> anyhow::Result<BenchReport> {
     let w = Windows::of(options.quick);
-    let (floor, lockstep, one_host) = rounds::in_rounds(options, launcher, progress, &w)?;
-    let (realtime, highest_sustained_hz) = realtime::ladder(launcher, progress, &w)?;
+    let (floor, lockstep, one_host) = rounds::in_rounds(options, deployer, progress, &w)?;
+    let (realtime, highest_sustained_hz) = realtime::ladder(deployer, progress, &w)?;
     progress("in-process closed loop, one thread");
     let in_process = Case::ALL
         .into_iter()
@@ -282,7 +282,7 @@ pub fn run(
         progress("instructions per closed-loop step under callgrind, shipped and textbook truth");
         instructions::instructions(&options.peer_program)?
     };
-    let scale = rounds::scale(options, launcher, progress, &w)?;
+    let scale = rounds::scale(options, deployer, progress, &w)?;
     Ok(BenchReport {
         machine: machine(options),
         floor,

@@ -9,7 +9,7 @@ use panto_protocol::{Node, NodeStats, Stepping};
 use panto_runtime::process::LocalTransport;
 
 use crate::rounds::long_circle;
-use crate::{local, Launch, Realtime, Windows};
+use crate::{local, Deploy, Realtime, Windows};
 
 /// Rates tried after 1 kHz.
 pub const LADDER_HZ: [f64; 4] = [2000.0, 5000.0, 10_000.0, 20_000.0];
@@ -30,7 +30,7 @@ pub fn realtime_options() -> panto_model::RealtimeParams {
 /// Realtime at 1 kHz (also with SCHED_FIFO and locked memory), then up the ladder; and the
 /// highest rate sustained without real-time options.
 pub(crate) fn ladder(
-    launcher: &dyn Launch,
+    deployer: &dyn Deploy,
     progress: &dyn Fn(&str),
     w: &Windows,
 ) -> anyhow::Result<(Vec<Realtime>, Option<f64>)> {
@@ -46,7 +46,7 @@ pub(crate) fn ladder(
             window.as_secs_f64()
         ));
         let timer = local::timer_floor(rate, window);
-        let mut r = realtime_run(launcher, rate, window, Default::default())?;
+        let mut r = realtime_run(deployer, rate, window, Default::default())?;
         r.timer_overrun_fraction = timer;
         realtime.push(r);
         if i == 0 {
@@ -54,7 +54,7 @@ pub(crate) fn ladder(
                 "realtime at {rate:.0} Hz, {:.0} s, with SCHED_FIFO and locked memory",
                 window.as_secs_f64()
             ));
-            let mut r = realtime_run(launcher, rate, window, realtime_options())?;
+            let mut r = realtime_run(deployer, rate, window, realtime_options())?;
             r.timer_overrun_fraction = timer;
             realtime.push(r);
         }
@@ -86,14 +86,14 @@ pub fn realtime_config(rate_hz: f64) -> anyhow::Result<Config> {
 }
 
 fn realtime_run(
-    launcher: &dyn Launch,
+    deployer: &dyn Deploy,
     rate_hz: f64,
     window: Duration,
     options: panto_model::RealtimeParams,
 ) -> anyhow::Result<Realtime> {
     let mut config = realtime_config(rate_hz)?;
     config.realtime = options;
-    let deployment = launcher.launch(&config, Stepping::Realtime, 1, LocalTransport::Tcp)?;
+    let deployment = deployer.deploy(&config, Stepping::Realtime, 1, LocalTransport::Tcp)?;
     let stats = |node: Node| deployment.stats(0, node);
     deployment.start(long_circle(&config))?;
     let before = stats(Node::Plant)?;

@@ -9,7 +9,7 @@ use panto_protocol::{Node, Stepping};
 use panto_runtime::process::LocalTransport;
 
 use crate::{
-    floor, median, BenchOptions, Deployment, Floor, Launch, Lockstep, OneHost, Scale, Windows,
+    floor, median, BenchOptions, Deploy, Deployment, Floor, Lockstep, OneHost, Scale, Windows,
 };
 
 /// Floor and lockstep in rounds: lockstep d = 1 and d = 0 on TCP, and d = 1 on the other
@@ -17,13 +17,13 @@ use crate::{
 /// every round. The floor reported is the median round's.
 pub(crate) fn in_rounds(
     options: &BenchOptions,
-    launcher: &dyn Launch,
+    deployer: &dyn Deploy,
     progress: &dyn Fn(&str),
     w: &Windows,
 ) -> anyhow::Result<(Floor, Vec<Lockstep>, Vec<OneHost>)> {
     // Floor and lockstep alternate in rounds, so that a slow spell of the machine weighs on
     // both; each figure is the median of its rounds, each ratio the median of the rounds'.
-    let (deployments, mut running) = start_setups(launcher, progress)?;
+    let (deployments, mut running) = start_setups(deployer, progress)?;
     let mut floors: Vec<Floor> = Vec::new();
     let mut rates: Vec<Vec<f64>> = vec![Vec::new(); deployments.len()];
     for round in 1..=w.rounds {
@@ -112,7 +112,7 @@ type BySetup = (Setup, Box<dyn Deployment>);
 /// d = 0 on TCP, then d = 1 on the others, Unix sockets and both transports with the nodes
 /// placed on CPUs (checked granted).
 fn start_setups(
-    launcher: &dyn Launch,
+    deployer: &dyn Deploy,
     progress: &dyn Fn(&str),
 ) -> anyhow::Result<(Vec<ByDelay>, Vec<BySetup>)> {
     let mut deployments = Vec::new();
@@ -122,7 +122,7 @@ fn start_setups(
         config.control.estimate_delay_steps = d;
         deployments.push((
             d,
-            launcher.launch(&config, Stepping::Lockstep, 1, LocalTransport::Tcp)?,
+            deployer.deploy(&config, Stepping::Lockstep, 1, LocalTransport::Tcp)?,
         ));
     }
     let placed = placement(&panto_runtime::realtime::allowed_cpus());
@@ -147,7 +147,7 @@ fn start_setups(
         ));
         let mut config = Config::default_config()?;
         config.realtime = placement.unwrap_or_default();
-        let deployment = launcher.launch(&config, Stepping::Lockstep, 1, transport)?;
+        let deployment = deployer.deploy(&config, Stepping::Lockstep, 1, transport)?;
         if placement.is_some() {
             granted(deployment.as_ref())?;
         }
@@ -177,7 +177,7 @@ fn median_floor(floors: &[Floor]) -> anyhow::Result<Floor> {
 /// 1, 2, 4, 8 robots (as asked) in lockstep on one bus, and each count's speed-up over one.
 pub(crate) fn scale(
     options: &BenchOptions,
-    launcher: &dyn Launch,
+    deployer: &dyn Deploy,
     progress: &dyn Fn(&str),
     w: &Windows,
 ) -> anyhow::Result<Vec<Scale>> {
@@ -186,7 +186,7 @@ pub(crate) fn scale(
         progress(&format!("scale: {robots} robot(s) in lockstep on one bus"));
         let config = Config::default_config()?;
         let deployment =
-            launcher.launch(&config, Stepping::Lockstep, robots, LocalTransport::Tcp)?;
+            deployer.deploy(&config, Stepping::Lockstep, robots, LocalTransport::Tcp)?;
         let per_robot = lockstep_rates(deployment.as_ref(), w.warmup, w.scale)?;
         scale.push(Scale {
             robots,

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use panto_bench::{Deployment, Launch};
+use panto_bench::{Deploy, Deployment};
 use panto_controller::{Case, Circle};
 use panto_model::Config;
 use panto_protocol::{Node, NodeStats, Stepping, TrajectoryCommand};
@@ -34,8 +34,8 @@ impl Drop for Robots {
     }
 }
 
-impl Launch for Launcher {
-    fn launch(
+impl Deploy for Launcher {
+    fn deploy(
         &self,
         config: &Config,
         stepping: Stepping,
