@@ -11,7 +11,8 @@
 //!   lines cut before they are buffered);
 //! - [`slot`]: one node's life by its restart [`policy`], sans-I/O;
 //! - [`logs`]: the numbered ring of a node's output;
-//! - [`programs`]: which executables run the nodes;
+//! - [`programs`]: the programs a host runs ([`Program`]) and which executables run them;
+//! - [`toml_field`]: a TOML error as one line naming its field;
 //! - here: a node's command line ([`node_command`]), shared with `up --manifest --host`, and
 //!   the part's hash ([`part_hash`]).
 
@@ -22,23 +23,25 @@ pub mod programs;
 pub mod serve;
 pub mod slot;
 pub mod state;
+pub mod toml_field;
 
 use std::path::Path;
 
+use panto_controller::Case;
 use panto_protocol::{BundleFile, Node, Stepping};
 use panto_runtime::args::NodeCommand;
 use sha2::{Digest, Sha256};
 
-pub use programs::Programs;
+pub use programs::{Program, Programs};
 pub use serve::{Agent, AgentOptions, Served};
 
 /// The zenoh project's router, which a manifest may start beside the stack's three programs.
 pub const ROUTER: &str = "zenohd";
 
-/// One process to start: the node, its program and arguments, run in `dir`.
+/// One process to start: the program and its arguments.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Launch {
-    pub node: String,
+pub struct Process {
+    pub program: Program,
     pub args: Vec<String>,
 }
 
@@ -52,14 +55,14 @@ pub fn node_command(
     robot_config: Option<&Path>,
     session: NodeCommand,
     seed: u64,
-    case: &str,
+    case: Case,
 ) -> Vec<String> {
     NodeCommand {
         robot: Some(robot.to_string()),
         stepping: Some(stepping),
         config: robot_config.map(Path::to_path_buf),
         seed: (node == Node::Plant).then_some(seed),
-        case: (node == Node::Controller).then(|| case.to_string()),
+        case: (node == Node::Controller).then(|| case.name().to_string()),
         ..session
     }
     .args()

@@ -7,18 +7,19 @@
 //! Zenoh configurations and any path but `robot.toml` are refused, naming the field, and the
 //! agent runs its nodes with its own host's session ([`NodeSession`]). [`Part::check`] does
 //! every check without I/O; [`Checked::unpack`] then writes the one file into a fresh folder of
-//! that launch (created 0700, never through a symlink), and [`Unpacked::launches`] gives the
+//! that launch (created 0700, never through a symlink), and [`Unpacked::processes`] gives the
 //! processes, with the same arguments `up --manifest --host` gives (`node_command`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use panto_protocol::{AgentLaunch, BundleFile, Node, Stepping};
+use panto_controller::Case;
+use panto_protocol::{AgentLaunch, BundleFile, Stepping};
 use panto_runtime::args::NodeCommand;
 use serde::{Deserialize, Serialize};
 
 use crate::policy::Policy;
-use crate::{node_command, one_line, part_hash, short, Launch, ROUTER};
+use crate::{node_command, one_line, part_hash, short, Process, Program};
 
 /// The one file a launch carries, and the name its `robot_config` must give.
 pub const ROBOT_CONFIG: &str = "robot.toml";
@@ -33,7 +34,7 @@ pub struct Part {
     /// otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robot_config: Option<String>,
-    pub case: String,
+    pub case: Case,
     pub seed: u64,
     /// Exactly one host: the agent's.
     pub hosts: BTreeMap<String, PartHost>,
@@ -43,9 +44,9 @@ pub struct Part {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PartHost {
-    pub nodes: Vec<String>,
+    pub nodes: Vec<Program>,
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub policy: BTreeMap<String, Policy>,
+    pub policy: BTreeMap<Program, Policy>,
 }
 
 /// Why a part is refused: the field and what is wrong, one line.
@@ -100,7 +101,10 @@ fn parse(text: &str) -> Result<Part, PartError> {
             }
         }
     }
-    toml::from_str(text).map_err(|e| refuse("manifest", one_line(&e.to_string())))
+    toml::from_str(text).map_err(|e| match crate::toml_field::locate(text, &e) {
+        (Some(field), reason) => refuse(field, reason),
+        (None, reason) => refuse("manifest", reason),
+    })
 }
 
 impl Part {
@@ -126,15 +130,6 @@ impl Part {
         let part = parse(&launch.manifest)?;
         panto_protocol::keys::validate_robot_id(&part.robot)
             .map_err(|e| refuse("robot", e.to_string()))?;
-        if panto_controller::Case::from_name(&part.case).is_none() {
-            return Err(refuse(
-                "case",
-                format!(
-                    "unknown case {:?}; one of joint-pd, joint-dob, task-pd, task-dob",
-                    part.case
-                ),
-            ));
-        }
         let names: Vec<&String> = part.hosts.keys().collect();
         if names != [host] {
             return Err(refuse(
@@ -161,28 +156,22 @@ fn check_nodes(host: &str, here: &PartHost) -> Result<(), PartError> {
     if here.nodes.is_empty() {
         return Err(refuse(field, "no node to run"));
     }
-    let mut seen: Vec<&str> = Vec::new();
-    for node in &here.nodes {
-        if node == ROUTER {
+    let mut seen: Vec<Program> = Vec::new();
+    for &program in &here.nodes {
+        if program == Program::Router {
             return Err(refuse(
                 field,
                 "zenohd is not started by an agent (it runs as its own service)",
             ));
         }
-        if Node::from_binary(node).is_none() {
-            return Err(refuse(
-                field,
-                format!("unknown node {node:?}; one of plant-sim, observer, controller"),
-            ));
+        if seen.contains(&program) {
+            return Err(refuse(field, format!("{program:?} listed twice")));
         }
-        if seen.contains(&node.as_str()) {
-            return Err(refuse(field, format!("{node:?} listed twice")));
-        }
-        seen.push(node);
+        seen.push(program);
     }
     for (node, policy) in &here.policy {
         let at = format!("hosts.{host}.policy.{node}");
-        if !seen.contains(&node.as_str()) {
+        if !seen.contains(node) {
             return Err(refuse(
                 at,
                 format!("{node:?} is not one of this host's nodes"),
@@ -309,15 +298,15 @@ pub struct Unpacked {
 impl Unpacked {
     /// The processes of the part, each with its policy, as `up --manifest --host` would start
     /// them but with the host's own session.
-    pub fn launches(&self, session: &NodeSession) -> Vec<(Launch, Policy)> {
+    pub fn processes(&self, session: &NodeSession) -> Vec<(Process, Policy)> {
         let part = &self.checked.part;
         let here = &part.hosts[&self.checked.host];
         here.nodes
             .iter()
-            .filter_map(|name| {
-                let node = Node::from_binary(name)?;
-                let launch = Launch {
-                    node: name.clone(),
+            .filter_map(|&program| {
+                let node = program.node()?;
+                let process = Process {
+                    program,
                     args: node_command(
                         node,
                         &part.robot,
@@ -325,11 +314,11 @@ impl Unpacked {
                         self.config.as_deref(),
                         session.command(),
                         part.seed,
-                        &part.case,
+                        part.case,
                     ),
                 };
-                let policy = here.policy.get(name).copied().unwrap_or_default();
-                Some((launch, policy))
+                let policy = here.policy.get(&program).copied().unwrap_or_default();
+                Some((process, policy))
             })
             .collect()
     }
@@ -408,8 +397,8 @@ backoff_s = 0.5
             tls: Some("/etc/pantograph/certs".into()),
             zenoh: None,
         };
-        let launches = unpacked.launches(&session);
-        let names: Vec<&str> = launches.iter().map(|(l, _)| l.node.as_str()).collect();
+        let launches = unpacked.processes(&session);
+        let names: Vec<&str> = launches.iter().map(|(p, _)| p.program.name()).collect();
         assert_eq!(names, ["plant-sim", "controller"]);
         let plant = launches[0].0.args.join(" ");
         assert!(

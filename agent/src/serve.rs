@@ -44,7 +44,7 @@ use crate::logs::{self, LogRing};
 use crate::part::{NodeSession, Part};
 use crate::slot::{Exit, Slot};
 use crate::state::{self, RotatingLog};
-use crate::{short, Launch, Programs};
+use crate::{short, Process, Program, Programs};
 
 /// How long the agent's thread waits for a request before it looks at its nodes again: a
 /// node that dies is seen (and, by its policy, started again) within this.
@@ -79,7 +79,7 @@ struct Launched {
 }
 
 struct Managed {
-    launch: Launch,
+    process: Process,
     slot: Slot,
     child: Option<Child>,
 }
@@ -245,18 +245,18 @@ impl Agent {
         let unpacked = checked.unpack(state).map_err(|e| {
             RequestError::new("launch", format!("writing the launch's folder: {e}"))
         })?;
-        let launches = unpacked.launches(&self.options.session);
+        let processes = unpacked.processes(&self.options.session);
         let robot = unpacked.checked.part.robot.clone();
-        tracing::info!(host = %host, hash = %short(&part.hash), "launching {} node(s) of robot {robot}", launches.len());
+        tracing::info!(host = %host, hash = %short(&part.hash), "launching {} node(s) of robot {robot}", processes.len());
         self.launched = Some(Launched {
             robot,
             dir: unpacked.dir.clone(),
             hash: part.hash.clone(),
-            nodes: launches
+            nodes: processes
                 .into_iter()
-                .map(|(launch, policy)| Managed {
-                    slot: Slot::new(&launch.node, policy),
-                    launch,
+                .map(|(process, policy)| Managed {
+                    slot: Slot::new(process.program.name(), policy),
+                    process,
                     child: None,
                 })
                 .collect(),
@@ -274,20 +274,25 @@ impl Agent {
             return Ok(());
         };
         for node in nodes {
-            if !launched.nodes.iter().any(|m| &m.launch.node == node) {
+            if !launched
+                .nodes
+                .iter()
+                .any(|m| m.process.program.name() == node)
+            {
                 return Err(RequestError::new(
                     "nodes",
                     format!("{node:?} is not a node of host {host}"),
                 ));
             }
         }
-        let chosen = |m: &Managed| nodes.is_empty() || nodes.contains(&m.launch.node);
-        let controller = Node::Controller.binary();
+        let chosen =
+            |m: &Managed| nodes.is_empty() || nodes.iter().any(|n| n == m.process.program.name());
+        let controller = Program::Node(Node::Controller);
         for first in [true, false] {
             let group: Vec<&mut Managed> = launched
                 .nodes
                 .iter_mut()
-                .filter(|m| chosen(m) && (m.launch.node == controller) == first)
+                .filter(|m| chosen(m) && (m.process.program == controller) == first)
                 .collect();
             for m in &group {
                 if let Some(child) = &m.child {
@@ -298,11 +303,15 @@ impl Agent {
             for m in group {
                 if let Some(mut child) = m.child.take() {
                     if stop_within(&mut child, deadline) {
-                        tracing::warn!(node = %m.launch.node, "did not stop within {grace:?}: killed");
+                        tracing::warn!(node = %m.process.program, "did not stop within {grace:?}: killed");
                     }
                 }
                 m.slot.stopped();
-                note(&self.logs, &m.launch.node, "[agent] stopped on request");
+                note(
+                    &self.logs,
+                    m.process.program.name(),
+                    "[agent] stopped on request",
+                );
             }
         }
         Ok(())
@@ -376,10 +385,10 @@ impl Agent {
                 ),
                 _ => "stays down".to_string(),
             };
-            tracing::warn!(node = %m.launch.node, "ended ({status}); {then}");
+            tracing::warn!(node = %m.process.program, "ended ({status}); {then}");
             note(
                 &self.logs,
-                &m.launch.node,
+                m.process.program.name(),
                 &format!("[agent] ended ({status}); {then}"),
             );
         }
@@ -394,21 +403,21 @@ impl Agent {
             if m.child.is_some() || !m.slot.is_due(now) {
                 continue;
             }
-            match spawn(&self.options, &launched.dir, &m.launch, &self.logs) {
+            match spawn(&self.options, &launched.dir, &m.process, &self.logs) {
                 Ok(child) => {
                     note(
                         &self.logs,
-                        &m.launch.node,
+                        m.process.program.name(),
                         &format!("[agent] started, pid {}", child.id()),
                     );
                     m.slot.started(child.id(), now);
                     m.child = Some(child);
                 }
                 Err(e) => {
-                    tracing::warn!(node = %m.launch.node, "could not start: {e}");
+                    tracing::warn!(node = %m.process.program, "could not start: {e}");
                     note(
                         &self.logs,
-                        &m.launch.node,
+                        m.process.program.name(),
                         &format!("[agent] could not start: {e}"),
                     );
                     m.slot
@@ -456,18 +465,19 @@ impl Drop for Agent {
 fn spawn(
     options: &AgentOptions,
     dir: &std::path::Path,
-    launch: &Launch,
+    process: &Process,
     rings: &Rings,
 ) -> std::io::Result<Child> {
-    let node = Node::from_binary(&launch.node).ok_or_else(|| {
+    let program = process.program;
+    let node = program.node().ok_or_else(|| {
         std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
-            format!("{} is not a node", launch.node),
+            format!("{program} is not a node"),
         )
     })?;
     let mut cmd: Command = options.programs.command(node);
     cmd.arg("--exit-with-parent")
-        .args(&launch.args)
+        .args(&process.args)
         .current_dir(&options.work_dir)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -476,18 +486,18 @@ fn spawn(
         cmd.env("ZENOH_RUNTIME", SMALL_RUNTIME);
     }
     let mut child = cmd.spawn()?;
-    let file = match RotatingLog::open(dir.join(format!("{}.log", launch.node))) {
+    let file = match RotatingLog::open(dir.join(format!("{program}.log"))) {
         Ok(log) => Some(Arc::new(Mutex::new(log))),
         Err(e) => {
-            tracing::warn!(node = %launch.node, "no log file: {e}");
+            tracing::warn!(node = %program, "no log file: {e}");
             None
         }
     };
     if let Some(out) = child.stdout.take() {
-        follow(out, &launch.node, rings, file.clone());
+        follow(out, program.name(), rings, file.clone());
     }
     if let Some(err) = child.stderr.take() {
-        follow(err, &launch.node, rings, file);
+        follow(err, program.name(), rings, file);
     }
     Ok(child)
 }

@@ -33,7 +33,7 @@ pub use pubsub::{
     InlineSubscriber, Publisher, RawSample, RawSubscriber, StreamCounters, StreamQos, Subscriber,
     Waited,
 };
-pub use query::{Answer, Format, NotTaken, Queryable, RawReply, Request, Requests};
+pub use query::{Answer, Format, NotTaken, Queryable, RawReply, ReplyError, Request, Requests};
 pub use session::{
     check_config_file, check_endpoint, check_network_endpoint, Bus, BusOptions, TlsIdentity,
 };

@@ -139,7 +139,7 @@ impl Bus {
         key: &str,
         request: Option<&Req>,
         timeout: Duration,
-    ) -> Result<Vec<Result<Rep, String>>, BusError> {
+    ) -> Result<Vec<Result<Rep, ReplyError>>, BusError> {
         let mut builder = self.session.get(key.to_string()).timeout(timeout);
         if let Some(req) = request {
             builder = builder.payload(encode(req));
@@ -189,9 +189,7 @@ impl Bus {
                         },
                         Err(e) => RawReply {
                             key: None,
-                            payload: Err(
-                                String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()
-                            ),
+                            payload: Err(ReplyError::refused(e)),
                         },
                     });
                 }
@@ -206,7 +204,7 @@ impl Bus {
         selector: &str,
         payload: Option<Vec<u8>>,
         timeout: Duration,
-    ) -> Result<Vec<Result<Vec<u8>, String>>, BusError> {
+    ) -> Result<Vec<Result<Vec<u8>, ReplyError>>, BusError> {
         let mut builder = self.session.get(selector.to_string()).timeout(timeout);
         if let Some(p) = payload {
             builder = builder.payload(p);
@@ -218,7 +216,7 @@ impl Bus {
         while let Ok(reply) = replies.recv() {
             out.push(match reply.result() {
                 Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
-                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+                Err(e) => Err(ReplyError::refused(e)),
             });
         }
         Ok(out)
@@ -226,11 +224,37 @@ impl Bus {
 }
 
 /// One reply of [`Bus::get_raw_all`]: the key it came from (None: an error reply) and its
-/// payload or error text.
+/// payload or the error reply.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RawReply {
     pub key: Option<String>,
-    pub payload: Result<Vec<u8>, String>,
+    pub payload: Result<Vec<u8>, ReplyError>,
+}
+
+/// Why one reply to a query holds no message.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReplyError {
+    /// The queryable answered with an error reply (e.g. "no estimate yet"): its text.
+    #[error("error reply: {0}")]
+    Refused(String),
+    /// The reply's payload is not the message expected.
+    #[error(transparent)]
+    Undecodable(#[from] DecodeError),
+}
+
+impl ReplyError {
+    /// An error reply as zenoh delivers it; its text is not trusted to be UTF-8.
+    fn refused(error: &zenoh::query::ReplyError) -> Self {
+        Self::Refused(String::from_utf8_lossy(&error.payload().to_bytes()).into_owned())
+    }
+
+    /// The error reply's text; None when the reply did not decode.
+    pub fn refusal(&self) -> Option<&str> {
+        match self {
+            Self::Refused(text) => Some(text),
+            Self::Undecodable(_) => None,
+        }
+    }
 }
 
 /// What a query to one key found.
@@ -239,7 +263,7 @@ pub enum Answer<Rep> {
     /// No queryable matched the key within the timeout: nothing serves it.
     Unmatched,
     /// The replies (possibly none: the queryable did not answer in time).
-    Replies(Vec<Result<Rep, String>>),
+    Replies(Vec<Result<Rep, ReplyError>>),
 }
 
 /// A queryable polled from the node loop; it counts the requests that do not decode.
@@ -472,12 +496,9 @@ fn is_timeout(reply: &zenoh::query::Reply) -> bool {
 }
 
 /// One reply of a typed query: the decoded message, or why there is none.
-fn decode_reply<Rep: Message>(reply: &zenoh::query::Reply) -> Result<Rep, String> {
+fn decode_reply<Rep: Message>(reply: &zenoh::query::Reply) -> Result<Rep, ReplyError> {
     match reply.result() {
-        Ok(sample) => decode::<Rep>(&sample.payload().to_bytes()).map_err(|e| e.to_string()),
-        Err(e) => Err(format!(
-            "error reply: {}",
-            String::from_utf8_lossy(&e.payload().to_bytes())
-        )),
+        Ok(sample) => Ok(decode::<Rep>(&sample.payload().to_bytes())?),
+        Err(e) => Err(ReplyError::refused(e)),
     }
 }

@@ -63,6 +63,7 @@ pub struct Mode {
 
 /// The paper's four cases (docs/control.md §7), in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Case {
     JointPd,
     JointDob,
@@ -520,8 +521,16 @@ mod tests {
     fn case_names_round_trip_in_paper_order() {
         let names: Vec<_> = Case::ALL.iter().map(|c| c.name()).collect();
         assert_eq!(names, ["joint-pd", "joint-dob", "task-pd", "task-dob"]);
+        #[derive(serde::Serialize, serde::Deserialize)]
+        struct Named {
+            case: Case,
+        }
         for c in Case::ALL {
             assert_eq!(Case::from_name(c.name()), Some(c));
+            // A manifest writes a case by the same name.
+            let text = toml::to_string(&Named { case: c }).unwrap();
+            assert_eq!(text.trim(), format!("case = \"{}\"", c.name()));
+            assert_eq!(toml::from_str::<Named>(&text).unwrap().case, c);
         }
         assert_eq!(Case::from_name("nope"), None);
     }

@@ -4,7 +4,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 pub use panto_bus::BusOptions;
-use panto_bus::{Answer, Bus, BusError};
+use panto_bus::{Answer, Bus, BusError, ReplyError};
 use panto_protocol::{
     keys, Ack, ConfigReply, ConfigRequest, ControllerStatus, Estimate, Header, Message, Node,
     NodeStats, ResetRequest, TrajectoryCommand, TrajectoryRequest,
@@ -30,7 +30,9 @@ pub enum ClientError {
     #[error("nothing answers at {endpoints}: start `pantograph up --listen {first}` (or zenohd) there, or give the endpoint it printed with --connect")]
     Unreachable { endpoints: String, first: String },
     #[error("{key}: {reason}")]
-    BadReply { key: String, reason: String },
+    BadReply { key: String, reason: ReplyError },
+    #[error("no runtime for the queries: {0}")]
+    NoRuntime(std::io::Error),
 }
 
 /// A robot as `status` sees it.
@@ -110,7 +112,7 @@ impl Client {
         &self,
         key: &str,
         node: Node,
-        replies: Vec<Result<Rep, String>>,
+        replies: Vec<Result<Rep, ReplyError>>,
     ) -> Result<Rep, ClientError> {
         match replies.into_iter().next() {
             Some(Ok(reply)) => Ok(reply),
@@ -162,10 +164,7 @@ impl Client {
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
-            .map_err(|e| ClientError::BadReply {
-                key: keys::alive_all(&self.robot),
-                reason: format!("no runtime for the queries: {e}"),
-            })?;
+            .map_err(ClientError::NoRuntime)?;
         let unchanged = ConfigRequest::unchanged();
         let (plant, observer, controller, status, config) = runtime.block_on(async {
             let stats_of = |node: Node| {

@@ -6,14 +6,14 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use panto_bus::{Answer, Bus, BusError};
+use panto_bus::{Answer, Bus, BusError, ReplyError};
 use panto_protocol::keys::{self, AgentService};
 use panto_protocol::{
     AgentLaunch, AgentReply, AgentStatus, AgentStop, Header, LogsReply, LogsRequest, Node,
 };
 
 use crate::client::Client;
-use crate::manifest::{short, Loaded};
+use crate::manifest::{short, Loaded, Program};
 
 /// Why an agent's answer is missing or negative.
 #[derive(Debug, thiserror::Error)]
@@ -32,6 +32,8 @@ pub enum AgentError {
     },
     #[error("host {host}: {reason}")]
     Refused { host: String, reason: String },
+    #[error("host {host}: {reason}")]
+    BadReply { host: String, reason: ReplyError },
     #[error(transparent)]
     Bus(#[from] BusError),
 }
@@ -93,7 +95,7 @@ impl Agents {
             }),
             Answer::Replies(replies) => match replies.into_iter().next() {
                 Some(Ok(reply)) => Ok(reply),
-                Some(Err(reason)) => Err(AgentError::Refused {
+                Some(Err(reason)) => Err(AgentError::BadReply {
                     host: host.to_string(),
                     reason,
                 }),
@@ -159,7 +161,7 @@ fn host_of(loaded: &Loaded, node: Node) -> Option<String> {
         .manifest
         .hosts
         .iter()
-        .find(|(_, h)| h.nodes.iter().any(|n| n == node.binary()))
+        .find(|(_, h)| h.nodes.contains(&Program::Node(node)))
         .map(|(name, _)| name.clone())
 }
 

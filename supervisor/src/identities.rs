@@ -17,7 +17,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use panto_protocol::Node;
 use serde::{Deserialize, Serialize};
 
-use crate::manifest::{Loaded, ROUTER};
+use crate::manifest::{Loaded, Program};
 
 /// A client identity a host runs besides its nodes (`[hosts.<name>] roles = [...]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -111,9 +111,9 @@ impl Identities {
             let m = &loaded.manifest;
             for (host, h) in &m.hosts {
                 let here = ids.hosts.entry(host.clone()).or_default();
-                for name in &h.nodes {
-                    match Node::from_binary(name) {
-                        Some(node) => {
+                for &program in &h.nodes {
+                    match program {
+                        Program::Node(node) => {
                             here.insert(Identity::Node {
                                 robot: m.robot.clone(),
                                 node,
@@ -121,10 +121,9 @@ impl Identities {
                             here.insert(Identity::Agent { host: host.clone() });
                             ids.robots.entry(m.robot.clone()).or_default().insert(node);
                         }
-                        None if name == ROUTER => {
+                        Program::Router => {
                             here.insert(Identity::Router);
                         }
-                        None => {}
                     }
                 }
                 here.extend(h.roles.iter().map(|&r| Identity::Client(r)));

@@ -11,7 +11,7 @@ use panto_runtime::args::NodeCommand;
 pub use panto_runtime::process::{free_endpoint, local_endpoint, LocalTransport, SMALL_RUNTIME};
 use panto_runtime::process::{stop_within, terminate};
 
-use crate::manifest::Loaded;
+use crate::manifest::{Loaded, Program};
 pub use panto_agent::Programs;
 
 /// How to start the nodes.
@@ -119,12 +119,12 @@ impl NodeSet {
         programs: &Programs,
         zenohd: &Path,
     ) -> Result<NodeSet, LaunchError> {
-        let launches = loaded.launches(host)?;
+        let processes = loaded.processes(host)?;
         let mut set = NodeSet {
             children: Vec::new(),
         };
-        for launch in launches {
-            let mut cmd = if let Some(node) = Node::from_binary(&launch.node) {
+        for process in processes {
+            let mut cmd = if let Some(node) = process.program.node() {
                 programs.check().map_err(LaunchError::Programs)?;
                 let mut cmd = programs.command(node);
                 cmd.args(
@@ -141,25 +141,25 @@ impl NodeSet {
             } else {
                 Command::new(zenohd)
             };
-            cmd.args(&launch.args)
+            cmd.args(&process.args)
                 .current_dir(&loaded.dir)
                 .stdin(Stdio::null());
             let child = cmd
                 .spawn()
-                .map_err(|source| match launch.node == "zenohd" {
+                .map_err(|source| match process.program == Program::Router {
                     true => LaunchError::Spawn {
                         program: zenohd.display().to_string(),
                         source,
                         hint: " (install it with `cargo install zenohd --version 1.10.2 --locked`)",
                     },
                     false => LaunchError::Spawn {
-                        program: launch.node.clone(),
+                        program: process.program.to_string(),
                         source,
                         hint: "",
                     },
                 })?;
-            set.children.push((launch.node, child));
-            if set.children.len() == 1 && set.children[0].0 == "zenohd" {
+            set.children.push((process.program.to_string(), child));
+            if set.children.len() == 1 && process.program == Program::Router {
                 // Let the router bind its listeners before its local clients dial it.
                 std::thread::sleep(Duration::from_millis(300));
             }

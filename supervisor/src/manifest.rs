@@ -18,6 +18,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use panto_controller::Case;
 use panto_protocol::{AgentLaunch, BundleFile, Header, Node, Stepping};
 use panto_runtime::args::NodeCommand;
 use serde::{Deserialize, Serialize};
@@ -26,17 +27,7 @@ pub use crate::identities::Role;
 pub(crate) use panto_agent::one_line;
 use panto_agent::part::{Part, PartHost, ROBOT_CONFIG};
 pub use panto_agent::policy::{Policy, Restart};
-pub use panto_agent::{node_command, part_hash, short, Launch, ROUTER};
-
-/// The programs a manifest may start, by name: the router, then each node's binary.
-pub fn node_names() -> [&'static str; 4] {
-    [
-        ROUTER,
-        Node::Plant.binary(),
-        Node::Observer.binary(),
-        Node::Controller.binary(),
-    ]
-}
+pub use panto_agent::{node_command, part_hash, short, Process, Program};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -50,7 +41,7 @@ pub struct Manifest {
     pub robot_config: Option<PathBuf>,
     /// The controller's initial case.
     #[serde(default = "default_case")]
-    pub case: String,
+    pub case: Case,
     /// Seed of the plant's PSD noise.
     #[serde(default = "default_seed")]
     pub seed: u64,
@@ -62,7 +53,7 @@ pub struct Manifest {
 pub struct Host {
     /// Nodes started on this host, in the order given (zenohd is always started first).
     #[serde(default)]
-    pub nodes: Vec<String>,
+    pub nodes: Vec<Program>,
     /// Zenoh configuration (JSON5) of the stack's nodes here; `{node}` is replaced by the node.
     pub zenoh: Option<String>,
     /// Endpoints the nodes connect to (override the file's), e.g. the router's.
@@ -88,15 +79,15 @@ pub struct Host {
     /// --manifest` ignores it: there, one node's exit stops the host's others (systemd's
     /// `Restart=` is the restart policy of that path).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub policy: BTreeMap<String, Policy>,
+    pub policy: BTreeMap<Program, Policy>,
 }
 
 fn default_stepping() -> Stepping {
     Stepping::Realtime
 }
 
-fn default_case() -> String {
-    "task-dob".into()
+fn default_case() -> Case {
+    Case::TaskDob
 }
 
 fn default_seed() -> u64 {
@@ -138,7 +129,8 @@ impl Loaded {
     /// Reads and parses `path`; an error is one line naming the file and the field.
     pub fn read(path: &Path) -> Result<Loaded, ManifestError> {
         let text = std::fs::read_to_string(path).map_err(|e| ManifestError::file(path, e))?;
-        let manifest: Manifest = toml::from_str(&text).map_err(|e| ManifestError::file(path, e))?;
+        let manifest: Manifest = toml::from_str(&text)
+            .map_err(|e| ManifestError::file(path, panto_agent::toml_field::describe(&text, &e)))?;
         let dir = path
             .parent()
             .filter(|p| !p.as_os_str().is_empty())
@@ -173,17 +165,15 @@ impl Loaded {
         if m.hosts.is_empty() {
             problems.push("hosts: no [hosts.<name>] table".into());
         }
-        let mut placed: BTreeMap<&str, &str> = BTreeMap::new();
+        let mut placed: BTreeMap<Node, &str> = BTreeMap::new();
         for (name, host) in &m.hosts {
             problems.extend(self.host_problems(name, host, files));
-            for node in &host.nodes {
-                if node == ROUTER || Node::from_binary(node).is_none() {
-                    continue;
-                }
-                if let Some(other) = placed.get(node.as_str()) {
+            for node in host.nodes.iter().filter_map(|p| p.node()) {
+                if let Some(other) = placed.get(&node) {
                     if other != name {
                         problems.push(format!(
-                            "hosts.{name}.nodes: duplicate node {node:?}, also on host {other:?} (one {node} per robot)"
+                            "hosts.{name}.nodes: duplicate node \"{bin}\", also on host {other:?} (one {bin} per robot)",
+                            bin = node.binary()
                         ));
                     }
                     continue;
@@ -192,8 +182,9 @@ impl Loaded {
             }
         }
         // The nodes of one robot: each must run exactly once across the manifest.
-        for node in Node::ALL.map(Node::binary) {
-            if !m.hosts.is_empty() && !placed.contains_key(node) {
+        for node in Node::ALL {
+            if !m.hosts.is_empty() && !placed.contains_key(&node) {
+                let node = Node::binary(node);
                 problems.push(format!("hosts: no host runs {node}"));
             }
         }
@@ -206,12 +197,6 @@ impl Loaded {
         let mut problems = Vec::new();
         if let Err(e) = panto_protocol::keys::validate_robot_id(&m.robot) {
             problems.push(format!("robot: {e}"));
-        }
-        if panto_controller::Case::from_name(&m.case).is_none() {
-            problems.push(format!(
-                "case: unknown case {:?}; one of joint-pd, joint-dob, task-pd, task-dob",
-                m.case
-            ));
         }
         if files {
             self.check_robot_config("robot_config", m.robot_config.as_deref(), &mut problems);
@@ -226,21 +211,13 @@ impl Loaded {
         if let Err(e) = panto_protocol::keys::validate_host_name(name) {
             problems.push(format!("hosts.{name}: {e}"));
         }
-        let mut here: Vec<&str> = Vec::new();
-        for node in &host.nodes {
-            if !node_names().contains(&node.as_str()) {
-                problems.push(format!(
-                    "{}: unknown node {node:?}; one of {}",
-                    field("nodes"),
-                    node_names().join(", ")
-                ));
+        let mut here: Vec<Program> = Vec::new();
+        for &program in &host.nodes {
+            if here.contains(&program) {
+                problems.push(format!("{}: \"{program}\" listed twice", field("nodes")));
                 continue;
             }
-            if here.contains(&node.as_str()) {
-                problems.push(format!("{}: {node:?} listed twice", field("nodes")));
-                continue;
-            }
-            here.push(node);
+            here.push(program);
         }
         for (kind, endpoints) in [("connect", &host.connect), ("listen", &host.listen)] {
             for ep in endpoints {
@@ -267,11 +244,15 @@ impl Loaded {
                 }
             }
         }
-        let stack_nodes: Vec<&str> = here.iter().copied().filter(|n| *n != ROUTER).collect();
+        let stack_nodes: Vec<Program> = here
+            .iter()
+            .copied()
+            .filter(|p| *p != Program::Router)
+            .collect();
         match &host.zenoh {
             Some(pattern) => {
                 for node in &stack_nodes {
-                    let path = self.resolve(Path::new(&pattern.replace("{node}", node)));
+                    let path = self.resolve(Path::new(&pattern.replace("{node}", node.name())));
                     if files {
                         self.check_zenoh(&field("zenoh"), &path, &mut problems);
                     }
@@ -282,7 +263,7 @@ impl Loaded {
             )),
             None => {}
         }
-        match (&host.router_zenoh, here.contains(&ROUTER)) {
+        match (&host.router_zenoh, here.contains(&Program::Router)) {
             (Some(path), true) => {
                 if files {
                     let path = self.resolve(path);
@@ -304,8 +285,8 @@ impl Loaded {
         }
         for (node, policy) in &host.policy {
             let at = format!("{}.{node}", field("policy"));
-            if !stack_nodes.contains(&node.as_str()) {
-                problems.push(format!("{at}: {node:?} is not one of this host's nodes"));
+            if !stack_nodes.contains(node) {
+                problems.push(format!("{at}: \"{node}\" is not one of this host's nodes"));
             }
             if let Err((f, reason)) = policy.check() {
                 problems.push(format!("{at}.{f}: {reason}"));
@@ -361,25 +342,25 @@ impl Loaded {
 
     /// The processes `host` starts, zenohd first; an error when the host is not in the
     /// manifest or the manifest has problems.
-    pub fn launches(&self, host: &str) -> Result<Vec<Launch>, ManifestError> {
+    pub fn processes(&self, host: &str) -> Result<Vec<Process>, ManifestError> {
         let h = self.host(host)?;
         self.refuse_problems()?;
-        Ok(self.launches_of(h))
+        Ok(self.processes_of(h))
     }
 
     /// The processes of one host's table, zenohd first.
-    fn launches_of(&self, h: &Host) -> Vec<Launch> {
+    fn processes_of(&self, h: &Host) -> Vec<Process> {
         let m = &self.manifest;
         let robot_config = h
             .robot_config
             .as_ref()
             .or(m.robot_config.as_ref())
             .map(|p| self.resolve(p));
-        let mut order: Vec<&String> = h.nodes.iter().filter(|n| *n == ROUTER).collect();
-        order.extend(h.nodes.iter().filter(|n| *n != ROUTER));
-        let mut launches = Vec::new();
-        for name in order {
-            let args = match Node::from_binary(name) {
+        let mut order: Vec<Program> = h.nodes.clone();
+        order.sort_by_key(|p| *p != Program::Router);
+        let mut processes = Vec::new();
+        for program in order {
+            let args = match program.node() {
                 None => match &h.router_zenoh {
                     Some(router) => vec!["-c".into(), path_arg(&self.resolve(router))],
                     None => Vec::new(),
@@ -389,27 +370,24 @@ impl Loaded {
                     &m.robot,
                     m.stepping,
                     robot_config.as_deref(),
-                    self.session(h, name),
+                    self.session(h, program),
                     m.seed,
-                    &m.case,
+                    m.case,
                 ),
             };
-            launches.push(Launch {
-                node: name.clone(),
-                args,
-            });
+            processes.push(Process { program, args });
         }
-        launches
+        processes
     }
 
-    /// The session flags a host's table gives its node `name`: its Zenoh file, endpoints and
-    /// certificates folder (a client of the router with it).
-    fn session(&self, h: &Host, name: &str) -> NodeCommand {
+    /// The session flags a host's table gives its node `program`: its Zenoh file, endpoints
+    /// and certificates folder (a client of the router with it).
+    fn session(&self, h: &Host, program: Program) -> NodeCommand {
         NodeCommand {
             zenoh: h
                 .zenoh
                 .as_ref()
-                .map(|pattern| self.resolve(Path::new(&pattern.replace("{node}", name)))),
+                .map(|pattern| self.resolve(Path::new(&pattern.replace("{node}", program.name())))),
             connect: h.connect.clone(),
             listen: h.listen.clone(),
             mode: h.tls.as_ref().map(|_| "client".to_string()),
@@ -424,7 +402,7 @@ impl Loaded {
         self.manifest
             .hosts
             .iter()
-            .filter(|(_, h)| h.nodes.iter().any(|n| n != ROUTER))
+            .filter(|(_, h)| h.nodes.iter().any(|p| *p != Program::Router))
             .map(|(name, _)| name.clone())
             .collect()
     }
@@ -463,12 +441,17 @@ impl Loaded {
             robot: m.robot.clone(),
             stepping: m.stepping,
             robot_config,
-            case: m.case.clone(),
+            case: m.case,
             seed: m.seed,
             hosts: BTreeMap::from([(
                 host.to_string(),
                 PartHost {
-                    nodes: h.nodes.iter().filter(|n| *n != ROUTER).cloned().collect(),
+                    nodes: h
+                        .nodes
+                        .iter()
+                        .copied()
+                        .filter(|p| *p != Program::Router)
+                        .collect(),
                     policy: h.policy.clone(),
                 },
             )]),
@@ -538,8 +521,8 @@ connect = ["tcp/10.0.0.1:7447"]
         let dir = scratch("good");
         let loaded = Loaded::read(&write(&dir, "site.toml", GOOD)).unwrap();
         assert_eq!(loaded.problems(), Vec::<String>::new());
-        let a = loaded.launches("a").unwrap();
-        let nodes: Vec<&str> = a.iter().map(|l| l.node.as_str()).collect();
+        let a = loaded.processes("a").unwrap();
+        let nodes: Vec<&str> = a.iter().map(|p| p.program.name()).collect();
         assert_eq!(nodes, ["zenohd", "plant-sim", "controller"]);
         assert_eq!(
             a[0].args[1],
@@ -550,8 +533,8 @@ connect = ["tcp/10.0.0.1:7447"]
         assert!(plant.contains("--connect tcp/10.0.0.1:7447"), "{plant}");
         assert!(plant.contains("--seed 1"), "{plant}");
         assert!(a[2].args.join(" ").contains("--case task-dob"));
-        assert!(loaded.launches("c").unwrap().is_empty());
-        let err = loaded.launches("d").unwrap_err().to_string();
+        assert!(loaded.processes("c").unwrap().is_empty());
+        let err = loaded.processes("d").unwrap_err().to_string();
         assert!(
             err.contains("--host \"d\"") && err.contains("a, b, c"),
             "{err}"
@@ -565,7 +548,7 @@ connect = ["tcp/10.0.0.1:7447"]
 robot = "r0"
 
 [hosts.a]
-nodes = ["plant-sim", "controller", "planter", "controller"]
+nodes = ["plant-sim", "controller", "controller"]
 zenoh = "zenoh/clinet.json5"
 connect = ["tcp/10.0.0.1"]
 
@@ -577,10 +560,6 @@ listen = ["pigeon/x:1"]
         let loaded = Loaded::read(&write(&dir, "bad.toml", bad)).unwrap();
         let problems = loaded.problems();
         let has = |needle: &str| problems.iter().any(|p| p.contains(needle));
-        assert!(
-            has("hosts.a.nodes: unknown node \"planter\""),
-            "{problems:#?}"
-        );
         assert!(
             has("hosts.a.nodes: \"controller\" listed twice"),
             "{problems:#?}"
@@ -607,7 +586,7 @@ listen = ["pigeon/x:1"]
         );
         assert!(has("hosts: no host runs observer"), "{problems:#?}");
         assert!(problems.iter().all(|p| !p.contains('\n')), "{problems:#?}");
-        assert!(loaded.launches("a").is_err());
+        assert!(loaded.processes("a").is_err());
     }
 
     #[test]
@@ -624,6 +603,27 @@ listen = ["pigeon/x:1"]
             err.contains("unknown field `node`") && !err.contains('\n'),
             "{err}"
         );
+        for (text, field, what) in [
+            (
+                "robot = \"r0\"\n[hosts.a]\nnodes = [\n  \"plant-sim\",\n  \"planter\",\n]\n",
+                "hosts.a.nodes: ",
+                "unknown node \"planter\"; one of zenohd, plant-sim, observer, controller",
+            ),
+            (
+                "robot = \"r0\"\ncase = \"task-pid\"\n",
+                "case: ",
+                "task-pid",
+            ),
+        ] {
+            let err = Loaded::read(&write(&dir, "typed.toml", text))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains(&format!("typed.toml: {field}")) && err.contains(what),
+                "{err}"
+            );
+            assert!(!err.contains('\n'), "{err}");
+        }
         let err = Loaded::read(&dir.join("missing.toml"))
             .unwrap_err()
             .to_string();
@@ -695,16 +695,16 @@ listen = ["pigeon/x:1"]
             connect: vec!["tcp/10.0.0.1:7447".into()],
             ..Default::default()
         };
-        let launches = unpacked.launches(&session);
-        let here: Vec<Launch> = loaded
-            .launches("a")
+        let launches = unpacked.processes(&session);
+        let here: Vec<Process> = loaded
+            .processes("a")
             .unwrap()
             .into_iter()
-            .filter(|l| l.node != ROUTER)
+            .filter(|p| p.program != Program::Router)
             .collect();
         assert_eq!(launches.len(), here.len());
         for ((got, policy), want) in launches.iter().zip(&here) {
-            assert_eq!(got.node, want.node);
+            assert_eq!(got.program, want.program);
             // The same flags but the session's: the configuration now in the launch's
             // folder, the endpoints the agent's own.
             let config = |args: &[String]| -> String {
@@ -741,18 +741,18 @@ listen = ["pigeon/x:1"]
                 }
                 out
             };
-            assert_eq!(rest(&got.args), rest(&want.args), "{}", want.node);
+            assert_eq!(rest(&got.args), rest(&want.args), "{}", want.program);
             let line = got.args.join(" ");
             assert!(
                 line.contains("--connect tcp/10.0.0.1:7447") && line.contains("--mode client"),
                 "{line}"
             );
-            let restart = if got.node == "controller" {
+            let restart = if got.program == Program::Node(Node::Controller) {
                 Restart::OnFailure
             } else {
                 Restart::Never
             };
-            assert_eq!(policy.restart, restart, "{}", got.node);
+            assert_eq!(policy.restart, restart, "{}", got.program);
         }
         assert_eq!(launches[1].1.limit, 2);
         let written = std::fs::read_to_string(there.join("robot.toml")).unwrap();

@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{anyhow, Result};
 use panto_protocol::AgentStatus;
 use panto_supervisor::deployment::{self, Agents};
-use panto_supervisor::manifest::ROUTER;
+use panto_supervisor::manifest::Program;
 
 use super::load_manifest;
 use super::SessionArgs;
@@ -50,7 +50,7 @@ pub fn run(args: Args) -> Result<()> {
         deployment::status(&loaded, &agents)
     } else {
         for (name, host) in &loaded.manifest.hosts {
-            if host.nodes.iter().any(|n| n == ROUTER) {
+            if host.nodes.contains(&Program::Router) {
                 eprintln!("pantograph launch: host {name}: zenohd is not launched by its agent (it runs as its own service, and the agents reach `launch` through it)");
             }
         }

@@ -132,7 +132,8 @@ fn up_manifest(args: &Args, path: &Path) -> Result<()> {
             let nodes = if host.nodes.is_empty() {
                 "no nodes (supervisor)".to_string()
             } else {
-                host.nodes.join(", ")
+                let names: Vec<&str> = host.nodes.iter().map(|p| p.name()).collect();
+                names.join(", ")
             };
             println!("  {name:<12} {nodes}");
         }

@@ -268,37 +268,56 @@ fn the_shipped_access_control_is_the_generated_one() {
 fn a_bad_manifest_gives_one_line_per_problem_and_starts_nothing() {
     let dir = std::env::temp_dir().join(format!("panto-cli-manifest-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("bad.toml");
-    std::fs::write(
-        &path,
-        r#"robot = "r0"
+    let bad = |name: &str, nodes: &str| {
+        let path = dir.join(name);
+        std::fs::write(
+            &path,
+            format!(
+                r#"robot = "r0"
 [hosts.a]
-nodes = ["plant-sim", "controler"]
+nodes = {nodes}
 connect = ["tcp/10.0.0.1:notaport"]
 zenoh = "missing.json5"
 [hosts.b]
 nodes = ["plant-sim", "observer", "controller"]
 connect = ["tcp/10.0.0.1:7447"]
-"#,
-    )
-    .unwrap();
-    let path = path.display().to_string();
+"#
+            ),
+        )
+        .unwrap();
+        path.display().to_string()
+    };
+    // A name that is no program does not parse: refused alone, naming the field.
+    let typo = bad("typo.toml", r#"["plant-sim", "controler"]"#);
+    // The rest are found together.
+    let problems = bad("bad.toml", r#"["plant-sim"]"#);
+    let cases: [(&str, &[&str]); 2] = [
+        (
+            &typo,
+            &["typo.toml: hosts.a.nodes: unknown node \"controler\"; one of zenohd, plant-sim, observer, controller"],
+        ),
+        (
+            &problems,
+            &[
+                "hosts.a.connect: bad endpoint \"tcp/10.0.0.1:notaport\"",
+                "hosts.a.zenoh:",
+                "hosts.b.nodes: duplicate node \"plant-sim\", also on host \"a\"",
+            ],
+        ),
+    ];
     // --check, and a launch attempt: both refuse with the same lines.
-    for args in [vec!["--check"], vec!["--host", "a"]] {
-        let mut all = vec!["up", "--manifest", path.as_str()];
-        all.extend(args);
-        let out = pantograph(&all);
-        assert!(!out.status.success());
-        let err = String::from_utf8_lossy(&out.stderr);
-        for needle in [
-            "hosts.a.nodes: unknown node \"controler\"",
-            "hosts.a.connect: bad endpoint \"tcp/10.0.0.1:notaport\"",
-            "hosts.a.zenoh:",
-            "hosts.b.nodes: duplicate node \"plant-sim\", also on host \"a\"",
-        ] {
-            assert!(err.contains(needle), "{needle} missing in:\n{err}");
+    for (path, needles) in cases {
+        for args in [vec!["--check"], vec!["--host", "a"]] {
+            let mut all = vec!["up", "--manifest", path];
+            all.extend(args);
+            let out = pantograph(&all);
+            assert!(!out.status.success());
+            let err = String::from_utf8_lossy(&out.stderr);
+            for needle in needles {
+                assert!(err.contains(needle), "{needle} missing in:\n{err}");
+            }
+            assert!(err.lines().all(|l| l.len() < 300), "{err}");
         }
-        assert!(err.lines().all(|l| l.len() < 300), "{err}");
     }
 }
 

@@ -127,7 +127,7 @@ fn fuzz(stack: &Stack, stop: &AtomicBool, started: &AtomicBool) -> Sent {
     let mut rng = Bytes(42);
     let mut sent = Sent::default();
     let timeout = Duration::from_secs(5);
-    let refused = |replies: Vec<Result<Vec<u8>, String>>, json: bool, what: &str| {
+    let refused = |replies: Vec<Result<Vec<u8>, panto_bus::ReplyError>>, json: bool, what: &str| {
         assert_eq!(replies.len(), 1, "{what}: one reply");
         let reply = replies.into_iter().next().unwrap().unwrap();
         // An Ack, or a ConfigReply (which starts like one), in the request's format.
@@ -228,9 +228,10 @@ fn fuzz(stack: &Stack, stop: &AtomicBool, started: &AtomicBool) -> Sent {
         let replies = ask(keys::estimate("r0"), rng.vec(32));
         assert!(
             replies.len() == 1
-                && replies[0]
-                    .as_ref()
-                    .map_or_else(|e| e.contains("no estimate yet"), |_| true),
+                && replies[0].as_ref().map_or_else(
+                    |e| e.refusal().is_some_and(|t| t.contains("no estimate yet")),
+                    |_| true
+                ),
             "estimate: {replies:?}"
         );
         started.store(true, Ordering::Relaxed);
