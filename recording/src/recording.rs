@@ -65,10 +65,119 @@ fn derived_schema(name: &str) -> ChannelSchema {
     }
 }
 
-/// What is derived of one robot's samples.
+/// What is derived of one robot's samples, with the ids of its channels once they are added
+/// (their topics and schemas are made once, on the first message).
 struct Derived {
     tracker: Tracker,
-    channels: Vec<Box<dyn TruthChannel>>,
+    error: Option<u16>,
+    reference: Option<u16>,
+    drawn: Vec<(Box<dyn TruthChannel>, Option<u16>)>,
+}
+
+impl Derived {
+    fn new(makers: &[fn() -> Box<dyn TruthChannel>]) -> Derived {
+        Derived {
+            tracker: Tracker::new(None),
+            error: None,
+            reference: None,
+            drawn: makers.iter().map(|make| (make(), None)).collect(),
+        }
+    }
+
+    fn event(&mut self, event: &ControllerEvent) {
+        self.tracker.event(event);
+        for (channel, _) in &mut self.drawn {
+            channel.event(event);
+        }
+    }
+
+    /// A truth sample filed in order: its reference and error, and the drawn channels'
+    /// messages, into `mcap`.
+    fn truth<W: Write + Seek>(
+        &mut self,
+        mcap: &mut mcap::Writer<W>,
+        robot: &str,
+        truth: &Truth,
+        log_time_ns: u64,
+    ) -> Result<(), mcap::McapError> {
+        let tracked = self.tracker.track(truth);
+        let reference = tracked.map(|t| t.reference_m);
+        if let Some(tracked) = tracked {
+            let (error, point) = tracked.messages();
+            let error_json = serde_json::to_vec(&error).unwrap_or_default();
+            let point_json = serde_json::to_vec(&point).unwrap_or_default();
+            for (id, name, data) in [
+                (&mut self.error, "error", error_json),
+                (&mut self.reference, "reference", point_json),
+            ] {
+                let id = derived_channel(mcap, id, robot, name, || derived_schema(name))?;
+                write_known(mcap, id, &truth.header, &data, log_time_ns)?;
+            }
+        }
+        for (channel, id) in &mut self.drawn {
+            let Some(data) = channel.truth(truth, reference) else {
+                continue;
+            };
+            let id = derived_channel(mcap, id, robot, channel.name(), || channel.schema())?;
+            write_known(mcap, id, &truth.header, &data, log_time_ns)?;
+        }
+        Ok(())
+    }
+}
+
+/// What is derived of `robot`'s samples, made on its first.
+fn derived_of<'a>(
+    derived: &'a mut BTreeMap<String, Derived>,
+    makers: &[fn() -> Box<dyn TruthChannel>],
+    robot: &str,
+) -> Option<&'a mut Derived> {
+    if !derived.contains_key(robot) {
+        derived.insert(robot.to_string(), Derived::new(makers));
+    }
+    derived.get_mut(robot)
+}
+
+/// The id of a derived channel (`panto/<robot>/view/<name>`) in `id`, the channel added on its
+/// first message.
+fn derived_channel<W: Write + Seek>(
+    mcap: &mut mcap::Writer<W>,
+    id: &mut Option<u16>,
+    robot: &str,
+    name: &str,
+    schema: impl FnOnce() -> ChannelSchema,
+) -> Result<u16, mcap::McapError> {
+    if let Some(id) = *id {
+        return Ok(id);
+    }
+    let schema = schema();
+    let schema_id = mcap.add_schema(&schema.name, &schema.encoding, &schema.data)?;
+    let topic = panto_protocol::keys::view(robot, name);
+    let added = mcap.add_channel(
+        schema_id,
+        &topic,
+        &schema.message_encoding,
+        &BTreeMap::new(),
+    )?;
+    *id = Some(added);
+    Ok(added)
+}
+
+/// One message of a sample stamped `header` on a channel already added.
+fn write_known<W: Write + Seek>(
+    mcap: &mut mcap::Writer<W>,
+    channel_id: u16,
+    header: &Header,
+    data: &[u8],
+    log_time_ns: u64,
+) -> Result<(), mcap::McapError> {
+    let message = mcap::records::MessageHeader {
+        channel_id,
+        // MCAP's sequence is 32 bits: the step index modulo 2^32.
+        sequence: header.seq as u32,
+        log_time: log_time_ns,
+        publish_time: header.stamp_ns,
+    };
+    mcap.write_to_known_channel(&message, data)
 }
 
 /// What went wrong writing or reading a recording.
@@ -140,8 +249,6 @@ pub struct RecordingWriter<W: Write + Seek> {
     derived: BTreeMap<String, Derived>,
     /// Makes a robot's [`TruthChannel`]s.
     truth_channels: Vec<fn() -> Box<dyn TruthChannel>>,
-    /// Their channel ids, by topic.
-    derived_channels: BTreeMap<String, u16>,
 }
 
 impl RecordingWriter<std::io::BufWriter<std::fs::File>> {
@@ -175,7 +282,6 @@ impl<W: Write + Seek> RecordingWriter<W> {
             summary: RecordSummary::default(),
             derived: BTreeMap::new(),
             truth_channels: Vec::new(),
-            derived_channels: BTreeMap::new(),
         })
     }
 
@@ -183,105 +289,6 @@ impl<W: Write + Seek> RecordingWriter<W> {
     pub fn with_truth_channel(mut self, make: fn() -> Box<dyn TruthChannel>) -> Self {
         self.truth_channels.push(make);
         self
-    }
-
-    /// The channel of a derived topic (`panto/<robot>/view/<name>`), added on its first message.
-    fn derived_channel(
-        &mut self,
-        topic: &str,
-        schema: impl FnOnce() -> ChannelSchema,
-    ) -> Result<u16, RecordingError> {
-        if let Some(&id) = self.derived_channels.get(topic) {
-            return Ok(id);
-        }
-        let schema = schema();
-        let schema_id = self
-            .mcap
-            .add_schema(&schema.name, &schema.encoding, &schema.data)
-            .map_err(|e| self.mcap_error(e))?;
-        let id = self
-            .mcap
-            .add_channel(schema_id, topic, &schema.message_encoding, &BTreeMap::new())
-            .map_err(|e| self.mcap_error(e))?;
-        self.derived_channels.insert(topic.to_string(), id);
-        Ok(id)
-    }
-
-    fn derived_of(&mut self, robot: &str) -> &mut Derived {
-        let makers = &self.truth_channels;
-        self.derived
-            .entry(robot.to_string())
-            .or_insert_with(|| Derived {
-                tracker: Tracker::new(None),
-                channels: makers.iter().map(|make| make()).collect(),
-            })
-    }
-
-    fn write_derived_message(
-        &mut self,
-        topic: &str,
-        schema: impl FnOnce() -> ChannelSchema,
-        header: &Header,
-        data: &[u8],
-        log_time_ns: u64,
-    ) -> Result<(), RecordingError> {
-        let channel_id = self.derived_channel(topic, schema)?;
-        let message = mcap::records::MessageHeader {
-            channel_id,
-            sequence: header.seq as u32,
-            log_time: log_time_ns,
-            publish_time: header.stamp_ns,
-        };
-        self.mcap
-            .write_to_known_channel(&message, data)
-            .map_err(|e| self.mcap_error(e))
-    }
-
-    /// A truth sample filed in order: its reference and error, and its robot's truth channels.
-    fn write_derived(
-        &mut self,
-        robot: &str,
-        truth: &Truth,
-        log_time_ns: u64,
-    ) -> Result<(), RecordingError> {
-        let derived = self.derived_of(robot);
-        let tracked = derived.tracker.track(truth);
-        let reference = tracked.map(|t| t.reference_m);
-        let drawn: Vec<(String, ChannelSchema, Vec<u8>)> = derived
-            .channels
-            .iter_mut()
-            .filter_map(|c| {
-                let data = c.truth(truth, reference)?;
-                Some((
-                    panto_protocol::keys::view(robot, c.name()),
-                    c.schema(),
-                    data,
-                ))
-            })
-            .collect();
-        if let Some(tracked) = tracked {
-            let (error, point) = tracked.messages();
-            let error_json = serde_json::to_vec(&error).unwrap_or_default();
-            let point_json = serde_json::to_vec(&point).unwrap_or_default();
-            self.write_derived_message(
-                &panto_protocol::keys::view(robot, "error"),
-                || derived_schema("error"),
-                &truth.header,
-                &error_json,
-                log_time_ns,
-            )?;
-            self.write_derived_message(
-                &panto_protocol::keys::view(robot, "reference"),
-                || derived_schema("reference"),
-                &truth.header,
-                &point_json,
-                log_time_ns,
-            )?;
-        }
-        for (topic, schema, data) in drawn {
-            self.write_derived_message(&topic, || schema, &truth.header, &data, log_time_ns)?;
-        }
-        Ok(())
     }
 
     fn mcap_error(&self, e: mcap::McapError) -> RecordingError {
@@ -384,12 +391,15 @@ impl<W: Write + Seek> RecordingWriter<W> {
                 .map_err(|e| self.mcap_error(e))?;
         }
         match &message {
-            Decoded::Truth(truth) if in_order => self.write_derived(&robot, truth, log_time_ns)?,
+            Decoded::Truth(truth) if in_order => {
+                if let Some(derived) = derived_of(&mut self.derived, &self.truth_channels, &robot) {
+                    let written = derived.truth(&mut self.mcap, &robot, truth, log_time_ns);
+                    written.map_err(|e| self.mcap_error(e))?;
+                }
+            }
             Decoded::Event(event) => {
-                let derived = self.derived_of(&robot);
-                derived.tracker.event(event);
-                for channel in &mut derived.channels {
-                    channel.event(event);
+                if let Some(derived) = derived_of(&mut self.derived, &self.truth_channels, &robot) {
+                    derived.event(event);
                 }
             }
             _ => {}
