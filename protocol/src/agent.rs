@@ -1,13 +1,14 @@
-//! Requests and replies of the host agents (`pantograph agent`), on `panto/agent/<host>/...`
+//! Requests and replies of the host agents (`pantograph agent`), on `panto/@agent/<host>/...`
 //! ([`crate::keys::agent`]): `pantograph launch` sends each host its part of a manifest with
 //! the configuration files it names, stops nodes, asks what runs and reads node logs.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::Header;
 
-/// Query payload on `panto/agent/<host>/launch`: one host's part of a manifest.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// Query payload on `panto/@agent/<host>/launch`: one host's part of a manifest.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct AgentLaunch {
     pub header: Header,
     /// The host this part is for; an agent of another host refuses it.
@@ -22,15 +23,15 @@ pub struct AgentLaunch {
 }
 
 /// A configuration file travelling with a launch.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct BundleFile {
     /// Relative path (no `..`, not absolute) under the agent's folder for this launch.
     pub path: String,
     pub text: String,
 }
 
-/// Query payload on `panto/agent/<host>/stop`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// Query payload on `panto/@agent/<host>/stop`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct AgentStop {
     pub header: Header,
     /// The nodes to stop (program names); empty: every node of the host.
@@ -38,7 +39,7 @@ pub struct AgentStop {
 }
 
 /// Reply of every agent service but logs: whether the request was taken, and what runs.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct AgentReply {
     pub header: Header,
     pub accepted: bool,
@@ -48,7 +49,7 @@ pub struct AgentReply {
 }
 
 /// What one agent runs.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct AgentStatus {
     pub host: String,
     /// Robot of the running launch; empty when none was launched.
@@ -61,7 +62,7 @@ pub struct AgentStatus {
 }
 
 /// One node under an agent.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct NodeRun {
     /// Program name (plant-sim, observer, controller).
     pub node: String,
@@ -77,7 +78,7 @@ pub struct NodeRun {
 }
 
 /// Where a node is in its life under an agent (JSON: the [`RunState::name`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum RunState {
     Running,
@@ -108,8 +109,8 @@ impl RunState {
     }
 }
 
-/// Query payload on `panto/agent/<host>/logs`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// Query payload on `panto/@agent/<host>/logs`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct LogsRequest {
     pub header: Header,
     pub node: String,
@@ -118,8 +119,8 @@ pub struct LogsRequest {
     pub from: u64,
 }
 
-/// Reply of `panto/agent/<host>/logs`: the node's kept lines from the request's `from`.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// Reply of `panto/@agent/<host>/logs`: the node's kept lines from the request's `from`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct LogsReply {
     pub header: Header,
     pub accepted: bool,

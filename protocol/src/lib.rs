@@ -8,7 +8,9 @@
 //! - [`keys`]: key expressions as functions of the robot id (and of the host, for the agents);
 //! - [`agent`]: the host agents' requests and replies;
 //! - [`admission`]: which queries may act (their own key, a bounded request), before decoding;
-//! - [`StreamOrder`]: which received samples are next, repeated or late.
+//! - [`StreamOrder`]: which received samples are next, repeated or late;
+//! - [`wire`]: an encoding field by field; [`golden`]: an example of every message, as
+//!   `docs/protocol.md` shows it.
 //!
 //! Field and variant order is the wire format: append only (golden byte tests pin it).
 //! Vectors are `[f64; 2]` in SI units, joint order (q1, q4) and task order (x, y).
@@ -18,10 +20,12 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 pub mod admission;
 pub mod agent;
+pub mod golden;
 pub mod keys;
 pub mod node;
 pub mod order;
 pub mod requests;
+pub mod wire;
 
 pub use admission::{admit_command, Refusal, MAX_REQUEST_BYTES};
 pub use agent::{
@@ -125,11 +129,23 @@ pub struct Estimate {
 
 /// Every message type carries a header first.
 pub trait Message: Serialize + DeserializeOwned {
+    /// The type's name, as `pantograph schema`, the document and the wire's encoding name it.
+    const NAME: &'static str;
+
     fn header(&self) -> &Header;
 }
 
 macro_rules! impl_message {
-    ($($t:ty),*) => { $(impl Message for $t { fn header(&self) -> &Header { &self.header } })* };
+    ($($t:ident),*) => { $(impl Message for $t {
+        const NAME: &'static str = stringify!($t);
+        fn header(&self) -> &Header { &self.header }
+    })* };
+}
+
+/// The schema a payload of `M` declares in its Zenoh encoding: `<name>;protocol=<version>`,
+/// e.g. `Sensors;protocol=5` (so `application/octet-stream;Sensors;protocol=5` on the wire).
+pub fn schema_name<M: Message>() -> String {
+    format!("{};protocol={PROTOCOL_VERSION}", M::NAME)
 }
 impl_message!(
     Sensors,
