@@ -41,14 +41,14 @@ pub enum TrajectoryCommand {
 }
 
 /// Query payload on `panto/<robot>/controller/trajectory`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TrajectoryRequest {
     pub header: Header,
     pub command: TrajectoryCommand,
 }
 
 /// Whether a request was taken; a refusal names the field at fault in `reason`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Ack {
     pub header: Header,
     pub accepted: bool,
@@ -80,7 +80,7 @@ impl ConfigRequest {
 }
 
 /// The controller's configuration after a [`ConfigRequest`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ConfigReply {
     pub header: Header,
     pub accepted: bool,
@@ -122,7 +122,7 @@ pub struct ControllerStatus {
 }
 
 /// Query payload on `panto/<robot>/<node>/reset`: back to step 0 and a fresh state.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ResetRequest {
     /// `header.epoch` is the new run: the plant stamps it on every sample from now on, and the
     /// controller and observer take only samples of it.
@@ -179,7 +179,7 @@ impl Ack {
 }
 
 /// Reply of `panto/<robot>/<node>/stats`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct NodeStats {
     pub header: Header,
     pub node: Node,
@@ -209,7 +209,7 @@ pub struct NodeStats {
 }
 
 /// The real-time options a node asked for and what the operating system granted.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct RealtimeApplied {
     /// SCHED_FIFO priority of the loop thread; None: the normal scheduler (or SCHED_IDLE).
     pub fifo_priority: Option<u8>,
@@ -274,14 +274,14 @@ impl NodeStats {
 }
 
 /// Samples the fault injector dropped or delayed on the streams a node receives.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Injected {
     pub dropped: u64,
     pub late: u64,
 }
 
 /// Each node's own counters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum NodeCounters {
     Plant(PlantCounters),
@@ -289,7 +289,7 @@ pub enum NodeCounters {
     Controller(ControllerCounters),
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct PlantCounters {
     /// Steps whose command the amplifier clipped.
     pub saturated_steps: u64,
@@ -310,14 +310,14 @@ pub struct PlantCounters {
 }
 
 /// The plant cut the torque on its own at `step`, for `reason`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Brake {
     pub step: u64,
     pub reason: BrakeReason,
 }
 
 /// Why the plant cut the torque on its own.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum BrakeReason {
     /// Realtime: no fresh command for `plant.watchdog_periods`.
@@ -347,7 +347,7 @@ impl BrakeReason {
     }
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct ObserverCounters {
     /// Sensor samples not stepped (a later one was newer).
     pub skipped: u64,
@@ -358,7 +358,7 @@ pub struct ObserverCounters {
     pub sensors_late: u64,
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct ControllerCounters {
     /// Steps whose command hit the current limit.
     pub saturated: u64,

@@ -28,6 +28,35 @@ pub fn schema_of<T: JsonSchema>() -> Vec<u8> {
     serde_json::to_vec(&value).unwrap_or_default()
 }
 
+/// The JSON Schema of every message and request of the protocol, by its type's name, in the
+/// order `docs/protocol.md` lists them: what `pantograph schema` prints, and (for the streams)
+/// what recordings carry.
+pub fn every_message() -> Vec<(&'static str, Vec<u8>)> {
+    use panto_protocol::*;
+    fn named<M: Message + JsonSchema>() -> (&'static str, Vec<u8>) {
+        (M::NAME, schema_of::<M>())
+    }
+    vec![
+        named::<Sensors>(),
+        named::<Truth>(),
+        named::<Command>(),
+        named::<Estimate>(),
+        named::<ControllerEvent>(),
+        named::<TrajectoryRequest>(),
+        named::<Ack>(),
+        named::<ConfigRequest>(),
+        named::<ConfigReply>(),
+        named::<ControllerStatus>(),
+        named::<ResetRequest>(),
+        named::<NodeStats>(),
+        named::<AgentLaunch>(),
+        named::<AgentStop>(),
+        named::<AgentReply>(),
+        named::<LogsRequest>(),
+        named::<LogsReply>(),
+    ]
+}
+
 /// The string constants of an enum alternative: `{"const": "a"}` or `{"enum": ["a", "b"]}`.
 fn string_values(alternative: &Value) -> Option<Vec<Value>> {
     if let Some(c) = alternative.get("const").filter(|c| c.is_string()) {
@@ -155,6 +184,27 @@ pub fn viewer_json(value: &mut Value, paths: &[&[&str]]) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every message the protocol document shows has a schema, under the same name, whose
+    /// properties are the example's fields.
+    #[test]
+    fn every_message_has_a_schema_naming_its_fields() {
+        let schemas = every_message();
+        let examples = panto_protocol::golden::examples();
+        let names: Vec<&str> = schemas.iter().map(|(n, _)| *n).collect();
+        let documented: Vec<&str> = examples.iter().map(|e| e.name).collect();
+        assert_eq!(names, documented);
+        for ((name, schema), example) in schemas.iter().zip(&examples) {
+            let schema: Value = serde_json::from_slice(schema).unwrap();
+            let json: Value = serde_json::from_str(&example.json).unwrap();
+            let mut properties: Vec<&String> =
+                schema["properties"].as_object().unwrap().keys().collect();
+            let mut fields: Vec<&String> = json.as_object().unwrap().keys().collect();
+            properties.sort();
+            fields.sort();
+            assert_eq!(properties, fields, "{name}");
+        }
+    }
     use panto_protocol::{
         CircleParams, Command, ControllerChange, ControllerEvent, ControllerStatus, Header,
         Measurement, MotionState, TrajectoryCommand,

@@ -34,6 +34,7 @@ pub mod node;
 pub mod plot;
 pub mod record;
 pub mod replay;
+pub mod schema;
 pub mod status;
 pub mod stop;
 pub mod tolerance;
@@ -329,6 +330,9 @@ pub enum Command {
     Experiment(experiment::Args),
     /// Monte Carlo over random link-length errors: joint vs task measurement.
     Tolerance(tolerance::Args),
+    /// The JSON Schema of every message and request of the protocol (docs/protocol.md), or
+    /// of one by name.
+    Schema(schema::Args),
     /// Search the control gains for the configured robot (or, with --delays, what each
     /// estimate delay costs).
     Tune(tune::Args),
@@ -365,6 +369,7 @@ impl Command {
             Command::BenchPeer(args) => bench::run_peer(args),
             Command::Experiment(args) => experiment::run(args),
             Command::Tolerance(args) => tolerance::run(args),
+            Command::Schema(args) => schema::run(args),
             Command::Tune(args) => tune::run(args),
         };
         match result {

@@ -13,6 +13,29 @@ fn pantograph(args: &[&str]) -> std::process::Output {
 }
 
 #[test]
+fn schema_prints_every_message_or_one_by_name() {
+    let out = pantograph(&["schema", "--list"]);
+    assert!(out.status.success());
+    let names = String::from_utf8_lossy(&out.stdout).to_string();
+    assert_eq!(names.lines().count(), 17, "{names}");
+    let all = pantograph(&["schema"]);
+    let all: serde_json::Value = serde_json::from_slice(&all.stdout).unwrap();
+    for name in names.lines() {
+        assert!(all[name]["properties"]["header"].is_object(), "{name}");
+    }
+    let one = pantograph(&["schema", "TrajectoryRequest"]);
+    let one: serde_json::Value = serde_json::from_slice(&one.stdout).unwrap();
+    assert_eq!(one, all["TrajectoryRequest"]);
+    let bad = pantograph(&["schema", "Sensor"]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("no message \"Sensor\"; one of Sensors, Truth") && err.lines().count() == 1,
+        "{err}"
+    );
+}
+
+#[test]
 fn experiment_json_has_the_documented_shape() {
     let out = pantograph(&[
         "experiment",
