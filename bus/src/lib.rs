@@ -38,6 +38,17 @@ pub use session::{
     check_config_file, check_endpoint, check_network_endpoint, Bus, BusOptions, TlsIdentity,
 };
 
+/// The Zenoh encoding a payload of `M` declares: postcard as `application/octet-stream` with
+/// the schema [`panto_protocol::schema_name`] (`Sensors;protocol=5`); JSON as plain
+/// `application/json`, which zenohd's REST plugin embeds as JSON only without a schema.
+pub fn encoding<M: panto_protocol::Message>(format: Format) -> zenoh::bytes::Encoding {
+    match format {
+        Format::Postcard => zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM
+            .with_schema(panto_protocol::schema_name::<M>()),
+        Format::Json => zenoh::bytes::Encoding::APPLICATION_JSON,
+    }
+}
+
 /// A bus error, with what was being done.
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
@@ -66,6 +77,24 @@ fn without_source_location(reason: &str) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn postcard_payloads_name_their_message_and_version() {
+        use super::{encoding, Format};
+        use panto_protocol::{NodeStats, Sensors};
+        assert_eq!(
+            encoding::<Sensors>(Format::Postcard).to_string(),
+            "application/octet-stream;Sensors;protocol=5"
+        );
+        assert_eq!(
+            encoding::<NodeStats>(Format::Postcard).to_string(),
+            "application/octet-stream;NodeStats;protocol=5"
+        );
+        assert_eq!(
+            encoding::<NodeStats>(Format::Json),
+            zenoh::bytes::Encoding::APPLICATION_JSON
+        );
+    }
+
     use super::*;
 
     #[test]

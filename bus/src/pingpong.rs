@@ -15,6 +15,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use zenoh::bytes::Encoding;
 use zenoh::Wait;
 
 use crate::{Bus, BusError, StreamQos};
@@ -91,7 +92,8 @@ pub fn pong(
     reply_bytes: usize,
     shutdown: &AtomicBool,
 ) -> Result<u64, BusError> {
-    let replies = bus.declare_publisher(&pong_key(tag), StreamQos::Control)?;
+    let replies =
+        bus.declare_publisher(&pong_key(tag), StreamQos::Control, Encoding::ZENOH_BYTES)?;
     let answered = Arc::new(AtomicU64::new(0));
     let (stop, stopped) = std::sync::mpsc::sync_channel::<Result<(), String>>(1);
     let _requests = {
@@ -136,7 +138,11 @@ pub fn pong(
 /// Round trips to a running [`pong`], one at a time; then asks it to stop.
 pub fn ping(bus: &Bus, options: &PingOptions) -> Result<RoundTrips, BusError> {
     let replies = bus.declare_fifo(&pong_key(&options.tag), 64)?;
-    let requests = bus.declare_publisher(&ping_key(&options.tag), StreamQos::Control)?;
+    let requests = bus.declare_publisher(
+        &ping_key(&options.tag),
+        StreamQos::Control,
+        Encoding::ZENOH_BYTES,
+    )?;
     let put_err = |e: zenoh::Error| BusError::Zenoh {
         what: format!("put {}", ping_key(&options.tag)),
         reason: e.to_string(),

@@ -6,6 +6,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use panto_protocol::{decode, encode, Message};
+use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
@@ -13,7 +14,7 @@ use zenoh::Wait;
 
 use panto_runtime::logging::RateLimit;
 
-use crate::{inject, zenoh_err, Bus, BusError};
+use crate::{inject, zenoh_err, Bus, BusError, Format};
 
 /// Quality of service of one stream.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,7 +35,7 @@ impl Bus {
         qos: StreamQos,
     ) -> Result<Publisher<M>, BusError> {
         Ok(Publisher {
-            inner: self.declare_publisher(key, qos)?,
+            inner: self.declare_publisher(key, qos, crate::encoding::<M>(Format::Postcard))?,
             _m: PhantomData,
         })
     }
@@ -45,8 +46,12 @@ impl Bus {
         &self,
         key: &str,
         qos: StreamQos,
+        encoding: Encoding,
     ) -> Result<zenoh::pubsub::Publisher<'static>, BusError> {
-        let builder = self.session.declare_publisher(key.to_string());
+        let builder = self
+            .session
+            .declare_publisher(key.to_string())
+            .encoding(encoding);
         let builder = match qos {
             StreamQos::Control => builder
                 .priority(Priority::RealTime)

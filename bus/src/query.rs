@@ -7,7 +7,6 @@ use std::time::{Duration, Instant};
 use panto_protocol::{
     admission, decode, decode_json, encode, encode_json, DecodeError, Message, RequestError,
 };
-use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::query::Query;
 use zenoh::Wait;
@@ -466,10 +465,11 @@ impl Request {
     /// Replies with `message` in the request's format, JSON marked as such (zenohd's REST
     /// plugin then embeds it as JSON rather than base64).
     pub fn reply<M: Message>(&self, message: &M) -> Result<(), BusError> {
-        let (payload, encoding) = match self.format() {
-            Format::Postcard => (encode(message), Encoding::APPLICATION_OCTET_STREAM),
-            Format::Json => (encode_json(message), Encoding::APPLICATION_JSON),
+        let payload = match self.format() {
+            Format::Postcard => encode(message),
+            Format::Json => encode_json(message),
         };
+        let encoding = crate::encoding::<M>(self.format());
         self.query
             .reply(self.key.clone(), payload)
             .encoding(encoding)

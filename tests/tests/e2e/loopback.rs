@@ -235,13 +235,25 @@ conf.insert_json5("mode", '"client"')
 conf.insert_json5("scouting/multicast/enabled", "false")
 conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
 session = zenoh.open(conf)
+# A stream sample and a postcard reply name their message and protocol version.
+sensors = session.declare_subscriber("panto/r0/plant/sensors")
+def first(replies):
+    return next((r.ok for r in replies if r.ok is not None), None)
 for attempt in range(50):
-    for reply in session.get("panto/r0/observer/estimate?format=json", timeout=2.0):
-        if reply.ok is not None:
-            print(reply.ok.payload.to_string())
-            session.close()
-            sys.exit(0)
-sys.exit("no estimate reply")
+    estimate = first(session.get("panto/r0/observer/estimate?format=json", timeout=2.0))
+    if estimate is not None:
+        break
+else:
+    sys.exit("no estimate reply")
+postcard = first(session.get("panto/r0/observer/estimate", timeout=2.0))
+sample = sensors.recv()
+print(json.dumps({
+    "estimate": json.loads(estimate.payload.to_string()),
+    "json_encoding": str(estimate.encoding),
+    "reply_encoding": str(postcard.encoding) if postcard is not None else None,
+    "stream_encoding": str(sample.encoding),
+}))
+session.close()
 "#;
 
 #[test]
@@ -278,7 +290,17 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
         "python: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let estimate: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(got["json_encoding"], "application/json");
+    assert_eq!(
+        got["reply_encoding"],
+        "application/octet-stream;Estimate;protocol=5"
+    );
+    assert_eq!(
+        got["stream_encoding"],
+        "application/octet-stream;Sensors;protocol=5"
+    );
+    let estimate = &got["estimate"];
     assert_eq!(
         estimate["header"]["version"],
         panto_protocol::PROTOCOL_VERSION
