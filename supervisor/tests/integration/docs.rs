@@ -93,3 +93,21 @@ fn every_local_link_of_the_markdown_files_resolves() {
     }
     assert!(broken.is_empty(), "{}", broken.join("\n"));
 }
+
+/// A second implementation of the protocol, in Python from docs/protocol.md alone, decodes
+/// every golden example of the document to its JSON view and encodes it back byte for byte.
+#[test]
+fn the_python_codec_reads_every_example_of_the_protocol_document() {
+    let out = std::process::Command::new("python3")
+        .arg(root().join("examples/python/check_protocol_doc.py"))
+        .arg(root().join("docs/protocol.md"))
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("17 messages"));
+}
