@@ -438,10 +438,30 @@ fn fragility(
     })
 }
 
-/// The candidates that beat the base gains, best score first.
-fn best_first(tried: &[(Trial, Option<Vec<ErrorSummary>>)]) -> Vec<usize> {
+/// Of the three best candidates (those scoring below `to_beat`), the first that is not
+/// fragile under stress against `[paper, base]`, with its figures under each stress; each
+/// fragile one is marked refused.
+fn first_robust(
+    tried: &mut [(Trial, Option<Vec<ErrorSummary>>)],
+    to_beat: f64,
+    under_all: &dyn Fn(&Gains) -> Vec<Option<f64>>,
+    [paper_stress, base_stress]: [&[Option<f64>]; 2],
+    conditions: &[Condition],
+) -> Option<(usize, Vec<Option<f64>>)> {
+    for i in best_first(tried, to_beat).into_iter().take(3) {
+        let under = under_all(&tried[i].0.gains);
+        match fragility(&under, paper_stress, base_stress, conditions) {
+            Some(why) => tried[i].0.refused = Some(why),
+            None => return Some((i, under)),
+        }
+    }
+    None
+}
+
+/// The candidates that scored below `to_beat`, best first.
+fn best_first(tried: &[(Trial, Option<Vec<ErrorSummary>>)], to_beat: f64) -> Vec<usize> {
     let mut order: Vec<usize> = (0..tried.len())
-        .filter(|&i| tried[i].0.score.is_some_and(|s| s < 1.0))
+        .filter(|&i| tried[i].0.score.is_some_and(|s| s < to_beat))
         .collect();
     order.sort_by(|&a, &b| {
         let s = |i: usize| tried[i].0.score.unwrap_or(f64::INFINITY);
@@ -506,7 +526,10 @@ pub fn tune(
     };
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed ^ 0x6761_696e);
     let mut tried: Vec<(Trial, Option<Vec<ErrorSummary>>)> = Vec::new();
-    let mut best = (base_gains, 1.0);
+    // Configured gains below the margin (e.g. 10 kHz gains at 1 kHz) are no fallback.
+    let base_passes = base_margin >= options.min_margin;
+    let to_beat = if base_passes { 1.0 } else { f64::INFINITY };
+    let mut best = (base_gains, to_beat);
     for i in 0..options.budget {
         let gains = candidate(&mut rng, i, options.budget, &best.0, config.control.rate_hz);
         let m = margin(&gains.applied(&config.control), 4.0);
@@ -531,27 +554,26 @@ pub fn tune(
         true => base_stress.clone(),
         false => under_all(&paper_gains),
     };
-    let order = best_first(&tried);
-    let mut chosen: Option<(usize, Vec<Option<f64>>)> = None;
-    for &i in order.iter().take(3) {
-        let gains = tried[i].0.gains;
-        let under = under_all(&gains);
-        let fragile = fragility(&under, &paper_stress, &base_stress, &conditions);
-        match fragile {
-            Some(why) => tried[i].0.refused = Some(why),
-            None => {
-                chosen = Some((i, under));
-                break;
-            }
-        }
-    }
+    let chosen = first_robust(
+        &mut tried,
+        to_beat,
+        &under_all,
+        [&paper_stress, &base_stress],
+        &conditions,
+    );
     let (chosen, chosen_errors, chosen_stress) = match chosen {
         Some((i, under)) => (
             tried[i].0.clone(),
             tried[i].1.clone().unwrap_or_default(),
             under,
         ),
-        None => (base.clone(), base_errors.clone(), base_stress.clone()),
+        None if base_passes => (base.clone(), base_errors.clone(), base_stress.clone()),
+        None => {
+            return Err(format!(
+                "the configured gains have a stability margin of {base_margin:.2} at {} Hz, below the required {:.2}, and none of the {} candidates passed it and held up under stress: raise --budget, or lower --margin",
+                config.control.rate_hz, options.min_margin, options.budget
+            ))
+        }
     };
     let robustness = robustness(&conditions, &chosen_stress, &base_stress, &paper_stress);
     Ok(TuneReport {

@@ -48,6 +48,39 @@ fn a_tiny_budget_finds_stable_gains_that_beat_the_configured_ones() {
     }
 }
 
+/// Configured gains below the margin at this rate (the shipped 10 kHz gains at 1 kHz) are no
+/// fallback: a candidate that passes is chosen even if it scores worse, or `tune` says none
+/// did.
+#[test]
+fn configured_gains_below_the_margin_are_never_kept() {
+    let mut config = Config::default_config().unwrap();
+    config.trajectory.turns = 1.2;
+    config.control.rate_hz = 1000.0;
+    let base = margin(&config.control, 4.0);
+    assert!(base > 1.0 && base < 1.2, "{base}");
+    let report = tune(
+        &config,
+        &TuneOptions {
+            budget: 40,
+            ..tiny()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    assert!(report.chosen.margin >= 1.2, "{:?}", report.chosen);
+    assert_ne!(report.chosen.gains, report.base.gains);
+    let none = TuneOptions {
+        budget: 2,
+        min_margin: 4.0,
+        ..tiny()
+    };
+    let err = tune(&config, &none, &|_, _| {}).unwrap_err();
+    assert!(
+        err.contains("stability margin of 1.0") && err.contains("below the required 4.00"),
+        "{err}"
+    );
+}
+
 #[test]
 fn an_unstable_or_unmarginal_candidate_is_never_written_out() {
     let config = config();
