@@ -12,6 +12,31 @@ fn pantograph(args: &[&str]) -> std::process::Output {
         .expect("run pantograph")
 }
 
+/// The shipped realtime configuration runs at 1 kHz with gains that pass the tuner's margin
+/// (the 10 kHz gains of robot.toml do not, at that rate), and tracks in-process.
+#[test]
+fn the_shipped_realtime_configuration_is_1_khz_with_a_margin() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/realtime-1khz.toml");
+    let config = panto_model::Config::load(std::path::Path::new(path)).unwrap();
+    assert_eq!(config.control.rate_hz, 1000.0);
+    let margin = panto_sim::tune::margin(&config.control, 4.0);
+    assert!(margin >= 1.2, "margin {margin}");
+    let out = pantograph(&[
+        "experiment",
+        "--config",
+        path,
+        "--cases",
+        "task-dob",
+        "--circles",
+        "d100um",
+        "--json",
+        "--no-out",
+    ]);
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let max = json["cases"][0]["max_um"].as_f64().unwrap();
+    assert!(max < 2.0, "task-dob at 1 kHz in-process: {max} µm");
+}
+
 #[test]
 fn schema_prints_every_message_or_one_by_name() {
     let out = pantograph(&["schema", "--list"]);

@@ -4,6 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -13,7 +14,6 @@ use panto_controller::Case;
 use panto_e2e::{
     bin_dir, config_file, json_of, pantograph, process_exists, start_up, start_up_with,
 };
-use panto_model::Config;
 use panto_protocol::{Node, Stepping};
 use panto_sim::experiment::{run_case_with, CircleSpec};
 use panto_supervisor::client::Client;
@@ -316,14 +316,11 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
 #[test]
 fn realtime_mode_ticks_on_deadlines_and_tracks() {
     let _guard = panto_e2e::alone();
-    // 1 kHz: allowed for the PD cases (the DOB loop at 1 kHz with d = 1 is refused). Timing is
-    // not asserted here (speed belongs in benchmarks): only that the modes work and report.
-    let (mut config, path) = config_file("realtime", 1.5);
-    // The paper's gains: the shipped ones are tuned for 10 kHz.
-    config.control = Config::paper_gains().unwrap().control;
-    config.control.rate_hz = 1000.0;
-    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
-    let (_up, ep, _) = start_up_with(&path, &["--stepping", "realtime", "--case", "task-pd"]);
+    // The shipped 1 kHz configuration, as a user runs it: `up` measures that the machine holds
+    // the rate and starts without --force. Timing is not asserted here (speed belongs in
+    // benchmarks): only that the mode works, tracks and reports.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/realtime-1khz.toml");
+    let (_up, ep, _) = start_up_with(&path, &["--stepping", "realtime"]);
     let t = Duration::from_secs(120);
     let out = pantograph(
         &[
@@ -340,11 +337,13 @@ fn realtime_mode_ticks_on_deadlines_and_tracks() {
         t,
     );
     let result = json_of(&out);
+    assert_eq!(result["cases"][0]["case"], "task-dob", "{result}");
     let max = result["cases"][0]["max_um"].as_f64().unwrap();
-    // Friction-limited PD (about 45 µm at 10 kHz in-process); stable, nowhere near a millimetre.
+    // 1.3 µm in-process at 1 kHz; across processes the loop's jitter adds to it (a period
+    // without a fresh command brakes). Tracking, nowhere near the 45 µm of friction-bound PD.
     assert!(
-        max.is_finite() && max < 1000.0,
-        "realtime task-pd max {max} µm"
+        max.is_finite() && max < 100.0,
+        "realtime task-dob max {max} µm"
     );
     let status = json_of(&pantograph(&["status", "--json", "--connect", &ep], t));
     let stats = status["stats"].as_array().unwrap();
