@@ -165,7 +165,7 @@ fn check_nodes(host: &str, here: &PartHost) -> Result<(), PartError> {
             ));
         }
         if seen.contains(&program) {
-            return Err(refuse(field, format!("{program:?} listed twice")));
+            return Err(refuse(field, format!("\"{program}\" listed twice")));
         }
         seen.push(program);
     }
@@ -174,7 +174,7 @@ fn check_nodes(host: &str, here: &PartHost) -> Result<(), PartError> {
         if !seen.contains(node) {
             return Err(refuse(
                 at,
-                format!("{node:?} is not one of this host's nodes"),
+                format!("\"{node}\" is not one of this host's nodes"),
             ));
         }
         policy
@@ -427,6 +427,8 @@ backoff_s = 0.5
         let e = Part::check(l, "a").unwrap_err();
         assert_eq!(e.field, field, "{e}");
         assert!(!e.to_string().contains('\n'), "{e}");
+        // Programs by their names, never as Rust writes the type.
+        assert!(!e.reason.contains("Node("), "{e}");
         assert_eq!(std::fs::read_dir(&state).unwrap().count(), 0);
     }
 
