@@ -316,11 +316,12 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
 #[test]
 fn realtime_mode_ticks_on_deadlines_and_tracks() {
     let _guard = panto_e2e::alone();
-    // The shipped 1 kHz configuration, as a user runs it: `up` measures that the machine holds
-    // the rate and starts without --force. Timing is not asserted here (speed belongs in
-    // benchmarks): only that the mode works, tracks and reports.
+    // The shipped 1 kHz configuration. Timing is not asserted here (speed belongs in
+    // benchmarks): only that the mode works, tracks and reports. --force: the start-up probe's
+    // verdict on a CI machine busy with the rest of the suite is not what this test checks
+    // (the probe has its own test, `up_refuses_a_realtime_rate_the_machine_cannot_hold`).
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/realtime-1khz.toml");
-    let (_up, ep, _) = start_up_with(&path, &["--stepping", "realtime"]);
+    let (_up, ep, _) = start_up_with(&path, &["--stepping", "realtime", "--force"]);
     let t = Duration::from_secs(120);
     let out = pantograph(
         &[
