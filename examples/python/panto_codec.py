@@ -13,7 +13,7 @@ with data as {"name": value}. No dependency beyond the standard library.
 
 import struct
 
-PROTOCOL_VERSION = 5
+PROTOCOL_VERSION = 6
 
 # Types: "u8" "u16" "u32" "u64" "i64" "f64" "bool" "str", ("array", T, n), ("vec", T),
 # ("option", T), or the name of a struct or enum below.
@@ -215,6 +215,8 @@ ENUMS = {
         ("controller_gone", None),
         ("controller_silent", None),
         ("controller_conflict", None),
+        ("e_stop", None),
+        ("drive_fault", None),
     ],
     "ControllerChange": [
         (

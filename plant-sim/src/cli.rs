@@ -22,6 +22,10 @@ pub struct Args {
     /// Start position of the end effector, e.g. 15mm,65mm (default: trajectory.center_m).
     #[arg(long, value_parser = parse_point_m)]
     pub start: Option<[f64; 2]>,
+    /// An e-stop input: pressed while this file exists and does not begin with `0` (a GPIO
+    /// value file, or `touch`); zero torque whatever the bus says, until released and reset.
+    #[arg(long, value_name = "FILE")]
+    pub estop_file: Option<std::path::PathBuf>,
 }
 
 /// Runs the node with `args` until SIGINT/SIGTERM; an error is one line on stderr.
@@ -39,6 +43,7 @@ pub fn main(args: Args) -> ExitCode {
             robot: args.node.robot.clone(),
             stepping: args.node.stepping,
             seed: args.seed,
+            estop_file: args.estop_file.clone(),
         };
         run(bus, &options, shutdown).map_err(anyhow::Error::from)
     })

@@ -12,6 +12,7 @@ pub const REPUBLISH: std::time::Duration = std::time::Duration::from_millis(200)
 
 #[cfg(feature = "node")]
 pub mod cli;
+pub mod drive;
 #[cfg(feature = "node")]
 pub mod node;
 pub mod safety;
@@ -221,8 +222,15 @@ impl Plant {
     }
 
     /// Holds `command` for one period and advances to step k + 1.
+    #[inline]
     pub fn step(&mut self, command: &Command) {
-        let requested = Vector2::from(command.current_a);
+        self.apply(command.current_a);
+    }
+
+    /// Holds the currents `current_a` for one period (clipped to the amplifier's limit; a
+    /// non-finite one refused and braked) and advances to step k + 1.
+    pub fn apply(&mut self, current_a: [f64; 2]) {
+        let requested = Vector2::from(current_a);
         if requested.iter().all(|i| i.is_finite()) {
             let limit = self.robot.current_limit_a;
             let clipped = requested.map(|i| i.clamp(-limit, limit));

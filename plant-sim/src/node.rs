@@ -1,4 +1,6 @@
-//! The plant-sim node: the [`Plant`] on the bus.
+//! The plant node: a [`Drive`] on the bus ([`run`] puts the simulator there, [`run_drive`] any
+//! drive). The loop, its safety rules, stats, liveliness and reset handling are the same for
+//! every drive.
 //!
 //! Publishes Sensors(k) and Truth(k), takes Command(k), serves `stats` and `reset`, and holds a
 //! liveliness token. Lockstep: waits for Command(k) before integrating (republishing Sensors(k)
@@ -12,9 +14,12 @@
 //! current, which is what `stop` means; else the step timeout brakes. The plant watches the
 //! controllers' liveliness: while more than one controller of its robot is alive it follows
 //! neither, brakes and flags
-//! `CONTROLLER_CONFLICT` in Sensors. Every one of these rules is decided by [`Safety`]; this
-//! loop reads the clock, moves bytes and acts.
+//! `CONTROLLER_CONFLICT` in Sensors. The e-stop (the drive's input or the node's own
+//! [`EStopFile`]) brakes whatever the bus says, latched until a reset once it is released; a
+//! drive fault brakes until a reset brings the drive up again. Every one of these rules is
+//! decided by [`Safety`] and [`Hardware`]; this loop reads the clock, moves bytes and acts.
 
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
@@ -32,8 +37,8 @@ use panto_runtime::logging::RateLimit;
 use panto_runtime::meters::{injected_counters, LatencyHistogram, RateMeter};
 use panto_runtime::signals::is_set;
 
+use crate::drive::{Drive, DriveError, Hardware, SimDrive, Stepped};
 use crate::safety::{asks_for_zero_current, Action, Conflict, Deadlines, Safety, Silence};
-use crate::{Plant, PlantError};
 
 /// Why the node stopped.
 #[derive(Debug, thiserror::Error)]
@@ -41,7 +46,13 @@ pub enum NodeError {
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error("plant: {0}")]
-    Plant(#[from] PlantError),
+    Plant(String),
+    #[error("drive: {0}")]
+    Drive(#[from] DriveError),
+    #[error(
+        "lockstep is for simulation: the {0} drive runs in realtime only (--stepping realtime)"
+    )]
+    NoLockstep(&'static str),
 }
 
 /// What the plant node needs besides the bus.
@@ -53,6 +64,58 @@ pub struct PlantNodeOptions {
     pub seed: u64,
     /// Where the end effector starts, at rest.
     pub start_position_m: [f64; 2],
+    /// The node's own e-stop input (see [`EStopFile`]), besides the drive's.
+    pub estop_file: Option<PathBuf>,
+}
+
+/// What the plant node needs besides the bus and its drive.
+#[derive(Debug, Clone)]
+pub struct DriveNodeOptions {
+    pub config: Config,
+    pub robot: String,
+    pub stepping: Stepping,
+    /// Where a reset without a position puts the mechanism (a simulator's start; None for
+    /// hardware, which stays where it is).
+    pub reset_position_m: Option<[f64; 2]>,
+    pub estop_file: Option<PathBuf>,
+}
+
+/// An e-stop input read from a file, the way a GPIO line appears under `/sys/class/gpio`:
+/// pressed while the file exists and does not begin with `0`. Read at most every
+/// [`ESTOP_POLL`], so a step costs no system call.
+#[derive(Debug)]
+pub struct EStopFile {
+    path: PathBuf,
+    read_at: Option<Instant>,
+    pressed: bool,
+}
+
+/// How often the e-stop file is read.
+pub const ESTOP_POLL: Duration = Duration::from_millis(10);
+
+impl EStopFile {
+    pub fn new(path: PathBuf) -> EStopFile {
+        EStopFile {
+            path,
+            read_at: None,
+            pressed: false,
+        }
+    }
+
+    /// Whether the input is pressed, as last read (read again when [`ESTOP_POLL`] has passed).
+    pub fn pressed(&mut self, now: Instant) -> bool {
+        let due = self
+            .read_at
+            .is_none_or(|at| now.saturating_duration_since(at) >= ESTOP_POLL);
+        if due {
+            self.read_at = Some(now);
+            self.pressed = match std::fs::read(&self.path) {
+                Ok(bytes) => bytes.first() != Some(&b'0'),
+                Err(_) => false,
+            };
+        }
+        self.pressed
+    }
 }
 
 pub use crate::REPUBLISH;
@@ -63,10 +126,11 @@ const STATUS_WAIT: Duration = Duration::from_millis(200);
 /// Publish instants remembered for latency, by step index modulo this.
 const HISTORY: usize = 1024;
 
-struct PlantNode<'a> {
+struct PlantNode<'a, D> {
     bus: &'a Bus,
-    options: &'a PlantNodeOptions,
-    plant: Plant,
+    options: &'a DriveNodeOptions,
+    hw: Hardware<D>,
+    estop: Option<EStopFile>,
     sensors: Publisher<Sensors>,
     truth: Publisher<Truth>,
     commands: Subscriber<Command>,
@@ -84,15 +148,39 @@ struct PlantNode<'a> {
     controllers: LivelinessWatch,
 }
 
-/// Runs until `shutdown` is raised.
+/// The simulator's node: runs until `shutdown` is raised.
 pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Result<(), NodeError> {
+    let drive = SimDrive::new(&options.config, options.start_position_m, options.seed)
+        .map_err(NodeError::Plant)?;
+    let node_options = DriveNodeOptions {
+        config: options.config,
+        robot: options.robot.clone(),
+        stepping: options.stepping,
+        reset_position_m: Some(options.start_position_m),
+        estop_file: options.estop_file.clone(),
+    };
+    run_drive(bus, &node_options, drive, shutdown)
+}
+
+/// The plant node over `drive`, brought up (configure, activate) first and shut down
+/// (deactivate, shutdown) last: runs until `shutdown` is raised.
+pub fn run_drive<D: Drive>(
+    bus: &Bus,
+    options: &DriveNodeOptions,
+    drive: D,
+    shutdown: &AtomicBool,
+) -> Result<(), NodeError> {
     let robot = options.robot.as_str();
-    let mut plant = Plant::from_config(&options.config, options.start_position_m, options.seed)?;
-    plant.set_epoch(fresh_epoch());
+    let name = drive.name();
+    if options.stepping == Stepping::Lockstep && !drive.steps_on_demand() {
+        return Err(NodeError::NoLockstep(name));
+    }
+    let hw = Hardware::bring_up(drive, options.config.control.period_s(), fresh_epoch())?;
     let mut node = PlantNode {
         bus,
         options,
-        plant,
+        hw,
+        estop: options.estop_file.clone().map(EStopFile::new),
         sensors: bus.publisher(&keys::sensors(robot), StreamQos::Control)?,
         truth: bus.publisher(&keys::truth(robot), StreamQos::Telemetry)?,
         commands: bus.subscriber(&keys::command(robot), 64)?,
@@ -115,36 +203,75 @@ pub fn run(bus: &Bus, options: &PlantNodeOptions, shutdown: &AtomicBool) -> Resu
     tracing::info!(
         robot,
         stepping = options.stepping.name(),
-        run = node.plant.epoch(),
+        drive = name,
+        run = node.hw.epoch(),
         zid = %bus.id(),
-        "plant-sim up"
+        "plant up"
     );
     node.publish()?;
-    match options.stepping {
-        Stepping::Lockstep => node.lockstep(shutdown)?,
-        Stepping::Realtime => node.realtime(shutdown)?,
-    }
-    tracing::info!(steps = node.plant.stats().steps, "plant-sim stopping");
-    Ok(())
+    let ran = match options.stepping {
+        Stepping::Lockstep => node.lockstep(shutdown),
+        Stepping::Realtime => node.realtime(shutdown),
+    };
+    tracing::info!(steps = node.hw.drive().counters().steps, "plant stopping");
+    // Power off whatever ended the loop.
+    let shut = node.hw.shut_down();
+    ran?;
+    Ok(shut?)
 }
 
-impl PlantNode<'_> {
+impl<D: Drive> PlantNode<'_, D> {
     fn publish(&mut self) -> Result<(), BusError> {
-        let mut sensors = self.plant.sensors();
+        let stamp = (self.options.stepping == Stepping::Realtime).then(wall_clock_ns);
+        let mut sensors = self.hw.sensors(stamp);
         if self.safety.conflict() {
             sensors.flags |= sensor_flags::CONTROLLER_CONFLICT;
-        }
-        let mut truth = self.plant.truth();
-        if self.options.stepping == Stepping::Realtime {
-            let now = wall_clock_ns();
-            sensors.header.stamp_ns = now;
-            truth.header.stamp_ns = now;
         }
         let k = sensors.header.seq;
         self.published_at[k as usize % HISTORY] = Some((k, Instant::now()));
         self.last_publish = Instant::now();
         self.sensors.put(&sensors)?;
-        self.truth.put(&truth)
+        match self.hw.truth(stamp) {
+            Some(truth) => self.truth.put(&truth),
+            None => Ok(()),
+        }
+    }
+
+    /// Reads the e-stop inputs; when one is newly pressed, the brake is logged and recorded.
+    /// True while the e-stop is latched.
+    fn check_estop(&mut self) -> bool {
+        let pressed = match &mut self.estop {
+            Some(input) => input.pressed(Instant::now()),
+            None => false,
+        };
+        if self.hw.check_estop(pressed) {
+            let k = self.hw.step_index();
+            tracing::error!(
+                step = k,
+                "e-stop pressed: zero torque until released and reset"
+            );
+            self.safety.note_brake(k, BrakeReason::EStop);
+        }
+        self.hw.estopped()
+    }
+
+    /// One period on `command` (None: brake for `reason`); a fault the drive reports on the
+    /// way is logged and recorded once.
+    fn step(&mut self, command: Option<&Command>, reason: BrakeReason) -> Stepped {
+        let had_fault = self.hw.fault().is_some();
+        let stepped = self.hw.step(command, reason);
+        if !had_fault {
+            if let Some(fault) = self.hw.fault() {
+                tracing::error!(
+                    step = self.hw.step_index(),
+                    state = ?self.hw.state(),
+                    "drive fault: {fault}; zero torque until a reset"
+                );
+                self.safety
+                    .note_brake(self.hw.step_index(), BrakeReason::DriveFault);
+            }
+        }
+        stepped
     }
 
     fn note_command(&mut self, command: &Command) {
@@ -159,11 +286,14 @@ impl PlantNode<'_> {
     fn lockstep(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
         while !is_set(shutdown) {
             self.serve()?;
+            if self.check_estop() && self.hw.is_moving() {
+                self.brake_to_rest(BrakeReason::EStop, shutdown)?;
+            }
             if self.check_controllers() {
                 // Two controllers: no command is followed; the robot is brought to rest.
                 let (_, ignored) = self.commands.latest();
                 self.stale += ignored;
-                if self.plant.is_moving() {
+                if self.hw.is_moving() {
                     self.brake_to_rest(BrakeReason::ControllerConflict, shutdown)?;
                 }
                 if self.last_publish.elapsed() >= REPUBLISH {
@@ -172,14 +302,14 @@ impl PlantNode<'_> {
                 std::thread::sleep(POLL);
                 continue;
             }
-            let k = self.plant.step_index();
+            let k = self.hw.step_index();
             match self
                 .commands
-                .wait_for(self.plant.epoch(), k, POLL, &mut self.stale)
+                .wait_for(self.hw.epoch(), k, POLL, &mut self.stale)
             {
                 Waited::Found(command) => {
                     self.note_command(&command);
-                    self.plant.step(&command);
+                    self.step(Some(&command), BrakeReason::ControllerGone);
                     self.safety.stepped(Instant::now());
                     self.rate.tick();
                     self.publish()?;
@@ -187,7 +317,7 @@ impl PlantNode<'_> {
                 Waited::Ahead(_) => self.stale += 1,
                 Waited::TimedOut => {
                     let alive = self.controllers.alive().len();
-                    let moving = self.plant.is_moving();
+                    let moving = self.hw.is_moving();
                     match self.safety.silence(Instant::now(), k, moving, alive) {
                         Silence::Wait => {}
                         Silence::Ask | Silence::Brake(BrakeReason::ControllerSilent)
@@ -232,12 +362,12 @@ impl PlantNode<'_> {
     /// mechanism is at rest, for at most `BRAKE_LIMIT_S` of simulated time. No trip: the
     /// controller asked for it.
     fn coast_to_rest(&mut self, shutdown: &AtomicBool) -> Result<(), NodeError> {
-        let k = self.plant.step_index();
-        let steps = self.step_to_rest(Plant::coast, shutdown)?;
+        let k = self.hw.step_index();
+        let steps = self.step_to_rest(None, shutdown)?;
         tracing::info!(
             step = k,
             coasted_steps = steps,
-            at_rest = !self.plant.is_moving(),
+            at_rest = !self.hw.is_moving(),
             "the controller stopped while the mechanism moved: coasted to rest at zero current"
         );
         Ok(())
@@ -251,36 +381,45 @@ impl PlantNode<'_> {
         reason: BrakeReason,
         shutdown: &AtomicBool,
     ) -> Result<(), NodeError> {
-        let k = self.plant.step_index();
+        let k = self.hw.step_index();
         tracing::warn!(
             step = k,
             timeout_s = self.options.config.plant.step_timeout_s,
             "{}: braking to rest (zero torque)",
             reason.describe()
         );
-        self.safety.braking_to_rest(k, reason);
-        let steps = self.step_to_rest(Plant::brake, shutdown)?;
+        match reason {
+            // Recorded when it latched; not a trip of the step timeout.
+            BrakeReason::EStop => {}
+            _ => self.safety.braking_to_rest(k, reason),
+        }
+        let steps = self.step_to_rest(Some(reason), shutdown)?;
         tracing::warn!(
-            step = self.plant.step_index(),
+            step = self.hw.step_index(),
             braked_steps = steps,
-            at_rest = !self.plant.is_moving(),
+            at_rest = !self.hw.is_moving(),
             "braked; waiting for a controller"
         );
         Ok(())
     }
 
-    /// Steps alone with `step` (zero current: a brake or a coast), publishing each step, until
-    /// the mechanism is at rest or `BRAKE_LIMIT_S` of simulated time has passed; the step
-    /// timeout counts from the end. Returns the steps taken.
+    /// Steps alone at zero current (a brake for `brake`'s reason, or None: a coast), publishing
+    /// each step, until the mechanism is at rest or `BRAKE_LIMIT_S` of simulated time has
+    /// passed; the step timeout counts from the end. Returns the steps taken.
     fn step_to_rest(
         &mut self,
-        step: fn(&mut Plant),
+        brake: Option<BrakeReason>,
         shutdown: &AtomicBool,
     ) -> Result<u64, NodeError> {
         let limit = self.safety.brake_limit_steps();
         let mut steps = 0;
-        while self.plant.is_moving() && steps < limit && !is_set(shutdown) {
-            step(&mut self.plant);
+        while self.hw.is_moving() && steps < limit && !is_set(shutdown) {
+            match brake {
+                Some(reason) => {
+                    self.step(None, reason);
+                }
+                None => self.hw.coast(),
+            }
             self.publish()?;
             steps += 1;
             if steps % 256 == 0 {
@@ -299,12 +438,15 @@ impl PlantNode<'_> {
         while !is_set(shutdown) {
             self.serve()?;
             self.check_controllers();
+            self.check_estop();
             while let Some(command) = self.commands.try_recv() {
                 self.take_command(command);
             }
-            let k = self.plant.step_index();
-            match self.safety.realtime_step(self.plant.epoch(), k) {
-                Action::Step(c) => self.plant.step(&c),
+            let k = self.hw.step_index();
+            match self.safety.realtime_step(self.hw.epoch(), k) {
+                Action::Step(c) => {
+                    self.step(Some(&c), BrakeReason::Watchdog);
+                }
                 Action::Brake { tripped } => {
                     if tripped {
                         if let Some(suppressed) = self.trip_warning.allow() {
@@ -316,7 +458,7 @@ impl PlantNode<'_> {
                             );
                         }
                     }
-                    self.plant.brake();
+                    self.step(None, BrakeReason::Watchdog);
                 }
             }
             self.rate.tick();
@@ -340,7 +482,7 @@ impl PlantNode<'_> {
 
     /// Realtime: files a received command with the safety core.
     fn take_command(&mut self, command: Command) {
-        if self.safety.take_command(self.plant.epoch(), command) {
+        if self.safety.take_command(self.hw.epoch(), command) {
             self.note_command(&command);
         }
     }
@@ -373,18 +515,25 @@ impl PlantNode<'_> {
             // query (a user looking around) is refused and the run goes on.
             let outcome = match self.reset_q.command::<ResetRequest>(&request) {
                 Ok(r) => {
-                    let position = r.position_m.unwrap_or(self.options.start_position_m);
-                    match Plant::from_config(&self.options.config, position, r.seed) {
-                        Ok(mut plant) => {
-                            plant.set_epoch(r.header.epoch);
-                            self.plant = plant;
+                    let position = r.position_m.or(self.options.reset_position_m);
+                    let pressed = match &mut self.estop {
+                        // Read now, not as last polled: a reset is never let through by a
+                        // stale reading.
+                        Some(input) => {
+                            input.read_at = None;
+                            input.pressed(Instant::now())
+                        }
+                        None => false,
+                    };
+                    match self.hw.reset(r.header.epoch, position, r.seed, pressed) {
+                        Ok(()) => {
                             self.safety.reset(Instant::now());
                             self.latency.clear();
                             self.published_at.iter_mut().for_each(|p| *p = None);
                             self.publish()?;
                             Ok(())
                         }
-                        Err(e) => Err(RequestError::new("position_m", e.to_string())),
+                        Err((field, reason)) => Err(RequestError::new(field, reason)),
                     }
                 }
                 Err(refused) => Err(refused),
@@ -396,9 +545,9 @@ impl PlantNode<'_> {
 
     fn stats(&self) -> NodeStats {
         let (p50, p99, max) = self.latency.percentiles();
-        let s = self.plant.stats();
+        let s = self.hw.drive().counters();
         NodeStats {
-            header: Header::new(self.plant.step_index(), wall_clock_ns()),
+            header: Header::new(self.hw.step_index(), wall_clock_ns()),
             node: Node::Plant,
             stepping: self.options.stepping,
             uptime_s: self.rate.uptime_s(),

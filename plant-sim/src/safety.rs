@@ -203,6 +203,12 @@ impl Safety {
         self.last_brake = Some(Brake { step: k, reason });
     }
 
+    /// The torque was cut at step `k` for `reason` by a rule outside this core (the e-stop, a
+    /// drive fault): recorded as the last brake, not counted as a trip.
+    pub fn note_brake(&mut self, k: u64, reason: BrakeReason) {
+        self.last_brake = Some(Brake { step: k, reason });
+    }
+
     /// Lockstep: a brake or a coast to rest ended at `now`; the step timeout counts from here.
     pub fn braked_to_rest(&mut self, now: Instant) {
         self.last_step = now;

@@ -37,7 +37,7 @@ pub use order::{Arrival, Run, Runs, StreamOrder};
 pub use requests::*;
 
 /// Version stamped on every message; decode refuses any other.
-pub const PROTOCOL_VERSION: u16 = 5;
+pub const PROTOCOL_VERSION: u16 = 6;
 
 /// Carried first by every message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -78,6 +78,16 @@ pub mod sensor_flags {
     pub const STEP_REFUSED: u32 = 1 << 2;
     /// More than one controller is alive for this robot: the plant follows neither and brakes.
     pub const CONTROLLER_CONFLICT: u32 = 1 << 3;
+    /// The PSD said its reading is not valid (no light spot, saturated): `psd_counts` repeat the
+    /// last valid reading and must not be taken as a new measurement.
+    pub const PSD_INVALID: u32 = 1 << 4;
+    /// The encoders said their counts are not valid (a lost index, a count error).
+    pub const ENCODER_INVALID: u32 = 1 << 5;
+    /// The e-stop is pressed, or was and the plant has not been reset since: zero torque,
+    /// whatever the commands say.
+    pub const ESTOP: u32 = 1 << 6;
+    /// The drive reported a fault: zero torque until a reset brings it up again.
+    pub const DRIVE_FAULT: u32 = 1 << 7;
 }
 
 /// Raw sensor readings at step k, as real drivers would report them.
@@ -143,7 +153,7 @@ macro_rules! impl_message {
 }
 
 /// The schema a payload of `M` declares in its Zenoh encoding: `<name>;protocol=<version>`,
-/// e.g. `Sensors;protocol=5` (so `application/octet-stream;Sensors;protocol=5` on the wire).
+/// e.g. `Sensors;protocol=6` (so `application/octet-stream;Sensors;protocol=6` on the wire).
 pub fn schema_name<M: Message>() -> String {
     format!("{};protocol={PROTOCOL_VERSION}", M::NAME)
 }
@@ -237,105 +247,7 @@ mod tests {
     }
 
     /// Pins the wire format: a change here is a protocol change (bump PROTOCOL_VERSION).
-    #[test]
-    fn golden_bytes_sensors() {
-        let hex: String = encode(&sensors())
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect();
-        assert_eq!(
-            hex,
-            concat!(
-                "05",
-                "00",
-                "07",
-                "e0dc2a", // version, epoch, // version, seq, stamp_ns (varints)
-                "9211",
-                "05", // encoder counts 1097, -3 (zigzag varints)
-                "94eb01",
-                "d0f707", // psd counts 15050, 65000
-                "000000000000e03f",
-                "000000000000d0bf", // applied current 0.5, -0.25 (f64 LE)
-                "02",               // flags
-            )
-        );
-    }
-
-    #[test]
-    fn golden_bytes_command() {
-        let c = Command {
-            header: Header::new(1, 2),
-            current_a: [1.0, -1.0],
-            estimate_seq: Some(0),
-        };
-        let hex: String = encode(&c).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(hex, "05000102000000000000f03f000000000000f0bf0100");
-    }
-
-    /// The typed stats (version 5): node and stepping as enum indices, the counters as the
-    /// node's variant with its fields in order.
-    #[test]
-    fn golden_bytes_stats() {
-        let stats = NodeStats {
-            header: Header::new(5, 6),
-            node: Node::Plant,
-            stepping: Stepping::Realtime,
-            uptime_s: 0.5,
-            steps: 300,
-            step_rate_hz: 1000.0,
-            decode_errors: 1,
-            stale_samples: 2,
-            overruns: 3,
-            latency_p50_us: 0.0,
-            latency_p99_us: 0.0,
-            latency_max_us: 0.0,
-            bad_requests: 4,
-            injected: None,
-            realtime: RealtimeApplied {
-                fifo_priority: Some(80),
-                idle: false,
-                cpus: vec![1],
-                memory_locked: true,
-                refused: vec![],
-            },
-            counters: NodeCounters::Plant(PlantCounters {
-                watchdog_trips: 7,
-                controllers_alive: 1,
-                ..Default::default()
-            }),
-        };
-        let hex: String = encode(&stats).iter().map(|b| format!("{b:02x}")).collect();
-        assert_eq!(
-            hex,
-            concat!(
-                "05000506",         // header
-                "00",               // node: plant
-                "01",               // stepping: realtime
-                "000000000000e03f", // uptime 0.5 s
-                "ac02",             // steps 300
-                "0000000000408f40", // 1000 Hz
-                "010203",           // decode errors, stale, overruns
-                "0000000000000000",
-                "0000000000000000",
-                "0000000000000000", // latencies
-                "04",               // bad requests
-                "00",               // injected: none
-                "0150",             // SCHED_FIFO 80
-                "00",               // not SCHED_IDLE
-                "0101",             // CPUs [1]
-                "01",               // memory locked
-                "00",               // refused: none
-                "00",               // counters: plant
-                "000000",           // saturated, refused, braked
-                "07",               // watchdog trips
-                "00",               // commands late
-                "01",               // controllers alive
-                "00",               // controller conflicts
-                "00",               // last brake: none
-            )
-        );
-        assert_eq!(decode::<NodeStats>(&encode(&stats)), Ok(stats));
-    }
+    // The golden bytes of every message are `golden`'s, checked against docs/protocol.md.
 
     #[test]
     fn wrong_version_names_both() {
@@ -349,7 +261,10 @@ mod tests {
                 expected: PROTOCOL_VERSION
             }
         );
-        assert!(err.to_string().contains('9') && err.to_string().contains('5'));
+        assert!(
+            err.to_string().contains('9')
+                && err.to_string().contains(&PROTOCOL_VERSION.to_string())
+        );
     }
 
     #[test]
@@ -381,7 +296,7 @@ mod tests {
         };
         let text = String::from_utf8(encode_json(&e)).unwrap();
         assert!(
-            text.starts_with("{\"header\":{\"version\":5,\"epoch\":0,\"seq\":4"),
+            text.starts_with("{\"header\":{\"version\":6,\"epoch\":0,\"seq\":4"),
             "{text}"
         );
         assert!(
@@ -389,15 +304,15 @@ mod tests {
             "{text}"
         );
         assert_eq!(decode_json::<Estimate>(text.as_bytes()).unwrap(), e);
-        let wrong = text.replace("\"version\":5", "\"version\":1");
+        let wrong = text.replace("\"version\":6", "\"version\":1");
         assert!(matches!(
             decode_json::<Estimate>(wrong.as_bytes()),
             Err(DecodeError::Version { found: 1, .. })
         ));
-        let req = r#"{"header":{"version":5,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
+        let req = r#"{"header":{"version":6,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
         let parsed: TrajectoryRequest = decode_json(req.as_bytes()).unwrap();
         assert!(matches!(parsed.command, TrajectoryCommand::Circle(c) if c.radius_m == 5e-5));
-        let stop = r#"{"header":{"version":5,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
+        let stop = r#"{"header":{"version":6,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
         assert_eq!(
             decode_json::<TrajectoryRequest>(stop.as_bytes())
                 .unwrap()

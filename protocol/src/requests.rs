@@ -329,6 +329,10 @@ pub enum BrakeReason {
     ControllerSilent,
     /// More than one controller alive: following neither.
     ControllerConflict,
+    /// The e-stop input was pressed (latched until a reset).
+    EStop,
+    /// The drive reported a fault (until a reset brings it up again).
+    DriveFault,
 }
 
 impl BrakeReason {
@@ -343,6 +347,8 @@ impl BrakeReason {
                 "the controller is alive but sent no command within the step timeout while moving (hung or stopped?)"
             }
             BrakeReason::ControllerConflict => "two controllers alive",
+            BrakeReason::EStop => "the e-stop was pressed",
+            BrakeReason::DriveFault => "the drive reported a fault",
         }
     }
 }

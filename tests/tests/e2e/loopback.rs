@@ -294,11 +294,11 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
     assert_eq!(got["json_encoding"], "application/json");
     assert_eq!(
         got["reply_encoding"],
-        "application/octet-stream;Estimate;protocol=5"
+        "application/octet-stream;Estimate;protocol=6"
     );
     assert_eq!(
         got["stream_encoding"],
-        "application/octet-stream;Sensors;protocol=5"
+        "application/octet-stream;Sensors;protocol=6"
     );
     let estimate = &got["estimate"];
     assert_eq!(
