@@ -85,6 +85,7 @@ impl Deploy for Launcher {
                 }
                 .args(),
                 observer_args: vec![],
+                external: vec![],
             })?;
             deployment.nodes.push(nodes);
             let mut robot = client.for_robot(&name);

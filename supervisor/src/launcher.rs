@@ -33,6 +33,9 @@ pub struct LaunchOptions {
     pub plant_args: Vec<String>,
     pub controller_args: Vec<String>,
     pub observer_args: Vec<String>,
+    /// Roles not started here: someone else runs them (a drive, a node in another language),
+    /// connected to `hub`.
+    pub external: Vec<Node>,
 }
 
 /// The running nodes; stopped (SIGTERM, then SIGKILL after a grace period) on drop.
@@ -67,7 +70,10 @@ impl NodeSet {
         };
         let mut endpoints = vec![options.hub.clone()];
         options.programs.check().map_err(LaunchError::Programs)?;
-        for node in Node::ALL {
+        for node in Node::ALL
+            .into_iter()
+            .filter(|n| !options.external.contains(n))
+        {
             let listen = local_endpoint(options.transport).map_err(LaunchError::NoPort)?;
             let mut cmd = options.programs.command(node);
             cmd.args(

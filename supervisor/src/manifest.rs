@@ -45,6 +45,11 @@ pub struct Manifest {
     /// Seed of the plant's PSD noise.
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// Roles (`plant`, `observer`, `controller`) run by their owner, not by an agent: a drive
+    /// or a node in another language. `launch` waits for them under the readiness contract
+    /// like for the others; no host lists them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub external: Vec<Node>,
     pub hosts: BTreeMap<String, Host>,
 }
 
@@ -166,11 +171,22 @@ impl Loaded {
             problems.push("hosts: no [hosts.<name>] table".into());
         }
         let mut placed: BTreeMap<Node, &str> = BTreeMap::new();
+        for (i, &node) in m.external.iter().enumerate() {
+            if m.external[..i].contains(&node) {
+                problems.push(format!("external: \"{node}\" listed twice"));
+            }
+            placed.insert(node, "external");
+        }
         for (name, host) in &m.hosts {
             problems.extend(self.host_problems(name, host, files));
             for node in host.nodes.iter().filter_map(|p| p.node()) {
                 if let Some(other) = placed.get(&node) {
-                    if other != name {
+                    if *other == "external" && m.external.contains(&node) {
+                        problems.push(format!(
+                            "hosts.{name}.nodes: \"{bin}\" is external (run by its owner): no host runs it",
+                            bin = node.binary()
+                        ));
+                    } else if other != name {
                         problems.push(format!(
                             "hosts.{name}.nodes: duplicate node \"{bin}\", also on host {other:?} (one {bin} per robot)",
                             bin = node.binary()
@@ -539,6 +555,48 @@ connect = ["tcp/10.0.0.1:7447"]
             err.contains("--host \"d\"") && err.contains("a, b, c"),
             "{err}"
         );
+    }
+
+    /// An external role is run by its owner: no host may list it, no agent is sent it, and the
+    /// manifest is complete without it.
+    #[test]
+    fn an_external_role_is_started_by_no_host() {
+        let dir = scratch("external");
+        let external = GOOD
+            .replace(
+                "stepping = \"lockstep\"",
+                "stepping = \"lockstep\"\nexternal = [\"plant\"]",
+            )
+            .replace(
+                "nodes = [\"plant-sim\", \"zenohd\", \"controller\"]",
+                "nodes = [\"zenohd\", \"controller\"]",
+            );
+        let loaded = Loaded::read(&write(&dir, "site.toml", &external)).unwrap();
+        assert_eq!(loaded.problems(), Vec::<String>::new());
+        assert_eq!(loaded.manifest.external, [Node::Plant]);
+        let parts = loaded.host_parts().unwrap();
+        assert!(
+            parts.iter().all(|p| !p.manifest.contains("plant-sim")),
+            "{parts:?}"
+        );
+        // Listed by a host as well, or twice: one line each.
+        let both = external.replace(
+            "external = [\"plant\"]",
+            "external = [\"plant\", \"observer\", \"plant\"]",
+        );
+        let loaded = Loaded::read(&write(&dir, "both.toml", &both)).unwrap();
+        assert_eq!(
+            loaded.problems(),
+            [
+                "external: \"plant\" listed twice",
+                "hosts.b.nodes: \"observer\" is external (run by its owner): no host runs it",
+            ]
+        );
+        // Not listed anywhere: still missing.
+        let none = external.replace("external = [\"plant\"]", "");
+        let loaded = Loaded::read(&write(&dir, "none.toml", &none)).unwrap();
+        assert_eq!(loaded.problems(), ["hosts: no host runs plant-sim"]);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -84,6 +84,7 @@ pub fn start_with(tag: &str, config: &Config, stepping: Stepping, flags: &Flags)
         plant_args: flags.plant.clone(),
         controller_args: flags.controller.clone(),
         observer_args: flags.observer.clone(),
+        external: vec![],
     })
     .unwrap();
     client

@@ -2,6 +2,7 @@
 //! what several share: how a client reaches the nodes, how the nodes are started, the common
 //! options of the in-process runs, and the value parsers.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -177,6 +178,36 @@ pub fn start_local_nodes(
     plant_args: Vec<String>,
     controller_args: Vec<String>,
 ) -> Result<(Client, NodeSet)> {
+    let external = External::default();
+    start_nodes(args, hub, stepping, plant_args, controller_args, &external)
+}
+
+/// The roles someone else runs (`up --external`) and how long to wait for them to be ready.
+#[derive(Debug, Clone)]
+pub struct External {
+    pub nodes: Vec<Node>,
+    pub wait: Duration,
+}
+
+impl Default for External {
+    fn default() -> External {
+        External {
+            nodes: vec![],
+            wait: Duration::from_secs(20),
+        }
+    }
+}
+
+/// [`start_local_nodes`] without the roles in `external`: those are waited for, under the same
+/// readiness contract, for `external.wait`.
+pub fn start_nodes(
+    args: &LaunchArgs,
+    hub: &str,
+    stepping: Stepping,
+    plant_args: Vec<String>,
+    controller_args: Vec<String>,
+    external: &External,
+) -> Result<(Client, NodeSet)> {
     panto_protocol::keys::validate_robot_id(&args.robot)?;
     // A router, so that clients connecting here reach every node through it.
     let options = BusOptions {
@@ -198,9 +229,20 @@ pub fn start_local_nodes(
         plant_args,
         controller_args,
         observer_args: vec![],
+        external: external.nodes.clone(),
     })
     .map_err(|e| anyhow!(e))?;
-    client.wait_ready(&Node::ALL, Duration::from_secs(20))?;
+    if !external.nodes.is_empty() {
+        let names: Vec<&str> = external.nodes.iter().map(|n| n.name()).collect();
+        println!(
+            "pantograph up: waiting up to {:.0} s for the external {} of robot {} ({stepping}): start it with --connect {hub}",
+            external.wait.as_secs_f64(),
+            names.join(" and "),
+            args.robot
+        );
+        let _ = std::io::stdout().flush();
+    }
+    client.wait_ready(&Node::ALL, external.wait)?;
     Ok((client, nodes))
 }
 

@@ -13,7 +13,12 @@ use panto_supervisor::manifest::Loaded;
 use panto_supervisor::probe;
 use panto_supervisor::supervise::{Ended, Supervisor};
 
-use super::{load_config_file, load_manifest, parse_case, start_local_nodes, CaseArg, LaunchArgs};
+use panto_model::units::parse_time_s;
+use panto_protocol::Node;
+
+use super::{
+    load_config_file, load_manifest, parse_case, start_nodes, CaseArg, External, LaunchArgs,
+};
 
 /// How long a node gets to stop after SIGTERM before it is killed.
 const GRACE: Duration = Duration::from_secs(3);
@@ -47,6 +52,13 @@ pub struct Args {
     /// Realtime: start even when the probe says this machine cannot hold the rate.
     #[arg(long)]
     force: bool,
+    /// A role someone else runs (plant, observer or controller; repeatable): not started here,
+    /// waited for under the readiness contract once it connects to the --listen endpoint.
+    #[arg(long, value_name = "ROLE", conflicts_with = "manifest")]
+    external: Vec<Node>,
+    /// How long to wait for the external roles to be ready, e.g. 2min.
+    #[arg(long, value_name = "TIME", default_value = "120s", value_parser = parse_time_s)]
+    external_wait: f64,
     /// The zenoh router's program, for manifests whose host runs zenohd.
     #[arg(long, value_name = "PROGRAM", default_value = "zenohd")]
     zenohd: PathBuf,
@@ -65,7 +77,15 @@ pub fn run(args: Args) -> Result<()> {
         None => free_endpoint().context("--listen: no free loopback port")?,
     };
     let mut supervisor = Supervisor::new().context("waiting on signals")?;
-    let (client, mut nodes) = start_local_nodes(
+    let external = if args.external.is_empty() {
+        External::default()
+    } else {
+        External {
+            nodes: args.external.clone(),
+            wait: Duration::from_secs_f64(args.external_wait),
+        }
+    };
+    let (client, mut nodes) = start_nodes(
         &args.launch,
         &hub,
         args.stepping,
@@ -79,6 +99,7 @@ pub fn run(args: Args) -> Result<()> {
             ..NodeCommand::default()
         }
         .args(),
+        &external,
     )?;
     println!(
         "pantograph up: robot {} ({}), listening on {hub}",
@@ -86,6 +107,9 @@ pub fn run(args: Args) -> Result<()> {
     );
     for (name, pid) in nodes.pids() {
         println!("  {name:<10} pid {pid}");
+    }
+    for node in &external.nodes {
+        println!("  {:<10} external", node.name());
     }
     println!("connect with: pantograph status --connect {hub}   (Ctrl-C stops everything)");
     let _ = std::io::stdout().flush();
@@ -136,6 +160,9 @@ fn up_manifest(args: &Args, path: &Path) -> Result<()> {
                 names.join(", ")
             };
             println!("  {name:<12} {nodes}");
+        }
+        for node in &loaded.manifest.external {
+            println!("  {:<12} {node} (external: started by its owner)", "-");
         }
         return Ok(());
     }

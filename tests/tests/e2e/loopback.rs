@@ -36,6 +36,7 @@ fn start_nodes(config: &std::path::Path) -> (Client, NodeSet) {
         plant_args: vec![],
         controller_args: vec![],
         observer_args: vec![],
+        external: vec![],
     })
     .unwrap();
     client
