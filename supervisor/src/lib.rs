@@ -7,6 +7,8 @@
 //!
 //! # Layout
 //! - [`client`]: one robot's requests and replies on the bus;
+//! - [`conformance`]: the conformance kit, one running node driven through the protocol's
+//!   obligations;
 //! - [`distributed`]: a case run across processes from a reset, and a running circle
 //!   followed and scored (`demo`, `circle --wait`);
 //! - [`health`]: why a running robot is degraded (`status`);
@@ -26,6 +28,7 @@ pub mod acl;
 pub mod bench_stack;
 pub mod certs;
 pub mod client;
+pub mod conformance;
 pub mod deployment;
 pub mod distributed;
 pub mod health;

@@ -23,6 +23,7 @@ pub mod agent;
 pub mod bench;
 pub mod certs;
 pub mod circle;
+pub mod conformance;
 pub mod demo;
 pub mod dob;
 pub mod estimate;
@@ -141,6 +142,10 @@ pub struct BusArgs {
 }
 
 impl BusArgs {
+    pub fn robot(&self) -> &str {
+        &self.robot
+    }
+
     pub fn client(&self) -> Result<Client> {
         self.session.client(&self.robot)
     }
@@ -372,6 +377,9 @@ pub enum Command {
     Experiment(experiment::Args),
     /// Monte Carlo over random link-length errors: joint vs task measurement.
     Tolerance(tolerance::Args),
+    /// Drive one running node (plant, observer or controller) through every obligation of
+    /// the protocol, playing the other roles; pass or fail per obligation.
+    Conformance(conformance::Args),
     /// The JSON Schema of every message and request of the protocol (docs/protocol.md), or
     /// of one by name.
     Schema(schema::Args),
@@ -412,6 +420,7 @@ impl Command {
             Command::Experiment(args) => experiment::run(args),
             Command::Tolerance(args) => tolerance::run(args),
             Command::Schema(args) => schema::run(args),
+            Command::Conformance(args) => conformance::run(args),
             Command::Tune(args) => tune::run(args),
         };
         match result {

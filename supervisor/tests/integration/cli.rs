@@ -5,6 +5,8 @@
 
 use std::process::Command;
 
+use serde_json::json;
+
 fn pantograph(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_pantograph"))
         .args(args)
@@ -532,4 +534,59 @@ fn an_agent_without_tls_refuses_to_serve_unless_told_insecure() {
         !out.status.success() && err.contains("a deployment's endpoints are tcp, tls, quic"),
         "{err}"
     );
+}
+
+/// The kit against an endpoint where nothing listens: within its wait it says so, reports
+/// every obligation of the role as failed (not checked), and exits non-zero.
+#[test]
+fn conformance_against_nothing_reports_every_obligation_not_checked() {
+    let endpoint = panto_runtime::process::free_endpoint().unwrap();
+    let out = pantograph(&[
+        "conformance",
+        "--role",
+        "plant",
+        "--connect",
+        &endpoint,
+        "--wait",
+        "300ms",
+        "--json",
+    ]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("not conformant: liveliness, stats, reset"),
+        "{stderr}"
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (&report["role"], &report["stepping"]),
+        (&json!("plant"), &json!("lockstep"))
+    );
+    let obligations = report["obligations"].as_array().unwrap();
+    let ids: Vec<&str> = obligations
+        .iter()
+        .filter_map(|o| o["id"].as_str())
+        .collect();
+    assert_eq!(
+        ids,
+        [
+            "liveliness",
+            "stats",
+            "reset",
+            "answer",
+            "stale-run",
+            "wrong-version",
+            "malformed",
+            "reset-refusals",
+            "step-timeout",
+            "readiness"
+        ]
+    );
+    assert!(obligations
+        .iter()
+        .all(|o| o["passed"] == false && o["clause"].is_string()));
+    assert!(obligations[0]["detail"]
+        .as_str()
+        .unwrap()
+        .contains("nothing answered"));
 }
