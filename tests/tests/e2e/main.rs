@@ -7,6 +7,7 @@
 mod attack;
 mod bad_input;
 mod bench;
+mod conformance;
 mod deploy;
 mod faults;
 mod loopback;
