@@ -38,7 +38,7 @@ use panto_model::kinematics::{forward, CarriedPose, CarriedUnit, KinematicsError
 use panto_model::sensors::{encoder_angles, psd_position};
 use panto_model::{Config, ControlParams, RobotParams, SensorParams};
 pub use panto_protocol::Measurement;
-use panto_protocol::{Command, Estimate, Header, MotionState, Sensors};
+use panto_protocol::{Command, Estimate, Header, LastValid, MotionState, Sensors};
 use serde::{Deserialize, Serialize};
 
 pub use ik::IkIntegrator;
@@ -119,6 +119,8 @@ pub struct ControllerStats {
     pub estimates_fresh: u64,
     /// Steps in DOB mode without one.
     pub estimates_stale: u64,
+    /// Samples that marked a reading invalid (the last valid one was used).
+    pub invalid_readings: u64,
 }
 
 /// The active trajectory and the step it started at.
@@ -151,6 +153,8 @@ pub struct Controller {
     joint_disturbance: Vector2<f64>,
     task_disturbance: Vector2<f64>,
     stats: ControllerStats,
+    /// The last valid reading of each sensor (an invalid one is never measured with).
+    last_valid: LastValid,
     /// What the laws run compiled for.
     isa: Isa,
 }
@@ -195,6 +199,7 @@ impl Controller {
             joint_disturbance: Vector2::zeros(),
             task_disturbance: Vector2::zeros(),
             stats: ControllerStats::default(),
+            last_valid: LastValid::default(),
             isa: Isa::detect(),
         })
     }
@@ -249,7 +254,10 @@ impl Controller {
     }
 
     pub fn stats(&self) -> ControllerStats {
-        self.stats
+        ControllerStats {
+            invalid_readings: self.last_valid.invalid,
+            ..self.stats
+        }
     }
 
     /// Current weight of the DOB compensation, in [0, 1].
@@ -381,13 +389,10 @@ impl Controller {
 
     #[inline(always)]
     fn measure(&mut self, sensors: &Sensors) -> Result<Measured, KinematicsError> {
-        let q_enc = encoder_angles(
-            &self.sensor,
-            self.nominal.gear_ratio,
-            sensors.encoder_counts,
-        );
+        let (encoder_counts, psd_counts) = self.last_valid.counts(sensors);
+        let q_enc = encoder_angles(&self.sensor, self.nominal.gear_ratio, encoder_counts);
         let qd_enc = self.encoder_velocity.update(q_enc);
-        let x = psd_position(&self.sensor, sensors.psd_counts);
+        let x = psd_position(&self.sensor, psd_counts);
         let xd = self.psd_velocity.update(x);
         let q_x = match self.measured_ik.as_mut() {
             Some(ik) => ik.update(x),
@@ -609,5 +614,47 @@ mod tests {
         let mut pd = Controller::from_config(&cfg, Case::JointPd.mode()).unwrap();
         assert!(pd.set_mode(Case::JointDob.mode()).is_err());
         assert_eq!(pd.mode(), Case::JointPd.mode());
+    }
+
+    /// A sample that marks its PSD reading invalid is measured with the last valid one: the
+    /// loop closed on a plant whose every fifth PSD reading is garbage flagged invalid gives,
+    /// bit for bit, the commands of a plant whose PSD repeats its last reading then, and the
+    /// observer's estimates are the same too.
+    #[test]
+    fn an_invalid_psd_reading_is_never_measured_with() {
+        use panto_protocol::sensor_flags::PSD_INVALID;
+        let cfg = Config::default_config().unwrap();
+        let run = |garbage: bool| {
+            let mut plant =
+                panto_plant_sim::Plant::from_config(&cfg, cfg.trajectory.center_m, 1).unwrap();
+            let mut ctl = Controller::from_config(&cfg, Case::TaskDob.mode()).unwrap();
+            let mut observer = panto_observer::Observer::from_config(&cfg);
+            ctl.set_trajectory(Trajectory::Hold {
+                position_m: [0.0151, 0.0649],
+            })
+            .unwrap();
+            let (mut commands, mut estimates, mut last_psd) = (vec![], vec![], [0; 2]);
+            for k in 0..2000u64 {
+                let mut s = plant.sensors();
+                if k % 5 == 3 {
+                    s.flags |= PSD_INVALID;
+                    s.psd_counts = if garbage { [0, 0] } else { last_psd };
+                } else {
+                    last_psd = s.psd_counts;
+                }
+                let e = observer.step(&s);
+                let c = ctl.step(&s, Some(&e));
+                plant.step(&c);
+                commands.push(c.current_a);
+                estimates.push(e.task_disturbance_n);
+            }
+            (commands, estimates, ctl.stats(), observer.stats())
+        };
+        let (flagged, flagged_estimates, ctl, obs) = run(true);
+        let (repeated, repeated_estimates, _, _) = run(false);
+        assert!(flagged == repeated, "the commands differ");
+        assert!(flagged_estimates == repeated_estimates, "the estimates differ");
+        assert_eq!((ctl.invalid_readings, obs.invalid_readings), (400, 400));
+        assert_eq!(ctl.faults, 0);
     }
 }

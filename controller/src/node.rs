@@ -556,6 +556,7 @@ impl ControllerNode {
                 estimates_late: inbox.estimate_order.late,
                 plant_restarts: inbox.plant_restarts,
                 events_not_announced: self.events_dropped,
+                invalid_readings: s.invalid_readings,
             }),
         }
     }

@@ -130,7 +130,9 @@ STRUCTS = {
     "Brake": [("step", "u64"), ("reason", "BrakeReason")],
     "ObserverCounters": [
         (name, "u64")
-        for name in ["skipped", "rejected", "resets", "sensors_lost", "sensors_late"]
+        for name in [
+            "skipped", "rejected", "resets", "sensors_lost", "sensors_late", "invalid_readings",
+        ]
     ],
     "ControllerCounters": [
         (name, "u64")
@@ -149,6 +151,7 @@ STRUCTS = {
             "estimates_late",
             "plant_restarts",
             "events_not_announced",
+            "invalid_readings",
         ]
     ],
     "AgentLaunch": [

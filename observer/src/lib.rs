@@ -23,7 +23,7 @@ use panto_model::isa::Isa;
 use panto_model::kinematics::{inverse_pose, CarriedPose, Pose};
 use panto_model::sensors::{encoder_angles, psd_position};
 use panto_model::{Config, ControlParams, Links, RobotParams, SensorParams};
-use panto_protocol::{Estimate, Header, Sensors};
+use panto_protocol::{Estimate, Header, LastValid, Sensors};
 
 /// The DOB of one space: the low-pass defined once in [`panto_model::filter`], on 2-vectors.
 pub type DobFilter = DobLowPass<Vector2<f64>>;
@@ -92,6 +92,8 @@ pub struct ObserverStats {
     /// Samples whose readings could not be mapped (unreachable, non-finite).
     pub rejected: u64,
     pub resets: u64,
+    /// Samples that marked a reading invalid (the last valid one was used).
+    pub invalid_readings: u64,
 }
 
 /// Joint and task DOB on the sensor stream of one robot.
@@ -111,6 +113,8 @@ pub struct Observer {
     last_seq: Option<u64>,
     warm: bool,
     stats: ObserverStats,
+    /// The last valid reading of each sensor (an invalid one is never measured with).
+    last_valid: LastValid,
     /// What the model evaluations run compiled for.
     isa: Isa,
 }
@@ -131,6 +135,7 @@ impl Observer {
             last_seq: None,
             warm: false,
             stats: ObserverStats::default(),
+            last_valid: LastValid::default(),
             isa: Isa::detect(),
         }
     }
@@ -145,7 +150,10 @@ impl Observer {
     }
 
     pub fn stats(&self) -> ObserverStats {
-        self.stats
+        ObserverStats {
+            invalid_readings: self.last_valid.invalid,
+            ..self.stats
+        }
     }
 
     /// Estimate(k) from Sensors(k).
@@ -207,6 +215,8 @@ impl Observer {
         self.joint.reset();
         self.task.reset();
         self.last_seq = None;
+        // Readings of the old run are no stand-in for the new one's.
+        self.last_valid.forget();
     }
 
     /// Always inlined, into [`Isa::run`]'s copy.
@@ -221,7 +231,8 @@ impl Observer {
         let torque = n * robot.torque_constant_nm_per_a * applied;
 
         // Joint space, on the encoder angles.
-        let q = encoder_angles(&self.sensor, robot.gear_ratio, sensors.encoder_counts);
+        let (encoder_counts, psd_counts) = self.last_valid.counts(sensors);
+        let q = encoder_angles(&self.sensor, robot.gear_ratio, encoder_counts);
         let qd = self.joint_velocity.update(q);
         let pose = self.encoder_pose.at(&robot.links, q).ok()?;
         let terms = self.dynamics.evaluate_at(&pose, qd);
@@ -229,11 +240,11 @@ impl Observer {
             .update(torque - terms.bias - terms.gravity, &terms.mass, qd);
 
         // Task space, on the PSD reading; the nominal configuration of the measured point gives J.
-        let x = psd_position(&self.sensor, sensors.psd_counts);
+        let x = psd_position(&self.sensor, psd_counts);
         let xd = self.task_velocity.update(x);
-        let (pose_x, j_inv) =
-            self.reading_maps
-                .at(&robot.links, &self.sensor, sensors.psd_counts)?;
+        let (pose_x, j_inv) = self
+            .reading_maps
+            .at(&robot.links, &self.sensor, psd_counts)?;
         let terms_x = self.dynamics.evaluate_at(&pose_x, j_inv * xd);
         let task = terms_x.task_space_with(j_inv);
         let force = task.jacobian_inverse.transpose() * torque;

@@ -155,6 +155,7 @@ impl ObserverNode {
                 resets: o.resets,
                 sensors_lost: order.lost,
                 sensors_late: order.late,
+                invalid_readings: o.invalid_readings,
             }),
         }
     }

@@ -90,6 +90,59 @@ pub mod sensor_flags {
     pub const DRIVE_FAULT: u32 = 1 << 7;
 }
 
+/// The last valid reading of each sensor: what a consumer of Sensors measures with when a
+/// sample says its PSD or its encoders are not valid ([`sensor_flags::PSD_INVALID`],
+/// [`sensor_flags::ENCODER_INVALID`]), so that an invalid reading is never taken as a new
+/// measurement. Before the first valid reading, the invalid one is all there is.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LastValid {
+    encoder_counts: Option<[i64; 2]>,
+    psd_counts: Option<[i64; 2]>,
+    /// Samples that marked a reading invalid.
+    pub invalid: u64,
+}
+
+impl LastValid {
+    /// Forgets the readings held (a new run), keeping the count.
+    pub fn forget(&mut self) {
+        self.encoder_counts = None;
+        self.psd_counts = None;
+    }
+
+    /// The encoder and PSD counts to measure `sensors` with.
+    #[inline(always)]
+    pub fn counts(&mut self, sensors: &Sensors) -> ([i64; 2], [i64; 2]) {
+        let invalid = sensors.flags & (sensor_flags::PSD_INVALID | sensor_flags::ENCODER_INVALID);
+        if invalid == 0 {
+            self.encoder_counts = Some(sensors.encoder_counts);
+            self.psd_counts = Some(sensors.psd_counts);
+            return (sensors.encoder_counts, sensors.psd_counts);
+        }
+        self.invalid += 1;
+        let pick = |flag: u32, held: &mut Option<[i64; 2]>, now: [i64; 2]| {
+            if invalid & flag == 0 {
+                *held = Some(now);
+            }
+            match (invalid & flag, *held) {
+                (0, _) | (_, None) => now,
+                (_, Some(kept)) => kept,
+            }
+        };
+        (
+            pick(
+                sensor_flags::ENCODER_INVALID,
+                &mut self.encoder_counts,
+                sensors.encoder_counts,
+            ),
+            pick(
+                sensor_flags::PSD_INVALID,
+                &mut self.psd_counts,
+                sensors.psd_counts,
+            ),
+        )
+    }
+}
+
 /// Raw sensor readings at step k, as real drivers would report them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Sensors {
@@ -246,7 +299,31 @@ mod tests {
         }
     }
 
-    /// Pins the wire format: a change here is a protocol change (bump PROTOCOL_VERSION).
+    /// An invalid reading is never measured with: the last valid one of that sensor is, the
+    /// other sensor's reading is taken, and each invalid sample is counted.
+    #[test]
+    fn an_invalid_reading_is_replaced_by_the_last_valid_one_of_its_sensor() {
+        let mut last = LastValid::default();
+        let mut s = sensors();
+        let mut first = s;
+        first.flags = sensor_flags::PSD_INVALID;
+        // Nothing valid yet: the reading is all there is.
+        assert_eq!(last.counts(&first), (s.encoder_counts, s.psd_counts));
+        assert_eq!(last.counts(&s), (s.encoder_counts, s.psd_counts));
+        let valid = s;
+        s.encoder_counts = [1, 2];
+        s.psd_counts = [3, 4];
+        s.flags = sensor_flags::PSD_INVALID | sensor_flags::CURRENT_SATURATED;
+        assert_eq!(last.counts(&s), ([1, 2], valid.psd_counts));
+        s.flags = sensor_flags::ENCODER_INVALID;
+        assert_eq!(last.counts(&s), ([1, 2], [3, 4]));
+        s.flags = sensor_flags::ENCODER_INVALID | sensor_flags::PSD_INVALID;
+        s.encoder_counts = [9, 9];
+        s.psd_counts = [9, 9];
+        assert_eq!(last.counts(&s), ([1, 2], [3, 4]));
+        assert_eq!(last.invalid, 4);
+    }
+
     // The golden bytes of every message are `golden`'s, checked against docs/protocol.md.
 
     #[test]

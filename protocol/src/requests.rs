@@ -362,6 +362,8 @@ pub struct ObserverCounters {
     pub resets: u64,
     pub sensors_lost: u64,
     pub sensors_late: u64,
+    /// Samples that marked their PSD or encoder reading invalid (the last valid one was used).
+    pub invalid_readings: u64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -386,6 +388,8 @@ pub struct ControllerCounters {
     pub plant_restarts: u64,
     /// Controller events the bus did not take.
     pub events_not_announced: u64,
+    /// Samples that marked their PSD or encoder reading invalid (the last valid one was used).
+    pub invalid_readings: u64,
 }
 
 /// What changed in the controller, as [`ControllerEvent::change`].
