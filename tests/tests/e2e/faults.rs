@@ -604,3 +604,79 @@ fn a_second_controller_is_refused_and_two_alive_stop_the_plant() {
     let max = max_error(circle_wait(&stack, "1.25"));
     assert!(max <= 2.0, "max {max} µm after the conflict");
 }
+
+/// The e-stop input (`plant-sim --estop-file`) brakes whatever the controller commands, in
+/// every sample from the press on; it stays latched after the release until a reset, and a
+/// reset while it is pressed is refused naming it.
+#[test]
+fn an_estop_brakes_whatever_the_bus_says_until_released_and_reset() {
+    let _guard = panto_e2e::side_by_side();
+    let config = Config::default_config().unwrap();
+    let estop = std::env::temp_dir().join(format!("panto-estop-{}", std::process::id()));
+    let _ = std::fs::remove_file(&estop);
+    let stack = start_with(
+        "estop",
+        &config,
+        Stepping::Lockstep,
+        &Flags {
+            plant: vec!["--estop-file".into(), estop.display().to_string()],
+            controller: words("--case task-dob"),
+            ..Flags::default()
+        },
+    );
+    circle(&stack, "3");
+    stack.wait_plant("the circle under way", Duration::from_secs(120), |s| {
+        s.steps > 5000
+    });
+    let mut sensors = stack
+        .client
+        .bus
+        .subscriber::<Sensors>(&keys::sensors("r0"), 1 << 16)
+        .unwrap();
+    std::fs::write(&estop, "1").unwrap();
+    stack.wait_plant("the e-stop latched", Duration::from_secs(10), |s| {
+        s.plant()
+            .and_then(|p| p.last_brake)
+            .is_some_and(|b| b.reason == BrakeReason::EStop)
+    });
+    // Released: still latched. Every sample from the first flagged one on is braked at zero
+    // current, whatever the controller still commands.
+    std::fs::remove_file(&estop).unwrap();
+    let mut samples = Vec::new();
+    let until = Instant::now() + Duration::from_millis(400);
+    while let Some(left) = until.checked_duration_since(Instant::now()) {
+        samples.extend(sensors.recv_timeout(left));
+    }
+    let first = samples
+        .iter()
+        .position(|s| s.flags & sensor_flags::ESTOP != 0)
+        .unwrap_or_else(|| panic!("no ESTOP sample among {}", samples.len()));
+    for s in &samples[first..] {
+        assert!(
+            s.flags & sensor_flags::ESTOP != 0 && s.applied_current_a == [0.0, 0.0],
+            "after the press: {s:?}"
+        );
+    }
+    assert_at_rest(&newest(&mut stack.truth()));
+    // A reset while pressed is refused; after the release it clears the latch.
+    let request = |epoch| panto_protocol::ResetRequest {
+        header: panto_protocol::Header::new(0, 0).in_epoch(epoch),
+        seed: 1,
+        position_m: None,
+        measurement: None,
+        dob: None,
+    };
+    std::fs::write(&estop, "1").unwrap();
+    let ack = stack.client.reset(Node::Plant, &request(77)).unwrap();
+    assert!(!ack.accepted && ack.reason.starts_with("estop:"), "{ack:?}");
+    std::fs::write(&estop, "0").unwrap();
+    let ack = stack.client.reset(Node::Plant, &request(78)).unwrap();
+    assert!(ack.accepted, "{ack:?}");
+    let fresh = panto_e2e::stack::observe_for(&mut sensors, Duration::from_millis(300))
+        .expect("the new run's samples");
+    assert_eq!(
+        (fresh.header.epoch, fresh.flags & sensor_flags::ESTOP),
+        (78, 0)
+    );
+    let _ = std::fs::remove_file(&estop);
+}
