@@ -653,7 +653,10 @@ mod tests {
         let (flagged, flagged_estimates, ctl, obs) = run(true);
         let (repeated, repeated_estimates, _, _) = run(false);
         assert!(flagged == repeated, "the commands differ");
-        assert!(flagged_estimates == repeated_estimates, "the estimates differ");
+        assert!(
+            flagged_estimates == repeated_estimates,
+            "the estimates differ"
+        );
         assert_eq!((ctl.invalid_readings, obs.invalid_readings), (400, 400));
         assert_eq!(ctl.faults, 0);
     }

@@ -201,7 +201,8 @@ pub struct Hardware<D> {
 impl<D: Drive> Hardware<D> {
     /// `drive`, configured and activated, at step 0 of run `epoch`.
     pub fn bring_up(drive: D, period_s: f64, epoch: u32) -> Result<Hardware<D>, DriveError> {
-        let last = drive.read();
+        // Nothing is read before the link is up (configure reads the first sample).
+        let last = Reading::default();
         let mut hw = Hardware {
             drive,
             state: State::Unconfigured,
