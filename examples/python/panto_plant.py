@@ -66,24 +66,34 @@ class Mechanism:
         self.bv = robot["viscous_friction_nm_s_per_rad"] + unc["extra_viscous_friction_nm_s_per_rad"]
         self.eps = robot["friction_smoothing_rad_s"]
 
-    def elbows(self, q1, q4):
-        l0, l1, _, _, l4 = self.l
-        return (l1 * math.cos(q1), l1 * math.sin(q1)), (l0 + l4 * math.cos(q4), l4 * math.sin(q4))
-
-    def forward(self, q1, q4):
-        """The end effector (the elbows-out branch the Rust model closes), None if it cannot."""
-        (bx, by), (cx, cy) = self.elbows(q1, q4)
+    def pose(self, q1, q4):
+        """The end effector P (the elbows-out branch the Rust model closes) and ∂P/∂q, from
+        the two distal constraints |P − B|² = l²; None where the loop cannot close."""
+        l0, l1, l2, l3, l4 = self.l
+        c1, s1, c4, s4 = math.cos(q1), math.sin(q1), math.cos(q4), math.sin(q4)
+        bx, by, cx, cy = l1 * c1, l1 * s1, l0 + l4 * c4, l4 * s4
         dx, dy = cx - bx, cy - by
         d2 = dx * dx + dy * dy
         if d2 < 1e-24:
             return None
-        l2, l3 = self.l[2], self.l[3]
         alpha = 0.5 * (l2 * l2 - l3 * l3 + d2) / d2
         beta2 = l2 * l2 / d2 - alpha * alpha
         if beta2 < 0:
             return None
         beta = math.sqrt(beta2)
-        return bx + alpha * dx - beta * dy, by + alpha * dy + beta * dx
+        px, py = bx + alpha * dx - beta * dy, by + alpha * dy + beta * dx
+        a00, a01, a10, a11 = px - bx, py - by, px - cx, py - cy
+        b1 = l1 * (a01 * c1 - a00 * s1)
+        b4 = l4 * (a11 * c4 - a10 * s4)
+        det = a00 * a11 - a01 * a10
+        if abs(det) < 1e-12:
+            return None
+        # J = A⁻¹ diag(b1, b4)
+        return (px, py), ((a11 * b1 / det, -a01 * b4 / det), (-a10 * b1 / det, a00 * b4 / det))
+
+    def forward(self, q1, q4):
+        pose = self.pose(q1, q4)
+        return None if pose is None else pose[0]
 
     def inverse(self, x, y):
         """Joint angles at (x, y), elbows out."""
@@ -96,50 +106,29 @@ class Mechanism:
             raise ValueError(f"position_m: ({x}, {y}) is out of reach")
         return math.atan2(y, x) + math.acos(c1), math.atan2(y, x - l0) - math.acos(c4)
 
-    def jacobian(self, q1, q4):
-        """∂P/∂q from the two distal constraints |P − B|² = l²."""
-        p = self.forward(q1, q4)
-        if p is None:
-            return None
-        (bx, by), (cx, cy) = self.elbows(q1, q4)
-        l1, l4 = self.l[1], self.l[4]
-        a = ((p[0] - bx, p[1] - by), (p[0] - cx, p[1] - cy))
-        b1 = a[0][0] * (-l1 * math.sin(q1)) + a[0][1] * (l1 * math.cos(q1))
-        b4 = a[1][0] * (-l4 * math.sin(q4)) + a[1][1] * (l4 * math.cos(q4))
-        det = a[0][0] * a[1][1] - a[0][1] * a[1][0]
-        if abs(det) < 1e-12:
-            return None
-        # J = A⁻¹ diag(b1, b4)
-        return (
-            (a[1][1] * b1 / det, -a[0][1] * b4 / det),
-            (-a[1][0] * b1 / det, a[0][0] * b4 / det),
-        )
-
     def acceleration(self, q, qd, torque):
-        j = self.jacobian(*q)
-        if j is None:
-            return None
+        now = self.pose(*q)
         h = 1e-4
-        jn = self.jacobian(q[0] + qd[0] * h, q[1] + qd[1] * h)
-        if jn is None:
+        ahead = self.pose(q[0] + qd[0] * h, q[1] + qd[1] * h)
+        if now is None or ahead is None:
             return None
+        (j00, j01), (j10, j11) = now[1]
+        (n00, n01), (n10, n11) = ahead[1]
+        w0, w1 = qd
         # J̇q̇ ≈ (J(q + q̇h) − J(q))/h · q̇
-        jdq = [sum((jn[r][c] - j[r][c]) / h * qd[c] for c in range(2)) for r in range(2)]
-        m = [[self.mp * sum(j[k][r] * j[k][c] for k in range(2)) for c in range(2)] for r in range(2)]
-        m[0][0] += self.j1
-        m[1][1] += self.j4
-        rhs = []
-        for i in range(2):
-            friction = self.tc * math.tanh(qd[i] / self.eps) + self.bv * qd[i]
-            coriolis = self.mp * sum(j[k][i] * jdq[k] for k in range(2))
-            rhs.append(torque[i] - friction - coriolis)
-        det = m[0][0] * m[1][1] - m[0][1] * m[1][0]
+        g0 = ((n00 - j00) * w0 + (n01 - j01) * w1) / h
+        g1 = ((n10 - j10) * w0 + (n11 - j11) * w1) / h
+        mp = self.mp
+        m00 = self.j1 + mp * (j00 * j00 + j10 * j10)
+        m01 = mp * (j00 * j01 + j10 * j11)
+        m11 = self.j4 + mp * (j01 * j01 + j11 * j11)
+        tc, eps, bv = self.tc, self.eps, self.bv
+        r0 = torque[0] - tc * math.tanh(w0 / eps) - bv * w0 - mp * (j00 * g0 + j10 * g1)
+        r1 = torque[1] - tc * math.tanh(w1 / eps) - bv * w1 - mp * (j01 * g0 + j11 * g1)
+        det = m00 * m11 - m01 * m01
         if not det > 0:
             return None
-        return (
-            (m[1][1] * rhs[0] - m[0][1] * rhs[1]) / det,
-            (m[0][0] * rhs[1] - m[1][0] * rhs[0]) / det,
-        )
+        return (m11 * r0 - m01 * r1) / det, (m00 * r1 - m01 * r0) / det
 
 
 class Plant:
