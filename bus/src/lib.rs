@@ -30,8 +30,8 @@ pub mod session;
 
 pub use liveliness::{LivelinessToken, LivelinessWatch};
 pub use pubsub::{
-    InlineSubscriber, Publisher, RawSample, RawSubscriber, StreamCounters, StreamQos, Subscriber,
-    Waited,
+    EncodingProbe, InlineSubscriber, Publisher, RawSample, RawSubscriber, StreamCounters,
+    StreamQos, Subscriber, Waited,
 };
 pub use query::{Answer, Format, NotTaken, Queryable, RawReply, ReplyError, Request, Requests};
 pub use session::{

@@ -149,6 +149,28 @@ impl Bus {
             .map_err(zenoh_err(format!("declare subscriber {key_expr}")))?;
         Ok(RawSubscriber { _inner: inner })
     }
+    /// Watches `key_expr` for the Zenoh encoding its publications declare: the first sample's
+    /// (a probe for tools such as the conformance kit; the recorder does not pay for it).
+    pub fn encoding_probe(&self, key_expr: &str) -> Result<EncodingProbe, BusError> {
+        let seen = Arc::new(Mutex::new(None));
+        let first = Arc::clone(&seen);
+        let inner = self
+            .session
+            .declare_subscriber(key_expr.to_string())
+            .callback(move |sample| {
+                let mut first = first.lock().unwrap_or_else(|p| p.into_inner());
+                if first.is_none() {
+                    *first = Some(sample.encoding().to_string());
+                }
+            })
+            .wait()
+            .map_err(zenoh_err(format!("declare subscriber {key_expr}")))?;
+        Ok(EncodingProbe {
+            _inner: inner,
+            seen,
+        })
+    }
+
     /// Puts raw bytes on `key`, bypassing the codec (tools and fault tests: a node must
     /// survive whatever arrives).
     pub fn put_raw(&self, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
@@ -172,6 +194,19 @@ impl<M: Message> Publisher<M> {
             .put(encode(message))
             .wait()
             .map_err(zenoh_err(format!("put {}", self.inner.key_expr())))
+    }
+}
+
+/// What [`Bus::encoding_probe`] saw; undeclared when dropped.
+pub struct EncodingProbe {
+    _inner: zenoh::pubsub::Subscriber<()>,
+    seen: Arc<Mutex<Option<String>>>,
+}
+
+impl EncodingProbe {
+    /// The encoding of the first sample, once one came.
+    pub fn seen(&self) -> Option<String> {
+        self.seen.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }
 }
 

@@ -164,7 +164,7 @@ pub fn obligations_of(role: Node, stepping: Stepping) -> Vec<(&'static str, &'st
     if role == Node::Controller {
         list.push(("trajectory", LIVELINESS));
     }
-    list.push(("answer", STEPPING));
+    list.extend([("answer", STEPPING), ("encoding", ENCODING)]);
     if role == Node::Plant {
         list.push(("stale-run", HEADERS));
     }
@@ -445,6 +445,7 @@ impl Kit<'_> {
 /// The plant role: the kit is the controller (and the observer it does not need).
 impl Kit<'_> {
     fn plant(&mut self) -> Result<(), BusError> {
+        let probe = self.bus.encoding_probe(&keys::sensors(&self.robot))?;
         let mut sensors = self
             .bus
             .subscriber::<Sensors>(&keys::sensors(&self.robot), 4096)?;
@@ -459,6 +460,8 @@ impl Kit<'_> {
             (true, Stepping::Realtime) => self.realtime_answers(&mut sensors, &commands),
         };
         self.record("answer", STEPPING, answer);
+        let encoding = declared::<Sensors>(&probe);
+        self.record("encoding", ENCODING, encoding);
         let stale = self.stale_run(&mut sensors, &commands);
         self.record("stale-run", HEADERS, stale);
         let last = newest(&mut sensors).map_or(Header::new(0, 0), |s| s.header);
@@ -714,6 +717,11 @@ impl Kit<'_> {
         let estimates = self
             .bus
             .publisher::<Estimate>(&keys::estimate(&robot), StreamQos::Control)?;
+        let answer_key = match role {
+            Node::Observer => keys::estimate(&robot),
+            _ => keys::command(&robot),
+        };
+        let probe = self.bus.encoding_probe(&answer_key)?;
         let mut answers = match role {
             Node::Observer => Answers::Estimates(
                 self.bus
@@ -737,6 +745,11 @@ impl Kit<'_> {
             Err("not checked: the reset (or the hold) failed".into())
         };
         self.record("answer", STEPPING, answer);
+        let encoding = match role {
+            Node::Observer => declared::<Estimate>(&probe),
+            _ => declared::<Command>(&probe),
+        };
+        self.record("encoding", ENCODING, encoding);
         let wrong = self.wrong_version(&Sensors {
             header: Header::new(STEPS + 1, 0).in_epoch(self.epoch),
             encoder_counts: [0; 2],
@@ -870,6 +883,19 @@ impl Answers {
             )),
             None => Err(format!("no {name}({}) within {timeout:?}", header.seq)),
         }
+    }
+}
+
+/// The stream's samples declare `application/octet-stream;<Name>;protocol=<version>`.
+fn declared<M: Message>(probe: &panto_bus::EncodingProbe) -> Outcome {
+    let expected = format!(
+        "application/octet-stream;{}",
+        panto_protocol::schema_name::<M>()
+    );
+    match probe.seen() {
+        Some(seen) if seen == expected => Ok(format!("{} declares {seen}", M::NAME)),
+        Some(seen) => Err(format!("{} declares {seen:?}, not {expected:?}", M::NAME)),
+        None => Err(format!("no {} sample seen", M::NAME)),
     }
 }
 

@@ -574,6 +574,7 @@ fn conformance_against_nothing_reports_every_obligation_not_checked() {
             "stats",
             "reset",
             "answer",
+            "encoding",
             "stale-run",
             "wrong-version",
             "malformed",

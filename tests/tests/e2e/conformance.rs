@@ -109,9 +109,9 @@ fn the_kit_passes_against_each_project_node_in_lockstep() {
     let _guard = panto_e2e::side_by_side();
     let config = deploy_dir().join("robot.toml");
     for (program, role, obligations) in [
-        ("plant-sim", "plant", 10),
-        ("observer", "observer", 8),
-        ("controller", "controller", 9),
+        ("plant-sim", "plant", 11),
+        ("observer", "observer", 9),
+        ("controller", "controller", 10),
     ] {
         let (_node, endpoint) = node_alone(program, "lockstep", &config);
         let (passed, report) = kit(role, "lockstep", &config, &endpoint);
