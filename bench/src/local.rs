@@ -40,7 +40,7 @@ pub fn timer_floor(rate_hz: f64, window: Duration) -> f64 {
 pub fn in_process(case: Case, window: Duration) -> anyhow::Result<InProcess> {
     let config = Config::default_config()?;
     let trajectory = Trajectory::Circle(long_circle(&config));
-    let fresh = || ClosedLoop::new(&config, case.mode(), trajectory, 1);
+    let fresh = || ClosedLoop::new(&config, case.mode(), trajectory.clone(), 1);
     let mut sim = fresh()?;
     // Warm caches and the branch predictor (bounded in time: a debug build is slow).
     let warm = Instant::now();

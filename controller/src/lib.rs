@@ -36,7 +36,7 @@ use panto_model::filter::PseudoDerivative;
 use panto_model::isa::Isa;
 use panto_model::kinematics::{forward, CarriedPose, CarriedUnit, KinematicsError, Pose};
 use panto_model::sensors::{encoder_angles, psd_position};
-use panto_model::{Config, ControlParams, RobotParams, SensorParams};
+use panto_model::{Config, ControlParams, LimitParams, RobotParams, SensorParams};
 pub use panto_protocol::Measurement;
 use panto_protocol::{Command, Estimate, Header, LastValid, MotionState, Sensors};
 use serde::{Deserialize, Serialize};
@@ -124,7 +124,7 @@ pub struct ControllerStats {
 }
 
 /// The active trajectory and the step it started at.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Active {
     trajectory: Trajectory,
     start_seq: Option<u64>,
@@ -141,6 +141,8 @@ pub struct Controller {
     dynamics: Dynamics,
     sensor: SensorParams,
     control: ControlParams,
+    /// What a path may ask (`[limits]`): a path or circle asking more is refused.
+    limits: LimitParams,
     mode: Mode,
     active: Option<Active>,
     measured_ik: Option<IkIntegrator>,
@@ -188,6 +190,7 @@ impl Controller {
             dynamics: Dynamics::new(&nominal),
             sensor,
             control,
+            limits: LimitParams::default(),
             mode,
             active: None,
             measured_ik: None,
@@ -205,7 +208,18 @@ impl Controller {
     }
 
     pub fn from_config(config: &Config, mode: Mode) -> Result<Self, StabilityError> {
-        Controller::new(config.robot, config.sensors, config.control, mode)
+        let mut controller = Controller::new(config.robot, config.sensors, config.control, mode)?;
+        controller.limits = config.limits;
+        Ok(controller)
+    }
+
+    /// What a trajectory may ask from now on.
+    pub fn set_limits(&mut self, limits: LimitParams) {
+        self.limits = limits;
+    }
+
+    pub fn limits(&self) -> &LimitParams {
+        &self.limits
     }
 
     pub fn mode(&self) -> Mode {
@@ -267,7 +281,7 @@ impl Controller {
 
     /// Validates and starts `trajectory` at the next step; a refused trajectory changes nothing.
     pub fn set_trajectory(&mut self, trajectory: Trajectory) -> Result<(), TrajectoryError> {
-        trajectory.validate(&self.nominal, &self.control)?;
+        trajectory.validate(&self.nominal, &self.control, &self.limits)?;
         self.active = Some(Active {
             trajectory,
             start_seq: None,
@@ -284,23 +298,23 @@ impl Controller {
 
     /// Seconds since the active trajectory started, if one is running.
     pub fn trajectory_time(&self, seq: u64) -> Option<f64> {
-        let start = self.active?.start_seq?;
+        let start = self.active.as_ref()?.start_seq?;
         Some(seq.saturating_sub(start) as f64 * self.control.period_s())
     }
 
     /// The active trajectory, if any.
     pub fn trajectory(&self) -> Option<Trajectory> {
-        self.active.map(|a| a.trajectory)
+        self.active.as_ref().map(|a| a.trajectory.clone())
     }
 
     /// Step index at which the active trajectory started (None before its first step).
     pub fn start_seq(&self) -> Option<u64> {
-        self.active?.start_seq
+        self.active.as_ref()?.start_seq
     }
 
     /// What the controller is doing at step `seq`.
     pub fn motion_state(&self, seq: u64) -> MotionState {
-        match self.active {
+        match &self.active {
             None => MotionState::Stopped,
             Some(Active {
                 trajectory: Trajectory::Hold { .. },
@@ -312,7 +326,7 @@ impl Controller {
                 ..
             }) => {
                 let steps = (trajectory.duration_s() * self.control.rate_hz).round() as u64;
-                match start_seq {
+                match *start_seq {
                     // Same count as the in-process experiment: steps 0..=round(duration/Ts).
                     Some(start) if seq.saturating_sub(start) > steps => MotionState::Done,
                     _ => MotionState::Moving,

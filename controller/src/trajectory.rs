@@ -1,15 +1,21 @@
 //! Reference trajectories in task space and their validation against the nominal workspace.
 //!
+//! A path (any timed path of `panto_path`: a move, a line, a contour, a G-code program) is
+//! followed sample by sample, interpolated between samples by the quintic through both ends'
+//! position, velocity and acceleration (continuous to the acceleration).
+//!
 //! A circle starts at rest at `center + radius·(1, 0)`, ramps its angular speed up with a
 //! smoothstep profile over `ramp_s` (continuous acceleration), cruises, ramps down the same way
 //! and ends at rest after `turns` full turns of phase.
 
 use std::f64::consts::TAU;
+use std::sync::Arc;
 
 use nalgebra::Vector2;
 use panto_model::dynamics::{evaluate, friction};
 use panto_model::kinematics::{condition_number, e, forward, inverse, CarriedUnit};
-use panto_model::{ControlParams, Links, RobotParams};
+use panto_model::{ControlParams, LimitParams, Links, RobotParams};
+use panto_path::{PathPoint, TimedPath};
 use serde::{Deserialize, Serialize};
 
 /// Desired end-effector motion at one instant.
@@ -33,13 +39,15 @@ pub struct Circle {
 }
 
 /// A trajectory the controller can be asked to follow.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Trajectory {
     Circle(Circle),
     /// Hold the end effector at a point.
     Hold {
         position_m: [f64; 2],
     },
+    /// A timed path, from rest to rest.
+    Path(Arc<TimedPath>),
 }
 
 /// Why a trajectory is refused, naming the field at fault.
@@ -208,10 +216,6 @@ pub fn check_point(links: &Links, control: &ControlParams, p: Vector2<f64>) -> R
     Ok(())
 }
 
-/// Share of the amplifier's current limit a reference may take for itself: the rest is left to
-/// the feedback and the disturbance compensation.
-pub const FEEDFORWARD_CURRENT_SHARE: f64 = 0.5;
-
 impl Circle {
     /// The largest motor current the nominal robot needs to follow the circle (inverse
     /// dynamics M q̈ + b + g + friction along the reference, through the first ramp and one
@@ -260,11 +264,13 @@ impl Circle {
 impl Trajectory {
     /// Refuses a trajectory that is non-finite, leaves the nominal workspace, comes closer to
     /// a singularity than the configured margin, or needs more than
-    /// [`FEEDFORWARD_CURRENT_SHARE`] of the amplifier's limit, before anything moves.
+    /// `limits.feedforward_current_share` of the amplifier's limit (a path: breaks any of the
+    /// `[limits]` at any sample), before anything moves.
     pub fn validate(
         &self,
         robot: &RobotParams,
         control: &ControlParams,
+        limits: &LimitParams,
     ) -> Result<(), TrajectoryError> {
         let links = &robot.links;
         match self {
@@ -288,7 +294,8 @@ impl Trajectory {
                 }
                 let (current, joint) =
                     c.peak_current_a(robot).map_err(|r| refuse("radius_m", r))?;
-                let allowed = FEEDFORWARD_CURRENT_SHARE * robot.current_limit_a;
+                let share = limits.feedforward_current_share;
+                let allowed = share * robot.current_limit_a;
                 if current > allowed {
                     return Err(refuse(
                         "period_s",
@@ -298,13 +305,14 @@ impl Trajectory {
                              period_s or a smaller radius_m",
                             if joint == 0 { 1 } else { 4 },
                             c.period_s,
-                            FEEDFORWARD_CURRENT_SHARE * 100.0,
+                            share * 100.0,
                             robot.current_limit_a
                         ),
                     ));
                 }
                 Ok(())
             }
+            Trajectory::Path(path) => check_path(robot, control, limits, path),
         }
     }
 
@@ -324,6 +332,7 @@ impl Trajectory {
                 velocity_m_s: Vector2::zeros(),
                 acceleration_m_s2: Vector2::zeros(),
             },
+            Trajectory::Path(path) => path_sample(path, t),
         }
     }
 
@@ -332,7 +341,117 @@ impl Trajectory {
         match self {
             Trajectory::Circle(c) => c.duration_s(),
             Trajectory::Hold { .. } => 0.0,
+            Trajectory::Path(path) => path.duration_s(),
         }
+    }
+
+    /// Where the trajectory starts.
+    pub fn start_m(&self) -> [f64; 2] {
+        self.sample(0.0).position_m.into()
+    }
+}
+
+/// A path must start and end at rest and keep every limit at every sample.
+fn check_path(
+    robot: &RobotParams,
+    control: &ControlParams,
+    limits: &LimitParams,
+    path: &TimedPath,
+) -> Result<(), TrajectoryError> {
+    if !(path.period_s.is_finite() && path.period_s > 0.0 && path.period_s <= 0.1) {
+        return Err(refuse(
+            "period_s",
+            format!("must be in (0, 0.1] s, got {}", path.period_s),
+        ));
+    }
+    let at_rest = |p: &PathPoint| p.velocity_m_s == [0.0; 2] && p.acceleration_m_s2 == [0.0; 2];
+    match (path.points.first(), path.points.last()) {
+        (Some(first), Some(last)) if at_rest(first) && at_rest(last) => {}
+        (Some(_), Some(_)) => return Err(refuse("points", "a path starts and ends at rest")),
+        _ => return Err(refuse("points", "a path has at least one point")),
+    }
+    panto_path::Robot::new(robot, control, limits)
+        .check(path.period_s, &path.points)
+        .map(|_| ())
+        .map_err(|v| refuse("points", v.to_string()))
+}
+
+/// The reference at time t along a path: the quintic Hermite between the samples around t.
+fn path_sample(path: &TimedPath, t: f64) -> Reference {
+    let h = path.period_s;
+    let points = &path.points;
+    let last = points.len().saturating_sub(1);
+    let at = |p: &PathPoint| Reference {
+        position_m: Vector2::from(p.position_m),
+        velocity_m_s: Vector2::from(p.velocity_m_s),
+        acceleration_m_s2: Vector2::from(p.acceleration_m_s2),
+    };
+    let Some(first) = points.first() else {
+        return Reference {
+            position_m: Vector2::zeros(),
+            velocity_m_s: Vector2::zeros(),
+            acceleration_m_s2: Vector2::zeros(),
+        };
+    };
+    if t.is_nan() || t <= 0.0 {
+        return at(first);
+    }
+    let k = (t / h).floor();
+    if k >= last as f64 {
+        return at(&points[last]);
+    }
+    let k = k as usize;
+    let (a, b) = (at(&points[k]), at(&points[k + 1]));
+    quintic(&a, &b, h, (t - k as f64 * h) / h)
+}
+
+/// The quintic through (p, v, a) at both ends of an interval of length h, at fraction u.
+fn quintic(a: &Reference, b: &Reference, h: f64, u: f64) -> Reference {
+    let (u2, u3) = (u * u, u * u * u);
+    let (u4, u5) = (u3 * u, u3 * u2);
+    // Basis functions of the quintic Hermite and their derivatives in u.
+    let h0 = [
+        1.0 - 10.0 * u3 + 15.0 * u4 - 6.0 * u5,
+        -30.0 * u2 + 60.0 * u3 - 30.0 * u4,
+        -60.0 * u + 180.0 * u2 - 120.0 * u3,
+    ];
+    let h1 = [
+        u - 6.0 * u3 + 8.0 * u4 - 3.0 * u5,
+        1.0 - 18.0 * u2 + 32.0 * u3 - 15.0 * u4,
+        -36.0 * u + 96.0 * u2 - 60.0 * u3,
+    ];
+    let h2 = [
+        0.5 * (u2 - 3.0 * u3 + 3.0 * u4 - u5),
+        u - 4.5 * u2 + 6.0 * u3 - 2.5 * u4,
+        1.0 - 9.0 * u + 18.0 * u2 - 10.0 * u3,
+    ];
+    let h3 = [
+        0.5 * (u3 - 2.0 * u4 + u5),
+        1.5 * u2 - 4.0 * u3 + 2.5 * u4,
+        3.0 * u - 12.0 * u2 + 10.0 * u3,
+    ];
+    let h4 = [
+        -4.0 * u3 + 7.0 * u4 - 3.0 * u5,
+        -12.0 * u2 + 28.0 * u3 - 15.0 * u4,
+        -24.0 * u + 84.0 * u2 - 60.0 * u3,
+    ];
+    let h5 = [
+        10.0 * u3 - 15.0 * u4 + 6.0 * u5,
+        30.0 * u2 - 60.0 * u3 + 30.0 * u4,
+        60.0 * u - 180.0 * u2 + 120.0 * u3,
+    ];
+    let value = |d: usize| {
+        a.position_m * h0[d]
+            + a.velocity_m_s * (h * h1[d])
+            + a.acceleration_m_s2 * (h * h * h2[d])
+            + b.acceleration_m_s2 * (h * h * h3[d])
+            + b.velocity_m_s * (h * h4[d])
+            + b.position_m * h5[d]
+    };
+    Reference {
+        position_m: value(0),
+        velocity_m_s: value(1) / h,
+        acceleration_m_s2: value(2) / (h * h),
     }
 }
 
@@ -399,7 +518,7 @@ mod tests {
             slow < moderate && moderate < faster,
             "{slow} {moderate} {faster}"
         );
-        let limit = FEEDFORWARD_CURRENT_SHARE * cfg.robot.current_limit_a;
+        let limit = cfg.limits.feedforward_current_share * cfg.robot.current_limit_a;
         assert!(moderate < limit, "{moderate} A for a 10 mm circle in 2 s");
         // Shorter than two difference steps: an answer, not a panic.
         let blink = Circle {
@@ -419,8 +538,8 @@ mod tests {
     #[test]
     fn validation_names_the_field() {
         let cfg = Config::default_config().unwrap();
-        let (l, ctl) = (&cfg.robot, &cfg.control);
-        assert!(Trajectory::Circle(circle()).validate(l, ctl).is_ok());
+        let (l, ctl, lim) = (&cfg.robot, &cfg.control, &cfg.limits);
+        assert!(Trajectory::Circle(circle()).validate(l, ctl, lim).is_ok());
         let cases: [(Circle, &str); 9] = [
             (
                 Circle {
@@ -492,12 +611,12 @@ mod tests {
             ),
         ];
         for (c, field) in cases {
-            let err = Trajectory::Circle(c).validate(l, ctl).unwrap_err();
+            let err = Trajectory::Circle(c).validate(l, ctl, lim).unwrap_err();
             assert_eq!(err.field, field, "{c:?}: {err}");
         }
         let hold = Trajectory::Hold {
             position_m: [0.0, 0.0],
         };
-        assert_eq!(hold.validate(l, ctl).unwrap_err().field, "position_m");
+        assert_eq!(hold.validate(l, ctl, lim).unwrap_err().field, "position_m");
     }
 }

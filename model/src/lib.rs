@@ -23,6 +23,6 @@ pub mod units;
 
 pub use nalgebra::{Matrix2, Vector2};
 pub use params::{
-    Config, ConfigError, ControlParams, CpuSet, Links, Plane, RealtimeParams, RobotParams,
-    SensorParams, Uncertainty,
+    Config, ConfigError, ControlParams, CpuSet, LimitParams, Links, Plane, RealtimeParams,
+    RobotParams, SensorParams, Uncertainty,
 };

@@ -29,6 +29,19 @@ pub struct CircleParams {
     pub ramp_s: f64,
 }
 
+/// One sample of a timed path (SI units): the reference the controller follows, interpolated
+/// between samples by the quintic through both ends' position, velocity and acceleration.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct PathPoint {
+    pub position_m: [f64; 2],
+    pub velocity_m_s: [f64; 2],
+    pub acceleration_m_s2: [f64; 2],
+    /// Line of the program (G-code or CSV) this sample executes, 1-based; 0: none.
+    pub line: u32,
+    /// A rapid (G0, an approach): not scored as a feed move.
+    pub rapid: bool,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum TrajectoryCommand {

@@ -97,7 +97,7 @@ fn norm(v: [f64; 2]) -> f64 {
 }
 
 /// The trajectory the controller follows, from its events.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Following {
     epoch: u32,
     start_seq: u64,
@@ -142,11 +142,12 @@ impl Tracker {
                 self.following = trajectory.map(|trajectory| Following {
                     epoch: m.header.epoch,
                     start_seq: m.header.seq,
-                    trajectory,
-                    center_m: match trajectory {
+                    center_m: match &trajectory {
                         Trajectory::Circle(c) => c.center_m,
-                        Trajectory::Hold { position_m } => position_m,
+                        Trajectory::Hold { position_m } => *position_m,
+                        Trajectory::Path(_) => trajectory.start_m(),
                     },
+                    trajectory,
                 });
             }
             ControllerChange::Config(_) => {}
@@ -156,7 +157,10 @@ impl Tracker {
     /// The reference at the step of `header` and the trajectory's centre, when the controller
     /// follows a trajectory of that run.
     fn reference_and_center(&self, header: &Header) -> Option<([f64; 2], [f64; 2])> {
-        let f = self.following.filter(|f| f.epoch == header.epoch)?;
+        let f = self
+            .following
+            .as_ref()
+            .filter(|f| f.epoch == header.epoch)?;
         let k = header.seq.checked_sub(f.start_seq)?;
         let reference = f
             .trajectory

@@ -71,8 +71,8 @@ impl ClosedLoop {
         seed: u64,
     ) -> Result<Self, LoopError> {
         let mut controller = Controller::from_config(config, mode)?;
-        controller.set_trajectory(trajectory)?;
         let start = trajectory.sample(0.0).position_m;
+        controller.set_trajectory(trajectory)?;
         let plant = Plant::from_config(config, start.into(), seed)?;
         let delay_steps = config.control.estimate_delay_steps as usize;
         Ok(ClosedLoop {
@@ -134,7 +134,7 @@ mod tests {
         let trajectory = Trajectory::Circle(circle(&config, 50e-6));
         for case in [Case::JointDob, Case::TaskDob] {
             let detected = Isa::detect();
-            let mut fast = ClosedLoop::new(&config, case.mode(), trajectory, 1).unwrap();
+            let mut fast = ClosedLoop::new(&config, case.mode(), trajectory.clone(), 1).unwrap();
             fast.set_isa(detected);
             let mut baseline = fast.clone();
             baseline.set_isa(Isa::baseline());
@@ -156,7 +156,8 @@ mod tests {
     fn a_joint_law_taking_over_from_the_task_dob_tracks_at_once() {
         let config = Config::default_config().unwrap();
         let trajectory = Trajectory::Circle(circle(&config, 50e-6));
-        let mut sim = ClosedLoop::new(&config, Case::TaskDob.mode(), trajectory, 1).unwrap();
+        let mut sim =
+            ClosedLoop::new(&config, Case::TaskDob.mode(), trajectory.clone(), 1).unwrap();
         let ts = config.control.period_s();
         let worst = |sim: &mut ClosedLoop, steps: u64| {
             let mut worst = 0.0f64;

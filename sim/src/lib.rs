@@ -17,6 +17,7 @@ pub mod closed_loop;
 pub mod delay_study;
 pub mod experiment;
 pub mod metrics;
+pub mod paths;
 pub mod report;
 pub mod tolerance;
 pub mod tune;

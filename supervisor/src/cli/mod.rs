@@ -33,6 +33,7 @@ pub mod launch;
 pub mod logs;
 pub mod mode;
 pub mod node;
+pub mod path;
 pub mod plot;
 pub mod record;
 pub mod replay;
@@ -344,6 +345,9 @@ pub enum Command {
     Circle(circle::Args),
     /// Hold the end effector at a point.
     Hold(hold::Args),
+    /// A G-code program or a CSV of waypoints: with --check, validated and timed within the
+    /// limits, its timing and peaks printed (no stack needed; nothing moves).
+    Path(path::Args),
     /// Stop: zero current (in lockstep the plant coasts to rest, then the simulation pauses).
     Stop(BusArgs),
     /// Measurement mode: joint (encoders) or task (PSD).
@@ -406,6 +410,7 @@ impl Command {
             Command::Acl(args) => acl::run(args),
             Command::Circle(args) => circle::run(args),
             Command::Hold(args) => hold::run(args),
+            Command::Path(args) => path::run(args),
             Command::Stop(args) => stop::run(args),
             Command::Mode(args) => mode::run(args),
             Command::Dob(args) => dob::run(args),

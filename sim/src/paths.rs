@@ -1,0 +1,216 @@
+//! Any timed path, in-process: the closed loop follows it, scored against the plant's truth
+//! on the feed moves (rapids and approaches reported beside), with what the truth asked of the
+//! limits.
+
+use std::sync::Arc;
+
+use nalgebra::Vector2;
+use panto_controller::{Case, Trajectory};
+use panto_model::Config;
+use panto_path::TimedPath;
+use serde::Serialize;
+
+use crate::closed_loop::{ClosedLoop, LoopError, StepRecord};
+use crate::metrics::{ErrorStats, ErrorSummary};
+
+/// Reads and times a path file for `config`'s robot, from `from` (an approach move goes first
+/// when the file's path starts elsewhere); a refusal names the file and its line.
+pub fn load(
+    config: &Config,
+    file: &std::path::Path,
+    options: &panto_path::ReadOptions,
+    from: Vector2<f64>,
+) -> Result<TimedPath, String> {
+    let name = file.display().to_string();
+    let text = std::fs::read_to_string(file).map_err(|e| format!("{name}: {e}"))?;
+    let program =
+        panto_path::read_file(&name, &text, options, from).map_err(|e| format!("{name}: {e}"))?;
+    let robot = panto_path::Robot::from_config(config);
+    panto_path::time(&robot, &program, from).map_err(|e| format!("{name}: {e}"))
+}
+
+/// Result of one case on one path.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PathResult {
+    pub case: &'static str,
+    pub path: String,
+    /// Error along the feed moves.
+    pub feed: ErrorSummary,
+    /// Error along the rapids and the approach (None: the path has none).
+    pub rapid: Option<ErrorSummary>,
+    pub duration_s: f64,
+    /// What the plant's truth did: peak end-effector speed, joint speeds, applied current.
+    pub peak_speed_m_s: f64,
+    pub peak_joint_speed_rad_s: f64,
+    pub peak_current_a: f64,
+    pub saturated_steps: u64,
+    pub faults: u64,
+    pub steps: u64,
+}
+
+/// Runs `case` along `path` from rest at its start; `on_step` sees every step.
+pub fn run_path_with(
+    config: &Config,
+    case: Case,
+    name: &str,
+    path: &Arc<TimedPath>,
+    seed: u64,
+    mut on_step: impl FnMut(&StepRecord, [f64; 2]),
+) -> Result<PathResult, LoopError> {
+    let trajectory = Trajectory::Path(Arc::clone(path));
+    let ts = config.control.period_s();
+    let steps = (path.duration_s() / ts).round() as u64 + 1;
+    let mut sim = ClosedLoop::new(config, case.mode(), trajectory.clone(), seed)?;
+    let (mut feed, mut rapid) = (
+        ErrorStats::with_capacity(steps as usize),
+        ErrorStats::with_capacity(0),
+    );
+    let (mut peak_speed, mut peak_joint, mut peak_current) = (0.0f64, 0.0f64, 0.0f64);
+    let mut last: Option<Vector2<f64>> = None;
+    for k in 0..steps {
+        let record = sim.step();
+        let t = k as f64 * ts;
+        let reference = trajectory.sample(t).position_m;
+        let error = Vector2::from(record.truth.position_m) - reference;
+        let sample = ((t / path.period_s).round() as usize).min(path.points.len() - 1);
+        if path.points[sample].rapid {
+            rapid.push(error);
+        } else {
+            feed.push(error);
+        }
+        let p = Vector2::from(record.truth.position_m);
+        if let Some(before) = last {
+            peak_speed = peak_speed.max((p - before).norm() / ts);
+        }
+        last = Some(p);
+        for j in 0..2 {
+            peak_joint = peak_joint.max(record.truth.qd_rad_s[j].abs());
+            peak_current = peak_current.max(record.command.current_a[j].abs());
+        }
+        on_step(&record, reference.into());
+    }
+    let stats = sim.controller.stats();
+    Ok(PathResult {
+        case: case.name(),
+        path: name.to_string(),
+        feed: feed.summary(),
+        rapid: (rapid.summary().samples > 0).then(|| rapid.summary()),
+        duration_s: path.duration_s(),
+        peak_speed_m_s: peak_speed,
+        peak_joint_speed_rad_s: peak_joint,
+        peak_current_a: peak_current,
+        saturated_steps: stats.saturated,
+        faults: stats.faults,
+        steps,
+    })
+}
+
+pub fn run_path(
+    config: &Config,
+    case: Case,
+    name: &str,
+    path: &Arc<TimedPath>,
+    seed: u64,
+) -> Result<PathResult, LoopError> {
+    run_path_with(config, case, name, path, seed, |_, _| {})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use panto_path::{shapes, Program, Robot, Step};
+
+    /// The four paths of the README, each from rest after a settling hold (the DOB fades in
+    /// when the loop starts), timed under the shipped limits.
+    fn paths(config: &Config) -> Vec<(&'static str, Arc<TimedPath>)> {
+        let robot = Robot::from_config(config);
+        let c = Vector2::new(0.015, 0.065);
+        let part = panto_path::read_file(
+            "part.ngc",
+            include_str!("../../examples/paths/part.ngc"),
+            &panto_path::ReadOptions {
+                tolerance_m: config.limits.blend_tolerance_m,
+                ignore_tool_words: false,
+            },
+            c,
+        )
+        .unwrap();
+        let cases: [(&str, Program, Vector2<f64>); 4] = [
+            (
+                "square",
+                shapes::square(c, 0.01, 0.2e-3),
+                c - Vector2::new(0.0, 0.005),
+            ),
+            ("figure-eight", shapes::figure_eight(c, 0.01, 0.006), c),
+            (
+                "move 20 mm",
+                shapes::point_to_point(c + Vector2::new(0.01, 0.0)),
+                c - Vector2::new(0.01, 0.0),
+            ),
+            ("part.ngc", part, c),
+        ];
+        cases
+            .into_iter()
+            .map(|(name, mut program, from)| {
+                program.steps.insert(
+                    0,
+                    Step::Dwell {
+                        seconds: 0.05,
+                        line: 0,
+                    },
+                );
+                program.start = None;
+                (
+                    name,
+                    Arc::new(panto_path::time(&robot, &program, from).unwrap()),
+                )
+            })
+            .collect()
+    }
+
+    /// Task-space measurement with the DOB follows any path within 1.5 µm on the uncertain
+    /// robot, the joint-space loop at least ten times worse; the plant's truth keeps the
+    /// current and speed limits; another set of link-length errors changes the task-space
+    /// error by at most 10 %.
+    #[test]
+    fn any_path_is_tracked_within_a_micrometre_and_a_half_whatever_the_link_errors() {
+        let config = Config::default_config().unwrap();
+        let mut other = config;
+        other.uncertainty.delta_l_m = [-0.2e-3, 0.1e-3, 0.2e-3, -0.3e-3, 0.2e-3];
+        for (name, path) in paths(&config) {
+            let task = run_path(&config, Case::TaskDob, name, &path, 1).unwrap();
+            let joint = run_path(&config, Case::JointDob, name, &path, 1).unwrap();
+            let moved = run_path(&other, Case::TaskDob, name, &path, 1).unwrap();
+            let (t, j, m) = (task.feed.max_um, joint.feed.max_um, moved.feed.max_um);
+            eprintln!(
+                "{name}: task-dob rms {:.3} max {t:.3} µm (other Δl: max {m:.3}), joint-dob rms {:.1} max {j:.1} µm; {:.2} s, truth {:.2} mm/s, {:.3} rad/s, {:.3} A",
+                task.feed.rms_um,
+                joint.feed.rms_um,
+                task.duration_s,
+                task.peak_speed_m_s * 1e3,
+                task.peak_joint_speed_rad_s,
+                task.peak_current_a
+            );
+            assert!(t <= 1.5, "{name}: task-dob max {t} µm");
+            assert!(j >= 10.0 * t, "{name}: joint {j} µm, task {t} µm");
+            // The RMS (the max of a few hundred noisy samples moves by more than the loop does).
+            let (tr, mr) = (task.feed.rms_um, moved.feed.rms_um);
+            eprintln!("  other Δl: rms {tr:.3} → {mr:.3} µm");
+            assert!(
+                (mr - tr).abs() <= 0.1 * tr,
+                "{name}: Δl changed the RMS {tr} → {mr} µm"
+            );
+            assert!(m <= 1.5, "{name}: other Δl, max {m} µm");
+            let l = &config.limits;
+            assert!(task.peak_current_a <= config.robot.current_limit_a);
+            assert!(joint.peak_current_a <= config.robot.current_limit_a);
+            assert!(
+                task.peak_speed_m_s <= l.speed_m_s,
+                "{name}: {} m/s",
+                task.peak_speed_m_s
+            );
+            assert!(task.peak_joint_speed_rad_s <= l.joint_speed_rad_s);
+            assert_eq!((task.saturated_steps, task.faults), (0, 0));
+        }
+    }
+}
