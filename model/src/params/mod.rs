@@ -9,11 +9,19 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+mod cpuset;
+mod limits;
+mod toml_error;
+
+pub use cpuset::CpuSet;
+pub use limits::LimitParams;
+use toml_error::parse_error;
+
 /// The shipped default configuration, embedded so the binaries run without any file.
-pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../deploy/robot.toml");
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../../deploy/robot.toml");
 
 /// deploy/paper-gains.toml: the shipped configuration with the paper's control gains.
-pub const PAPER_GAINS_TOML: &str = include_str!("../../deploy/paper-gains.toml");
+pub const PAPER_GAINS_TOML: &str = include_str!("../../../deploy/paper-gains.toml");
 
 /// Link lengths of the five-bar: l0 is the base (A1 to A4), l1 and l4 the proximal links driven
 /// by the motors, l2 and l3 the distal links meeting at the end effector.
@@ -221,43 +229,6 @@ pub struct TrajectoryParams {
     pub ramp_s: f64,
 }
 
-/// What any path may ask of the robot (`[limits]`): the timing of every path keeps within these
-/// and a path that cannot is refused before anything moves. Left out of older files: the
-/// defaults below.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LimitParams {
-    /// End-effector speed |ṗ| (default 20 mm/s). Paths are timed at 90 % of it and of the
-    /// joint speed limit: the rest is left to the feedback.
-    pub speed_m_s: f64,
-    /// End-effector acceleration |p̈| (default 0.1 m/s²: the shipped robot then tracks any
-    /// path within about a micrometre under the task-space DOB).
-    pub acceleration_m_s2: f64,
-    /// End-effector jerk along the path (default 10 m/s³).
-    pub jerk_m_s3: f64,
-    /// Speed of each actuated joint |q̇ᵢ| (default 5 rad/s).
-    pub joint_speed_rad_s: f64,
-    /// Share of the amplifier's current limit the feedforward of a path may take for itself;
-    /// the rest is left to the feedback and the disturbance compensation (default 0.5).
-    pub feedforward_current_share: f64,
-    /// Corner blending tolerance of polylines and G-code contours (G64 P overrides it per
-    /// program; default 0.2 mm).
-    pub blend_tolerance_m: f64,
-}
-
-impl Default for LimitParams {
-    fn default() -> Self {
-        LimitParams {
-            speed_m_s: 0.02,
-            acceleration_m_s2: 0.1,
-            jerk_m_s3: 10.0,
-            joint_speed_rad_s: 5.0,
-            feedforward_current_share: 0.5,
-            blend_tolerance_m: 0.2e-3,
-        }
-    }
-}
-
 /// Real-time options of the node processes: each is applied when the operating system permits
 /// and otherwise reported (one warning, and in `status`); the loop then runs without it.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -277,51 +248,6 @@ pub struct RealtimeParams {
     /// older files: off.
     #[serde(default)]
     pub observer_idle: bool,
-}
-
-/// A set of CPUs 0..64, written as a list (`[1]`, `[0, 1]`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct CpuSet(u64);
-
-impl CpuSet {
-    pub const MAX: u16 = 64;
-
-    pub fn of(cpus: &[u16]) -> Result<CpuSet, String> {
-        cpus.iter()
-            .try_fold(CpuSet(0), |set, &cpu| match cpu < Self::MAX {
-                true => Ok(CpuSet(set.0 | 1 << cpu)),
-                false => Err(format!("CPU {cpu} is not in 0..{}", Self::MAX)),
-            })
-    }
-
-    pub fn cpus(self) -> Vec<u16> {
-        (0..Self::MAX).filter(|c| self.0 & (1 << c) != 0).collect()
-    }
-
-    pub fn is_empty(self) -> bool {
-        self.0 == 0
-    }
-}
-
-/// The CPUs as a comma-separated list (`0,1`), as `taskset -c` and `--cpus` take them.
-impl std::fmt::Display for CpuSet {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let list: Vec<String> = self.cpus().iter().map(u16::to_string).collect();
-        f.write_str(&list.join(","))
-    }
-}
-
-impl Serialize for CpuSet {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        self.cpus().serialize(serializer)
-    }
-}
-
-impl<'de> Deserialize<'de> for CpuSet {
-    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<CpuSet, D::Error> {
-        let cpus = Vec::<u16>::deserialize(deserializer)?;
-        CpuSet::of(&cpus).map_err(serde::de::Error::custom)
-    }
 }
 
 /// One configuration file: `[robot]` (nominal), `[uncertainty]`, `[sensors]`, `[control]`,
@@ -446,56 +372,6 @@ impl RobotParams {
         }
         Ok(())
     }
-}
-
-/// One line for a TOML error: where, what, and for a missing key the table it belongs in.
-fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> ConfigError {
-    let mut message = e.message().trim().replace('\n', " ");
-    let Some(span) = e.span() else {
-        return ConfigError::Parse {
-            path: origin.to_string(),
-            message,
-        };
-    };
-    let start = span.start.min(text.len());
-    let line = 1 + text[..start].matches('\n').count();
-    // A missing key is reported on its table's header line: name the table.
-    let header = text.lines().nth(line - 1).unwrap_or("").trim();
-    if message.starts_with("missing field") && header.starts_with('[') {
-        if let Some(end) = header.find(']') {
-            message = format!("{message} in {}", &header[..=end]);
-        }
-    } else if let Some(key) = key_at(text, line) {
-        // A value of the wrong type or unit (`rate_hz = "10kHz"`): name the key in full.
-        message = format!("{key}: {message}");
-    }
-    ConfigError::Parse {
-        path: format!("{origin} line {line}"),
-        message,
-    }
-}
-
-/// The dotted key assigned on line `line` (1-based), e.g. `control.rate_hz`, from the last
-/// table header above it; None when the line assigns nothing.
-fn key_at(text: &str, line: usize) -> Option<String> {
-    let lines: Vec<&str> = text.lines().collect();
-    let assigned = lines.get(line.checked_sub(1)?)?.trim();
-    let (key, _) = assigned.split_once('=')?;
-    let key = key.trim();
-    if key.is_empty() || key.starts_with('[') || key.starts_with('#') {
-        return None;
-    }
-    let table = lines[..line - 1]
-        .iter()
-        .rev()
-        .map(|l| l.trim())
-        .find(|l| l.starts_with('['))
-        .and_then(|h| h.split(']').next())
-        .map(|h| h.trim_start_matches('[').trim().to_string());
-    Some(match table {
-        Some(t) if !t.is_empty() => format!("{t}.{key}"),
-        _ => key.to_string(),
-    })
 }
 
 impl Config {
@@ -636,25 +512,7 @@ impl Config {
         positive("trajectory.turns", t.turns)?;
         non_negative("trajectory.ramp_s", t.ramp_s)?;
 
-        let l = &self.limits;
-        positive("limits.speed_m_s", l.speed_m_s)?;
-        positive("limits.acceleration_m_s2", l.acceleration_m_s2)?;
-        positive("limits.jerk_m_s3", l.jerk_m_s3)?;
-        positive("limits.joint_speed_rad_s", l.joint_speed_rad_s)?;
-        positive(
-            "limits.feedforward_current_share",
-            l.feedforward_current_share,
-        )?;
-        if l.feedforward_current_share > 1.0 {
-            return Err(invalid(
-                "limits.feedforward_current_share",
-                format!(
-                    "is a share of the current limit, in (0, 1], got {}",
-                    l.feedforward_current_share
-                ),
-            ));
-        }
-        non_negative("limits.blend_tolerance_m", l.blend_tolerance_m)?;
+        self.limits.validate()?;
         Ok(())
     }
 }
