@@ -13,7 +13,7 @@ use std::sync::Arc;
 
 use nalgebra::Vector2;
 use panto_model::dynamics::{evaluate, friction};
-use panto_model::kinematics::{condition_number, e, forward, inverse, CarriedUnit};
+use panto_model::kinematics::{e, inverse, CarriedUnit};
 use panto_model::{ControlParams, LimitParams, Links, RobotParams};
 use panto_path::{PathPoint, TimedPath};
 use serde::{Deserialize, Serialize};
@@ -195,25 +195,10 @@ impl Circle {
     }
 }
 
-/// Checks that the point is reachable by the nominal robot and far enough from singularities.
+/// Checks that the point is reachable by the nominal robot and far enough from singularities
+/// (the same check as every sample of a path: [`panto_path::limits::workspace_pose`]).
 pub fn check_point(links: &Links, control: &ControlParams, p: Vector2<f64>) -> Result<(), String> {
-    let q = inverse(links, p).map_err(|e| e.to_string())?;
-    let pose = forward(links, q).map_err(|e| e.to_string())?;
-    let (name, value) = pose.singularity().worst();
-    if value < control.singularity_min_sin {
-        return Err(format!(
-            "point ({:.6}, {:.6}) m is near a singularity: {name} = {value:.3} < {}",
-            p[0], p[1], control.singularity_min_sin
-        ));
-    }
-    let cond = condition_number(&pose.jacobian(links));
-    if cond > control.max_jacobian_condition {
-        return Err(format!(
-            "point ({:.6}, {:.6}) m is near a singularity: cond J = {cond:.1} > {}",
-            p[0], p[1], control.max_jacobian_condition
-        ));
-    }
-    Ok(())
+    panto_path::limits::workspace_pose(links, control, p).map(|_| ())
 }
 
 impl Circle {

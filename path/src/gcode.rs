@@ -20,7 +20,8 @@ use std::f64::consts::TAU;
 use std::ops::ControlFlow;
 
 use gcode::core::{
-    BlockVisitor, CommandVisitor, Diagnostics, Number, ProgramVisitor, Span, TokenType, Value,
+    BlockVisitor, CommandVisitor, Diagnostics, HasDiagnostics, Number, ProgramVisitor, Span,
+    TokenType, Value,
 };
 use nalgebra::Vector2;
 
@@ -142,15 +143,9 @@ impl BlockReader<'_, '_> {
     }
 }
 
-impl Diagnostics for BlockReader<'_, '_> {
-    fn emit_unknown_content(&mut self, text: &str, span: Span) {
-        self.reader.emit_unknown_content(text, span);
-    }
-    fn emit_unexpected(&mut self, actual: &str, expected: &[TokenType], span: Span) {
-        self.reader.emit_unexpected(actual, expected, span);
-    }
-    fn emit_parse_int_error(&mut self, value: &str, error: std::num::ParseIntError, span: Span) {
-        self.reader.emit_parse_int_error(value, error, span);
+impl HasDiagnostics for BlockReader<'_, '_> {
+    fn diagnostics(&mut self) -> &mut dyn Diagnostics {
+        &mut *self.reader
     }
 }
 
@@ -200,15 +195,9 @@ struct CommandReader<'b, 'r, 'a> {
     block: &'b mut BlockReader<'r, 'a>,
 }
 
-impl Diagnostics for CommandReader<'_, '_, '_> {
-    fn emit_unknown_content(&mut self, text: &str, span: Span) {
-        self.block.emit_unknown_content(text, span);
-    }
-    fn emit_unexpected(&mut self, actual: &str, expected: &[TokenType], span: Span) {
-        self.block.emit_unexpected(actual, expected, span);
-    }
-    fn emit_parse_int_error(&mut self, value: &str, error: std::num::ParseIntError, span: Span) {
-        self.block.emit_parse_int_error(value, error, span);
+impl HasDiagnostics for CommandReader<'_, '_, '_> {
+    fn diagnostics(&mut self) -> &mut dyn Diagnostics {
+        self.block.diagnostics()
     }
 }
 

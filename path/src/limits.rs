@@ -5,7 +5,7 @@
 use nalgebra::Vector2;
 use panto_model::dynamics::Dynamics;
 use panto_model::kinematics::{condition_number, inverse_pose, Pose};
-use panto_model::{ControlParams, LimitParams, RobotParams};
+use panto_model::{ControlParams, LimitParams, Links, RobotParams};
 use panto_protocol::PathPoint;
 
 /// Relative slack of a limit check (rounding of a profile timed exactly at the limit).
@@ -47,40 +47,9 @@ impl Robot {
     }
 
     /// The pose at `p`, refused outside the workspace or nearer a singularity than the
-    /// configured margins.
+    /// configured margins ([`workspace_pose`]).
     pub fn pose(&self, p: Vector2<f64>) -> Result<Pose, String> {
-        if !(p[0].is_finite() && p[1].is_finite()) {
-            return Err("the point is not finite".into());
-        }
-        let links = &self.params.links;
-        let pose = inverse_pose(links, p).map_err(|e| {
-            format!(
-                "({:.3}, {:.3}) mm is outside the workspace: {e}",
-                p[0] * 1e3,
-                p[1] * 1e3
-            )
-        })?;
-        let (name, value) = pose.singularity().worst();
-        if value < self.control.singularity_min_sin {
-            return Err(format!(
-                "({:.3}, {:.3}) mm is near a singularity: {name} = {value:.3} < {} \
-                 (control.singularity_min_sin)",
-                p[0] * 1e3,
-                p[1] * 1e3,
-                self.control.singularity_min_sin
-            ));
-        }
-        let cond = condition_number(&pose.jacobian(links));
-        if cond > self.control.max_jacobian_condition {
-            return Err(format!(
-                "({:.3}, {:.3}) mm is near a singularity: cond J = {cond:.1} > {} \
-                 (control.max_jacobian_condition)",
-                p[0] * 1e3,
-                p[1] * 1e3,
-                self.control.max_jacobian_condition
-            ));
-        }
-        Ok(pose)
+        workspace_pose(&self.params.links, &self.control, p)
     }
 
     /// Joint speeds and motor currents of the nominal robot following (p, ṗ, p̈).
@@ -99,6 +68,35 @@ impl Robot {
         let torque = terms.mass * qdd + terms.bias + terms.gravity + self.dynamics.friction(qd);
         Ok((qd, torque / self.torque_per_amp()))
     }
+}
+
+/// The nominal robot's pose at `p`, refused outside the workspace or nearer a singularity than
+/// `[control]`'s margins: the one check of a point, for paths, circles and holds alike.
+pub fn workspace_pose(
+    links: &Links,
+    control: &ControlParams,
+    p: Vector2<f64>,
+) -> Result<Pose, String> {
+    if !(p[0].is_finite() && p[1].is_finite()) {
+        return Err("the point is not finite".into());
+    }
+    let at = format!("({:.3}, {:.3}) mm", p[0] * 1e3, p[1] * 1e3);
+    let pose = inverse_pose(links, p).map_err(|e| format!("{at} is outside the workspace: {e}"))?;
+    let (name, value) = pose.singularity().worst();
+    if value < control.singularity_min_sin {
+        return Err(format!(
+            "{at} is near a singularity: {name} = {value:.3} < {} (control.singularity_min_sin)",
+            control.singularity_min_sin
+        ));
+    }
+    let cond = condition_number(&pose.jacobian(links));
+    if cond > control.max_jacobian_condition {
+        return Err(format!(
+            "{at} is near a singularity: cond J = {cond:.1} > {} (control.max_jacobian_condition)",
+            control.max_jacobian_condition
+        ));
+    }
+    Ok(pose)
 }
 
 /// The largest values a timed path asks for.

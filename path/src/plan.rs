@@ -4,7 +4,7 @@
 use nalgebra::Vector2;
 use panto_protocol::PathPoint;
 
-use crate::geometry::{contours, Contour, Move};
+use crate::geometry::{contours, Move};
 use crate::limits::{Peaks, Robot};
 use crate::ptp::point_to_point;
 use crate::timing::time_contour;
@@ -126,7 +126,7 @@ pub fn time(robot: &Robot, program: &Program, from: Vector2<f64>) -> Result<Time
                         report.rapid_s += (piece.len() - 1) as f64 * period;
                         append(&mut points, piece);
                     }
-                    let timed = timed_contour(robot, &contour, period)?;
+                    let timed = time_contour(robot, &contour, period)?;
                     report.optimal_s += timed.optimal_s;
                     report.smoothing_s += timed.smoothing_s;
                     report.tightened = report.tightened.min(timed.tightened);
@@ -181,14 +181,6 @@ pub fn time(robot: &Robot, program: &Program, from: Vector2<f64>) -> Result<Time
 
 /// The longest path (samples): one hour at 1 kHz.
 pub const MAX_POINTS: usize = 3_600_000;
-
-fn timed_contour(
-    robot: &Robot,
-    contour: &Contour,
-    period: f64,
-) -> Result<crate::timing::Timed, PathError> {
-    time_contour(robot, contour, period)
-}
 
 #[cfg(test)]
 mod tests {

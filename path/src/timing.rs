@@ -107,19 +107,18 @@ fn problem_scaled(robot: &Robot, contour: &Contour, scale: Scale) -> Result<Prob
         })
         .collect();
     for (index, &(s, mut i)) in grid.iter().enumerate() {
-        // At a junction, the side that curves more.
-        if index > 0 && i > 0 && (contour.span(i).0 - s).abs() < 1e-15 {
-            let (before, after) = (contour.at_in(i - 1, s), contour.at_in(i, s));
-            if before.ddp.norm() > after.ddp.norm() {
+        // At a junction (the grid puts each segment's start on a gridpoint): the side that
+        // curves more, and the slower feed of the two.
+        let junction = index > 0 && i > 0 && contour.span(i).0 == s;
+        let mut feed = contour.feed(i);
+        if junction {
+            feed = feed.min(contour.feed(i - 1));
+            if contour.at_in(i - 1, s).ddp.norm() > contour.at_in(i, s).ddp.norm() {
                 i -= 1;
             }
         }
+        let feed = feed * scale.speed;
         let local = contour.at_in(i, s);
-        let feed = if index > 0 && i > 0 && contour.span(i).0 == s {
-            contour.feed(i).min(contour.feed(i - 1))
-        } else {
-            contour.feed(i)
-        } * scale.speed;
         let pose = robot.pose(local.p).map_err(|reason| PathError::Point {
             line: contour.origin(i).line,
             reason,

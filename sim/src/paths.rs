@@ -94,7 +94,7 @@ pub fn run_path_with(
         case: case.name(),
         path: name.to_string(),
         feed: feed.summary(),
-        rapid: (rapid.summary().samples > 0).then(|| rapid.summary()),
+        rapid: Some(rapid.summary()).filter(|r| r.samples > 0),
         duration_s: path.duration_s(),
         peak_speed_m_s: peak_speed,
         peak_joint_speed_rad_s: peak_joint,
