@@ -330,39 +330,3 @@ fn sample(contour: &Contour, profile: &Profile, window: f64, period_s: f64) -> V
     }
     points
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::geometry::contours;
-    use crate::plan::Step;
-    use crate::shapes;
-
-    /// Writes the square's TOPP-RA problem and this solver's duration for the independent
-    /// check with the `toppra` package (examples/python/toppra_check.py):
-    /// `PANTO_TOPP_DUMP=FILE cargo test -p panto-path dump -- --ignored`.
-    #[test]
-    #[ignore = "writes a file for the toppra cross-check"]
-    fn dump_the_square_for_toppra() {
-        let Ok(file) = std::env::var("PANTO_TOPP_DUMP") else {
-            return;
-        };
-        let config = panto_model::Config::default_config().unwrap();
-        let robot = Robot::from_config(&config);
-        let c = Vector2::new(0.015, 0.065);
-        let program = shapes::square(c, 0.01, 0.2e-3);
-        let Step::Feed { moves, tolerance_m } = &program.steps[0] else {
-            panic!()
-        };
-        let contour = &contours(moves, *tolerance_m)[0];
-        let problem = problem(&robot, contour).unwrap();
-        let x = problem.solve().unwrap();
-        let duration: f64 = durations(&problem.s, &x).iter().sum();
-        let json = serde_json::json!({
-            "s": problem.s, "rows": problem.rows, "per_point": problem.per_point,
-            "x_max": problem.x_max, "duration_s": duration,
-            "points": problem.s.iter().map(|&s| <[f64; 2]>::from(contour.at(s).p)).collect::<Vec<_>>(),
-        });
-        std::fs::write(file, json.to_string()).unwrap();
-    }
-}

@@ -13,20 +13,55 @@ use serde::Serialize;
 use crate::closed_loop::{ClosedLoop, LoopError, StepRecord};
 use crate::metrics::{ErrorStats, ErrorSummary};
 
+/// How long an in-process run holds at its start before the path: a fresh loop's DOB fades in
+/// over `control.dob_fade_s` (a running stack would already be holding).
+pub const SETTLE_S: f64 = 0.05;
+
+/// Reads a path file (G-code or CSV); a refusal names the file and its line.
+pub fn read(
+    file: &std::path::Path,
+    options: &panto_path::ReadOptions,
+    from: Vector2<f64>,
+) -> Result<panto_path::Program, String> {
+    let name = file.display().to_string();
+    let text = std::fs::read_to_string(file).map_err(|e| format!("{name}: {e}"))?;
+    panto_path::read_file(&name, &text, options, from).map_err(|e| format!("{name}: {e}"))
+}
+
 /// Reads and times a path file for `config`'s robot, from `from` (an approach move goes first
-/// when the file's path starts elsewhere); a refusal names the file and its line.
+/// when the file's path starts elsewhere).
 pub fn load(
     config: &Config,
     file: &std::path::Path,
     options: &panto_path::ReadOptions,
     from: Vector2<f64>,
 ) -> Result<TimedPath, String> {
-    let name = file.display().to_string();
-    let text = std::fs::read_to_string(file).map_err(|e| format!("{name}: {e}"))?;
-    let program =
-        panto_path::read_file(&name, &text, options, from).map_err(|e| format!("{name}: {e}"))?;
+    let program = read(file, options, from)?;
     let robot = panto_path::Robot::from_config(config);
-    panto_path::time(&robot, &program, from).map_err(|e| format!("{name}: {e}"))
+    panto_path::time(&robot, &program, from).map_err(|e| format!("{}: {e}", file.display()))
+}
+
+/// `program` timed from `from` for an in-process run: [`SETTLE_S`] at rest first.
+pub fn settled(
+    config: &Config,
+    mut program: panto_path::Program,
+    from: Vector2<f64>,
+) -> Result<TimedPath, panto_path::PathError> {
+    program.steps.insert(
+        0,
+        panto_path::Step::Dwell {
+            seconds: SETTLE_S,
+            line: 0,
+        },
+    );
+    // From the settling hold, the approach (if any) goes to the program's start.
+    let start = program.start.take();
+    if let Some(start) = start {
+        program
+            .steps
+            .insert(1, panto_path::Step::Rapid { to: start, line: 0 });
+    }
+    panto_path::time(&panto_path::Robot::from_config(config), &program, from)
 }
 
 /// Result of one case on one path.
@@ -118,12 +153,11 @@ pub fn run_path(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use panto_path::{shapes, Program, Robot, Step};
+    use panto_path::{shapes, Program};
 
     /// The four paths of the README, each from rest after a settling hold (the DOB fades in
     /// when the loop starts), timed under the shipped limits.
     fn paths(config: &Config) -> Vec<(&'static str, Arc<TimedPath>)> {
-        let robot = Robot::from_config(config);
         let c = Vector2::new(0.015, 0.065);
         let part = panto_path::read_file(
             "part.ngc",
@@ -152,18 +186,9 @@ mod tests {
         cases
             .into_iter()
             .map(|(name, mut program, from)| {
-                program.steps.insert(
-                    0,
-                    Step::Dwell {
-                        seconds: 0.05,
-                        line: 0,
-                    },
-                );
+                // The test's own starts: no approach.
                 program.start = None;
-                (
-                    name,
-                    Arc::new(panto_path::time(&robot, &program, from).unwrap()),
-                )
+                (name, Arc::new(settled(config, program, from).unwrap()))
             })
             .collect()
     }

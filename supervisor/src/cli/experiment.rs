@@ -9,7 +9,7 @@ use panto_model::Config;
 use panto_plant_sim::Integrator;
 use panto_recording::output;
 use panto_sim::experiment::{run_case_on, CaseResult, CircleSpec, DEFAULT_CIRCLES};
-use panto_sim::report;
+use panto_sim::{paths, report};
 use panto_supervisor::view::scene::RecordedScene;
 
 use super::{parse_case, parse_circle, CaseArg, Common};
@@ -24,6 +24,11 @@ pub struct Args {
     /// Circles, comma-separated: d<diameter> or r<radius>, e.g. d100um,r50um.
     #[arg(long, value_delimiter = ',', value_parser = parse_circle, default_values = DEFAULT_CIRCLES)]
     circles: Vec<CircleSpec>,
+    /// Run these path files (G-code or CSV waypoints, comma-separated) instead of the circles:
+    /// each from rest at the work point (an approach move first), scored on its feed moves
+    /// with its rapids beside. Only the table for now: no recordings or figures.
+    #[arg(long, value_delimiter = ',', value_name = "FILE")]
+    paths: Vec<PathBuf>,
     /// Turns per circle (overrides trajectory.turns; scored after the first period).
     #[arg(long)]
     turns: Option<f64>,
@@ -49,8 +54,13 @@ pub fn run(args: Args) -> Result<()> {
         out,
         no_out,
         textbook_truth,
+        paths,
     } = args;
     let mut config = common.config()?;
+    if !paths.is_empty() {
+        let cases: Vec<Case> = cases.into_iter().map(|c| c.0).collect();
+        return run_paths(&config, &cases, &paths, common.seed, common.json);
+    }
     if let Some(turns) = turns {
         config.trajectory.turns = turns;
         config.validate().context("--turns")?;
@@ -144,4 +154,56 @@ fn experiment_with_outputs(
         written.extend(output::write_figures(out, &spec.name, &traces)?);
     }
     Ok((results, written))
+}
+
+/// `--paths`: each file timed from the work point (after the settling hold) and run in-process
+/// for each case.
+fn run_paths(
+    config: &Config,
+    cases: &[Case],
+    files: &[PathBuf],
+    seed: u64,
+    json: bool,
+) -> Result<()> {
+    let from = nalgebra::Vector2::from(config.trajectory.center_m);
+    let options = panto_path::ReadOptions {
+        tolerance_m: config.limits.blend_tolerance_m,
+        ignore_tool_words: false,
+    };
+    let mut results = Vec::new();
+    for file in files {
+        let name = file.display().to_string();
+        let program = paths::read(file, &options, from).map_err(anyhow::Error::msg)?;
+        let timed = std::sync::Arc::new(
+            paths::settled(config, program, from).with_context(|| name.clone())?,
+        );
+        for &case in cases {
+            results.push(paths::run_path(config, case, &name, &timed, seed)?);
+        }
+    }
+    if json {
+        println!("{}", serde_json::json!({ "paths": results }));
+        return Ok(());
+    }
+    println!(
+        "Pantograph experiment on paths (in-process): {}",
+        report::describe_conditions(config, seed)
+    );
+    println!("Errors vs ground truth along the feed moves; rapids (and the approach) beside.\n");
+    println!(
+        "{:<28} {:<10} {:>10} {:>10} {:>11} {:>9}",
+        "path", "case", "RMS [µm]", "max [µm]", "rapid [µm]", "time [s]"
+    );
+    for r in &results {
+        let rapid = r
+            .rapid
+            .as_ref()
+            .map_or("-".to_string(), |e| format!("{:.3}", e.max_um));
+        println!(
+            "{:<28} {:<10} {:>10.3} {:>10.3} {:>11} {:>9.2}",
+            r.path, r.case, r.feed.rms_um, r.feed.max_um, rapid, r.duration_s
+        );
+    }
+    print!("\n{}", report::case_legend(cases));
+    Ok(())
 }

@@ -11,6 +11,7 @@ mod conformance;
 mod deploy;
 mod faults;
 mod loopback;
+mod paths;
 mod ready;
 mod record;
 mod soak;
