@@ -80,19 +80,23 @@ pub fn workspace_pose(
     if !(p[0].is_finite() && p[1].is_finite()) {
         return Err("the point is not finite".into());
     }
-    let at = format!("({:.3}, {:.3}) mm", p[0] * 1e3, p[1] * 1e3);
-    let pose = inverse_pose(links, p).map_err(|e| format!("{at} is outside the workspace: {e}"))?;
+    // Written only for a refusal: every sample of a path comes through here.
+    let at = || format!("({:.3}, {:.3}) mm", p[0] * 1e3, p[1] * 1e3);
+    let pose =
+        inverse_pose(links, p).map_err(|e| format!("{} is outside the workspace: {e}", at()))?;
     let (name, value) = pose.singularity().worst();
     if value < control.singularity_min_sin {
         return Err(format!(
-            "{at} is near a singularity: {name} = {value:.3} < {} (control.singularity_min_sin)",
+            "{} is near a singularity: {name} = {value:.3} < {} (control.singularity_min_sin)",
+            at(),
             control.singularity_min_sin
         ));
     }
     let cond = condition_number(&pose.jacobian(links));
     if cond > control.max_jacobian_condition {
         return Err(format!(
-            "{at} is near a singularity: cond J = {cond:.1} > {} (control.max_jacobian_condition)",
+            "{} is near a singularity: cond J = {cond:.1} > {} (control.max_jacobian_condition)",
+            at(),
             control.max_jacobian_condition
         ));
     }

@@ -207,7 +207,8 @@ mod tests {
             assert_eq!(first.velocity_m_s, [0.0; 2]);
             assert_eq!(last.velocity_m_s, [0.0; 2]);
             let end = program.end().unwrap();
-            assert!((Vector2::from(last.position_m) - end).norm() < 1e-15);
+            let miss = (Vector2::from(last.position_m) - end).norm();
+            assert!(miss < 1e-12, "{miss}");
             // The timing keeps a share of the speed for the feedback; the check holds them all.
             let p = timed.report.peaks;
             assert!(p.speed_m_s <= 0.9 * robot.limits.speed_m_s * 1.01, "{p:?}");

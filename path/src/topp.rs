@@ -55,6 +55,80 @@ impl Problem {
         lo <= hi + 1e-12 * (lo.abs() + hi.abs())
     }
 
+    /// The largest x at gridpoint i from which some admissible u reaches [0, reach] at i + 1.
+    ///
+    /// Feasibility is h(x) = min(upper bounds on u) − max(lower bounds on u) ≥ 0, each bound
+    /// linear in x: h is concave and piecewise linear, so Newton's steps from the right end
+    /// (h < 0 there) approach its largest root from above and land on it once they reach its
+    /// piece; bisection is the fallback.
+    fn largest_controllable(&self, i: usize, reach: f64) -> Result<f64, Infeasible> {
+        let top = self.x_max[i];
+        if self.reaches(i, top, reach) {
+            return Ok(top);
+        }
+        if !self.reaches(i, 0.0, reach) {
+            return Err(Infeasible { gridpoint: i });
+        }
+        let delta = self.s[i + 1] - self.s[i];
+        // h(x) and its slope: every bound is (c − b·x)/a, or the reach's own two.
+        let h = |x: f64| {
+            let (mut hi, mut hi_slope) = ((reach - x) / (2.0 * delta), -1.0 / (2.0 * delta));
+            let (mut lo, mut lo_slope) = (-x / (2.0 * delta), -1.0 / (2.0 * delta));
+            for &[a, b, c] in self.rows_at(i) {
+                if a > 0.0 {
+                    let v = (c - b * x) / a;
+                    if v < hi {
+                        (hi, hi_slope) = (v, -b / a);
+                    }
+                } else if a < 0.0 {
+                    let v = (c - b * x) / a;
+                    if v > lo {
+                        (lo, lo_slope) = (v, -b / a);
+                    }
+                }
+            }
+            (hi - lo, hi_slope - lo_slope)
+        };
+        let mut x = top;
+        for _ in 0..32 {
+            let (value, slope) = h(x);
+            if value >= 0.0 {
+                break;
+            }
+            if slope >= 0.0 {
+                return Ok(self.bisect(i, reach, top));
+            }
+            let next = x - value / slope;
+            if next.is_nan() || next >= x || next < 0.0 {
+                break;
+            }
+            x = next;
+        }
+        // The root to rounding: the step back onto the feasible side, if any is needed.
+        if self.reaches(i, x, reach) {
+            Ok(x)
+        } else {
+            Ok(self.bisect(i, reach, x))
+        }
+    }
+
+    /// The largest x in [0, top] that reaches, by bisection (x = 0 does).
+    fn bisect(&self, i: usize, reach: f64, top: f64) -> f64 {
+        let (mut ok, mut bad) = (0.0, top);
+        for _ in 0..60 {
+            let mid = 0.5 * (ok + bad);
+            if self.reaches(i, mid, reach) {
+                ok = mid;
+            } else {
+                bad = mid;
+            }
+            if bad - ok <= 1e-14 * bad {
+                break;
+            }
+        }
+        ok
+    }
+
     /// x = ṡ² at every gridpoint of the time-optimal profile from rest to rest.
     pub fn solve(&self) -> Result<Vec<f64>, Infeasible> {
         let n = self.s.len();
@@ -64,26 +138,7 @@ impl Problem {
         // Backward: the largest controllable x at each gridpoint.
         let mut reach = vec![0.0; n];
         for i in (0..n - 1).rev() {
-            let top = self.x_max[i];
-            reach[i] = if self.reaches(i, top, reach[i + 1]) {
-                top
-            } else if !self.reaches(i, 0.0, reach[i + 1]) {
-                return Err(Infeasible { gridpoint: i });
-            } else {
-                let (mut ok, mut bad) = (0.0, top);
-                for _ in 0..60 {
-                    let mid = 0.5 * (ok + bad);
-                    if self.reaches(i, mid, reach[i + 1]) {
-                        ok = mid;
-                    } else {
-                        bad = mid;
-                    }
-                    if bad - ok <= 1e-14 * bad {
-                        break;
-                    }
-                }
-                ok
-            };
+            reach[i] = self.largest_controllable(i, reach[i + 1])?;
         }
         reach[0] = 0.0;
         // Forward: the greatest admissible u that stays controllable.
