@@ -39,7 +39,7 @@ pub use session::{
 };
 
 /// The Zenoh encoding a payload of `M` declares: postcard as `application/octet-stream` with
-/// the schema [`panto_protocol::schema_name`] (`Sensors;protocol=6`); JSON as plain
+/// the schema [`panto_protocol::schema_name`] (`Sensors;protocol=7`); JSON as plain
 /// `application/json`, which zenohd's REST plugin embeds as JSON only without a schema.
 pub fn encoding<M: panto_protocol::Message>(format: Format) -> zenoh::bytes::Encoding {
     match format {
@@ -83,11 +83,11 @@ mod tests {
         use panto_protocol::{NodeStats, Sensors};
         assert_eq!(
             encoding::<Sensors>(Format::Postcard).to_string(),
-            "application/octet-stream;Sensors;protocol=6"
+            "application/octet-stream;Sensors;protocol=7"
         );
         assert_eq!(
             encoding::<NodeStats>(Format::Postcard).to_string(),
-            "application/octet-stream;NodeStats;protocol=6"
+            "application/octet-stream;NodeStats;protocol=7"
         );
         assert_eq!(
             encoding::<NodeStats>(Format::Json),

@@ -2,7 +2,8 @@
 //! laws in joint-space and task-space measurement (docs/control.md §6–7).
 //!
 //! # Layout
-//! - [`trajectory`]: circles and holds, and their validation before motion;
+//! - [`trajectory`]: circles, holds and timed paths, and their validation before motion;
+//! - [`upload`]: a timed path received in parts over the network;
 //! - [`ik`]: the feedback-stabilised IK integrator (eq. 14–17);
 //! - this file: [`Controller`], a sans-I/O step type:
 //!   `Controller::step(&Sensors, Option<&Estimate>) -> Command`.
@@ -29,6 +30,7 @@ pub mod stability;
 #[cfg(feature = "node")]
 pub mod start;
 pub mod trajectory;
+pub mod upload;
 
 use nalgebra::{Matrix2, Vector2};
 use panto_model::dynamics::Dynamics;
@@ -282,13 +284,19 @@ impl Controller {
     /// Validates and starts `trajectory` at the next step; a refused trajectory changes nothing.
     pub fn set_trajectory(&mut self, trajectory: Trajectory) -> Result<(), TrajectoryError> {
         trajectory.validate(&self.nominal, &self.control, &self.limits)?;
+        self.start_checked(trajectory);
+        Ok(())
+    }
+
+    /// Starts `trajectory` at the next step without checking it again: a path
+    /// [`upload::check`] accepted for this controller's robot and limits.
+    pub(crate) fn start_checked(&mut self, trajectory: Trajectory) {
         self.active = Some(Active {
             trajectory,
             start_seq: None,
             reference_ik: None,
             phase: CarriedUnit::default(),
         });
-        Ok(())
     }
 
     /// Stops: zero current from the next step on.
@@ -337,6 +345,30 @@ impl Controller {
 
     pub fn control(&self) -> &ControlParams {
         &self.control
+    }
+
+    /// Where the reference is at step `seq` (a trajectory's start before its first step);
+    /// None when stopped.
+    pub fn position_m(&self, seq: u64) -> Option<[f64; 2]> {
+        let active = self.active.as_ref()?;
+        let t = self.trajectory_time(seq).unwrap_or(0.0);
+        Some(active.trajectory.sample(t).position_m.into())
+    }
+
+    /// The program line a path executes at step `seq` (0: none, or not a path).
+    pub fn line(&self, seq: u64) -> u32 {
+        match self.active.as_ref().map(|a| &a.trajectory) {
+            Some(Trajectory::Path(path)) => {
+                let t = self.trajectory_time(seq).unwrap_or(0.0);
+                path.point_at(t).map_or(0, |p| p.line)
+            }
+            _ => 0,
+        }
+    }
+
+    /// Where the PSD reading of `sensors` puts the end effector.
+    pub fn measured_position_m(&self, sensors: &Sensors) -> [f64; 2] {
+        psd_position(&self.sensor, sensors.psd_counts).into()
     }
 
     /// Command(k) from Sensors(k) and the newest estimate available.

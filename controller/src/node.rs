@@ -1,8 +1,10 @@
 //! The controller node: the [`Controller`] on the bus.
 //!
 //! Takes Sensors(k) and Estimate(k − d), publishes Command(k), and serves `trajectory`
-//! (circle, hold, stop), `config` (measurement, DOB, gains), `status`, `stats` and `reset`.
-//! Requests are validated before anything changes; a refusal names the field at fault.
+//! (circle, hold, path, stop), `path` (a timed path uploaded in parts, checked on a thread of
+//! its own so that neither the steps nor the other requests wait for it), `config`
+//! (measurement, DOB, gains), `status`, `stats` and `reset`. Requests are validated before
+//! anything changes; a refusal names the field at fault.
 //!
 //! What is received goes through the [`Inbox`], which decides (without the bus or the clock)
 //! which samples are answered and which estimate each step uses; a plant restart it reports
@@ -21,6 +23,8 @@
 //! stale ones out).
 
 use std::sync::atomic::AtomicBool;
+use std::sync::mpsc::{Receiver, Sender};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use panto_bus::node::Shared;
@@ -30,7 +34,8 @@ use panto_protocol::Stepping;
 use panto_protocol::{
     keys, Ack, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerCounters,
     ControllerEvent, ControllerStatus, Estimate, Header, MotionState, Node, NodeCounters,
-    NodeStats, RequestError, ResetRequest, Sensors, TrajectoryCommand, TrajectoryRequest,
+    NodeStats, PathRequest, RequestError, ResetRequest, Sensors, TrajectoryCommand,
+    TrajectoryRequest,
 };
 use panto_runtime::logging::RateLimit;
 use panto_runtime::meters::{injected_counters, LatencyHistogram, RateMeter};
@@ -39,6 +44,7 @@ use panto_runtime::signals::is_set;
 use crate::inbox::{Admit, Inbox, Notice, Selection, ESTIMATE_WAIT};
 use crate::requests::{apply_config, apply_trajectory, fresh_change};
 use crate::start::refuse_a_second_controller;
+use crate::upload::{self, Received, Uploads};
 use crate::{Controller, Mode, StabilityError};
 
 const POLL: Duration = Duration::from_millis(20);
@@ -60,6 +66,7 @@ pub enum NodeError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Service {
     Trajectory,
+    Path,
     Config,
     Status,
     Stats,
@@ -95,6 +102,18 @@ struct ControllerNode {
     /// observer's round trip, wherever it runs.
     estimate_age: LatencyHistogram,
     rate: RateMeter,
+    /// The newest sample admitted: where a stopped robot is.
+    last_sensors: Option<Sensors>,
+    uploads: Uploads,
+    /// Checks of uploaded paths, each on a thread of its own, answer here.
+    checks: (Sender<Checked>, Receiver<Checked>),
+}
+
+/// A path upload's check, and the request its answer goes to.
+struct Checked {
+    upload: u64,
+    request: Request,
+    outcome: Result<Arc<panto_path::TimedPath>, RequestError>,
 }
 
 /// A sample whose step waits for its estimate.
@@ -138,6 +157,9 @@ pub fn run(
         compute: LatencyHistogram::new(),
         estimate_age: LatencyHistogram::new(),
         rate: RateMeter::new(),
+        last_sensors: None,
+        uploads: Uploads::default(),
+        checks: std::sync::mpsc::channel(),
     };
     // Shared by the receive callbacks that step it and this thread; nothing holding it waits
     // on a receive thread.
@@ -162,6 +184,7 @@ pub fn run(
     }
     let mut requests = bus.requests(&[
         (Service::Trajectory, keys::trajectory(robot)),
+        (Service::Path, keys::path(robot)),
         (Service::Config, keys::config(robot)),
         (Service::Status, keys::status(robot)),
         (Service::Stats, keys::stats(robot, Node::Controller)),
@@ -184,8 +207,9 @@ pub fn run(
         }
         let mut n = node.lock();
         if let Some((service, request)) = request {
-            n.serve(service, &request, &mut requests)?;
+            n.serve(service, request, &mut requests)?;
         }
+        n.answer_checks()?;
         n.resume()?;
     }
     // The callbacks go first: nothing steps once the loop has ended.
@@ -267,6 +291,7 @@ impl ControllerNode {
             },
             Admit::Use { restarted } => {
                 self.on_run(restarted);
+                self.last_sensors = Some(s);
                 self.answer(s)
             }
         }
@@ -357,16 +382,79 @@ impl ControllerNode {
     fn serve(
         &mut self,
         service: Service,
-        request: &Request,
+        request: Request,
         requests: &mut Requests<Service>,
     ) -> Result<(), BusError> {
         match service {
-            Service::Trajectory => self.on_trajectory(request, requests.command(request)),
-            Service::Config => self.on_config(request, requests.command(request)),
+            Service::Trajectory => self.on_trajectory(&request, requests.command(&request)),
+            Service::Path => {
+                let admitted = requests.command(&request);
+                self.on_path(request, admitted)
+            }
+            Service::Config => self.on_config(&request, requests.command(&request)),
             Service::Status => request.reply(&self.status()),
             Service::Stats => request.reply(&self.stats(requests.bad_requests())),
-            Service::Reset => self.on_reset(request, requests.command(request)),
+            Service::Reset => self.on_reset(&request, requests.command(&request)),
         }
+    }
+
+    /// One part of a path's upload: answered at once, except the last, which is answered
+    /// when the thread checking the whole path is done ([`Self::answer_checks`]).
+    fn on_path(
+        &mut self,
+        request: Request,
+        admitted: Result<PathRequest, RequestError>,
+    ) -> Result<(), BusError> {
+        match admitted.and_then(|r| self.uploads.receive(r)) {
+            Ok(Received::Stored) => request.reply(&Ack::of(Header::new(0, 0), Ok(()))),
+            Ok(Received::Complete { upload, path }) => {
+                let (robot, control, limits) = (
+                    self.config.robot,
+                    *self.controller.control(),
+                    *self.controller.limits(),
+                );
+                let answers = self.checks.0.clone();
+                let spawned =
+                    std::thread::Builder::new()
+                        .name("path-check".into())
+                        .spawn(move || {
+                            let outcome = upload::check(&robot, &control, &limits, path);
+                            let _ = answers.send(Checked {
+                                upload,
+                                request,
+                                outcome,
+                            });
+                        });
+                if let Err(e) = spawned {
+                    let refused = RequestError::new("part", format!("no thread to check it: {e}"));
+                    self.uploads.checked(upload, Err(refused));
+                    tracing::warn!("path {upload} not checked: no thread: {e}");
+                }
+                Ok(())
+            }
+            Err(refused) => request.reply(&Ack::of(Header::new(0, 0), Err(refused))),
+        }
+    }
+
+    /// Answers the uploads whose check ended.
+    fn answer_checks(&mut self) -> Result<(), BusError> {
+        while let Ok(done) = self.checks.1.try_recv() {
+            let reply = match &done.outcome {
+                Ok(path) => {
+                    tracing::info!(
+                        upload = done.upload,
+                        samples = path.points.len(),
+                        duration_s = path.duration_s(),
+                        "path checked"
+                    );
+                    Ok(())
+                }
+                Err(refused) => Err(refused.clone()),
+            };
+            self.uploads.checked(done.upload, done.outcome);
+            done.request.reply(&Ack::of(Header::new(0, 0), reply))?;
+        }
+        Ok(())
     }
 
     /// A trajectory (circle, hold, stop): only a query of this key carrying a request
@@ -376,8 +464,12 @@ impl ControllerNode {
         request: &Request,
         admitted: Result<TrajectoryRequest, RequestError>,
     ) -> Result<(), BusError> {
+        let seq = self.pending.map_or(self.last_seq, |s| s.header.seq);
+        let measured = self
+            .last_sensors
+            .map(|s| self.controller.measured_position_m(&s));
         let outcome = admitted.and_then(|r| {
-            apply_trajectory(&mut self.controller, &r).map(|()| {
+            apply_trajectory(&mut self.controller, &r, &self.uploads, measured, seq).map(|()| {
                 self.announce(ControllerChange::Trajectory(r.command));
                 self.last_command = None;
             })
@@ -451,6 +543,7 @@ impl ControllerNode {
             self.estimate_age.clear();
             self.last_command = None;
             self.pending = None;
+            self.last_sensors = None;
             self.waiting = None;
             self.last_seq = 0;
             self.inbox.reset(Some(r.header.epoch));
@@ -507,6 +600,11 @@ impl ControllerNode {
             start_seq: self.controller.start_seq(),
             trajectory_time_s: self.controller.trajectory_time(seq).unwrap_or(0.0),
             trajectory_duration_s: self.controller.trajectory().map_or(0.0, |t| t.duration_s()),
+            position_m: self.controller.position_m(seq).or_else(|| {
+                self.last_sensors
+                    .map(|s| self.controller.measured_position_m(&s))
+            }),
+            line: self.controller.line(seq),
         }
     }
 

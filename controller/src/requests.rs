@@ -2,11 +2,20 @@
 //! request before it changes anything, and a refusal names the field at fault. The node
 //! decodes the request and replies; the property tests drive these with any input.
 
+use std::sync::Arc;
+
+use panto_path::TimedPath;
 use panto_protocol::{
-    ConfigRequest, ControllerChange, RequestError, TrajectoryCommand, TrajectoryRequest,
+    ConfigRequest, ControllerChange, MotionState, RequestError, TrajectoryCommand,
+    TrajectoryRequest,
 };
 
+use crate::upload::Uploads;
 use crate::{Controller, GainError, Mode, Trajectory};
+
+/// How far from where the robot is a path may start: ten quanta of the PSD (a stopped
+/// robot is where its last reading says, within the noise).
+pub const PATH_START_TOLERANCE_M: f64 = 10e-6;
 
 /// The `Fresh` event a new controller announces: its mode, gains, rate, estimate delay,
 /// stepping and whole configuration (`config_toml`), which is what replay starts from.
@@ -29,13 +38,21 @@ pub fn fresh_change(
     }
 }
 
-/// Starts, holds or stops; a refused trajectory changes nothing.
+/// Starts, holds or stops; a refused trajectory changes nothing. A path is one of `uploads`,
+/// started at step `seq` from where the robot is (`measured`: the PSD's last reading, for a
+/// stopped controller).
 pub fn apply_trajectory(
     controller: &mut Controller,
     r: &TrajectoryRequest,
+    uploads: &Uploads,
+    measured: Option<[f64; 2]>,
+    seq: u64,
 ) -> Result<(), RequestError> {
     let refused = |e: crate::TrajectoryError| RequestError::new(e.field, e.reason);
     match r.command {
+        TrajectoryCommand::Path { upload } => {
+            start_path(controller, uploads.ready(upload)?, measured, seq)
+        }
         TrajectoryCommand::Circle(c) => controller
             .set_trajectory(Trajectory::Circle(c.into()))
             .map_err(refused),
@@ -47,6 +64,46 @@ pub fn apply_trajectory(
             Ok(())
         }
     }
+}
+
+/// Starts a checked path (see [`crate::upload`]) at step `seq`: only from rest (not while a
+/// circle or path moves) and where the robot is, within [`PATH_START_TOLERANCE_M`].
+pub fn start_path(
+    controller: &mut Controller,
+    path: Arc<TimedPath>,
+    measured: Option<[f64; 2]>,
+    seq: u64,
+) -> Result<(), RequestError> {
+    if controller.motion_state(seq) == MotionState::Moving {
+        return Err(RequestError::new(
+            "command",
+            "the robot is moving: a path starts at rest (wait for the end, or stop first)",
+        ));
+    }
+    let at = controller.position_m(seq).or(measured).ok_or_else(|| {
+        RequestError::new(
+            "command",
+            "no sample received yet: where the robot is is not known",
+        )
+    })?;
+    let start = path.points.first().map(|p| p.position_m).unwrap_or(at);
+    let off = ((start[0] - at[0]).powi(2) + (start[1] - at[1]).powi(2)).sqrt();
+    if off.is_nan() || off > PATH_START_TOLERANCE_M {
+        return Err(RequestError::new(
+            "upload",
+            format!(
+                "the path starts at {:.4},{:.4} mm, {:.1} µm from the robot at {:.4},{:.4} mm: \
+                 time it from where the robot is (`status` says)",
+                start[0] * 1e3,
+                start[1] * 1e3,
+                off * 1e6,
+                at[0] * 1e3,
+                at[1] * 1e3
+            ),
+        ));
+    }
+    controller.start_checked(Trajectory::Path(path));
+    Ok(())
 }
 
 /// Measurement, DOB and gains, all or nothing: a trial copy takes every change first.
@@ -132,6 +189,71 @@ mod tests {
             })
     }
 
+    fn checked(from: [f64; 2], to: [f64; 2]) -> Arc<TimedPath> {
+        let config = Config::default_config().unwrap();
+        let timed = panto_path::time(
+            &panto_path::Robot::from_config(&config),
+            &panto_path::shapes::point_to_point(to.into()),
+            from.into(),
+        )
+        .unwrap();
+        Arc::new(timed)
+    }
+
+    #[test]
+    fn a_path_starts_only_at_rest_where_the_robot_is() {
+        let at = [0.015, 0.065];
+        let path = checked(at, [0.016, 0.065]);
+        let mut ctl = controller();
+        let unknown = start_path(&mut ctl, Arc::clone(&path), None, 0).unwrap_err();
+        assert_eq!(unknown.field, "command", "{unknown}");
+        // Stopped: where the PSD says, within the tolerance.
+        let off = [at[0] + 2.0 * PATH_START_TOLERANCE_M, at[1]];
+        let far = start_path(&mut ctl, Arc::clone(&path), Some(off), 0).unwrap_err();
+        assert_eq!(far.field, "upload", "{far}");
+        assert!(far.reason.contains("20.0 µm from the robot"), "{far}");
+        assert_eq!(ctl.trajectory(), None);
+        let near = [at[0] + 0.5 * PATH_START_TOLERANCE_M, at[1]];
+        start_path(&mut ctl, Arc::clone(&path), Some(near), 0).unwrap();
+        assert_eq!(ctl.motion_state(0), MotionState::Moving);
+        assert_eq!(ctl.position_m(0), Some(at));
+        // Moving: refused, whatever its start.
+        let again = start_path(&mut ctl, Arc::clone(&path), Some(at), 0).unwrap_err();
+        assert_eq!(again.field, "command", "{again}");
+        // Holding: where the hold is, not where the PSD says.
+        let mut holding = controller();
+        holding
+            .set_trajectory(Trajectory::Hold {
+                position_m: [0.016, 0.065],
+            })
+            .unwrap();
+        let back = checked([0.016, 0.065], at);
+        assert!(start_path(&mut holding, Arc::clone(&back), Some(at), 0).is_ok());
+        let mut holding = controller();
+        holding
+            .set_trajectory(Trajectory::Hold { position_m: at })
+            .unwrap();
+        assert_eq!(
+            start_path(&mut holding, back, Some([0.016, 0.065]), 0)
+                .unwrap_err()
+                .field,
+            "upload"
+        );
+    }
+
+    #[test]
+    fn a_path_request_names_an_upload_that_was_checked() {
+        let mut ctl = controller();
+        let r = TrajectoryRequest {
+            header: Header::new(0, 0),
+            command: TrajectoryCommand::Path { upload: 9 },
+        };
+        let refused = apply_trajectory(&mut ctl, &r, &Uploads::default(), Some([0.015, 0.065]), 0)
+            .unwrap_err();
+        assert_eq!(refused.field, "upload", "{refused}");
+        assert_eq!(ctl.trajectory(), None);
+    }
+
     /// Found by the property test below: a gain of 1e300 once made the eigenvalue search
     /// spin forever inside the request handler.
     #[test]
@@ -168,7 +290,7 @@ mod tests {
             let mut ctl = controller();
             let before = ctl.trajectory();
             let r = TrajectoryRequest { header: Header::new(0, 0), command: TrajectoryCommand::Circle(c) };
-            match apply_trajectory(&mut ctl, &r) {
+            match apply_trajectory(&mut ctl, &r, &Uploads::default(), None, 0) {
                 Ok(()) => {
                     let t = ctl.trajectory().unwrap();
                     for i in 0..=16 {
@@ -227,10 +349,13 @@ mod tests {
         fn any_bytes_to_every_handler(bytes in proptest::collection::vec(any::<u8>(), 0..96)) {
             let mut ctl = controller();
             if let Ok(r) = decode::<TrajectoryRequest>(&bytes) {
-                let _ = apply_trajectory(&mut ctl, &r);
+                let _ = apply_trajectory(&mut ctl, &r, &Uploads::default(), None, 0);
             }
             if let Ok(r) = decode::<ConfigRequest>(&bytes) {
                 let _ = apply_config(&mut ctl, &r);
+            }
+            if let Ok(r) = decode::<panto_protocol::PathRequest>(&bytes) {
+                let _ = Uploads::default().receive(r);
             }
             let _ = ctl.step(&sensors(1), None);
         }

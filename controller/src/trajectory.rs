@@ -15,7 +15,7 @@ use nalgebra::Vector2;
 use panto_model::dynamics::{evaluate, friction};
 use panto_model::kinematics::{e, inverse, CarriedUnit};
 use panto_model::{ControlParams, LimitParams, Links, RobotParams};
-use panto_path::{PathPoint, TimedPath};
+use panto_path::{PathPoint, Peaks, TimedPath};
 use serde::{Deserialize, Serialize};
 
 /// Desired end-effector motion at one instant.
@@ -297,7 +297,7 @@ impl Trajectory {
                 }
                 Ok(())
             }
-            Trajectory::Path(path) => check_path(robot, control, limits, path),
+            Trajectory::Path(path) => check_path(robot, control, limits, path).map(|_| ()),
         }
     }
 
@@ -336,13 +336,14 @@ impl Trajectory {
     }
 }
 
-/// A path must start and end at rest and keep every limit at every sample.
-fn check_path(
+/// A path must start and end at rest and keep every limit at every sample; what it asks at
+/// most.
+pub(crate) fn check_path(
     robot: &RobotParams,
     control: &ControlParams,
     limits: &LimitParams,
     path: &TimedPath,
-) -> Result<(), TrajectoryError> {
+) -> Result<Peaks, TrajectoryError> {
     if !(path.period_s.is_finite() && path.period_s > 0.0 && path.period_s <= 0.1) {
         return Err(refuse(
             "period_s",
@@ -357,7 +358,6 @@ fn check_path(
     }
     panto_path::Robot::new(robot, control, limits)
         .check(path.period_s, &path.points)
-        .map(|_| ())
         .map_err(|v| refuse("points", v.to_string()))
 }
 

@@ -13,7 +13,7 @@ with data as {"name": value}. No dependency beyond the standard library.
 
 import struct
 
-PROTOCOL_VERSION = 6
+PROTOCOL_VERSION = 7
 
 # Types: "u8" "u16" "u32" "u64" "i64" "f64" "bool" "str", ("array", T, n), ("vec", T),
 # ("option", T), or the name of a struct or enum below.
@@ -55,6 +55,14 @@ STRUCTS = {
         ("ramp_s", "f64"),
     ],
     "TrajectoryRequest": [("header", "Header"), ("command", "TrajectoryCommand")],
+    "PathPoint": [
+        ("position_m", F2),
+        ("velocity_m_s", F2),
+        ("acceleration_m_s2", F2),
+        ("line", "u32"),
+        ("rapid", "bool"),
+    ],
+    "PathRequest": [("header", "Header"), ("upload", "u64"), ("part", "PathPart")],
     "Ack": [("header", "Header"), ("accepted", "bool"), ("reason", "str")],
     "ConfigRequest": [
         ("header", "Header"),
@@ -83,6 +91,8 @@ STRUCTS = {
         ("start_seq", ("option", "u64")),
         ("trajectory_time_s", "f64"),
         ("trajectory_duration_s", "f64"),
+        ("position_m", ("option", F2)),
+        ("line", "u32"),
     ],
     "ResetRequest": [
         ("header", "Header"),
@@ -207,6 +217,12 @@ ENUMS = {
         ("circle", "CircleParams"),
         ("hold", [("position_m", F2)]),
         ("stop", None),
+        ("path", [("upload", "u64")]),
+    ],
+    "PathPart": [
+        ("begin", [("period_s", "f64"), ("points", "u32")]),
+        ("points", [("offset", "u32"), ("points", ("vec", "PathPoint"))]),
+        ("end", None),
     ],
     "NodeCounters": [
         ("plant", "PlantCounters"),
@@ -248,7 +264,8 @@ ENUMS = {
 }
 
 MESSAGES = [
-    "Sensors", "Truth", "Command", "Estimate", "ControllerEvent", "TrajectoryRequest", "Ack",
+    "Sensors", "Truth", "Command", "Estimate", "ControllerEvent", "TrajectoryRequest", "PathRequest",
+    "Ack",
     "ConfigRequest", "ConfigReply", "ControllerStatus", "ResetRequest", "NodeStats",
     "AgentLaunch", "AgentStop", "AgentReply", "LogsRequest", "LogsReply",
 ]

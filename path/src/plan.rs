@@ -69,6 +69,18 @@ impl TimedPath {
     pub fn duration_s(&self) -> f64 {
         self.points.len().saturating_sub(1) as f64 * self.period_s
     }
+
+    /// The sample nearest to time `t` (clamped to the path).
+    pub fn point_at(&self, t: f64) -> Option<&PathPoint> {
+        let last = self.points.len().checked_sub(1)?;
+        let k = (t / self.period_s).round();
+        let k = if k.is_nan() || k <= 0.0 {
+            0
+        } else {
+            (k as usize).min(last)
+        };
+        self.points.get(k)
+    }
 }
 
 impl Program {

@@ -131,7 +131,7 @@ fn controller_requests() -> Vec<Example> {
         example(
             "TrajectoryRequest",
             "panto/<robot>/controller/trajectory",
-            "query payload: a circle, a point to hold, or stop; answered with an Ack",
+            "query payload: a circle, a point to hold, an uploaded path, or stop; answered with an Ack",
             TrajectoryRequest {
                 header: header(),
                 command: TrajectoryCommand::Circle(CircleParams {
@@ -144,8 +144,27 @@ fn controller_requests() -> Vec<Example> {
             },
         ),
         example(
+            "PathRequest",
+            "panto/<robot>/controller/path",
+            "query payload: one part of a timed path's upload (begin, points, end); answered with an Ack, `end` once every sample is checked",
+            PathRequest {
+                header: header(),
+                upload: 7,
+                part: PathPart::Points {
+                    offset: 4096,
+                    points: vec![PathPoint {
+                        position_m: [0.015, 0.065],
+                        velocity_m_s: [0.01, 0.0],
+                        acceleration_m_s2: [0.0, 0.05],
+                        line: 12,
+                        rapid: false,
+                    }],
+                },
+            },
+        ),
+        example(
             "Ack",
-            "reply on panto/<robot>/controller/trajectory and panto/<robot>/<node>/reset",
+            "reply on panto/<robot>/controller/trajectory and path, and panto/<robot>/<node>/reset",
             "whether the request was taken; a refusal names the field at fault",
             Ack {
                 header: header(),
@@ -194,6 +213,8 @@ fn controller_requests() -> Vec<Example> {
                 start_seq: Some(5000),
                 trajectory_time_s: 0.25,
                 trajectory_duration_s: 3.0,
+                position_m: Some([0.0155, 0.065]),
+                line: 0,
             },
         ),
     ]
@@ -384,7 +405,7 @@ mod tests {
     #[test]
     fn every_example_is_its_encoding_field_by_field_and_decodes_back() {
         let all = examples();
-        assert_eq!(all.len(), 17, "one example per message and request");
+        assert_eq!(all.len(), 18, "one example per message and request");
         for e in &all {
             assert!(e.round_trips, "{}", e.name);
             let joined: Vec<u8> = e.fields.iter().flat_map(|f| f.bytes.clone()).collect();

@@ -123,9 +123,14 @@ pub fn controller_event(robot: &str) -> String {
     format!("panto/{robot}/controller/event")
 }
 
-/// Queryable: circle, hold or stop.
+/// Queryable: circle, hold, path or stop.
 pub fn trajectory(robot: &str) -> String {
     format!("panto/{robot}/controller/trajectory")
+}
+
+/// Queryable: a timed path uploaded in parts, checked before a trajectory request starts it.
+pub fn path(robot: &str) -> String {
+    format!("panto/{robot}/controller/path")
 }
 
 /// Queryable: measurement mode, DOB on/off, gains.

@@ -37,7 +37,7 @@ pub use order::{Arrival, Run, Runs, StreamOrder};
 pub use requests::*;
 
 /// Version stamped on every message; decode refuses any other.
-pub const PROTOCOL_VERSION: u16 = 6;
+pub const PROTOCOL_VERSION: u16 = 7;
 
 /// Carried first by every message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -206,7 +206,7 @@ macro_rules! impl_message {
 }
 
 /// The schema a payload of `M` declares in its Zenoh encoding: `<name>;protocol=<version>`,
-/// e.g. `Sensors;protocol=6` (so `application/octet-stream;Sensors;protocol=6` on the wire).
+/// e.g. `Sensors;protocol=7` (so `application/octet-stream;Sensors;protocol=7` on the wire).
 pub fn schema_name<M: Message>() -> String {
     format!("{};protocol={PROTOCOL_VERSION}", M::NAME)
 }
@@ -216,6 +216,7 @@ impl_message!(
     Command,
     Estimate,
     TrajectoryRequest,
+    PathRequest,
     Ack,
     ConfigRequest,
     ConfigReply,
@@ -373,7 +374,7 @@ mod tests {
         };
         let text = String::from_utf8(encode_json(&e)).unwrap();
         assert!(
-            text.starts_with("{\"header\":{\"version\":6,\"epoch\":0,\"seq\":4"),
+            text.starts_with("{\"header\":{\"version\":7,\"epoch\":0,\"seq\":4"),
             "{text}"
         );
         assert!(
@@ -381,15 +382,15 @@ mod tests {
             "{text}"
         );
         assert_eq!(decode_json::<Estimate>(text.as_bytes()).unwrap(), e);
-        let wrong = text.replace("\"version\":6", "\"version\":1");
+        let wrong = text.replace("\"version\":7", "\"version\":1");
         assert!(matches!(
             decode_json::<Estimate>(wrong.as_bytes()),
             Err(DecodeError::Version { found: 1, .. })
         ));
-        let req = r#"{"header":{"version":6,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
+        let req = r#"{"header":{"version":7,"epoch":0,"seq":0,"stamp_ns":0},"command":{"circle":{"center_m":[0.015,0.065],"radius_m":5e-5,"period_s":2.0,"turns":1.0,"ramp_s":0.5}}}"#;
         let parsed: TrajectoryRequest = decode_json(req.as_bytes()).unwrap();
         assert!(matches!(parsed.command, TrajectoryCommand::Circle(c) if c.radius_m == 5e-5));
-        let stop = r#"{"header":{"version":6,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
+        let stop = r#"{"header":{"version":7,"epoch":0,"seq":0,"stamp_ns":0},"command":"stop"}"#;
         assert_eq!(
             decode_json::<TrajectoryRequest>(stop.as_bytes())
                 .unwrap()

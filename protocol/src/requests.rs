@@ -51,6 +51,42 @@ pub enum TrajectoryCommand {
     },
     /// Zero current from the next step on.
     Stop,
+    /// Follow the timed path uploaded as `upload` on `panto/<robot>/controller/path` (and
+    /// validated there): it starts where the robot is, at rest.
+    Path {
+        upload: u64,
+    },
+}
+
+/// Points sent per [`PathPart::Points`] by this project's clients: 4096 samples are under
+/// 220 KB in postcard, inside [`crate::MAX_REQUEST_BYTES`].
+pub const PATH_CHUNK_POINTS: usize = 4096;
+
+/// The most samples a path may have: an hour at 1 kHz.
+pub const MAX_PATH_POINTS: usize = 3_600_000;
+
+/// One part of a timed path's upload, in order: `Begin`, then `Points` from offset 0 on, each
+/// starting where the last ended, then `End`, which the controller answers once it has checked
+/// every sample (off its loop).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PathPart {
+    /// A new upload (it replaces one not yet ended): the samples' period and how many come.
+    Begin { period_s: f64, points: u32 },
+    /// The samples `offset..offset + points.len()`.
+    Points { offset: u32, points: Vec<PathPoint> },
+    /// Every sample was sent: check the whole path. Accepted, it can be started by
+    /// [`TrajectoryCommand::Path`].
+    End,
+}
+
+/// Query payload on `panto/<robot>/controller/path`, answered with an [`Ack`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PathRequest {
+    pub header: Header,
+    /// The client's number for this upload (each part names it).
+    pub upload: u64,
+    pub part: PathPart,
 }
 
 /// Query payload on `panto/<robot>/controller/trajectory`.
@@ -112,9 +148,9 @@ pub enum MotionState {
     /// No trajectory: zero current (in lockstep the plant waits).
     Stopped,
     Holding,
-    /// A circle is being tracked.
+    /// A circle or a path is being tracked.
     Moving,
-    /// A circle has ended; holding its last point.
+    /// A circle or a path has ended; holding its last point.
     Done,
 }
 
@@ -132,6 +168,11 @@ pub struct ControllerStatus {
     /// Seconds since it started, and its duration.
     pub trajectory_time_s: f64,
     pub trajectory_duration_s: f64,
+    /// Where the robot is: the reference now (holding, moving, done), or the PSD's last reading
+    /// when stopped; None before any sample. A path starts here.
+    pub position_m: Option<[f64; 2]>,
+    /// The line of the program (G-code or CSV) being executed, 1-based; 0: none.
+    pub line: u32,
 }
 
 /// Query payload on `panto/<robot>/<node>/reset`: back to step 0 and a fresh state.

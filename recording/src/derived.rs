@@ -137,7 +137,8 @@ impl Tracker {
                 let trajectory = match *command {
                     TrajectoryCommand::Circle(c) => Some(Trajectory::Circle(c.into())),
                     TrajectoryCommand::Hold { position_m } => Some(Trajectory::Hold { position_m }),
-                    TrajectoryCommand::Stop => None,
+                    // Recordings do not keep a path's samples yet: no reference derived.
+                    TrajectoryCommand::Stop | TrajectoryCommand::Path { .. } => None,
                 };
                 self.following = trajectory.map(|trajectory| Following {
                     epoch: m.header.epoch,

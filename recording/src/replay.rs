@@ -10,7 +10,7 @@
 use panto_controller::requests::{apply_config, apply_trajectory};
 use panto_controller::{Controller, Mode};
 use panto_model::Config;
-use panto_protocol::{Command, ControllerChange, Header, TrajectoryRequest};
+use panto_protocol::{Command, ControllerChange, Header, TrajectoryCommand, TrajectoryRequest};
 use serde::Serialize;
 
 use crate::recording::RunRecord;
@@ -246,6 +246,11 @@ fn apply(
                 .map_err(|e| e.to_string())?;
             *controller = Some(c);
         }
+        ControllerChange::Trajectory(TrajectoryCommand::Path { upload }) => {
+            return Err(format!(
+                "the recording follows path {upload}, whose samples recordings do not keep yet"
+            ));
+        }
         ControllerChange::Trajectory(command) => {
             let c = controller.as_mut().ok_or("a trajectory before the start")?;
             apply_trajectory(
@@ -254,6 +259,9 @@ fn apply(
                     header: Header::new(0, 0),
                     command,
                 },
+                &Default::default(),
+                None,
+                0,
             )
             .map_err(|e| format!("recorded trajectory refused here: {e}"))?;
         }

@@ -43,6 +43,7 @@ pub fn every_message() -> Vec<(&'static str, Vec<u8>)> {
         named::<Estimate>(),
         named::<ControllerEvent>(),
         named::<TrajectoryRequest>(),
+        named::<PathRequest>(),
         named::<Ack>(),
         named::<ConfigRequest>(),
         named::<ConfigReply>(),

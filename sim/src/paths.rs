@@ -8,6 +8,7 @@ use nalgebra::Vector2;
 use panto_controller::{Case, Trajectory};
 use panto_model::Config;
 use panto_path::TimedPath;
+use panto_protocol::Truth;
 use serde::Serialize;
 
 use crate::closed_loop::{ClosedLoop, LoopError, StepRecord};
@@ -74,13 +75,95 @@ pub struct PathResult {
     /// Error along the rapids and the approach (None: the path has none).
     pub rapid: Option<ErrorSummary>,
     pub duration_s: f64,
-    /// What the plant's truth did: peak end-effector speed, joint speeds, applied current.
+    /// What the plant's truth did: peak end-effector speed, joint speeds, applied current
+    /// (the truth's torque over the torque constant and gear).
     pub peak_speed_m_s: f64,
     pub peak_joint_speed_rad_s: f64,
     pub peak_current_a: f64,
     pub saturated_steps: u64,
     pub faults: u64,
     pub steps: u64,
+}
+
+/// Scores a run along a path from the plant's truth at each step: the error against the
+/// reference on the feed moves and on the rapids, and what the truth asked of the limits. The
+/// same scoring in-process and across processes.
+#[derive(Debug, Clone)]
+pub struct PathScorer {
+    path: Arc<TimedPath>,
+    trajectory: Trajectory,
+    period_s: f64,
+    torque_per_amp: f64,
+    /// Steps of the run: steps 0..=round(duration/Ts), as the controller counts them.
+    pub steps: u64,
+    feed: ErrorStats,
+    rapid: ErrorStats,
+    peak_speed: f64,
+    peak_joint: f64,
+    peak_current: f64,
+    last: Option<(u64, Vector2<f64>)>,
+}
+
+impl PathScorer {
+    pub fn new(config: &Config, path: &Arc<TimedPath>) -> PathScorer {
+        let period_s = config.control.period_s();
+        let steps = (path.duration_s() / period_s).round() as u64 + 1;
+        PathScorer {
+            path: Arc::clone(path),
+            trajectory: Trajectory::Path(Arc::clone(path)),
+            period_s,
+            torque_per_amp: config.robot.gear_ratio * config.robot.torque_constant_nm_per_a,
+            steps,
+            feed: ErrorStats::with_capacity(steps as usize),
+            rapid: ErrorStats::with_capacity(0),
+            peak_speed: 0.0,
+            peak_joint: 0.0,
+            peak_current: 0.0,
+            last: None,
+        }
+    }
+
+    /// The truth of step `k` of the run (steps may be missing); returns the reference there.
+    pub fn push(&mut self, k: u64, truth: &Truth) -> [f64; 2] {
+        let t = k as f64 * self.period_s;
+        let reference = self.trajectory.sample(t).position_m;
+        let p = Vector2::from(truth.position_m);
+        if k < self.steps {
+            let rapid = self.path.point_at(t).is_some_and(|point| point.rapid);
+            match rapid {
+                true => self.rapid.push(p - reference),
+                false => self.feed.push(p - reference),
+            }
+        }
+        if let Some((_, before)) = self.last.filter(|(j, _)| *j + 1 == k) {
+            self.peak_speed = self.peak_speed.max((p - before).norm() / self.period_s);
+        }
+        self.last = Some((k, p));
+        for j in 0..2 {
+            self.peak_joint = self.peak_joint.max(truth.qd_rad_s[j].abs());
+            self.peak_current = self
+                .peak_current
+                .max((truth.torque_nm[j] / self.torque_per_amp).abs());
+        }
+        reference.into()
+    }
+
+    /// The result, with the controller's counts of saturated and faulty steps.
+    pub fn result(self, case: Case, name: &str, saturated_steps: u64, faults: u64) -> PathResult {
+        PathResult {
+            case: case.name(),
+            path: name.to_string(),
+            feed: self.feed.summary(),
+            rapid: Some(self.rapid.summary()).filter(|r| r.samples > 0),
+            duration_s: self.path.duration_s(),
+            peak_speed_m_s: self.peak_speed,
+            peak_joint_speed_rad_s: self.peak_joint,
+            peak_current_a: self.peak_current,
+            saturated_steps,
+            faults,
+            steps: self.steps,
+        }
+    }
 }
 
 /// Runs `case` along `path` from rest at its start; `on_step` sees every step.
@@ -93,51 +176,15 @@ pub fn run_path_with(
     mut on_step: impl FnMut(&StepRecord, [f64; 2]),
 ) -> Result<PathResult, LoopError> {
     let trajectory = Trajectory::Path(Arc::clone(path));
-    let ts = config.control.period_s();
-    let steps = (path.duration_s() / ts).round() as u64 + 1;
-    let mut sim = ClosedLoop::new(config, case.mode(), trajectory.clone(), seed)?;
-    let (mut feed, mut rapid) = (
-        ErrorStats::with_capacity(steps as usize),
-        ErrorStats::with_capacity(0),
-    );
-    let (mut peak_speed, mut peak_joint, mut peak_current) = (0.0f64, 0.0f64, 0.0f64);
-    let mut last: Option<Vector2<f64>> = None;
-    for k in 0..steps {
+    let mut sim = ClosedLoop::new(config, case.mode(), trajectory, seed)?;
+    let mut scorer = PathScorer::new(config, path);
+    for k in 0..scorer.steps {
         let record = sim.step();
-        let t = k as f64 * ts;
-        let reference = trajectory.sample(t).position_m;
-        let error = Vector2::from(record.truth.position_m) - reference;
-        let sample = ((t / path.period_s).round() as usize).min(path.points.len() - 1);
-        if path.points[sample].rapid {
-            rapid.push(error);
-        } else {
-            feed.push(error);
-        }
-        let p = Vector2::from(record.truth.position_m);
-        if let Some(before) = last {
-            peak_speed = peak_speed.max((p - before).norm() / ts);
-        }
-        last = Some(p);
-        for j in 0..2 {
-            peak_joint = peak_joint.max(record.truth.qd_rad_s[j].abs());
-            peak_current = peak_current.max(record.command.current_a[j].abs());
-        }
-        on_step(&record, reference.into());
+        let reference = scorer.push(k, &record.truth);
+        on_step(&record, reference);
     }
     let stats = sim.controller.stats();
-    Ok(PathResult {
-        case: case.name(),
-        path: name.to_string(),
-        feed: feed.summary(),
-        rapid: Some(rapid.summary()).filter(|r| r.samples > 0),
-        duration_s: path.duration_s(),
-        peak_speed_m_s: peak_speed,
-        peak_joint_speed_rad_s: peak_joint,
-        peak_current_a: peak_current,
-        saturated_steps: stats.saturated,
-        faults: stats.faults,
-        steps,
-    })
+    Ok(scorer.result(case, name, stats.saturated, stats.faults))
 }
 
 pub fn run_path(

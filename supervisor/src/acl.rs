@@ -13,7 +13,7 @@
 //! | identity | may publish | may serve | may ask |
 //! |---|---|---|---|
 //! | `<r>-plant-sim` | sensors, truth of robot r | its stats, reset | the controller's status |
-//! | `<r>-controller` | command, event of r | trajectory, config, status, stats, reset | another controller's status (at start) |
+//! | `<r>-controller` | command, event of r | trajectory, path, config, status, stats, reset | another controller's status (at start) |
 //! | `<r>-observer` | estimate of r | estimate, stats, reset | — |
 //! | `agent-<h>` | — | `panto/@agent/<h>/{launch,stop,status,logs}` | — |
 //! | `supervisor` | — | — | every query of every robot, the agents |
@@ -112,6 +112,7 @@ fn node_keys(robot: &str, node: Node) -> NodeKeys {
             publishes: vec![keys::command(r), keys::controller_event(r)],
             serves: vec![
                 keys::trajectory(r),
+                keys::path(r),
                 keys::config(r),
                 keys::status(r),
                 keys::stats(r, node),
@@ -140,7 +141,11 @@ fn read_only_queries(robot: &str) -> Vec<String> {
 
 /// A robot's queries that command: motion, configuration, resets.
 fn motion_queries(robot: &str) -> Vec<String> {
-    let mut keys = vec![keys::trajectory(robot), keys::config(robot)];
+    let mut keys = vec![
+        keys::trajectory(robot),
+        keys::path(robot),
+        keys::config(robot),
+    ];
     keys.extend(Node::ALL.iter().map(|&n| keys::reset(robot, n)));
     keys
 }

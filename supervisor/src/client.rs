@@ -5,9 +5,11 @@ use std::time::Duration;
 
 pub use panto_bus::BusOptions;
 use panto_bus::{Answer, Bus, BusError, ReplyError};
+use panto_path::TimedPath;
 use panto_protocol::{
     keys, Ack, ConfigReply, ConfigRequest, ControllerStatus, Estimate, Header, Message, Node,
-    NodeStats, ResetRequest, TrajectoryCommand, TrajectoryRequest,
+    NodeStats, PathPart, PathRequest, ResetRequest, TrajectoryCommand, TrajectoryRequest,
+    PATH_CHUNK_POINTS,
 };
 
 /// Why a request got no usable answer.
@@ -33,6 +35,8 @@ pub enum ClientError {
     BadReply { key: String, reason: ReplyError },
     #[error("no runtime for the queries: {0}")]
     NoRuntime(std::io::Error),
+    #[error("{key} refused: {reason}")]
+    Refused { key: String, reason: String },
 }
 
 /// A robot as `status` sees it.
@@ -239,6 +243,63 @@ impl Client {
             Node::Controller,
             Some(&request),
         )
+    }
+
+    /// Sends a timed path to the controller in parts of [`PATH_CHUNK_POINTS`] samples (each
+    /// under the request size limit) and waits until it has checked every sample; the number
+    /// returned starts it ([`TrajectoryCommand::Path`]). `progress` sees (samples sent, all).
+    pub fn upload_path(
+        &self,
+        path: &TimedPath,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<u64, ClientError> {
+        let key = keys::path(&self.robot);
+        let upload =
+            u64::from(panto_runtime::epoch::next_epoch()) << 32 | u64::from(std::process::id());
+        let total = path.points.len();
+        let send = |client: &Client, part: PathPart| -> Result<(), ClientError> {
+            let request = PathRequest {
+                header: Header::new(0, 0),
+                upload,
+                part,
+            };
+            let ack: Ack = client.ask(&key, Node::Controller, Some(&request))?;
+            match ack.accepted {
+                true => Ok(()),
+                false => Err(ClientError::Refused {
+                    key: key.clone(),
+                    reason: ack.reason,
+                }),
+            }
+        };
+        let points = u32::try_from(total).unwrap_or(u32::MAX);
+        send(
+            self,
+            PathPart::Begin {
+                period_s: path.period_s,
+                points,
+            },
+        )?;
+        for (i, chunk) in path.points.chunks(PATH_CHUNK_POINTS).enumerate() {
+            let offset = i * PATH_CHUNK_POINTS;
+            send(
+                self,
+                PathPart::Points {
+                    offset: u32::try_from(offset).unwrap_or(u32::MAX),
+                    points: chunk.to_vec(),
+                },
+            )?;
+            progress(offset + chunk.len(), total);
+        }
+        // The whole check runs before the answer: about a second per million samples here,
+        // given ten times that.
+        let checking = Client {
+            bus: Arc::clone(&self.bus),
+            robot: self.robot.clone(),
+            timeout: self.timeout + Duration::from_secs_f64(10.0 * total as f64 / 1e6),
+        };
+        send(&checking, PathPart::End)?;
+        Ok(upload)
     }
 
     pub fn config(&self, request: ConfigRequest) -> Result<ConfigReply, ClientError> {

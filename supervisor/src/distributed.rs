@@ -4,15 +4,18 @@
 //! scores the Truth stream. With the same configuration, seed and
 //! estimate delay the trajectory is bit-identical to the in-process [`panto_sim::experiment`].
 
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use panto_bus::Subscriber;
 use panto_controller::{Case, Circle, Mode};
 use panto_model::Config;
+use panto_path::TimedPath;
 use panto_protocol::{keys, Header, Node, ResetRequest, TrajectoryCommand, Truth};
 
 use crate::client::{Client, ClientError};
 use panto_sim::experiment::{circle, CaseResult, CircleSpec, Scorer};
+use panto_sim::paths::{PathResult, PathScorer};
 
 /// Why a case across processes did not run to its end.
 #[derive(Debug, thiserror::Error)]
@@ -25,12 +28,47 @@ pub enum RunError {
     ResetRefused { node: Node, reason: String },
     #[error("circle refused: {0}")]
     CircleRefused(String),
+    #[error("path refused: {0}")]
+    PathRefused(String),
     #[error("no new truth sample for {STALL:?} at step {step} of {steps}: the loop stalled")]
     Stalled { step: u64, steps: u64 },
     #[error("{0} truth samples lost in lockstep")]
     Lost(u64),
-    #[error("the controller did not start the circle within 5 s (is the plant running?)")]
+    #[error("the controller did not start the motion within 5 s (is the plant running?)")]
     NotStarted,
+}
+
+/// What [`collect`] feeds with a run's truth: a circle's [`Scorer`] or a [`PathScorer`].
+pub trait TruthScorer {
+    /// Steps of the run.
+    fn steps(&self) -> u64;
+    /// The first step scored (a loss before it is not counted).
+    fn first_scored(&self) -> u64;
+    fn push(&mut self, k: u64, truth: &Truth);
+}
+
+impl TruthScorer for Scorer {
+    fn steps(&self) -> u64 {
+        self.steps
+    }
+    fn first_scored(&self) -> u64 {
+        Scorer::first_scored(self)
+    }
+    fn push(&mut self, k: u64, truth: &Truth) {
+        Scorer::push(self, k, truth.position_m);
+    }
+}
+
+impl TruthScorer for PathScorer {
+    fn steps(&self) -> u64 {
+        self.steps
+    }
+    fn first_scored(&self) -> u64 {
+        0
+    }
+    fn push(&mut self, k: u64, truth: &Truth) {
+        PathScorer::push(self, k, truth);
+    }
 }
 
 /// Longest silence on the Truth stream before a run is declared stalled.
@@ -47,14 +85,15 @@ pub fn collect(
     truth: &mut Subscriber<Truth>,
     epoch: u32,
     start_seq: u64,
-    scorer: &mut Scorer,
+    scorer: &mut dyn TruthScorer,
     mut positions: Option<&mut Vec<[f64; 2]>>,
     progress: Progress<'_>,
 ) -> Result<u64, RunError> {
     let mut next = 0u64;
     let mut missing = 0u64;
     let mut last_progress = Instant::now();
-    while next < scorer.steps {
+    let steps = scorer.steps();
+    while next < steps {
         match truth.recv_timeout(Duration::from_millis(100)) {
             // Other runs, steps before the start, and the plant's republished samples.
             Some(t) if t.header.epoch != epoch || t.header.seq < start_seq + next => {}
@@ -63,23 +102,20 @@ pub fn collect(
                 // Only gaps in the scored window matter (a follower that subscribes as the
                 // circle starts may miss the first, unscored samples).
                 missing += k.saturating_sub(next.max(scorer.first_scored()));
-                scorer.push(k, t.position_m);
+                scorer.push(k, &t);
                 if let Some(p) = positions.as_deref_mut() {
                     p.push(t.position_m);
                 }
                 next = k + 1;
                 last_progress = Instant::now();
-                if next % 1000 == 0 || next >= scorer.steps {
-                    progress(next.min(scorer.steps), scorer.steps);
+                if next % 1000 == 0 || next >= steps {
+                    progress(next.min(steps), steps);
                 }
             }
             None => {}
         }
         if last_progress.elapsed() > STALL {
-            return Err(RunError::Stalled {
-                step: next,
-                steps: scorer.steps,
-            });
+            return Err(RunError::Stalled { step: next, steps });
         }
     }
     Ok(missing)
@@ -231,4 +267,104 @@ pub fn follow_circle(
         faults: grew(|c| c.faults),
     };
     Ok(Followed { result, missing })
+}
+
+/// One lockstep case along a timed path on the running nodes, from a reset at the path's
+/// start: uploaded, started, scored like the in-process [`panto_sim::paths::run_path`] (and
+/// bit-identical to it).
+#[allow(clippy::too_many_arguments)]
+pub fn run_path_case(
+    client: &Client,
+    config: &Config,
+    case: Case,
+    name: &str,
+    path: &Arc<TimedPath>,
+    seed: u64,
+    positions: Option<&mut Vec<[f64; 2]>>,
+    progress: Progress<'_>,
+) -> Result<PathResult, RunError> {
+    let start = path.points.first().map(|p| p.position_m);
+    let upload = client.upload_path(path, &mut |_, _| {})?;
+    let mode = case.mode();
+    let epoch = panto_runtime::epoch::next_epoch();
+    let reset = ResetRequest {
+        header: Header::new(0, 0).in_epoch(epoch),
+        seed,
+        position_m: start,
+        measurement: Some(mode.measurement),
+        dob: Some(mode.dob),
+    };
+    let mut truth = reset_in_order(client, &reset, || {
+        Ok(client
+            .bus
+            .subscriber::<Truth>(&keys::truth(&client.robot), 1 << 16)?)
+    })?;
+    start_path(client, upload)?;
+    let mut scorer = PathScorer::new(config, path);
+    let missing = collect(&mut truth, epoch, 0, &mut scorer, positions, progress)?;
+    if missing > 0 {
+        return Err(RunError::Lost(missing));
+    }
+    let counters = client
+        .stats(Node::Controller)?
+        .controller()
+        .copied()
+        .unwrap_or_default();
+    Ok(scorer.result(case, name, counters.saturated, counters.faults))
+}
+
+/// Starts the checked path `upload`.
+pub fn start_path(client: &Client, upload: u64) -> Result<(), RunError> {
+    let ack = client.trajectory(TrajectoryCommand::Path { upload })?;
+    match ack.accepted {
+        true => Ok(()),
+        false => Err(RunError::PathRefused(ack.reason)),
+    }
+}
+
+/// What [`follow_path`] measured.
+#[derive(Debug, Clone)]
+pub struct FollowedPath {
+    pub result: PathResult,
+    /// Truth samples that did not arrive here (scored without them).
+    pub missing: u64,
+}
+
+/// Follows the path the controller was just given to its end, scoring the plant's truth:
+/// `path --wait` on a running stack, in any stepping mode. `truth` must be subscribed before
+/// the path was started.
+pub fn follow_path(
+    client: &Client,
+    truth: &mut Subscriber<Truth>,
+    config: &Config,
+    name: &str,
+    path: &Arc<TimedPath>,
+    progress: Progress<'_>,
+) -> Result<FollowedPath, RunError> {
+    let reply = client.config(panto_protocol::ConfigRequest::unchanged())?;
+    let mode = Mode {
+        measurement: reply.measurement,
+        dob: reply.dob,
+    };
+    let case = Case::ALL
+        .into_iter()
+        .find(|c| c.mode() == mode)
+        .unwrap_or(Case::TaskDob);
+    let start_seq = panto_runtime::process::wait_until(Duration::from_secs(5), || {
+        client.controller_status().ok().and_then(|s| s.start_seq)
+    })
+    .ok_or(RunError::NotStarted)?;
+    let epoch = client.controller_status()?.header.epoch;
+    let before = client.stats(Node::Controller)?;
+    let mut scorer = PathScorer::new(config, path);
+    let missing = collect(truth, epoch, start_seq, &mut scorer, None, progress)?;
+    let after = client.stats(Node::Controller)?;
+    let grew = |count: fn(&panto_protocol::ControllerCounters) -> u64| {
+        let of = |s: &panto_protocol::NodeStats| s.controller().map_or(0, count);
+        of(&after).saturating_sub(of(&before))
+    };
+    Ok(FollowedPath {
+        result: scorer.result(case, name, grew(|c| c.saturated), grew(|c| c.faults)),
+        missing,
+    })
 }

@@ -96,6 +96,8 @@ mod tests {
             start_seq: None,
             trajectory_time_s: 0.0,
             trajectory_duration_s: 0.0,
+            position_m: None,
+            line: 0,
         }
     }
 

@@ -190,20 +190,26 @@ fn run_paths(
         report::describe_conditions(config, seed)
     );
     println!("Errors vs ground truth along the feed moves; rapids (and the approach) beside.\n");
-    println!(
-        "{:<28} {:<10} {:>10} {:>10} {:>11} {:>9}",
+    print!("{}", paths_table(&results));
+    print!("\n{}", report::case_legend(cases));
+    Ok(())
+}
+
+/// The error along each path, one row per path and case.
+pub fn paths_table(results: &[paths::PathResult]) -> String {
+    let mut out = format!(
+        "{:<28} {:<10} {:>10} {:>10} {:>11} {:>9}\n",
         "path", "case", "RMS [µm]", "max [µm]", "rapid [µm]", "time [s]"
     );
-    for r in &results {
+    for r in results {
         let rapid = r
             .rapid
             .as_ref()
             .map_or("-".to_string(), |e| format!("{:.3}", e.max_um));
-        println!(
-            "{:<28} {:<10} {:>10.3} {:>10.3} {:>11} {:>9.2}",
+        out += &format!(
+            "{:<28} {:<10} {:>10.3} {:>10.3} {:>11} {:>9.2}\n",
             r.path, r.case, r.feed.rms_um, r.feed.max_um, rapid, r.duration_s
         );
     }
-    print!("\n{}", report::case_legend(cases));
-    Ok(())
+    out
 }

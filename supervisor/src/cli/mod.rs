@@ -32,6 +32,7 @@ pub mod hold;
 pub mod launch;
 pub mod logs;
 pub mod mode;
+pub mod motion;
 pub mod node;
 pub mod path;
 pub mod plot;
@@ -345,9 +346,14 @@ pub enum Command {
     Circle(circle::Args),
     /// Hold the end effector at a point.
     Hold(hold::Args),
-    /// A G-code program or a CSV of waypoints: with --check, validated and timed within the
-    /// limits, its timing and peaks printed (no stack needed; nothing moves).
+    /// A G-code program or a CSV of waypoints, timed within the limits from where the robot
+    /// is and run (--wait: to its end, scored); with --check, validated and timed, its timing
+    /// and peaks printed (no stack needed; nothing moves).
     Path(path::Args),
+    /// A point-to-point move from where the robot is (rest to rest, straight, jerk-limited).
+    Move(motion::MoveArgs),
+    /// A straight feed move from where the robot is, timed along its length.
+    Line(motion::LineArgs),
     /// Stop: zero current (in lockstep the plant coasts to rest, then the simulation pauses).
     Stop(BusArgs),
     /// Measurement mode: joint (encoders) or task (PSD).
@@ -411,6 +417,8 @@ impl Command {
             Command::Circle(args) => circle::run(args),
             Command::Hold(args) => hold::run(args),
             Command::Path(args) => path::run(args),
+            Command::Move(args) => motion::run_move(args),
+            Command::Line(args) => motion::run_line(args),
             Command::Stop(args) => stop::run(args),
             Command::Mode(args) => mode::run(args),
             Command::Dob(args) => dob::run(args),

@@ -67,8 +67,15 @@ pub fn run(args: Args) -> Result<()> {
         println!("DEGRADED: {reason}");
     }
     if let Some(c) = controller {
+        let at = c.position_m.map_or(String::new(), |p| {
+            format!(", at {:.4},{:.4} mm", p[0] * 1e3, p[1] * 1e3)
+        });
+        let line = match c.line {
+            0 => String::new(),
+            n => format!(", line {n}"),
+        };
         println!(
-            "controller: {:?} measurement, DOB {} (weight {:.2}), {:?}, t = {:.2} / {:.2} s",
+            "controller: {:?} measurement, DOB {} (weight {:.2}), {:?}, t = {:.2} / {:.2} s{at}{line}",
             c.measurement,
             if c.dob { "on" } else { "off" },
             c.dob_weight,

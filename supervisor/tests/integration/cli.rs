@@ -44,7 +44,7 @@ fn schema_prints_every_message_or_one_by_name() {
     let out = pantograph(&["schema", "--list"]);
     assert!(out.status.success());
     let names = String::from_utf8_lossy(&out.stdout).to_string();
-    assert_eq!(names.lines().count(), 17, "{names}");
+    assert_eq!(names.lines().count(), 18, "{names}");
     let all = pantograph(&["schema"]);
     let all: serde_json::Value = serde_json::from_slice(&all.stdout).unwrap();
     for name in names.lines() {

@@ -109,5 +109,5 @@ fn the_python_codec_reads_every_example_of_the_protocol_document() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(String::from_utf8_lossy(&out.stdout).starts_with("17 messages"));
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("18 messages"));
 }

@@ -104,8 +104,45 @@ fn lockstep_across_processes_is_bit_identical_to_in_process() {
             "d = {delay}: max {:.3} µm",
             result.error.max_um
         );
+        if delay == 1 {
+            a_path_across_processes_is_bit_identical_to_in_process(&client, &config);
+        }
         assert_eq!(nodes.shutdown(Duration::from_secs(5)), Vec::<String>::new());
     }
+}
+
+/// A 2 mm square with blended corners, an approach move to its corner first: uploaded,
+/// checked by the controller, followed bit for bit as in-process.
+fn a_path_across_processes_is_bit_identical_to_in_process(
+    client: &Client,
+    config: &panto_model::Config,
+) {
+    let c = nalgebra::Vector2::new(0.015, 0.065);
+    let program = panto_path::shapes::square(c, 0.002, 0.2e-3);
+    let path = std::sync::Arc::new(panto_sim::paths::settled(config, program, c).unwrap());
+    assert!(path.points.iter().any(|p| p.rapid));
+    let mut remote = Vec::new();
+    let result = panto_supervisor::distributed::run_path_case(
+        client,
+        config,
+        Case::TaskDob,
+        "square",
+        &path,
+        5,
+        Some(&mut remote),
+        &mut |_, _| {},
+    )
+    .unwrap();
+    let mut local = Vec::new();
+    let in_process =
+        panto_sim::paths::run_path_with(config, Case::TaskDob, "square", &path, 5, |r, _| {
+            local.push(r.truth.position_m)
+        })
+        .unwrap();
+    assert_eq!(remote.len(), local.len());
+    assert!(bits(&remote) == bits(&local), "the path runs differ");
+    assert_eq!(result, in_process);
+    assert!(result.feed.max_um <= 1.5, "{result:?}");
 }
 
 #[test]
@@ -295,11 +332,11 @@ fn a_standard_python_zenoh_client_reads_the_estimate_as_json() {
     assert_eq!(got["json_encoding"], "application/json");
     assert_eq!(
         got["reply_encoding"],
-        "application/octet-stream;Estimate;protocol=6"
+        "application/octet-stream;Estimate;protocol=7"
     );
     assert_eq!(
         got["stream_encoding"],
-        "application/octet-stream;Sensors;protocol=6"
+        "application/octet-stream;Sensors;protocol=7"
     );
     let estimate = &got["estimate"];
     assert_eq!(
