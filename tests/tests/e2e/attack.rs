@@ -17,8 +17,8 @@ use panto_e2e::{binary, deploy_dir, skip_or_fail, spawn_lines, wait_for, wait_li
 use panto_protocol::keys::{self, AgentService};
 use panto_protocol::{
     decode, encode, Ack, AgentLaunch, AgentReply, AgentStatus, AgentStop, BundleFile, CircleParams,
-    ConfigReply, ConfigRequest, ControllerStatus, Header, Measurement, Node, ResetRequest,
-    TrajectoryCommand, TrajectoryRequest,
+    ConfigReply, ConfigRequest, ControllerStatus, Header, Measurement, Node, PathPart, PathRequest,
+    ResetRequest, TrajectoryCommand, TrajectoryRequest,
 };
 
 fn scratch(tag: &str) -> PathBuf {
@@ -92,6 +92,7 @@ fn refusal(key: &str, payload: &[u8]) -> (bool, String) {
 fn acts(key: &str) -> bool {
     key.ends_with("/reset")
         || key.ends_with("/trajectory")
+        || key.ends_with("/path")
         || key.ends_with("/config")
         || key.ends_with("/launch")
         || key.ends_with("/stop")
@@ -131,7 +132,7 @@ fn wildcards(host: &str) -> Vec<String> {
 
 /// The acting keys of robot r0 and of the agent of `host`, asked literally.
 fn acting_keys(hosts: &[&str]) -> Vec<String> {
-    let mut out = vec![keys::trajectory("r0"), keys::config("r0")];
+    let mut out = vec![keys::trajectory("r0"), keys::path("r0"), keys::config("r0")];
     out.extend(Node::ALL.iter().map(|&n| keys::reset("r0", n)));
     for host in hosts {
         out.push(keys::agent(host, AgentService::Launch));
@@ -315,6 +316,20 @@ fn on_a_plain_network_a_look_around_resets_nothing_and_stops_nothing() {
             .iter()
             .map(|s| format!("{s}={hex}")),
     );
+    // A well-formed start of a path upload on the controller's keys wildcarded.
+    let begin: String = encode(&path_begin())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    selectors.extend(
+        [
+            "panto/r0/controller/*",
+            "panto/*/controller/path",
+            "panto/**",
+        ]
+        .iter()
+        .map(|s| format!("{s}={begin}")),
+    );
     let script = r#"
 import json, sys, zenoh
 conf = zenoh.Config()
@@ -403,6 +418,18 @@ print(json.dumps(out))
             "--stop",
         ],
     );
+}
+
+/// The first part of a path upload: what a rogue would send.
+fn path_begin() -> PathRequest {
+    PathRequest {
+        header: Header::new(0, 0),
+        upload: 1,
+        part: PathPart::Begin {
+            period_s: 1e-3,
+            points: 10,
+        },
+    }
 }
 
 /// A TrajectoryRequest holding the end effector at `at`: what a rogue would send.
@@ -694,6 +721,8 @@ fn under_the_generated_acl_no_identity_gets_what_its_role_does_not_need() {
         commands.push((key.clone(), Some(hold([0.016, 0.066]))));
         commands.push((key, Some(circle.clone())));
     }
+    commands.push((keys::path("r0"), Some(encode(&path_begin()))));
+    commands.push(("panto/r0/controller/*".into(), Some(encode(&path_begin()))));
     commands.push((keys::config("r0"), Some(joint)));
     for node in Node::ALL {
         commands.push((keys::reset("r0", node), Some(reset.clone())));
