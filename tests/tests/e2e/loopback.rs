@@ -243,6 +243,44 @@ fn cli_drives_the_nodes_and_sigterm_to_up_leaves_nothing() {
     let max = case["max_um"].as_f64().unwrap();
     assert!(max <= 2.0, "max error across processes {max} µm");
 
+    // From where the circle ended: a move, waited for and scored; then a path file, which
+    // `status` follows to its end (at its last CSV line, where it started).
+    let out = pantograph(
+        &[
+            "move",
+            "--to",
+            "16mm,66mm",
+            "--wait",
+            "--json",
+            "--connect",
+            &ep,
+        ],
+        Duration::from_secs(120),
+    );
+    let moved = &json_of(&out)["paths"][0];
+    assert_eq!(moved["case"], "task-dob", "{moved}");
+    let max = moved["feed"]["max_um"].as_f64().unwrap();
+    assert!(max <= 1.5, "max error along the move {max} µm");
+    let csv = path.with_file_name("triangle.csv");
+    std::fs::write(&csv, "x_mm,y_mm\n16,66\n16.5,66\n16.5,66.5\n16,66\n").unwrap();
+    let started = json_of(&pantograph(
+        &["path", csv.to_str().unwrap(), "--json", "--connect", &ep],
+        t,
+    ));
+    assert!(started["duration_s"].as_f64().unwrap() > 0.1, "{started}");
+    let done = panto_runtime::process::wait_until(Duration::from_secs(60), || {
+        let status = json_of(&pantograph(&["status", "--json", "--connect", &ep], t));
+        let c = status["controller"].clone();
+        (c["motion"] == "done").then_some(c)
+    })
+    .expect("the path ran to its end");
+    assert_eq!(done["line"], 5, "{done}");
+    let at: Vec<f64> = serde_json::from_value(done["position_m"].clone()).unwrap();
+    assert!(
+        (at[0] - 0.016).abs() < 1e-12 && (at[1] - 0.066).abs() < 1e-12,
+        "{done}"
+    );
+
     let estimate = json_of(&pantograph(&["estimate", "--json", "--connect", &ep], t));
     assert_eq!(estimate["valid"], true, "{estimate}");
     for field in ["joint_disturbance_nm", "task_disturbance_n"] {
