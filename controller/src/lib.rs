@@ -3,6 +3,7 @@
 //!
 //! # Layout
 //! - [`trajectory`]: circles, holds and timed paths, and their validation before motion;
+//! - [`feed`]: a timed path followed, its check, and the feed (pause, resume, override);
 //! - [`upload`]: a timed path received in parts over the network;
 //! - [`ik`]: the feedback-stabilised IK integrator (eq. 14–17);
 //! - this file: [`Controller`], a sans-I/O step type:
@@ -21,6 +22,7 @@
 
 #[cfg(feature = "node")]
 pub mod cli;
+pub mod feed;
 pub mod ik;
 pub mod inbox;
 #[cfg(feature = "node")]
@@ -43,6 +45,7 @@ pub use panto_protocol::Measurement;
 use panto_protocol::{Command, Estimate, Header, LastValid, MotionState, Sensors};
 use serde::{Deserialize, Serialize};
 
+pub use feed::{FeedChange, FeedClock};
 pub use ik::IkIntegrator;
 pub use stability::StabilityError;
 pub use trajectory::{Circle, Reference, Trajectory, TrajectoryError};
@@ -133,6 +136,8 @@ struct Active {
     reference_ik: Option<IkIntegrator>,
     /// The reference's e(φ), carried from step to step.
     phase: CarriedUnit,
+    /// A path's own time once its feed was changed (None: the path's time is the trajectory's).
+    feed: Option<FeedClock>,
 }
 
 /// One controller for one robot.
@@ -296,6 +301,7 @@ impl Controller {
             start_seq: None,
             reference_ik: None,
             phase: CarriedUnit::default(),
+            feed: None,
         });
     }
 
@@ -331,12 +337,22 @@ impl Controller {
             Some(Active {
                 trajectory,
                 start_seq,
+                feed,
                 ..
             }) => {
                 let steps = (trajectory.duration_s() * self.control.rate_hz).round() as u64;
-                match *start_seq {
+                match (*start_seq, feed) {
+                    // The path's own time reached its end a step ago.
+                    (Some(start), Some(clock)) => {
+                        let ts = self.control.period_s();
+                        let t = seq.saturating_sub(start) as f64 * ts;
+                        match clock.at(t - ts).0 >= trajectory.duration_s() - 1e-9 {
+                            true => MotionState::Done,
+                            false => MotionState::Moving,
+                        }
+                    }
                     // Same count as the in-process experiment: steps 0..=round(duration/Ts).
-                    Some(start) if seq.saturating_sub(start) > steps => MotionState::Done,
+                    (Some(start), None) if seq.saturating_sub(start) > steps => MotionState::Done,
                     _ => MotionState::Moving,
                 }
             }
@@ -347,23 +363,60 @@ impl Controller {
         &self.control
     }
 
+    /// The time along the active trajectory at step `seq`: a path's own time (which a pause
+    /// stops and an override slows), else the time since it started.
+    pub fn path_time(&self, seq: u64) -> Option<f64> {
+        let t = self.trajectory_time(seq).unwrap_or(0.0);
+        let active = self.active.as_ref()?;
+        Some(active.feed.map_or(t, |clock| clock.at(t).0))
+    }
+
     /// Where the reference is at step `seq` (a trajectory's start before its first step);
     /// None when stopped.
     pub fn position_m(&self, seq: u64) -> Option<[f64; 2]> {
         let active = self.active.as_ref()?;
-        let t = self.trajectory_time(seq).unwrap_or(0.0);
-        Some(active.trajectory.sample(t).position_m.into())
+        let tau = self.path_time(seq)?;
+        Some(active.trajectory.sample(tau).position_m.into())
     }
 
     /// The program line a path executes at step `seq` (0: none, or not a path).
     pub fn line(&self, seq: u64) -> u32 {
-        match self.active.as_ref().map(|a| &a.trajectory) {
-            Some(Trajectory::Path(path)) => {
-                let t = self.trajectory_time(seq).unwrap_or(0.0);
-                path.point_at(t).map_or(0, |p| p.line)
-            }
+        match (
+            self.active.as_ref().map(|a| &a.trajectory),
+            self.path_time(seq),
+        ) {
+            (Some(Trajectory::Path(path)), Some(tau)) => path.point_at(tau).map_or(0, |p| p.line),
             _ => 0,
         }
+    }
+
+    /// The feed of the active path (None: no path, or its feed never changed).
+    pub fn feed(&self) -> Option<FeedClock> {
+        self.active.as_ref()?.feed
+    }
+
+    /// Pauses, resumes or overrides the feed of the active path from step `seq` on, by a ramp
+    /// that keeps every limit ([`FeedClock::change`]); refused (nothing changes) when no path
+    /// moves or no ramp fits.
+    pub fn change_feed(&mut self, seq: u64, change: FeedChange) -> Result<(), TrajectoryError> {
+        let t = self.trajectory_time(seq).unwrap_or(0.0);
+        let moving = self.motion_state(seq) == MotionState::Moving;
+        let robot = panto_path::Robot::new(&self.nominal, &self.control, &self.limits);
+        let active = match self.active.as_mut() {
+            Some(a) if moving && matches!(a.trajectory, Trajectory::Path(_)) => a,
+            _ => {
+                return Err(trajectory::refuse(
+                    "command",
+                    "no path is moving: pause, resume and override act on a path",
+                ))
+            }
+        };
+        let Trajectory::Path(path) = &active.trajectory else {
+            return Err(trajectory::refuse("command", "no path is moving"));
+        };
+        let clock = active.feed.unwrap_or_default();
+        active.feed = Some(clock.change(change, path, &robot, t)?);
+        Ok(())
     }
 
     /// Where the PSD reading of `sensors` puts the end effector.
@@ -489,7 +542,10 @@ impl Controller {
         };
         let start = *active.start_seq.get_or_insert(seq);
         let t = seq.saturating_sub(start) as f64 * self.control.period_s();
-        let r = active.trajectory.sample_carried(t, &mut active.phase);
+        let r = match (&active.feed, &active.trajectory) {
+            (Some(clock), Trajectory::Path(path)) => clock.reference(path, t),
+            _ => active.trajectory.sample_carried(t, &mut active.phase),
+        };
         let links = self.nominal.links;
         let (kp, kv) = (self.control.kp_per_s2, self.control.kv_per_s);
         let pose = match m.pose {

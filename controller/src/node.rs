@@ -598,13 +598,15 @@ impl ControllerNode {
             dob_weight: self.controller.dob_weight(),
             motion: self.controller.motion_state(seq),
             start_seq: self.controller.start_seq(),
-            trajectory_time_s: self.controller.trajectory_time(seq).unwrap_or(0.0),
+            trajectory_time_s: self.controller.path_time(seq).unwrap_or(0.0),
             trajectory_duration_s: self.controller.trajectory().map_or(0.0, |t| t.duration_s()),
             position_m: self.controller.position_m(seq).or_else(|| {
                 self.last_sensors
                     .map(|s| self.controller.measured_position_m(&s))
             }),
             line: self.controller.line(seq),
+            feed_override: self.controller.feed().map_or(1.0, |f| f.share),
+            paused: self.controller.feed().is_some_and(|f| f.paused),
         }
     }
 

@@ -11,7 +11,7 @@ use panto_protocol::{
 };
 
 use crate::upload::Uploads;
-use crate::{Controller, GainError, Mode, Trajectory};
+use crate::{Controller, FeedChange, GainError, Mode, Trajectory};
 
 /// How far from where the robot is a path may start: ten quanta of the PSD (a stopped
 /// robot is where its last reading says, within the noise).
@@ -53,6 +53,15 @@ pub fn apply_trajectory(
         TrajectoryCommand::Path { upload } => {
             start_path(controller, uploads.ready(upload)?, measured, seq)
         }
+        TrajectoryCommand::Pause => controller
+            .change_feed(seq, FeedChange::Pause)
+            .map_err(refused),
+        TrajectoryCommand::Resume => controller
+            .change_feed(seq, FeedChange::Resume)
+            .map_err(refused),
+        TrajectoryCommand::FeedOverride { share } => controller
+            .change_feed(seq, FeedChange::Override(share))
+            .map_err(refused),
         TrajectoryCommand::Circle(c) => controller
             .set_trajectory(Trajectory::Circle(c.into()))
             .map_err(refused),

@@ -15,7 +15,9 @@ use nalgebra::Vector2;
 use panto_model::dynamics::{evaluate, friction};
 use panto_model::kinematics::{e, inverse, CarriedUnit};
 use panto_model::{ControlParams, LimitParams, Links, RobotParams};
-use panto_path::{PathPoint, Peaks, TimedPath};
+use panto_path::TimedPath;
+
+use crate::feed;
 use serde::{Deserialize, Serialize};
 
 /// Desired end-effector motion at one instant.
@@ -58,7 +60,7 @@ pub struct TrajectoryError {
     pub reason: String,
 }
 
-fn refuse(field: &'static str, reason: impl Into<String>) -> TrajectoryError {
+pub(crate) fn refuse(field: &'static str, reason: impl Into<String>) -> TrajectoryError {
     TrajectoryError {
         field,
         reason: reason.into(),
@@ -297,7 +299,7 @@ impl Trajectory {
                 }
                 Ok(())
             }
-            Trajectory::Path(path) => check_path(robot, control, limits, path).map(|_| ()),
+            Trajectory::Path(path) => feed::check_path(robot, control, limits, path).map(|_| ()),
         }
     }
 
@@ -317,7 +319,7 @@ impl Trajectory {
                 velocity_m_s: Vector2::zeros(),
                 acceleration_m_s2: Vector2::zeros(),
             },
-            Trajectory::Path(path) => path_sample(path, t),
+            Trajectory::Path(path) => feed::path_sample(path, t),
         }
     }
 
@@ -333,110 +335,6 @@ impl Trajectory {
     /// Where the trajectory starts.
     pub fn start_m(&self) -> [f64; 2] {
         self.sample(0.0).position_m.into()
-    }
-}
-
-/// A path must start and end at rest and keep every limit at every sample; what it asks at
-/// most.
-pub(crate) fn check_path(
-    robot: &RobotParams,
-    control: &ControlParams,
-    limits: &LimitParams,
-    path: &TimedPath,
-) -> Result<Peaks, TrajectoryError> {
-    if !(path.period_s.is_finite() && path.period_s > 0.0 && path.period_s <= 0.1) {
-        return Err(refuse(
-            "period_s",
-            format!("must be in (0, 0.1] s, got {}", path.period_s),
-        ));
-    }
-    let at_rest = |p: &PathPoint| p.velocity_m_s == [0.0; 2] && p.acceleration_m_s2 == [0.0; 2];
-    match (path.points.first(), path.points.last()) {
-        (Some(first), Some(last)) if at_rest(first) && at_rest(last) => {}
-        (Some(_), Some(_)) => return Err(refuse("points", "a path starts and ends at rest")),
-        _ => return Err(refuse("points", "a path has at least one point")),
-    }
-    panto_path::Robot::new(robot, control, limits)
-        .check(path.period_s, &path.points)
-        .map_err(|v| refuse("points", v.to_string()))
-}
-
-/// The reference at time t along a path: the quintic Hermite between the samples around t.
-fn path_sample(path: &TimedPath, t: f64) -> Reference {
-    let h = path.period_s;
-    let points = &path.points;
-    let last = points.len().saturating_sub(1);
-    let at = |p: &PathPoint| Reference {
-        position_m: Vector2::from(p.position_m),
-        velocity_m_s: Vector2::from(p.velocity_m_s),
-        acceleration_m_s2: Vector2::from(p.acceleration_m_s2),
-    };
-    let Some(first) = points.first() else {
-        return Reference {
-            position_m: Vector2::zeros(),
-            velocity_m_s: Vector2::zeros(),
-            acceleration_m_s2: Vector2::zeros(),
-        };
-    };
-    if t.is_nan() || t <= 0.0 {
-        return at(first);
-    }
-    let k = (t / h).floor();
-    if k >= last as f64 {
-        return at(&points[last]);
-    }
-    let k = k as usize;
-    let (a, b) = (at(&points[k]), at(&points[k + 1]));
-    quintic(&a, &b, h, (t - k as f64 * h) / h)
-}
-
-/// The quintic through (p, v, a) at both ends of an interval of length h, at fraction u.
-fn quintic(a: &Reference, b: &Reference, h: f64, u: f64) -> Reference {
-    let (u2, u3) = (u * u, u * u * u);
-    let (u4, u5) = (u3 * u, u3 * u2);
-    // Basis functions of the quintic Hermite and their derivatives in u.
-    let h0 = [
-        1.0 - 10.0 * u3 + 15.0 * u4 - 6.0 * u5,
-        -30.0 * u2 + 60.0 * u3 - 30.0 * u4,
-        -60.0 * u + 180.0 * u2 - 120.0 * u3,
-    ];
-    let h1 = [
-        u - 6.0 * u3 + 8.0 * u4 - 3.0 * u5,
-        1.0 - 18.0 * u2 + 32.0 * u3 - 15.0 * u4,
-        -36.0 * u + 96.0 * u2 - 60.0 * u3,
-    ];
-    let h2 = [
-        0.5 * (u2 - 3.0 * u3 + 3.0 * u4 - u5),
-        u - 4.5 * u2 + 6.0 * u3 - 2.5 * u4,
-        1.0 - 9.0 * u + 18.0 * u2 - 10.0 * u3,
-    ];
-    let h3 = [
-        0.5 * (u3 - 2.0 * u4 + u5),
-        1.5 * u2 - 4.0 * u3 + 2.5 * u4,
-        3.0 * u - 12.0 * u2 + 10.0 * u3,
-    ];
-    let h4 = [
-        -4.0 * u3 + 7.0 * u4 - 3.0 * u5,
-        -12.0 * u2 + 28.0 * u3 - 15.0 * u4,
-        -24.0 * u + 84.0 * u2 - 60.0 * u3,
-    ];
-    let h5 = [
-        10.0 * u3 - 15.0 * u4 + 6.0 * u5,
-        30.0 * u2 - 60.0 * u3 + 30.0 * u4,
-        60.0 * u - 180.0 * u2 + 120.0 * u3,
-    ];
-    let value = |d: usize| {
-        a.position_m * h0[d]
-            + a.velocity_m_s * (h * h1[d])
-            + a.acceleration_m_s2 * (h * h * h2[d])
-            + b.acceleration_m_s2 * (h * h * h3[d])
-            + b.velocity_m_s * (h * h4[d])
-            + b.position_m * h5[d]
-    };
-    Reference {
-        position_m: value(0),
-        velocity_m_s: value(1) / h,
-        acceleration_m_s2: value(2) / (h * h),
     }
 }
 

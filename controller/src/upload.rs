@@ -165,7 +165,7 @@ pub fn check(
     limits: &LimitParams,
     mut path: TimedPath,
 ) -> Result<Arc<TimedPath>, RequestError> {
-    let peaks = crate::trajectory::check_path(robot, control, limits, &path)
+    let peaks = crate::feed::check_path(robot, control, limits, &path)
         .map_err(|e| RequestError::new(e.field, e.reason))?;
     path.report.peaks = peaks;
     Ok(Arc::new(path))

@@ -93,6 +93,8 @@ STRUCTS = {
         ("trajectory_duration_s", "f64"),
         ("position_m", ("option", F2)),
         ("line", "u32"),
+        ("feed_override", "f64"),
+        ("paused", "bool"),
     ],
     "ResetRequest": [
         ("header", "Header"),
@@ -218,6 +220,9 @@ ENUMS = {
         ("hold", [("position_m", F2)]),
         ("stop", None),
         ("path", [("upload", "u64")]),
+        ("pause", None),
+        ("resume", None),
+        ("feed_override", [("share", "f64")]),
     ],
     "PathPart": [
         ("begin", [("period_s", "f64"), ("points", "u32")]),

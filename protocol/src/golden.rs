@@ -215,6 +215,8 @@ fn controller_requests() -> Vec<Example> {
                 trajectory_duration_s: 3.0,
                 position_m: Some([0.0155, 0.065]),
                 line: 0,
+                feed_override: 1.0,
+                paused: false,
             },
         ),
     ]

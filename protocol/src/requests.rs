@@ -56,6 +56,15 @@ pub enum TrajectoryCommand {
     Path {
         upload: u64,
     },
+    /// The moving path decelerates along itself to rest, within the limits, and waits there.
+    Pause,
+    /// A paused path accelerates back to its feed.
+    Resume,
+    /// The moving path runs at `share` of its timed feed, in (0, 1], reached by a ramp within
+    /// the limits.
+    FeedOverride {
+        share: f64,
+    },
 }
 
 /// Points sent per [`PathPart::Points`] by this project's clients: 4096 samples are under
@@ -165,7 +174,7 @@ pub struct ControllerStatus {
     pub motion: MotionState,
     /// Step index at which the current trajectory started.
     pub start_seq: Option<u64>,
-    /// Seconds since it started, and its duration.
+    /// Seconds along it (a path's own time, which a pause stops), and its duration.
     pub trajectory_time_s: f64,
     pub trajectory_duration_s: f64,
     /// Where the robot is: the reference now (holding, moving, done), or the PSD's last reading
@@ -173,6 +182,10 @@ pub struct ControllerStatus {
     pub position_m: Option<[f64; 2]>,
     /// The line of the program (G-code or CSV) being executed, 1-based; 0: none.
     pub line: u32,
+    /// The share of its timed feed a path runs at (`FeedOverride`), 1 otherwise.
+    pub feed_override: f64,
+    /// A path is paused (or decelerating to its pause).
+    pub paused: bool,
 }
 
 /// Query payload on `panto/<robot>/<node>/reset`: back to step 0 and a fresh state.

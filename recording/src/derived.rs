@@ -133,12 +133,18 @@ impl Tracker {
                 }
                 self.following = None;
             }
+            // A feed change acts only on a path, which recordings do not derive yet.
+            ControllerChange::Trajectory(
+                TrajectoryCommand::Pause
+                | TrajectoryCommand::Resume
+                | TrajectoryCommand::FeedOverride { .. },
+            ) => {}
             ControllerChange::Trajectory(command) => {
                 let trajectory = match *command {
                     TrajectoryCommand::Circle(c) => Some(Trajectory::Circle(c.into())),
                     TrajectoryCommand::Hold { position_m } => Some(Trajectory::Hold { position_m }),
                     // Recordings do not keep a path's samples yet: no reference derived.
-                    TrajectoryCommand::Stop | TrajectoryCommand::Path { .. } => None,
+                    _ => None,
                 };
                 self.following = trajectory.map(|trajectory| Following {
                     epoch: m.header.epoch,

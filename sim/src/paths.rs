@@ -285,4 +285,89 @@ mod tests {
             assert_eq!((task.saturated_steps, task.faults), (0, 0));
         }
     }
+
+    /// A pause mid-path decelerates along it to rest and holds there; the resume goes on to
+    /// the end; an override at 50 % takes the rest of the path twice as long: the task-space
+    /// DOB tracks every reference within 1.5 µm, the truth within the speed and current limits.
+    #[test]
+    fn a_path_paused_resumed_and_overridden_is_tracked_within_a_micrometre_and_a_half() {
+        use panto_controller::FeedChange;
+        let config = Config::default_config().unwrap();
+        let c = Vector2::new(0.015, 0.065);
+        let mut program = shapes::square(c, 0.004, 0.2e-3);
+        let from = program.start.take().unwrap();
+        let path = Arc::new(settled(&config, program, from).unwrap());
+        let plain = (path.duration_s() * config.control.rate_hz).round() as u64;
+        let run = |changes: &[(u64, FeedChange)]| {
+            let trajectory = Trajectory::Path(Arc::clone(&path));
+            let mut sim = ClosedLoop::new(&config, Case::TaskDob.mode(), trajectory, 1).unwrap();
+            let (mut worst, mut peak_speed, mut peak_current) = (0.0f64, 0.0f64, 0.0f64);
+            let mut last: Option<Vector2<f64>> = None;
+            let mut slowest_while_paused = f64::INFINITY;
+            let ts = config.control.period_s();
+            for k in 0..20 * plain {
+                for (at, change) in changes {
+                    if *at == k {
+                        sim.controller.change_feed(k, *change).unwrap();
+                    }
+                }
+                let record = sim.step();
+                let reference = Vector2::from(sim.controller.position_m(k).unwrap());
+                let p = Vector2::from(record.truth.position_m);
+                worst = worst.max((p - reference).norm());
+                if let Some(before) = last {
+                    let speed = (p - before).norm() / ts;
+                    peak_speed = peak_speed.max(speed);
+                    if sim.controller.feed().is_some_and(|f| f.paused) {
+                        slowest_while_paused = slowest_while_paused.min(speed);
+                    }
+                }
+                last = Some(p);
+                for j in 0..2 {
+                    peak_current = peak_current.max(record.command.current_a[j].abs());
+                }
+                if sim.controller.motion_state(k + 1) == panto_protocol::MotionState::Done {
+                    return (
+                        k + 1,
+                        worst * 1e6,
+                        peak_speed,
+                        peak_current,
+                        slowest_while_paused,
+                    );
+                }
+            }
+            panic!("the path did not end");
+        };
+        let l = &config.limits;
+        let pause_at = plain / 3;
+        let hold = (2.0 * config.control.rate_hz) as u64;
+        let (steps, worst, speed, current, slowest) = run(&[
+            (pause_at, FeedChange::Pause),
+            (pause_at + hold, FeedChange::Resume),
+        ]);
+        eprintln!("paused 2 s: {steps} steps (plain {plain}), max {worst:.3} µm, {:.2} mm/s, {current:.3} A", speed * 1e3);
+        assert!(worst <= 1.5, "paused: max {worst} µm");
+        assert!(speed <= l.speed_m_s && current <= config.robot.current_limit_a);
+        // At rest while paused (the truth's speed is its noise-free motion).
+        assert!(slowest < 1e-6, "slowest while paused {slowest} m/s");
+        // The pause lasted its 2 s, less the ramps' share of it.
+        assert!(
+            steps > plain + hold / 2 && steps < plain + hold + plain,
+            "{steps}"
+        );
+        let (slow, worst, speed, current, _) = run(&[(0, FeedChange::Override(0.5))]);
+        eprintln!(
+            "at 50 %: {slow} steps (plain {plain}), max {worst:.3} µm, {:.2} mm/s, {current:.3} A",
+            speed * 1e3
+        );
+        assert!(worst <= 1.5, "at 50 %: max {worst} µm");
+        assert!(speed <= 0.51 * l.speed_m_s, "{speed} m/s at 50 %");
+        // Twice as long, less what the ramp from full feed to half (0.375 s at the shipped
+        // limits, at 75 % on average) saves.
+        let ratio = slow as f64 / plain as f64;
+        assert!(
+            (1.85..2.0).contains(&ratio),
+            "50 % took {ratio} times as long"
+        );
+    }
 }

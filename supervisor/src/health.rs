@@ -98,6 +98,8 @@ mod tests {
             trajectory_duration_s: 0.0,
             position_m: None,
             line: 0,
+            feed_override: 1.0,
+            paused: false,
         }
     }
 

@@ -28,6 +28,7 @@ pub mod demo;
 pub mod dob;
 pub mod estimate;
 pub mod experiment;
+pub mod feed;
 pub mod hold;
 pub mod launch;
 pub mod logs;
@@ -354,6 +355,12 @@ pub enum Command {
     Move(motion::MoveArgs),
     /// A straight feed move from where the robot is, timed along its length.
     Line(motion::LineArgs),
+    /// Pause the moving path: it decelerates along itself to rest, within the limits.
+    Pause(BusArgs),
+    /// Resume a paused path.
+    Resume(BusArgs),
+    /// Run the moving path at a share of its timed feed, e.g. `override 50%`.
+    Override(feed::OverrideArgs),
     /// Stop: zero current (in lockstep the plant coasts to rest, then the simulation pauses).
     Stop(BusArgs),
     /// Measurement mode: joint (encoders) or task (PSD).
@@ -419,6 +426,9 @@ impl Command {
             Command::Path(args) => path::run(args),
             Command::Move(args) => motion::run_move(args),
             Command::Line(args) => motion::run_line(args),
+            Command::Pause(args) => feed::pause(args),
+            Command::Resume(args) => feed::resume(args),
+            Command::Override(args) => feed::run_override(args),
             Command::Stop(args) => stop::run(args),
             Command::Mode(args) => mode::run(args),
             Command::Dob(args) => dob::run(args),

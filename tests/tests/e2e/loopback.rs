@@ -229,7 +229,7 @@ fn cli_drives_the_nodes_and_sigterm_to_up_leaves_nothing() {
             "--period",
             "2s",
             "--turns",
-            "1.5",
+            "0.75",
             "--wait",
             "--json",
             "--connect",
@@ -243,8 +243,9 @@ fn cli_drives_the_nodes_and_sigterm_to_up_leaves_nothing() {
     let max = case["max_um"].as_f64().unwrap();
     assert!(max <= 2.0, "max error across processes {max} µm");
 
-    // From where the circle ended: a move, waited for and scored; then a path file, which
-    // `status` follows to its end (at its last CSV line, where it started).
+    // From where the circle ended: a move, waited for and scored; then a path file (an
+    // approach to its start first), paused as soon as it runs and resumed; `status` follows it
+    // to its end, at its last CSV line.
     let out = pantograph(
         &[
             "move",
@@ -261,25 +262,58 @@ fn cli_drives_the_nodes_and_sigterm_to_up_leaves_nothing() {
     assert_eq!(moved["case"], "task-dob", "{moved}");
     let max = moved["feed"]["max_um"].as_f64().unwrap();
     assert!(max <= 1.5, "max error along the move {max} µm");
-    let csv = path.with_file_name("triangle.csv");
-    std::fs::write(&csv, "x_mm,y_mm\n16,66\n16.5,66\n16.5,66.5\n16,66\n").unwrap();
+    let square = panto_e2e::deploy_dir().join("../examples/paths/square.csv");
     let started = json_of(&pantograph(
-        &["path", csv.to_str().unwrap(), "--json", "--connect", &ep],
+        &["path", square.to_str().unwrap(), "--json", "--connect", &ep],
         t,
     ));
-    assert!(started["duration_s"].as_f64().unwrap() > 0.1, "{started}");
+    assert!(started["duration_s"].as_f64().unwrap() > 3.0, "{started}");
+    let status = |ep: &str| json_of(&pantograph(&["status", "--json", "--connect", ep], t));
+    let pause = pantograph(&["pause", "--connect", &ep], t);
+    assert!(
+        pause.status.success(),
+        "{}",
+        String::from_utf8_lossy(&pause.stderr)
+    );
+    // At rest on the path: the same point twice, paused, not at its end.
+    let mut last = serde_json::Value::Null;
+    let held = panto_runtime::process::wait_until(Duration::from_secs(30), || {
+        let c = status(&ep)["controller"].clone();
+        let same = c["position_m"] == last["position_m"];
+        last = c.clone();
+        (c["paused"] == true && c["motion"] == "moving" && same).then_some(c)
+    })
+    .expect("the path paused at rest");
+    let at = held["trajectory_time_s"].as_f64().unwrap();
+    assert!(
+        at < held["trajectory_duration_s"].as_f64().unwrap(),
+        "{held}"
+    );
+    let resume = pantograph(&["resume", "--connect", &ep], t);
+    assert!(
+        resume.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resume.stderr)
+    );
     let done = panto_runtime::process::wait_until(Duration::from_secs(60), || {
-        let status = json_of(&pantograph(&["status", "--json", "--connect", &ep], t));
-        let c = status["controller"].clone();
+        let c = status(&ep)["controller"].clone();
         (c["motion"] == "done").then_some(c)
     })
     .expect("the path ran to its end");
-    assert_eq!(done["line"], 5, "{done}");
-    let at: Vec<f64> = serde_json::from_value(done["position_m"].clone()).unwrap();
-    assert!(
-        (at[0] - 0.016).abs() < 1e-12 && (at[1] - 0.066).abs() < 1e-12,
+    assert_eq!(
+        (done["line"].clone(), done["paused"].clone()),
+        (7.into(), false.into()),
         "{done}"
     );
+    let end: Vec<f64> = serde_json::from_value(done["position_m"].clone()).unwrap();
+    assert!(
+        (end[0] - 0.010).abs() < 1e-12 && (end[1] - 0.060).abs() < 1e-12,
+        "{done}"
+    );
+    // A feed change with no path moving is refused, in one line.
+    let late = pantograph(&["override", "50%", "--connect", &ep], t);
+    assert!(!late.status.success());
+    assert!(String::from_utf8_lossy(&late.stderr).contains("no path is moving"));
 
     let estimate = json_of(&pantograph(&["estimate", "--json", "--connect", &ep], t));
     assert_eq!(estimate["valid"], true, "{estimate}");
