@@ -134,6 +134,34 @@ pub struct FeedClock {
     pub paused: bool,
 }
 
+impl From<FeedClock> for panto_protocol::FeedState {
+    fn from(c: FeedClock) -> Self {
+        panto_protocol::FeedState {
+            t0_s: c.t0,
+            tau0_s: c.tau0,
+            from: c.from,
+            to: c.to,
+            ramp_s: c.ramp_s,
+            share: c.share,
+            paused: c.paused,
+        }
+    }
+}
+
+impl From<panto_protocol::FeedState> for FeedClock {
+    fn from(s: panto_protocol::FeedState) -> Self {
+        FeedClock {
+            t0: s.t0_s,
+            tau0: s.tau0_s,
+            from: s.from,
+            to: s.to,
+            ramp_s: s.ramp_s,
+            share: s.share,
+            paused: s.paused,
+        }
+    }
+}
+
 /// What a feed request asks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FeedChange {

@@ -395,6 +395,16 @@ impl Controller {
         self.active.as_ref()?.feed
     }
 
+    /// Sets the feed of the active path as a recording says it was ([`FeedClock::from`] a
+    /// `Feed` event), without a check: for replay. Nothing when no path is active.
+    pub fn restore_feed(&mut self, clock: FeedClock) {
+        if let Some(active) = self.active.as_mut() {
+            if matches!(active.trajectory, Trajectory::Path(_)) {
+                active.feed = Some(clock);
+            }
+        }
+    }
+
     /// Pauses, resumes or overrides the feed of the active path from step `seq` on, by a ramp
     /// that keeps every limit ([`FeedClock::change`]); refused (nothing changes) when no path
     /// moves or no ramp fits.

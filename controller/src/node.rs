@@ -35,7 +35,7 @@ use panto_protocol::{
     keys, Ack, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerCounters,
     ControllerEvent, ControllerStatus, Estimate, Header, MotionState, Node, NodeCounters,
     NodeStats, PathRequest, RequestError, ResetRequest, Sensors, TrajectoryCommand,
-    TrajectoryRequest,
+    TrajectoryRequest, PATH_CHUNK_POINTS,
 };
 use panto_runtime::logging::RateLimit;
 use panto_runtime::meters::{injected_counters, LatencyHistogram, RateMeter};
@@ -469,10 +469,23 @@ impl ControllerNode {
             .last_sensors
             .map(|s| self.controller.measured_position_m(&s));
         let outcome = admitted.and_then(|r| {
-            apply_trajectory(&mut self.controller, &r, &self.uploads, measured, seq).map(|()| {
-                self.announce(ControllerChange::Trajectory(r.command));
-                self.last_command = None;
-            })
+            apply_trajectory(&mut self.controller, &r, &self.uploads, measured, seq)?;
+            match r.command {
+                TrajectoryCommand::Pause
+                | TrajectoryCommand::Resume
+                | TrajectoryCommand::FeedOverride { .. } => {
+                    if let Some(clock) = self.controller.feed() {
+                        self.announce(ControllerChange::Feed(clock.into()));
+                    }
+                }
+                TrajectoryCommand::Path { upload } => {
+                    self.publish_path(upload, seq);
+                    self.announce(ControllerChange::Trajectory(r.command));
+                }
+                _ => self.announce(ControllerChange::Trajectory(r.command)),
+            }
+            self.last_command = None;
+            Ok(())
         });
         let reply = Ack::of(Header::new(0, 0), outcome);
         request.reply(&reply)?;
@@ -550,6 +563,35 @@ impl ControllerNode {
             Ok(())
         });
         request.reply(&Ack::of(Header::new(0, 0), outcome))
+    }
+
+    /// Publishes the samples of the path `upload` starts, in parts, at once (they are data for
+    /// recordings, not a change of state; the `Trajectory` change that starts it follows with
+    /// the next step).
+    fn publish_path(&mut self, upload: u64, seq: u64) {
+        let Ok(path) = self.uploads.ready(upload) else {
+            return;
+        };
+        let header = Header::new(seq, 0).in_epoch(self.inbox.run().unwrap_or(0));
+        let total = u32::try_from(path.points.len()).unwrap_or(u32::MAX);
+        for (i, part) in path.points.chunks(PATH_CHUNK_POINTS).enumerate() {
+            let event = ControllerEvent {
+                header,
+                change: ControllerChange::PathSamples {
+                    upload,
+                    period_s: path.period_s,
+                    total,
+                    offset: u32::try_from(i * PATH_CHUNK_POINTS).unwrap_or(u32::MAX),
+                    points: part.to_vec(),
+                },
+            };
+            if let Err(e) = self.events.put(&event) {
+                self.events_dropped += 1;
+                if let Some(suppressed) = self.events_warn.allow() {
+                    tracing::warn!(suppressed, "a path's samples not announced: {e}");
+                }
+            }
+        }
     }
 
     /// Queues a change for the next step's announcement. A trajectory right after another

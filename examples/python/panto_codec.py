@@ -63,6 +63,15 @@ STRUCTS = {
         ("rapid", "bool"),
     ],
     "PathRequest": [("header", "Header"), ("upload", "u64"), ("part", "PathPart")],
+    "FeedState": [
+        ("t0_s", "f64"),
+        ("tau0_s", "f64"),
+        ("from", "f64"),
+        ("to", "f64"),
+        ("ramp_s", "f64"),
+        ("share", "f64"),
+        ("paused", "bool"),
+    ],
     "Ack": [("header", "Header"), ("accepted", "bool"), ("reason", "str")],
     "ConfigRequest": [
         ("header", "Header"),
@@ -258,6 +267,17 @@ ENUMS = {
         ),
         ("trajectory", "TrajectoryCommand"),
         ("config", "ConfigRequest"),
+        (
+            "path_samples",
+            [
+                ("upload", "u64"),
+                ("period_s", "f64"),
+                ("total", "u32"),
+                ("offset", "u32"),
+                ("points", ("vec", "PathPoint")),
+            ],
+        ),
+        ("feed", "FeedState"),
     ],
     "RunState": [
         ("running", None),

@@ -479,6 +479,32 @@ pub enum ControllerChange {
     Trajectory(TrajectoryCommand),
     /// An accepted configuration request (as it was sent).
     Config(ConfigRequest),
+    /// Samples `offset..` of the checked path `upload` (of `total` samples every `period_s`),
+    /// published in parts as it starts, before the `Trajectory` change that starts it: what a
+    /// recording needs to follow, replay and draw it.
+    PathSamples {
+        upload: u64,
+        period_s: f64,
+        total: u32,
+        offset: u32,
+        points: Vec<PathPoint>,
+    },
+    /// The feed of the moving path after an accepted pause, resume or override.
+    Feed(FeedState),
+}
+
+/// A path's feed: its own time τ from trajectory time `t0_s` on, the rate ramped from `from`
+/// to `to` over `ramp_s` by the quintic smootherstep (τ = `tau0_s` at `t0_s`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct FeedState {
+    pub t0_s: f64,
+    pub tau0_s: f64,
+    pub from: f64,
+    pub to: f64,
+    pub ramp_s: f64,
+    /// The override, in (0, 1].
+    pub share: f64,
+    pub paused: bool,
 }
 
 /// Published on `panto/<robot>/controller/event` for each change of the controller's state,

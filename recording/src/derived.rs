@@ -3,8 +3,13 @@
 //! channels `panto/<robot>/view/reference` and `panto/<robot>/view/error`. The live view sends
 //! the same channels, thinned, so that one layout opens a recording and a live run.
 
-use panto_controller::Trajectory;
-use panto_protocol::{ControllerChange, ControllerEvent, Header, TrajectoryCommand, Truth};
+use std::sync::Arc;
+
+use panto_controller::{FeedClock, Trajectory};
+use panto_path::{PathPoint, Report, TimedPath};
+use panto_protocol::{
+    ControllerChange, ControllerEvent, Header, TrajectoryCommand, Truth, MAX_PATH_POINTS,
+};
 use schemars::JsonSchema;
 use serde::Serialize;
 
@@ -103,6 +108,71 @@ struct Following {
     start_seq: u64,
     trajectory: Trajectory,
     center_m: [f64; 2],
+    /// A path's feed after a pause, resume or override.
+    feed: Option<FeedClock>,
+}
+
+/// The paths a controller announced (`PathSamples` events), assembled: the one being received
+/// and the last complete one. Parts out of order or over the protocol's bound are dropped.
+#[derive(Debug, Clone, Default)]
+pub struct RecordedPaths {
+    receiving: Option<(u64, f64, usize, Vec<PathPoint>)>,
+    complete: Option<(u64, Arc<TimedPath>)>,
+}
+
+impl RecordedPaths {
+    /// Takes a `PathSamples` change (any other is ignored).
+    pub fn take(&mut self, change: &ControllerChange) {
+        let ControllerChange::PathSamples {
+            upload,
+            period_s,
+            total,
+            offset,
+            points,
+        } = change
+        else {
+            return;
+        };
+        let total = *total as usize;
+        if *offset == 0 {
+            self.receiving = (total <= MAX_PATH_POINTS).then(|| {
+                (
+                    *upload,
+                    *period_s,
+                    total,
+                    Vec::with_capacity(total.min(1 << 16)),
+                )
+            });
+        }
+        let Some((number, period, want, received)) = self.receiving.as_mut() else {
+            return;
+        };
+        if *number != *upload
+            || *offset as usize != received.len()
+            || received.len() + points.len() > *want
+        {
+            self.receiving = None;
+            return;
+        }
+        received.extend_from_slice(points);
+        if received.len() == *want {
+            let path = TimedPath {
+                period_s: *period,
+                points: std::mem::take(received),
+                report: Report::default(),
+            };
+            self.complete = Some((*upload, Arc::new(path)));
+            self.receiving = None;
+        }
+    }
+
+    /// The complete path `upload`, if its samples were all recorded.
+    pub fn path(&self, upload: u64) -> Option<Arc<TimedPath>> {
+        self.complete
+            .as_ref()
+            .filter(|(number, _)| *number == upload)
+            .map(|(_, path)| Arc::clone(path))
+    }
 }
 
 /// The controller's reference, followed from its events: the control period from its start
@@ -112,6 +182,7 @@ struct Following {
 pub struct Tracker {
     period_s: Option<f64>,
     following: Option<Following>,
+    paths: RecordedPaths,
 }
 
 impl Tracker {
@@ -121,6 +192,7 @@ impl Tracker {
         Tracker {
             period_s,
             following: None,
+            paths: RecordedPaths::default(),
         }
     }
 
@@ -133,7 +205,13 @@ impl Tracker {
                 }
                 self.following = None;
             }
-            // A feed change acts only on a path, which recordings do not derive yet.
+            ControllerChange::PathSamples { .. } => self.paths.take(&m.change),
+            ControllerChange::Feed(state) => {
+                if let Some(f) = self.following.as_mut() {
+                    f.feed = Some((*state).into());
+                }
+            }
+            // Feed requests are announced as `Feed`, with the clock they made.
             ControllerChange::Trajectory(
                 TrajectoryCommand::Pause
                 | TrajectoryCommand::Resume
@@ -143,7 +221,10 @@ impl Tracker {
                 let trajectory = match *command {
                     TrajectoryCommand::Circle(c) => Some(Trajectory::Circle(c.into())),
                     TrajectoryCommand::Hold { position_m } => Some(Trajectory::Hold { position_m }),
-                    // Recordings do not keep a path's samples yet: no reference derived.
+                    // A path whose samples are not all recorded gives no reference.
+                    TrajectoryCommand::Path { upload } => {
+                        self.paths.path(upload).map(Trajectory::Path)
+                    }
                     _ => None,
                 };
                 self.following = trajectory.map(|trajectory| Following {
@@ -155,6 +236,7 @@ impl Tracker {
                         Trajectory::Path(_) => trajectory.start_m(),
                     },
                     trajectory,
+                    feed: None,
                 });
             }
             ControllerChange::Config(_) => {}
@@ -169,11 +251,12 @@ impl Tracker {
             .as_ref()
             .filter(|f| f.epoch == header.epoch)?;
         let k = header.seq.checked_sub(f.start_seq)?;
-        let reference = f
-            .trajectory
-            .sample(k as f64 * self.period_s?)
-            .position_m
-            .into();
+        let t = k as f64 * self.period_s?;
+        let reference = match (&f.feed, &f.trajectory) {
+            (Some(clock), Trajectory::Path(path)) => clock.reference(path, t).position_m,
+            _ => f.trajectory.sample(t).position_m,
+        }
+        .into();
         Some((reference, f.center_m))
     }
 

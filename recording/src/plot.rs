@@ -165,7 +165,9 @@ pub fn trace_of_run(run: &RunRecord, config: Option<&Config>) -> Result<Trace, P
             ControllerChange::Trajectory(TrajectoryCommand::Circle(c)) => {
                 circle = mode.map(|m| (Circle::from(c), e.header.seq, m));
             }
-            ControllerChange::Trajectory(_) => {}
+            ControllerChange::Trajectory(_)
+            | ControllerChange::PathSamples { .. }
+            | ControllerChange::Feed(_) => {}
         }
     }
     let Some((circle, start, mode)) = circle else {

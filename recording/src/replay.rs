@@ -8,11 +8,12 @@
 //! (in the `Fresh` event), unless one is given to replay against.
 
 use panto_controller::requests::{apply_config, apply_trajectory};
-use panto_controller::{Controller, Mode};
+use panto_controller::{Controller, Mode, Trajectory};
 use panto_model::Config;
 use panto_protocol::{Command, ControllerChange, Header, TrajectoryCommand, TrajectoryRequest};
 use serde::Serialize;
 
+use crate::derived::RecordedPaths;
 use crate::recording::RunRecord;
 
 /// Why a run cannot be replayed.
@@ -136,12 +137,13 @@ pub fn replay_run(
         no_gaps(epoch, &commands, first, last)?;
     }
     let mut controller: Option<Controller> = None;
+    let mut paths = RecordedPaths::default();
     let mut next_event = 0;
     let total = commands.len() as u64;
     for (done, recorded) in commands.iter().enumerate() {
         let seq = recorded.header.seq;
         while let Some(event) = events.get(next_event).filter(|e| e.header.seq <= seq) {
-            apply(&mut controller, &event.change, &config)
+            apply(&mut controller, &mut paths, &event.change, &config)
                 .map_err(|reason| ReplayError::Config { epoch, reason })?;
             next_event += 1;
         }
@@ -229,6 +231,7 @@ fn no_gaps(epoch: u32, commands: &[&Command], first: u64, last: u64) -> Result<(
 /// Applies one recorded change, as the controller node did.
 fn apply(
     controller: &mut Option<Controller>,
+    paths: &mut RecordedPaths,
     change: &ControllerChange,
     config: &Config,
 ) -> Result<(), String> {
@@ -246,10 +249,20 @@ fn apply(
                 .map_err(|e| e.to_string())?;
             *controller = Some(c);
         }
+        ControllerChange::PathSamples { .. } => paths.take(change),
         ControllerChange::Trajectory(TrajectoryCommand::Path { upload }) => {
-            return Err(format!(
-                "the recording follows path {upload}, whose samples recordings do not keep yet"
-            ));
+            let c = controller.as_mut().ok_or("a trajectory before the start")?;
+            let path = paths.path(upload).ok_or_else(|| {
+                format!("the samples of path {upload} are not all in the recording (was it recording when the path started?)")
+            })?;
+            c.set_trajectory(Trajectory::Path(path))
+                .map_err(|e| format!("recorded path refused here: {e}"))?;
+        }
+        ControllerChange::Feed(state) => {
+            let c = controller
+                .as_mut()
+                .ok_or("a feed change before the start")?;
+            c.restore_feed(state.into());
         }
         ControllerChange::Trajectory(command) => {
             let c = controller.as_mut().ok_or("a trajectory before the start")?;
@@ -387,5 +400,95 @@ mod tests {
         run.events.remove(0);
         let err = replay_run(&run, None, &mut |_, _| {}).unwrap_err();
         assert!(matches!(err, ReplayError::NoStart { .. }), "{err}");
+    }
+
+    /// A path run as a recording holds it: its samples in parts, the trajectory that starts
+    /// it, a pause's feed; replayed bit for bit, and the derived reference is the controller's.
+    #[test]
+    fn a_recorded_path_with_a_pause_replays_bit_for_bit_and_is_tracked() {
+        use panto_controller::FeedChange;
+        let config = Config::default_config().unwrap();
+        let c = nalgebra::Vector2::new(0.015, 0.065);
+        let robot = panto_path::Robot::from_config(&config);
+        let path = std::sync::Arc::new(
+            panto_path::time(
+                &robot,
+                &panto_path::shapes::point_to_point(c + nalgebra::Vector2::new(0.002, 0.0)),
+                c,
+            )
+            .unwrap(),
+        );
+        let mode = Case::TaskDob.mode();
+        let mut sim = ClosedLoop::new(
+            &config,
+            mode,
+            Trajectory::Path(std::sync::Arc::clone(&path)),
+            3,
+        )
+        .unwrap();
+        let mut run = RunRecord::default();
+        let fresh = Controller::from_config(&config, mode).unwrap();
+        let event = |seq: u64, change| ControllerEvent {
+            header: Header::new(seq, 0),
+            change,
+        };
+        run.events.push(event(
+            0,
+            fresh_change(&fresh, true, toml::to_string(&config).unwrap()),
+        ));
+        let total = path.points.len() as u32;
+        for (i, part) in path.points.chunks(100).enumerate() {
+            run.events.push(event(
+                0,
+                ControllerChange::PathSamples {
+                    upload: 4,
+                    period_s: path.period_s,
+                    total,
+                    offset: 100 * i as u32,
+                    points: part.to_vec(),
+                },
+            ));
+        }
+        run.events.push(event(
+            0,
+            ControllerChange::Trajectory(TrajectoryCommand::Path { upload: 4 }),
+        ));
+        let pause_at = 1500;
+        let mut references = Vec::new();
+        for k in 0..6000 {
+            if k == pause_at {
+                sim.controller.change_feed(k, FeedChange::Pause).unwrap();
+                let clock = sim.controller.feed().unwrap();
+                run.events
+                    .push(event(k, ControllerChange::Feed(clock.into())));
+            }
+            let r = sim.step();
+            references.push(sim.controller.position_m(k).unwrap());
+            run.sensors.insert(k, r.sensors);
+            run.truth.insert(k, r.truth);
+            run.estimates.insert(k, r.estimate);
+            run.commands.insert(k, r.command);
+        }
+        let r = replay_run(&run, None, &mut |_, _| {}).unwrap();
+        assert!(r.identical(), "{r:?}");
+        assert_eq!(r.commands, 6000);
+        let mut tracker = crate::derived::Tracker::new(None);
+        let mut next = 0;
+        for (k, reference) in references.iter().enumerate() {
+            while let Some(e) = run.events.get(next).filter(|e| e.header.seq <= k as u64) {
+                tracker.event(e);
+                next += 1;
+            }
+            let derived = tracker.reference(&Header::new(k as u64, 0)).unwrap();
+            assert_eq!(derived, *reference, "step {k}");
+        }
+        // Without all of its samples the path does not replay, and says why.
+        let mut cut = run.clone();
+        cut.events.remove(2);
+        let err = replay_run(&cut, None, &mut |_, _| {}).unwrap_err();
+        assert!(
+            err.to_string().contains("not all in the recording"),
+            "{err}"
+        );
     }
 }

@@ -229,6 +229,22 @@ fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_
     let rec = recorder(&stack, &file);
     let max_um = max_error(circle_wait(&stack, "0.5"));
     assert!(max_um < 2.0, "{max_um} µm");
+    // Then a path from where the circle ended: its samples go into the recording, which
+    // replays it too.
+    let moved = wait_output(
+        stack
+            .cli(&["move", "--to", "15.5mm,65mm", "--wait", "--json"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+        Duration::from_secs(60),
+    );
+    assert!(
+        moved.status.success(),
+        "{}",
+        String::from_utf8_lossy(&moved.stderr)
+    );
     let printed = interrupt(rec);
     assert!(printed.contains(" 0 sequence gaps, 0 dropped"), "{printed}");
 
@@ -265,6 +281,15 @@ fn a_lockstep_circle_recorded_until_sigint_reads_back_whole_and_replays_bit_for_
         scenes.abs_diff(expected) <= 2,
         "{scenes} scenes for {expected} fiftieths of a second"
     );
+    // The path's samples, announced as it started.
+    let events = std::fs::read(&file).unwrap();
+    let path_parts = mcap::MessageStream::new(&events)
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|m| m.channel.topic == "panto/r0/controller/event")
+        .filter(|m| String::from_utf8_lossy(&m.data).contains("\"path_samples\""))
+        .count();
+    assert_eq!(path_parts, 1, "one part of samples for a short move");
     // The live view's derived channels, so that its layout opens the recording: one error
     // and one reference per truth sample from the circle's start on.
     let errors = back.counts["panto/r0/view/error"];
