@@ -260,6 +260,21 @@ impl Tracker {
         Some((reference, f.center_m))
     }
 
+    /// Along a path at the step of `header`: its sample at the path's own time there (what
+    /// that time executes: its line, whether a rapid) and whether the path has ended.
+    pub fn along_path(&self, header: &Header) -> Option<(PathPoint, bool)> {
+        let f = self
+            .following
+            .as_ref()
+            .filter(|f| f.epoch == header.epoch)?;
+        let Trajectory::Path(path) = &f.trajectory else {
+            return None;
+        };
+        let t = header.seq.checked_sub(f.start_seq)? as f64 * self.period_s?;
+        let tau = f.feed.map_or(t, |clock| clock.at(t).0);
+        Some((*path.point_at(tau)?, tau > path.duration_s()))
+    }
+
     /// The reference at the step of `header`, if the controller follows one there.
     pub fn reference(&self, header: &Header) -> Option<[f64; 2]> {
         self.reference_and_center(header).map(|(r, _)| r)

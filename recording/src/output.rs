@@ -108,7 +108,7 @@ pub fn record_case(
     Ok((result, builder.finish(), path))
 }
 
-/// The trace of the last circle in a recording (`config`: None for the recorded one).
+/// The trace of the last circle or path in a recording (`config`: None for the recorded one).
 pub fn trace_of_recording(path: &Path, config: Option<&Config>) -> Result<Trace> {
     let recording = Recording::open(path)?;
     let runs = recording.runs();

@@ -18,7 +18,7 @@ use plotters::prelude::*;
 use crate::recording::RunRecord;
 use crate::replay::recorded_config;
 use panto_sim::experiment::Scorer;
-use panto_sim::metrics::ErrorSummary;
+use panto_sim::metrics::{ErrorStats, ErrorSummary};
 
 /// Why a figure cannot be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -48,15 +48,24 @@ pub struct Trace {
     pub disturbance: Vec<[f64; 2]>,
     pub disturbance_t_s: Vec<f64>,
     pub disturbance_unit: &'static str,
-    /// Scored after the first period, as in the experiment table.
+    /// Scored after the first period, as in the experiment table (a path: on its feed moves).
     pub error: ErrorSummary,
+    /// A path's figure is drawn in mm where it is (a circle's in µm about its centre).
+    pub absolute: bool,
+}
+
+/// How a trace is scored.
+enum Score {
+    /// The circle's scorer, the reference from the circle.
+    Circle(Trajectory, Scorer),
+    /// Along a path: the caller gives the reference; feed moves scored, rapids not.
+    Path(ErrorStats),
 }
 
 /// Collects a trace step by step.
 pub struct TraceBuilder {
     trace: Trace,
-    trajectory: Trajectory,
-    scorer: Scorer,
+    score: Score,
     period_s: f64,
     mode: Mode,
     sensor: panto_model::SensorParams,
@@ -86,18 +95,41 @@ impl TraceBuilder {
                     "joint DOB estimate d (mN·m)"
                 },
                 error: ErrorSummary::default(),
+                absolute: false,
             },
-            trajectory: Trajectory::Circle(circle),
-            scorer: Scorer::new(circle, period_s),
+            score: Score::Circle(Trajectory::Circle(circle), Scorer::new(circle, period_s)),
             period_s,
             mode,
             sensor: config.sensors,
         }
     }
 
-    /// Steps of the circle (k = 0..steps).
+    /// A trace along a path that starts at `start_m`, each step's reference given by the
+    /// caller ([`Self::push_along`]).
+    pub fn for_path(config: &Config, start_m: [f64; 2], mode: Mode, label: &str) -> Self {
+        let mut builder = TraceBuilder::new(
+            config,
+            Circle {
+                center_m: start_m,
+                radius_m: 1e-3,
+                period_s: 1.0,
+                turns: 1.0,
+                ramp_s: 0.0,
+            },
+            mode,
+            label,
+        );
+        builder.trace.absolute = true;
+        builder.score = Score::Path(ErrorStats::with_capacity(1 << 16));
+        builder
+    }
+
+    /// Steps of the circle (k = 0..steps); a path's are the caller's.
     pub fn steps(&self) -> u64 {
-        self.scorer.steps
+        match &self.score {
+            Score::Circle(_, scorer) => scorer.steps,
+            Score::Path(_) => u64::MAX,
+        }
     }
 
     /// Step k of the circle (counted from its start).
@@ -109,12 +141,55 @@ impl TraceBuilder {
         estimate: Option<&Estimate>,
     ) {
         let t = k as f64 * self.period_s;
-        self.scorer.push(k, truth.position_m);
+        let reference = match &mut self.score {
+            Score::Circle(trajectory, scorer) => {
+                scorer.push(k, truth.position_m);
+                trajectory.sample(t).position_m.into()
+            }
+            Score::Path(_) => return,
+        };
+        self.record(t, reference, truth, sensors, estimate);
+    }
+
+    /// Step k along a path, its reference there and whether it is a rapid (not scored).
+    pub fn push_along(
+        &mut self,
+        k: u64,
+        reference: [f64; 2],
+        rapid: bool,
+        truth: &Truth,
+        sensors: Option<&Sensors>,
+        estimate: Option<&Estimate>,
+    ) {
+        if let Score::Path(errors) = &mut self.score {
+            if !rapid {
+                let e = [
+                    truth.position_m[0] - reference[0],
+                    truth.position_m[1] - reference[1],
+                ];
+                errors.push(e.into());
+            }
+        }
+        self.record(
+            k as f64 * self.period_s,
+            reference,
+            truth,
+            sensors,
+            estimate,
+        );
+    }
+
+    fn record(
+        &mut self,
+        t: f64,
+        reference: [f64; 2],
+        truth: &Truth,
+        sensors: Option<&Sensors>,
+        estimate: Option<&Estimate>,
+    ) {
         let trace = &mut self.trace;
         trace.t_s.push(t);
-        trace
-            .reference_m
-            .push(self.trajectory.sample(t).position_m.into());
+        trace.reference_m.push(reference);
         trace.truth_m.push(truth.position_m);
         trace.torque_nm.push(truth.torque_nm);
         if let Some(s) = sensors {
@@ -134,7 +209,10 @@ impl TraceBuilder {
     }
 
     pub fn finish(mut self) -> Trace {
-        self.trace.error = self.scorer.summary();
+        self.trace.error = match &self.score {
+            Score::Circle(_, scorer) => scorer.summary(),
+            Score::Path(errors) => errors.summary(),
+        };
         let e = &self.trace.error;
         self.trace.title = format!(
             "{}: RMS {:.2} µm, max {:.2} µm",
@@ -144,17 +222,22 @@ impl TraceBuilder {
     }
 }
 
-/// The last circle of a recorded run, with the mode it ran in; `config` (None: the one the
-/// controller announced) gives the PSD's resolution and the rate.
+/// The last circle or path of a recorded run, with the mode it ran in; `config` (None: the
+/// one the controller announced) gives the PSD's resolution and the rate. A path is drawn when
+/// the recording holds its samples (it was recording when the path started).
 pub fn trace_of_run(run: &RunRecord, config: Option<&Config>) -> Result<Trace, PlotError> {
     let mut mode = None;
-    let mut circle = None;
-    for e in &run.events {
-        match e.change {
+    let mut last = None;
+    let mut paths = crate::derived::RecordedPaths::default();
+    for (i, e) in run.events.iter().enumerate() {
+        match &e.change {
             ControllerChange::Fresh {
                 measurement, dob, ..
             } => {
-                mode = Some(Mode { measurement, dob });
+                mode = Some(Mode {
+                    measurement: *measurement,
+                    dob: *dob,
+                });
             }
             ControllerChange::Config(r) => {
                 if let Some(m) = mode.as_mut() {
@@ -163,16 +246,20 @@ pub fn trace_of_run(run: &RunRecord, config: Option<&Config>) -> Result<Trace, P
                 }
             }
             ControllerChange::Trajectory(TrajectoryCommand::Circle(c)) => {
-                circle = mode.map(|m| (Circle::from(c), e.header.seq, m));
+                last = mode.map(|m| (Some(Circle::from(*c)), None, e.header.seq, m, i));
             }
-            ControllerChange::Trajectory(_)
-            | ControllerChange::PathSamples { .. }
-            | ControllerChange::Feed(_) => {}
+            ControllerChange::PathSamples { .. } => paths.take(&e.change),
+            ControllerChange::Trajectory(TrajectoryCommand::Path { upload }) => {
+                if let Some(path) = paths.path(*upload) {
+                    last = mode.map(|m| (None, Some(path), e.header.seq, m, i));
+                }
+            }
+            ControllerChange::Trajectory(_) | ControllerChange::Feed(_) => {}
         }
     }
-    let Some((circle, start, mode)) = circle else {
+    let Some((circle, path, start, mode, from_event)) = last else {
         return Err(PlotError::NoData(format!(
-            "run {}: no circle commanded in the recording (with the controller's start before it)",
+            "run {}: no circle or path commanded in the recording (with the controller's start before it)",
             run.epoch
         )));
     };
@@ -180,16 +267,59 @@ pub fn trace_of_run(run: &RunRecord, config: Option<&Config>) -> Result<Trace, P
         Some(c) => *c,
         None => recorded_config(run).map_err(|e| PlotError::NoData(e.to_string()))?,
     };
-    let label = format!("circle r = {:.0} µm", circle.radius_m * 1e6);
-    let mut builder = TraceBuilder::new(&config, circle, mode, &label);
     let delay = u64::from(config.control.estimate_delay_steps);
-    for (&seq, truth) in run.truth.range(start..start + builder.steps()) {
-        let estimate = seq.checked_sub(delay).and_then(|e| run.estimates.get(&e));
-        builder.push(seq - start, truth, run.sensors.get(&seq), estimate);
-    }
+    let estimate_of = |seq: u64| seq.checked_sub(delay).and_then(|e| run.estimates.get(&e));
+    let builder = match (circle, path) {
+        (Some(circle), _) => {
+            let label = format!("circle r = {:.0} µm", circle.radius_m * 1e6);
+            let mut builder = TraceBuilder::new(&config, circle, mode, &label);
+            for (&seq, truth) in run.truth.range(start..start + builder.steps()) {
+                builder.push(seq - start, truth, run.sensors.get(&seq), estimate_of(seq));
+            }
+            builder
+        }
+        (None, Some(path)) => {
+            let first = path.points.first().map_or([0.0; 2], |p| p.position_m);
+            let label = format!("path of {:.2} s", path.duration_s());
+            let mut builder = TraceBuilder::for_path(&config, first, mode, &label);
+            // The events from the controller's start to the path's, then each as it comes.
+            let mut tracker = crate::derived::Tracker::new(None);
+            let fresh = run.events[..=from_event]
+                .iter()
+                .rposition(|e| matches!(e.change, ControllerChange::Fresh { .. }))
+                .unwrap_or(0);
+            let mut next = fresh;
+            for (&seq, truth) in run.truth.range(start..) {
+                while let Some(e) = run.events.get(next).filter(|e| e.header.seq <= seq) {
+                    tracker.event(e);
+                    next += 1;
+                }
+                let (Some(reference), Some((point, ended))) = (
+                    tracker.reference(&truth.header),
+                    tracker.along_path(&truth.header),
+                ) else {
+                    break;
+                };
+                if ended {
+                    break;
+                }
+                let k = seq - start;
+                builder.push_along(
+                    k,
+                    reference,
+                    point.rapid,
+                    truth,
+                    run.sensors.get(&seq),
+                    estimate_of(seq),
+                );
+            }
+            builder
+        }
+        (None, None) => return Err(PlotError::NoData("nothing commanded".into())),
+    };
     if builder.trace.t_s.is_empty() {
         return Err(PlotError::NoData(format!(
-            "run {}: the circle's ground truth (panto/<robot>/plant/truth) is not in the recording",
+            "run {}: the ground truth (panto/<robot>/plant/truth) of its last circle or path is not in the recording",
             run.epoch
         )));
     }
@@ -243,10 +373,6 @@ const TRUTH: RGBColor = RGBColor(214, 39, 40);
 const PSD: RGBColor = RGBColor(31, 119, 180);
 const FIRST: RGBColor = RGBColor(31, 119, 180);
 const SECOND: RGBColor = RGBColor(255, 127, 14);
-
-fn um(p: [f64; 2], c: [f64; 2]) -> (f64, f64) {
-    ((p[0] - c[0]) * 1e6, (p[1] - c[1]) * 1e6)
-}
 
 fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = values
@@ -315,23 +441,34 @@ fn path_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     trace: &Trace,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let c = trace.center_m;
+    // A circle in µm about its centre; a path in mm where it is.
+    let (c, scale, unit) = match trace.absolute {
+        false => (trace.center_m, 1e6, ["x − x_c (µm)", "y − y_c (µm)"]),
+        true => ([0.0, 0.0], 1e3, ["x (mm)", "y (mm)"]),
+    };
+    let at = move |p: [f64; 2]| ((p[0] - c[0]) * scale, (p[1] - c[1]) * scale);
     let all = trace
         .reference_m
         .iter()
         .chain(&trace.truth_m)
         .chain(&trace.psd_m)
-        .map(|&p| um(p, c));
-    let (lo, hi) = bounds(all.flat_map(|(x, y)| [x, y]));
+        .map(|&p| at(p));
+    let xs: Vec<(f64, f64)> = all.collect();
+    let (x_lo, x_hi) = bounds(xs.iter().map(|p| p.0));
+    let (y_lo, y_hi) = bounds(xs.iter().map(|p| p.1));
+    // The same scale on both axes: the shape as it is.
+    let half = 0.5 * (x_hi - x_lo).max(y_hi - y_lo);
+    let (xm, ym) = (0.5 * (x_lo + x_hi), 0.5 * (y_lo + y_hi));
+    let (lo, hi, y_lo, y_hi) = (xm - half, xm + half, ym - half, ym + half);
     let mut chart = ChartBuilder::on(area)
         .margin(10)
         .x_label_area_size(35)
         .y_label_area_size(60)
-        .build_cartesian_2d(lo..hi, lo..hi)?;
+        .build_cartesian_2d(lo..hi, y_lo..y_hi)?;
     chart
         .configure_mesh()
-        .x_desc("x − x_c (µm)")
-        .y_desc("y − y_c (µm)")
+        .x_desc(unit[0])
+        .y_desc(unit[1])
         .label_style(("sans-serif", 13))
         .draw()?;
     // The noisy PSD reading underneath, the reference on top.
@@ -347,7 +484,7 @@ fn path_panel<DB: DrawingBackend>(
         let stride = points.len().div_ceil(MAX_POINTS).max(1);
         chart
             .draw_series(LineSeries::new(
-                points.iter().step_by(stride).map(|&p| um(p, c)),
+                points.iter().step_by(stride).map(|&p| at(p)),
                 color,
             ))?
             .label(name)

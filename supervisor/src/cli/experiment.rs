@@ -8,6 +8,7 @@ use panto_controller::Case;
 use panto_model::Config;
 use panto_plant_sim::Integrator;
 use panto_recording::output;
+use panto_recording::plot::TraceBuilder;
 use panto_sim::experiment::{run_case_on, CaseResult, CircleSpec, DEFAULT_CIRCLES};
 use panto_sim::{paths, report};
 use panto_supervisor::view::scene::RecordedScene;
@@ -26,7 +27,7 @@ pub struct Args {
     circles: Vec<CircleSpec>,
     /// Run these path files (G-code or CSV waypoints, comma-separated) instead of the circles:
     /// each from rest at the work point (an approach move first), scored on its feed moves
-    /// with its rapids beside. Only the table for now: no recordings or figures.
+    /// with its rapids beside; a figure per path and case in --out (no recordings).
     #[arg(long, value_delimiter = ',', value_name = "FILE")]
     paths: Vec<PathBuf>,
     /// Turns per circle (overrides trajectory.turns; scored after the first period).
@@ -59,7 +60,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut config = common.config()?;
     if !paths.is_empty() {
         let cases: Vec<Case> = cases.into_iter().map(|c| c.0).collect();
-        return run_paths(&config, &cases, &paths, common.seed, common.json);
+        let out = (!no_out).then_some(out.as_path());
+        return run_paths(&config, &cases, &paths, common.seed, common.json, out);
     }
     if let Some(turns) = turns {
         config.trajectory.turns = turns;
@@ -164,6 +166,7 @@ fn run_paths(
     files: &[PathBuf],
     seed: u64,
     json: bool,
+    out: Option<&Path>,
 ) -> Result<()> {
     let from = nalgebra::Vector2::from(config.trajectory.center_m);
     let options = panto_path::ReadOptions {
@@ -177,8 +180,38 @@ fn run_paths(
         let timed = std::sync::Arc::new(
             paths::settled(config, program, from).with_context(|| name.clone())?,
         );
+        let mut traces = Vec::new();
         for &case in cases {
-            results.push(paths::run_path(config, case, &name, &timed, seed)?);
+            let start = timed.points.first().map_or(from.into(), |p| p.position_m);
+            let label = format!("{}", file.display());
+            let mut builder = TraceBuilder::for_path(config, start, case.mode(), &label);
+            let ts = config.control.period_s();
+            let result =
+                paths::run_path_with(config, case, &name, &timed, seed, |r, reference| {
+                    if out.is_some() {
+                        let k = r.truth.header.seq;
+                        let rapid = timed.point_at(k as f64 * ts).is_some_and(|p| p.rapid);
+                        builder.push_along(
+                            k,
+                            reference,
+                            rapid,
+                            &r.truth,
+                            Some(&r.sensors),
+                            Some(&r.estimate),
+                        );
+                    }
+                })?;
+            results.push(result);
+            traces.push((case, builder.finish()));
+        }
+        if let Some(dir) = out {
+            output::create_dir(dir)?;
+            let stem = file
+                .file_stem()
+                .map_or("path".into(), |s| s.to_string_lossy().into_owned());
+            for written in output::write_figures(dir, &stem, &traces)? {
+                eprintln!("wrote {}", written.display());
+            }
         }
     }
     if json {

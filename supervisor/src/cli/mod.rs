@@ -381,8 +381,8 @@ pub enum Command {
     /// its streams, the error against the reference, the linkage; gains, mode and DOB as
     /// parameters, circle, hold and stop as services.
     View(view::Args),
-    /// Draw a recording's last circle: reference vs actual path (µm around the centre), error,
-    /// torques and disturbance estimate.
+    /// Draw a recording's last circle or path: reference vs actual path (a circle in µm
+    /// around its centre, a path in mm), error, torques and disturbance estimate.
     Plot(plot::Args),
     /// Measure the loop against Zenoh's own round trip, in one run: the floor (ping-pong),
     /// lockstep across processes, realtime rates, the in-process loop, 1-8 robots.

@@ -1,4 +1,4 @@
-//! `pantograph plot`: a recording's last circle drawn: reference vs actual path, error,
+//! `pantograph plot`: a recording's last circle or path drawn: reference vs actual path, error,
 //! torques and disturbance estimate.
 
 use std::path::PathBuf;
