@@ -12,7 +12,11 @@ use nalgebra::Vector2;
 use panto_model::{ControlParams, LimitParams, RobotParams};
 use panto_path::{PathPoint, Peaks, TimedPath};
 
+use panto_model::sensors::psd_position;
+use panto_protocol::{MotionState, Sensors};
+
 use crate::trajectory::{refuse, Reference, TrajectoryError};
+use crate::{Controller, Trajectory};
 
 /// A path must start and end at rest and keep every limit at every sample; what it asks at
 /// most.
@@ -315,6 +319,80 @@ impl FeedClock {
             .check(h, &points)
             .map(|_| ())
             .map_err(|v| v.to_string())
+    }
+}
+
+/// A path's progress and feed on the controller, and where the robot is.
+impl Controller {
+    /// The time along the active trajectory at step `seq`: a path's own time (which a pause
+    /// stops and an override slows), else the time since it started.
+    pub fn path_time(&self, seq: u64) -> Option<f64> {
+        let t = self.trajectory_time(seq).unwrap_or(0.0);
+        let active = self.active.as_ref()?;
+        Some(active.feed.map_or(t, |clock| clock.at(t).0))
+    }
+
+    /// Where the reference is at step `seq` (a trajectory's start before its first step);
+    /// None when stopped.
+    pub fn position_m(&self, seq: u64) -> Option<[f64; 2]> {
+        let active = self.active.as_ref()?;
+        let tau = self.path_time(seq)?;
+        Some(active.trajectory.sample(tau).position_m.into())
+    }
+
+    /// The program line a path executes at step `seq` (0: none, or not a path).
+    pub fn line(&self, seq: u64) -> u32 {
+        match (
+            self.active.as_ref().map(|a| &a.trajectory),
+            self.path_time(seq),
+        ) {
+            (Some(Trajectory::Path(path)), Some(tau)) => path.point_at(tau).map_or(0, |p| p.line),
+            _ => 0,
+        }
+    }
+
+    /// The feed of the active path (None: no path, or its feed never changed).
+    pub fn feed(&self) -> Option<FeedClock> {
+        self.active.as_ref()?.feed
+    }
+
+    /// Sets the feed of the active path as a recording says it was ([`FeedClock::from`] a
+    /// `Feed` event), without a check: for replay. Nothing when no path is active.
+    pub fn restore_feed(&mut self, clock: FeedClock) {
+        if let Some(active) = self.active.as_mut() {
+            if matches!(active.trajectory, Trajectory::Path(_)) {
+                active.feed = Some(clock);
+            }
+        }
+    }
+
+    /// Pauses, resumes or overrides the feed of the active path from step `seq` on, by a ramp
+    /// that keeps every limit ([`FeedClock::change`]); refused (nothing changes) when no path
+    /// moves or no ramp fits.
+    pub fn change_feed(&mut self, seq: u64, change: FeedChange) -> Result<(), TrajectoryError> {
+        let t = self.trajectory_time(seq).unwrap_or(0.0);
+        let moving = self.motion_state(seq) == MotionState::Moving;
+        let robot = panto_path::Robot::new(&self.nominal, &self.control, &self.limits);
+        let active = match self.active.as_mut() {
+            Some(a) if moving && matches!(a.trajectory, Trajectory::Path(_)) => a,
+            _ => {
+                return Err(refuse(
+                    "command",
+                    "no path is moving: pause, resume and override act on a path",
+                ))
+            }
+        };
+        let Trajectory::Path(path) = &active.trajectory else {
+            return Err(refuse("command", "no path is moving"));
+        };
+        let clock = active.feed.unwrap_or_default();
+        active.feed = Some(clock.change(change, path, &robot, t)?);
+        Ok(())
+    }
+
+    /// Where the PSD reading of `sensors` puts the end effector.
+    pub fn measured_position_m(&self, sensors: &Sensors) -> [f64; 2] {
+        psd_position(&self.sensor, sensors.psd_counts).into()
     }
 }
 

@@ -24,7 +24,6 @@
 
 use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::{Receiver, Sender};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use panto_bus::node::Shared;
@@ -34,18 +33,21 @@ use panto_protocol::Stepping;
 use panto_protocol::{
     keys, Ack, Command, ConfigReply, ConfigRequest, ControllerChange, ControllerCounters,
     ControllerEvent, ControllerStatus, Estimate, Header, MotionState, Node, NodeCounters,
-    NodeStats, PathRequest, RequestError, ResetRequest, Sensors, TrajectoryCommand,
-    TrajectoryRequest, PATH_CHUNK_POINTS,
+    NodeStats, RequestError, ResetRequest, Sensors, TrajectoryCommand,
 };
 use panto_runtime::logging::RateLimit;
 use panto_runtime::meters::{injected_counters, LatencyHistogram, RateMeter};
 use panto_runtime::signals::is_set;
 
 use crate::inbox::{Admit, Inbox, Notice, Selection, ESTIMATE_WAIT};
-use crate::requests::{apply_config, apply_trajectory, fresh_change};
+use crate::requests::{apply_config, fresh_change};
 use crate::start::refuse_a_second_controller;
-use crate::upload::{self, Received, Uploads};
+use crate::upload::Uploads;
 use crate::{Controller, Mode, StabilityError};
+
+mod paths;
+
+use paths::Checked;
 
 const POLL: Duration = Duration::from_millis(20);
 /// Changes queued for announcement between two steps, at most.
@@ -107,13 +109,6 @@ struct ControllerNode {
     uploads: Uploads,
     /// Checks of uploaded paths, each on a thread of its own, answer here.
     checks: (Sender<Checked>, Receiver<Checked>),
-}
-
-/// A path upload's check, and the request its answer goes to.
-struct Checked {
-    upload: u64,
-    request: Request,
-    outcome: Result<Arc<panto_path::TimedPath>, RequestError>,
 }
 
 /// A sample whose step waits for its estimate.
@@ -398,106 +393,6 @@ impl ControllerNode {
         }
     }
 
-    /// One part of a path's upload: answered at once, except the last, which is answered
-    /// when the thread checking the whole path is done ([`Self::answer_checks`]).
-    fn on_path(
-        &mut self,
-        request: Request,
-        admitted: Result<PathRequest, RequestError>,
-    ) -> Result<(), BusError> {
-        match admitted.and_then(|r| self.uploads.receive(r)) {
-            Ok(Received::Stored) => request.reply(&Ack::of(Header::new(0, 0), Ok(()))),
-            Ok(Received::Complete { upload, path }) => {
-                let (robot, control, limits) = (
-                    self.config.robot,
-                    *self.controller.control(),
-                    *self.controller.limits(),
-                );
-                let answers = self.checks.0.clone();
-                let spawned =
-                    std::thread::Builder::new()
-                        .name("path-check".into())
-                        .spawn(move || {
-                            let outcome = upload::check(&robot, &control, &limits, path);
-                            let _ = answers.send(Checked {
-                                upload,
-                                request,
-                                outcome,
-                            });
-                        });
-                if let Err(e) = spawned {
-                    let refused = RequestError::new("part", format!("no thread to check it: {e}"));
-                    self.uploads.checked(upload, Err(refused));
-                    tracing::warn!("path {upload} not checked: no thread: {e}");
-                }
-                Ok(())
-            }
-            Err(refused) => request.reply(&Ack::of(Header::new(0, 0), Err(refused))),
-        }
-    }
-
-    /// Answers the uploads whose check ended.
-    fn answer_checks(&mut self) -> Result<(), BusError> {
-        while let Ok(done) = self.checks.1.try_recv() {
-            let reply = match &done.outcome {
-                Ok(path) => {
-                    tracing::info!(
-                        upload = done.upload,
-                        samples = path.points.len(),
-                        duration_s = path.duration_s(),
-                        "path checked"
-                    );
-                    Ok(())
-                }
-                Err(refused) => Err(refused.clone()),
-            };
-            self.uploads.checked(done.upload, done.outcome);
-            done.request.reply(&Ack::of(Header::new(0, 0), reply))?;
-        }
-        Ok(())
-    }
-
-    /// A trajectory (circle, hold, stop): only a query of this key carrying a request
-    /// ([`Requests::command`]); anything else is refused and changes nothing.
-    fn on_trajectory(
-        &mut self,
-        request: &Request,
-        admitted: Result<TrajectoryRequest, RequestError>,
-    ) -> Result<(), BusError> {
-        let seq = self.pending.map_or(self.last_seq, |s| s.header.seq);
-        let measured = self
-            .last_sensors
-            .map(|s| self.controller.measured_position_m(&s));
-        let outcome = admitted.and_then(|r| {
-            apply_trajectory(&mut self.controller, &r, &self.uploads, measured, seq)?;
-            match r.command {
-                TrajectoryCommand::Pause
-                | TrajectoryCommand::Resume
-                | TrajectoryCommand::FeedOverride { .. } => {
-                    if let Some(clock) = self.controller.feed() {
-                        self.announce(ControllerChange::Feed(clock.into()));
-                    }
-                }
-                TrajectoryCommand::Path { upload } => {
-                    self.publish_path(upload, seq);
-                    self.announce(ControllerChange::Trajectory(r.command));
-                }
-                _ => self.announce(ControllerChange::Trajectory(r.command)),
-            }
-            self.last_command = None;
-            Ok(())
-        });
-        let reply = Ack::of(Header::new(0, 0), outcome);
-        request.reply(&reply)?;
-        // Lockstep: a plant waiting at step k starts moving at once.
-        if reply.accepted && self.stepping == Stepping::Lockstep {
-            if let Some(s) = self.pending.take() {
-                self.answer(s)?;
-            }
-        }
-        Ok(())
-    }
-
     /// Measurement, DOB and gains: only a query of this key carrying a request (one that
     /// changes nothing reads them); the reply says the values in force either way.
     fn on_config(
@@ -563,35 +458,6 @@ impl ControllerNode {
             Ok(())
         });
         request.reply(&Ack::of(Header::new(0, 0), outcome))
-    }
-
-    /// Publishes the samples of the path `upload` starts, in parts, at once (they are data for
-    /// recordings, not a change of state; the `Trajectory` change that starts it follows with
-    /// the next step).
-    fn publish_path(&mut self, upload: u64, seq: u64) {
-        let Ok(path) = self.uploads.ready(upload) else {
-            return;
-        };
-        let header = Header::new(seq, 0).in_epoch(self.inbox.run().unwrap_or(0));
-        let total = u32::try_from(path.points.len()).unwrap_or(u32::MAX);
-        for (i, part) in path.points.chunks(PATH_CHUNK_POINTS).enumerate() {
-            let event = ControllerEvent {
-                header,
-                change: ControllerChange::PathSamples {
-                    upload,
-                    period_s: path.period_s,
-                    total,
-                    offset: u32::try_from(i * PATH_CHUNK_POINTS).unwrap_or(u32::MAX),
-                    points: part.to_vec(),
-                },
-            };
-            if let Err(e) = self.events.put(&event) {
-                self.events_dropped += 1;
-                if let Some(suppressed) = self.events_warn.allow() {
-                    tracing::warn!(suppressed, "a path's samples not announced: {e}");
-                }
-            }
-        }
     }
 
     /// Queues a change for the next step's announcement. A trajectory right after another

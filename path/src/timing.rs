@@ -247,16 +247,29 @@ pub fn time_contour(robot: &Robot, contour: &Contour, period_s: f64) -> Result<T
         })?;
         let profile = Profile::new(&problem.s, &x);
         let optimal_s = profile.duration();
-        if !(optimal_s.is_finite() && optimal_s < crate::plan::MAX_POINTS as f64 * period_s) {
-            // Stopped inside the contour: name where.
-            let stuck = (1..x.len() - 1).find(|&i| x[i] <= 0.0).unwrap_or(0);
-            let s = problem.s[stuck];
-            return Err(PathError::Point {
-                line: contour.origin(contour.index_at(s)).line,
-                reason: format!(
-                    "the path cannot be followed at any speed {:.3} mm along its contour",
-                    s * 1e3
+        let longest = crate::plan::MAX_POINTS as f64 * period_s;
+        if !(optimal_s.is_finite() && optimal_s < longest) {
+            // Stuck inside the contour (no finite time): name where; else it lasts too long.
+            let stuck = (1..x.len() - 1).find(|&i| x[i] <= 0.0);
+            let reason = match stuck.filter(|_| !optimal_s.is_finite()) {
+                Some(stuck) => (
+                    problem.s[stuck],
+                    format!(
+                        "the path cannot be followed at any speed {:.3} mm along its contour",
+                        problem.s[stuck] * 1e3
+                    ),
                 ),
+                None => (
+                    0.0,
+                    format!(
+                        "the contour from this line lasts {optimal_s:.0} s at the limits, over the \
+                         {longest:.0} s a path may: split the program"
+                    ),
+                ),
+            };
+            return Err(PathError::Point {
+                line: contour.origin(contour.index_at(reason.0)).line,
+                reason: reason.1,
             });
         }
         let window = (2.0 * profile.peak_u() / robot.limits.jerk_m_s3).max(0.0);
