@@ -318,5 +318,9 @@ fn the_python_plant_under_up_external_tracks_a_task_dob_circle_within_2_um() {
         serde_json::json!({"accepted": true, "estimates": 20, "motion": "moving"})
     );
     let first: serde_json::Value = serde_json::from_str(text.lines().next().unwrap_or("")).unwrap();
-    assert_eq!(first["header"]["version"], 6, "{first}");
+    assert_eq!(
+        first["header"]["version"],
+        panto_protocol::PROTOCOL_VERSION,
+        "{first}"
+    );
 }
