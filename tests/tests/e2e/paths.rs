@@ -3,6 +3,8 @@
 //! paths), and the refusals of a path upload on a running controller (called from
 //! `bad_input`'s stack, where nothing may move).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::process::Command;
 use std::time::Duration;
 
