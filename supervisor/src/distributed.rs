@@ -226,35 +226,9 @@ pub fn follow_circle(
     circle: Circle,
     progress: Progress<'_>,
 ) -> Result<Followed, RunError> {
-    let config = client.config(panto_protocol::ConfigRequest {
-        header: Header::new(0, 0),
-        measurement: None,
-        dob: None,
-        kp_per_s2: None,
-        kv_per_s: None,
-    })?;
-    let mode = Mode {
-        measurement: config.measurement,
-        dob: config.dob,
-    };
-    let case = Case::ALL
-        .into_iter()
-        .find(|c| c.mode() == mode)
-        .unwrap_or(Case::TaskDob);
-    // The circle starts at the controller's next step: read it back.
-    let start_seq = panto_runtime::process::wait_until(Duration::from_secs(5), || {
-        client.controller_status().ok().and_then(|s| s.start_seq)
-    })
-    .ok_or(RunError::NotStarted)?;
+    let (case, config) = running_case(client)?;
     let mut scorer = Scorer::new(circle, 1.0 / config.rate_hz);
-    let epoch = client.controller_status()?.header.epoch;
-    let before = client.stats(Node::Controller)?;
-    let missing = collect(truth, epoch, start_seq, &mut scorer, None, progress)?;
-    let after = client.stats(Node::Controller)?;
-    let grew = |count: fn(&panto_protocol::ControllerCounters) -> u64| {
-        let of = |s: &panto_protocol::NodeStats| s.controller().map_or(0, count);
-        of(&after).saturating_sub(of(&before))
-    };
+    let run = follow_scored(client, truth, &mut scorer, progress)?;
     let result = CaseResult {
         case: case.name(),
         circle: format!("r{:.0}um", circle.radius_m * 1e6),
@@ -263,10 +237,62 @@ pub fn follow_circle(
         // The seed the running plant was started or last reset with is not reported; 0 = unknown.
         seed: 0,
         steps: scorer.steps,
-        saturated_steps: grew(|c| c.saturated),
-        faults: grew(|c| c.faults),
+        saturated_steps: run.saturated,
+        faults: run.faults,
     };
-    Ok(Followed { result, missing })
+    Ok(Followed {
+        result,
+        missing: run.missing,
+    })
+}
+
+/// The case the running controller is in (its mode), and its configuration.
+fn running_case(client: &Client) -> Result<(Case, panto_protocol::ConfigReply), RunError> {
+    let config = client.config(panto_protocol::ConfigRequest::unchanged())?;
+    let mode = Mode {
+        measurement: config.measurement,
+        dob: config.dob,
+    };
+    let case = Case::ALL
+        .into_iter()
+        .find(|c| c.mode() == mode)
+        .unwrap_or(Case::TaskDob);
+    Ok((case, config))
+}
+
+/// What [`follow_scored`] counted over a run someone else commanded.
+struct FollowedRun {
+    missing: u64,
+    saturated: u64,
+    faults: u64,
+}
+
+/// Waits for the motion just commanded to start (its first step read back from the
+/// controller), feeds its truth to `scorer` to its end, and counts what the controller
+/// saturated and faulted meanwhile.
+fn follow_scored(
+    client: &Client,
+    truth: &mut Subscriber<Truth>,
+    scorer: &mut dyn TruthScorer,
+    progress: Progress<'_>,
+) -> Result<FollowedRun, RunError> {
+    let start_seq = panto_runtime::process::wait_until(Duration::from_secs(5), || {
+        client.controller_status().ok().and_then(|s| s.start_seq)
+    })
+    .ok_or(RunError::NotStarted)?;
+    let epoch = client.controller_status()?.header.epoch;
+    let before = client.stats(Node::Controller)?;
+    let missing = collect(truth, epoch, start_seq, scorer, None, progress)?;
+    let after = client.stats(Node::Controller)?;
+    let grew = |count: fn(&panto_protocol::ControllerCounters) -> u64| {
+        let of = |s: &panto_protocol::NodeStats| s.controller().map_or(0, count);
+        of(&after).saturating_sub(of(&before))
+    };
+    Ok(FollowedRun {
+        missing,
+        saturated: grew(|c| c.saturated),
+        faults: grew(|c| c.faults),
+    })
 }
 
 /// One lockstep case along a timed path on the running nodes, from a reset at the path's
@@ -341,30 +367,11 @@ pub fn follow_path(
     path: &Arc<TimedPath>,
     progress: Progress<'_>,
 ) -> Result<FollowedPath, RunError> {
-    let reply = client.config(panto_protocol::ConfigRequest::unchanged())?;
-    let mode = Mode {
-        measurement: reply.measurement,
-        dob: reply.dob,
-    };
-    let case = Case::ALL
-        .into_iter()
-        .find(|c| c.mode() == mode)
-        .unwrap_or(Case::TaskDob);
-    let start_seq = panto_runtime::process::wait_until(Duration::from_secs(5), || {
-        client.controller_status().ok().and_then(|s| s.start_seq)
-    })
-    .ok_or(RunError::NotStarted)?;
-    let epoch = client.controller_status()?.header.epoch;
-    let before = client.stats(Node::Controller)?;
+    let (case, _) = running_case(client)?;
     let mut scorer = PathScorer::new(config, path);
-    let missing = collect(truth, epoch, start_seq, &mut scorer, None, progress)?;
-    let after = client.stats(Node::Controller)?;
-    let grew = |count: fn(&panto_protocol::ControllerCounters) -> u64| {
-        let of = |s: &panto_protocol::NodeStats| s.controller().map_or(0, count);
-        of(&after).saturating_sub(of(&before))
-    };
+    let run = follow_scored(client, truth, &mut scorer, progress)?;
     Ok(FollowedPath {
-        result: scorer.result(case, name, grew(|c| c.saturated), grew(|c| c.faults)),
-        missing,
+        result: scorer.result(case, name, run.saturated, run.faults),
+        missing: run.missing,
     })
 }
